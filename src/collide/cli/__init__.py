@@ -1,0 +1,13 @@
+"""collide's command line. Each command lives in its own module and registers on `app`.
+
+This package is the only place that prints, exits, or reads configuration files.
+"""
+
+from __future__ import annotations
+
+from collide.cli.app import app, main
+
+# Importing a command module registers its command on `app`.
+from collide.cli import analyze as _analyze  # noqa: F401,E402
+
+__all__ = ["app", "main"]

@@ -1,0 +1,168 @@
+"""The Monitor protocol, its settings and result, the registry, and shared discretizations."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, ClassVar, Mapping, Protocol, Sequence, TypeVar
+
+import numpy as np
+import numpy.typing as npt
+from scipy.signal import lfilter
+
+from collide.errors import MonitorError
+from collide.robot import RobotModel
+from collide.signals import Recording
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MonitorSettings:
+    """Tuning shared by all monitors; each reads what it needs.
+
+    k_o: observer gain [1/s], the same for every joint (the survey's real robots: 25-75).
+    beta_method: how beta = g - C^T dq is computed (Section III-F), see momentum.BETA_METHODS.
+    variant: "raw" (mu = r), "highpass" (mu' of eq. 55) or "difference" (mu'' of eq. 56).
+    joint_stiffness: K_J estimate [Nm/rad] per joint, for q_hat = theta - K_J^-1 tau_J (eq. 25).
+    motor_inertia: B [kg m^2] per joint, reflected through the gear (total momentum, eq. 69).
+    reference_runs: earlier runs of the same trajectory (torque tube).
+    """
+
+    k_o: float = 50.0
+    beta_method: str = "rnea"
+    variant: str = "raw"
+    joint_stiffness: tuple[float, ...] | None = None
+    motor_inertia: tuple[float, ...] | None = None
+    reference_runs: tuple[Recording, ...] = ()
+    options: Mapping[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class MonitorResult:
+    """The monitoring signal mu of one monitor over a recording.
+
+    residual: (N, m) with m = n for per-joint monitors (an estimate of tau_ext or a torque-like
+    signal), m = 1 for scalar monitors (energy: an estimate of the external power).
+    """
+
+    name: str
+    residual: FloatArray
+    unit: str = "Nm"
+    per_joint: bool = True
+    isolates: bool = True
+    notes: tuple[str, ...] = ()
+    extras: Mapping[str, FloatArray] = field(default_factory=dict)
+
+
+class Monitor(Protocol):
+    """A collision monitor: declares the signals it needs and turns a recording into mu."""
+
+    name: ClassVar[str]
+    needs: ClassVar[tuple[str, ...]]
+    summary: ClassVar[str]
+
+    def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
+        """Return why this monitor cannot run on rec (one line), or None."""
+        ...
+
+    def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
+        """Compute the monitoring signal for every sample of rec."""
+        ...
+
+
+MONITORS: dict[str, Monitor] = {}
+M = TypeVar("M")
+
+
+def register(cls: Callable[[], M]) -> Callable[[], M]:
+    """Class decorator: instantiate the monitor and add it to MONITORS under its name."""
+    instance = cls()
+    MONITORS[instance.name] = instance  # type: ignore[attr-defined]
+    return cls
+
+
+def get_monitor(name: str) -> Monitor:
+    """Return the registered monitor of that name.
+
+    Raises:
+        MonitorError: unknown name.
+    """
+    try:
+        return MONITORS[name]
+    except KeyError:
+        raise MonitorError(
+            f"unknown monitor '{name}' (known: {', '.join(sorted(MONITORS))})"
+        ) from None
+
+
+def missing_signals(rec: Recording, needs: Sequence[str]) -> str | None:
+    """Reason naming the signals of `needs` that rec lacks, or None."""
+    absent = [s for s in needs if s not in rec.signals]
+    if not absent:
+        return None
+    return f"needs {', '.join(absent)} (log has {', '.join(sorted(rec.signals)) or 'none'})"
+
+
+# ---- shared discretizations ----
+
+
+def first_order_observer(p: FloatArray, u: FloatArray, dt: float, k_o: float) -> FloatArray:
+    """Residual of a momentum-type observer, r = k_o / (s + k_o) (dp/dt - u), eqs. 44-48.
+
+    p: (N, m) the observed momentum (or energy); u: (N, m) its modelled rate of change
+    without contact (tau - beta for the momentum observer). The first-order filter is
+    discretized exactly (zero-order hold on the interval's mean input), so it is stable for
+    any k_o * dt: r_k = a r_{k-1} + (1 - a) [(p_k - p_{k-1}) / dt - (u_{k-1} + u_k) / 2],
+    a = exp(-k_o dt), r_0 = 0 (the observer starts at the first sample, eq. 46).
+    """
+    if k_o <= 0:
+        raise MonitorError(f"observer gain k_o must be > 0 s^-1, got {k_o}")
+    if p.shape[0] < 2:
+        return np.zeros_like(p)
+    a = float(np.exp(-k_o * dt))
+    drive = np.zeros_like(p)
+    drive[1:] = np.diff(p, axis=0) / dt - 0.5 * (u[1:] + u[:-1])
+    r: FloatArray = lfilter([1.0 - a], [1.0, -a], drive, axis=0)
+    return r
+
+
+def high_pass(mu: FloatArray, dt: float, k_o: float) -> FloatArray:
+    """High-pass monitoring signal mu' = T_O s mu = s / (s + k_o) tau_ext (eq. 55).
+
+    With mu = k_o / (s + k_o) tau_ext, mu' is (1 / k_o) dmu/dt: a backward difference of mu.
+    """
+    out = np.zeros_like(mu)
+    out[1:] = np.diff(mu, axis=0) / (k_o * dt)
+    return out
+
+
+def derivative(x: FloatArray, dt: float) -> FloatArray:
+    """Time derivative of (N, m) samples by central differences (one-sided at the ends)."""
+    if x.shape[0] < 2:
+        return np.zeros_like(x)
+    return np.gradient(x, dt, axis=0)
+
+
+def link_state(rec: Recording, settings: MonitorSettings) -> tuple[FloatArray, FloatArray, str]:
+    """Link position and velocity: measured (q, dq), or q_hat = theta - K_J^-1 tau_J (eq. 25).
+
+    Returns (q, dq, how) where how names the choice, for reports.
+
+    Raises:
+        MonitorError: neither q, dq nor theta, dtheta, tau_J with a stiffness are available.
+    """
+    if rec.has("q", "dq"):
+        return rec["q"], rec["dq"], "q measured"
+    if rec.has("q") and not rec.has("dq"):
+        return rec["q"], derivative(rec["q"], rec.dt_s), "q measured, dq differentiated"
+    stiffness = settings.joint_stiffness or rec.meta.get("joint_stiffness")
+    if rec.has("theta", "tau_J") and stiffness is not None:
+        k_j = np.asarray(stiffness, dtype=np.float64)
+        q_hat = rec["theta"] - rec["tau_J"] / k_j
+        dtheta = rec["dtheta"] if rec.has("dtheta") else derivative(rec["theta"], rec.dt_s)
+        dq_hat = dtheta - derivative(rec["tau_J"], rec.dt_s) / k_j
+        return q_hat, dq_hat, "q_hat = theta - K_J^-1 tau_J (eq. 25)"
+    raise MonitorError(
+        "needs link position q (and dq), or theta and tau_J with a joint stiffness "
+        "(--stiffness)"
+    )

@@ -1,0 +1,260 @@
+"""The robot model: a Pinocchio model plus its collision meshes, and batch dynamics terms.
+
+Offline, the dynamics terms of all samples are independent of each other (methods.md,
+"Computing p and beta"), so they are computed for all N samples at once with Pinocchio's
+parallel RNEA and the identities
+    g = NE(q, 0, 0),  M qd = NE_0(q, 0, qd),  C qd = NE(q, qd, 0) - g,
+    Mdot qd = d/de [M(q + e qd) qd]  (a directional derivative in q, exact to O(h^2)),
+    C^T qd = Mdot qd - C qd          (from Mdot = C + C^T, eq. 2).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import metadata
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from collide.errors import ModelError
+
+FloatArray = npt.NDArray[np.float64]
+
+PANDA_LOCKED_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+_THREADS = max(1, min(2, os.cpu_count() or 1))
+
+
+def example_robot_data_share() -> Path:
+    """Return the folder that holds example-robot-data's robots (its `package://` root)."""
+    try:
+        dist = metadata.distribution("example-robot-data")
+    except metadata.PackageNotFoundError as err:
+        raise ModelError(
+            "example-robot-data is not installed; pip install example-robot-data, "
+            "or pass --urdf PATH"
+        ) from err
+    share = Path(str(dist.locate_file("cmeel.prefix/share")))
+    if not (share / "example-robot-data" / "robots").is_dir():
+        raise ModelError(f"example-robot-data robots not found under {share}; pass --urdf PATH")
+    return share
+
+
+@dataclass
+class RobotModel:
+    """A fixed-base serial arm: Pinocchio model, collision geometry and per-link frames.
+
+    joint_names: the n actuated joints in model order (joint i moves link i, 1-based).
+    link_frames: name of the body frame of link i, i = 1..n (index i-1).
+    """
+
+    name: str
+    model: pin.Model
+    collision_model: pin.GeometryModel | None
+    joint_names: tuple[str, ...]
+    link_frames: tuple[str, ...]
+    _pool: pin.ModelPool | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.model.nq != self.model.nv:
+            raise ModelError(
+                f"robot '{self.name}' has nq={self.model.nq} != nv={self.model.nv}; "
+                "collide supports revolute and prismatic joints only"
+            )
+        self.data = self.model.createData()
+
+    @property
+    def n(self) -> int:
+        return int(self.model.nv)
+
+    @property
+    def effort_limit(self) -> FloatArray:
+        return np.asarray(self.model.effortLimit, dtype=np.float64).copy()
+
+    @property
+    def lower_limit(self) -> FloatArray:
+        return np.asarray(self.model.lowerPositionLimit, dtype=np.float64).copy()
+
+    @property
+    def upper_limit(self) -> FloatArray:
+        return np.asarray(self.model.upperPositionLimit, dtype=np.float64).copy()
+
+    def joint_order(self, log_joint_names: Sequence[str]) -> npt.NDArray[np.int64]:
+        """Return idx such that log_columns[:, idx] is in model order.
+
+        Raises:
+            ModelError: a model joint is missing from the log's names.
+        """
+        names = list(log_joint_names)
+        missing = [j for j in self.joint_names if j not in names]
+        if missing:
+            raise ModelError(
+                f"joints {missing} of robot '{self.name}' not in the log's joint names {names}; "
+                "pass the matching --robot or --urdf"
+            )
+        return np.array([names.index(j) for j in self.joint_names], dtype=np.int64)
+
+    # ---- batch dynamics, inputs and outputs (N, n) ----
+
+    def _rnea(self, q: FloatArray, v: FloatArray, a: FloatArray) -> FloatArray:
+        """Batch RNEA: tau = M(q) a + C(q, v) v + g(q), all (N, n)."""
+        if self._pool is None:
+            self._pool = pin.ModelPool(self.model, _THREADS)
+        qT = np.asfortranarray(q.T)
+        out = pin.rneaInParallel(
+            _THREADS, self._pool, qT, np.asfortranarray(v.T), np.asfortranarray(a.T)
+        )
+        return np.ascontiguousarray(np.asarray(out).T)
+
+    def gravity(self, q: FloatArray) -> FloatArray:
+        """g(q) [Nm], (N, n)."""
+        zero = np.zeros_like(q)
+        return self._rnea(q, zero, zero)
+
+    def momentum(self, q: FloatArray, dq: FloatArray) -> FloatArray:
+        """Generalized momentum p = M(q) dq (eq. 9), (N, n)."""
+        return self._without_gravity(q, np.zeros_like(q), dq)
+
+    def coriolis(self, q: FloatArray, dq: FloatArray) -> FloatArray:
+        """C(q, dq) dq [Nm], (N, n)."""
+        return self._without_gravity(q, dq, np.zeros_like(q))
+
+    def mass_matrix_dot_times(self, q: FloatArray, dq: FloatArray, step: float = 1e-6) -> FloatArray:
+        """Mdot(q, dq) dq: the directional derivative of M along dq times dq, (N, n)."""
+        plus = self.momentum(q + step * dq, dq)
+        minus = self.momentum(q - step * dq, dq)
+        return (plus - minus) / (2.0 * step)
+
+    def coriolis_transpose(self, q: FloatArray, dq: FloatArray) -> FloatArray:
+        """C^T(q, dq) dq = Mdot dq - C dq (eq. 2), (N, n)."""
+        return self.mass_matrix_dot_times(q, dq) - self.coriolis(q, dq)
+
+    def beta(self, q: FloatArray, dq: FloatArray) -> FloatArray:
+        """beta = g(q) - C^T(q, dq) dq (eq. 43), (N, n)."""
+        return self.gravity(q) - self.coriolis_transpose(q, dq)
+
+    def inverse_dynamics(self, q: FloatArray, dq: FloatArray, ddq: FloatArray) -> FloatArray:
+        """M(q) ddq + C(q, dq) dq + g(q) [Nm], (N, n)."""
+        return self._rnea(q, dq, ddq)
+
+    def mass_matrices(self, q: FloatArray) -> FloatArray:
+        """M(q) for every sample, (N, n, n). Pinocchio has no parallel CRBA: a C++ call per sample."""
+        out = np.empty((q.shape[0], self.n, self.n))
+        model, data = self.model, self.data
+        for k in range(q.shape[0]):
+            M = pin.crba(model, data, q[k])
+            out[k] = np.triu(M) + np.triu(M, 1).T
+        return out
+
+    def _without_gravity(self, q: FloatArray, v: FloatArray, a: FloatArray) -> FloatArray:
+        return self._rnea(q, v, a) - self.gravity(q)
+
+    # ---- kinematics ----
+
+    def link_frame_id(self, link_index: int) -> int:
+        """Pinocchio frame id of link i (1-based)."""
+        if not 1 <= link_index <= self.n:
+            raise ModelError(f"link index {link_index} outside 1..{self.n}")
+        return int(self.model.getFrameId(self.link_frames[link_index - 1]))
+
+    def link_index_of(self, link_name: str) -> int:
+        """1-based index of a link by its frame name."""
+        if link_name not in self.link_frames:
+            raise ModelError(f"link '{link_name}' not one of {list(self.link_frames)}")
+        return self.link_frames.index(link_name) + 1
+
+
+def _link_frames(model: pin.Model) -> tuple[str, ...]:
+    """Name of the body each actuated joint carries first (its child link)."""
+    frames: list[str] = []
+    for joint_id in range(1, model.njoints):
+        bodies = [
+            f.name
+            for f in model.frames
+            if f.parentJoint == joint_id and f.type == pin.FrameType.BODY
+        ]
+        frames.append(bodies[0] if bodies else model.names[joint_id])
+    return tuple(frames)
+
+
+def load_urdf(
+    urdf: str | Path,
+    package_dirs: Sequence[str | Path] = (),
+    locked_joints: Sequence[str] = (),
+    name: str | None = None,
+) -> RobotModel:
+    """Load any fixed-base arm from a URDF, with its collision meshes when they resolve.
+
+    Raises:
+        ModelError: the file cannot be read or a locked joint does not exist.
+    """
+    urdf = Path(urdf)
+    if not urdf.is_file():
+        raise ModelError(f"URDF '{urdf}' not found; pass --urdf PATH to an existing file")
+    dirs = [str(d) for d in package_dirs]
+    try:
+        model = pin.buildModelFromUrdf(str(urdf))
+    except Exception as err:  # pinocchio raises plain RuntimeError/ValueError
+        raise ModelError(f"cannot parse URDF '{urdf}': {err}") from err
+    try:
+        collision = pin.buildGeomFromUrdf(
+            model, str(urdf), pin.GeometryType.COLLISION, package_dirs=dirs
+        )
+    except Exception:
+        collision = None  # meshes not resolvable: dynamics still work, contact points do not
+    if locked_joints:
+        unknown = [j for j in locked_joints if not model.existJointName(j)]
+        if unknown:
+            raise ModelError(f"joints to lock {unknown} not in '{urdf}'")
+        ids = [model.getJointId(j) for j in locked_joints]
+        q0 = pin.neutral(model)
+        if collision is not None:
+            model, collision = pin.buildReducedModel(model, collision, ids, q0)
+        else:
+            model = pin.buildReducedModel(model, ids, q0)
+    joint_names = tuple(model.names[1:])
+    return RobotModel(
+        name=name or urdf.stem,
+        model=model,
+        collision_model=collision,
+        joint_names=joint_names,
+        link_frames=_link_frames(model),
+    )
+
+
+@lru_cache(maxsize=4)
+def _load_builtin(name: str) -> tuple[pin.Model, pin.GeometryModel | None, tuple[str, ...]]:
+    robot = _BUILTIN[name]()
+    return robot.model, robot.collision_model, robot.link_frames
+
+
+def _load_panda() -> RobotModel:
+    share = example_robot_data_share()
+    urdf = share / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda.urdf"
+    return load_urdf(urdf, package_dirs=[share], locked_joints=PANDA_LOCKED_JOINTS, name="panda")
+
+
+_BUILTIN = {"panda": _load_panda}
+ROBOT_NAMES: tuple[str, ...] = tuple(_BUILTIN)
+
+
+def load_robot(name: str = "panda") -> RobotModel:
+    """Load a built-in robot by name (cached; each call returns a fresh RobotModel).
+
+    Raises:
+        ModelError: unknown name.
+    """
+    if name not in _BUILTIN:
+        raise ModelError(f"unknown robot '{name}' (known: {', '.join(ROBOT_NAMES)}); or pass --urdf PATH")
+    model, collision, link_frames = _load_builtin(name)
+    return RobotModel(
+        name=name,
+        model=model.copy(),
+        collision_model=collision.copy() if collision is not None else None,
+        joint_names=tuple(model.names[1:]),
+        link_frames=link_frames,
+    )
