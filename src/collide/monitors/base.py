@@ -52,6 +52,7 @@ class MonitorResult:
     isolates: bool = True
     notes: tuple[str, ...] = ()
     extras: Mapping[str, FloatArray] = field(default_factory=dict)
+    threshold_floor: float = 0.5  # epsilon_safe of eq. 54 in residual units, for auto thresholds
 
 
 class Monitor(Protocol):

@@ -1,0 +1,273 @@
+"""Detection (eq. 54), events, isolation of the colliding link (eq. 58), and scoring.
+
+Thresholds are per residual column. They come from a TOML file (calibrated on collision-free
+motion, eq. 54: epsilon = mu_max + epsilon_safe), or, without one, from the log itself by a
+robust rule that the contacts cannot inflate (see auto_thresholds).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from collide.errors import ConfigError
+from collide.signals import Contact, GroundTruth
+
+FloatArray = npt.NDArray[np.float64]
+
+# Auto thresholds: |median| + AUTO_SIGMAS * 1.4826 * MAD + epsilon_safe, per column.
+AUTO_SIGMAS = 6.0
+# Events closer than this are one event (a residual hovering at the threshold).
+MERGE_GAP_S = 0.05
+# A detection may precede the true onset by this much (interpolation of the log clock).
+ONSET_TOLERANCE_S = 0.002
+# A detection still counts for a contact this long after the contact ended (decay 1/k_O).
+LATE_TOLERANCE_S = 0.1
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """Per-column detection thresholds epsilon_mu (eq. 54), in the residual's units.
+
+    values: (m,); source: how they were obtained, for reports.
+    """
+
+    values: FloatArray
+    source: str
+
+
+@dataclass(frozen=True)
+class Event:
+    """One detected collision: samples i_detect..i_end (inclusive) over threshold (merged).
+
+    joints: 1-based joints whose |mu_i| exceeded epsilon_i during the event.
+    link_index: colliding link i_c = max{i : |mu_i| > epsilon_i} (eq. 58); 0 if not isolable.
+    peak_residual: max |mu_i| over the event, one value per column.
+    t_end_s is None when the log ends during the event.
+    """
+
+    t_detect_s: float
+    t_end_s: float | None
+    i_detect: int
+    i_end: int
+    joints: tuple[int, ...]
+    link_index: int
+    peak_residual: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class ContactScore:
+    """How one true contact was seen: the first matching event, its delay and link."""
+
+    contact: Contact
+    detected: bool
+    delay_s: float | None
+    link_index: int | None
+    link_correct: bool | None
+
+
+@dataclass(frozen=True)
+class Score:
+    """Detection quality against ground truth."""
+
+    detected: int
+    missed: int
+    false: int
+    delays_s: tuple[float, ...]
+    link_correct: int
+    link_total: int
+    contacts: tuple[ContactScore, ...] = field(default=())
+
+    @property
+    def delay_ms_median(self) -> float | None:
+        return float(np.median(self.delays_s) * 1e3) if self.delays_s else None
+
+    @property
+    def delay_ms_max(self) -> float | None:
+        return float(np.max(self.delays_s) * 1e3) if self.delays_s else None
+
+    @property
+    def link_accuracy(self) -> float | None:
+        return self.link_correct / self.link_total if self.link_total else None
+
+
+def auto_thresholds(mu: FloatArray, floor: float = 0.5, sigmas: float = AUTO_SIGMAS) -> Thresholds:
+    """Thresholds from the log itself: epsilon_i = |median| + sigmas * 1.4826 * MAD + floor.
+
+    mu: (N, m). The median absolute deviation ignores the contacts as long as they cover
+    less than half the log, so collision-free stretches set the level (a robust stand-in for
+    mu_max of eq. 54). floor is epsilon_safe, in the residual's units.
+    """
+    finite = np.where(np.isfinite(mu), mu, np.nan)
+    center = np.nanmedian(finite, axis=0)
+    spread = 1.4826 * np.nanmedian(np.abs(finite - center), axis=0)
+    values = np.abs(center) + sigmas * spread + floor
+    return Thresholds(
+        values=np.nan_to_num(values, nan=floor),
+        source=f"auto: |median| + {sigmas:g}*1.4826*MAD + {floor:g}",
+    )
+
+
+def calibrate_thresholds(mus: Sequence[FloatArray], epsilon_safe: float) -> tuple[FloatArray, FloatArray]:
+    """eq. 54 on collision-free runs: mu_max = max |mu| per column, epsilon = mu_max + epsilon_safe.
+
+    Returns (mu_max, epsilon), each (m,).
+    """
+    mu_max = np.max(np.stack([np.nanmax(np.abs(m), axis=0) for m in mus]), axis=0)
+    return mu_max, mu_max + epsilon_safe
+
+
+def load_thresholds(path: str | Path, monitor: str, n_columns: int) -> Thresholds:
+    """Read thresholds for one monitor from a TOML file.
+
+    Layout: ``[monitors.<name>] threshold = [...]``, or a top-level ``threshold = [...]`` for
+    every monitor not listed. A single number applies to every column.
+
+    Raises:
+        ConfigError: unreadable file, or no / wrong-sized threshold for this monitor.
+    """
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"thresholds file '{path}' not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"thresholds file '{path}' is not valid TOML: {err}") from err
+    section = doc.get("monitors", {}).get(monitor, {})
+    raw = section.get("threshold", doc.get("threshold"))
+    if raw is None:
+        raise ConfigError(
+            f"thresholds file '{path}' has no threshold for monitor '{monitor}'; add "
+            f"[monitors.{monitor}] threshold = [...] (collide calibrate-threshold writes one)"
+        )
+    values = np.atleast_1d(np.asarray(raw, dtype=np.float64))
+    if values.size == 1:
+        values = np.full(n_columns, float(values[0]))
+    if values.shape != (n_columns,) or not np.all(values > 0):
+        raise ConfigError(
+            f"thresholds file '{path}', monitor '{monitor}': expected {n_columns} positive "
+            f"values, got {list(values)}"
+        )
+    return Thresholds(values=values, source=f"file: {path}")
+
+
+def format_thresholds_toml(
+    robot: str,
+    entries: dict[str, tuple[FloatArray, FloatArray, float, str]],
+    logs: Sequence[str],
+) -> str:
+    """TOML text for calibrated thresholds: monitor -> (mu_max, epsilon, epsilon_safe, unit)."""
+
+    def arr(x: FloatArray) -> str:
+        return "[" + ", ".join(f"{v:.6g}" for v in x) + "]"
+
+    lines = [
+        "# collide thresholds, eq. 54: threshold = mu_max + epsilon_safe,",
+        "# mu_max = max |mu| per joint over collision-free motion in:",
+        *[f"#   {log}" for log in logs],
+        f'robot = "{robot}"',
+        "",
+    ]
+    for name, (mu_max, eps, safe, unit) in entries.items():
+        lines += [
+            f'[monitors."{name}"]',
+            f"threshold = {arr(eps)}  # {unit}",
+            f"mu_max = {arr(mu_max)}",
+            f"epsilon_safe = {safe:g}",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def detect_events(
+    t_s: FloatArray,
+    mu: FloatArray,
+    thresholds: Thresholds,
+    isolates: bool = True,
+    merge_gap_s: float = MERGE_GAP_S,
+) -> list[Event]:
+    """Find the intervals where any |mu_i| > epsilon_i (eq. 54) and isolate each (eq. 58).
+
+    t_s: (N,) seconds from the first sample; mu: (N, m).
+    """
+    eps = thresholds.values
+    over = np.abs(np.nan_to_num(mu)) > eps  # (N, m)
+    hit = over.any(axis=1)
+    if not hit.any():
+        return []
+    edges = np.diff(np.concatenate(([0], hit.astype(np.int8), [0])))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1  # inclusive
+    # merge intervals separated by less than merge_gap_s
+    merged: list[list[int]] = [[int(starts[0]), int(ends[0])]]
+    for s, e in zip(starts[1:], ends[1:]):
+        if t_s[s] - t_s[merged[-1][1]] < merge_gap_s:
+            merged[-1][1] = int(e)
+        else:
+            merged.append([int(s), int(e)])
+    n = len(t_s)
+    events = []
+    for s, e in merged:
+        cols = np.flatnonzero(over[s : e + 1].any(axis=0))
+        joints = tuple(int(c) + 1 for c in cols)
+        peak = np.max(np.abs(mu[s : e + 1]), axis=0)
+        link = max(joints) if (isolates and joints) else 0  # eq. 58
+        events.append(
+            Event(
+                t_detect_s=float(t_s[s]),
+                t_end_s=float(t_s[e]) if e < n - 1 else None,
+                i_detect=s,
+                i_end=e,
+                joints=joints,
+                link_index=link,
+                peak_residual=tuple(float(v) for v in peak),
+            )
+        )
+    return events
+
+
+def score_events(
+    events: Sequence[Event],
+    truth: GroundTruth,
+    late_tolerance_s: float = LATE_TOLERANCE_S,
+) -> Score:
+    """Match events to true contacts; count detections, misses, false events and delays.
+
+    An event matches a contact when it starts no earlier than ONSET_TOLERANCE_S before the
+    contact's onset and no later than late_tolerance_s after its end. Several events on one
+    contact count once;
+    an event matching no contact is false. The link is right when the first matching event's
+    i_c equals the contact's link (contacts with link_index 0, e.g. glove labels, are not scored).
+    """
+    used: set[int] = set()
+    scores = []
+    for c in truth.contacts:
+        match = None
+        for k, ev in enumerate(events):
+            if c.t_start_s - ONSET_TOLERANCE_S <= ev.t_detect_s <= c.t_end_s + late_tolerance_s:
+                match = k if match is None else match
+                used.add(k)
+        if match is None:
+            scores.append(ContactScore(c, False, None, None, None))
+            continue
+        ev = events[match]
+        link_ok = (ev.link_index == c.link_index) if c.link_index > 0 else None
+        scores.append(
+            ContactScore(c, True, ev.t_detect_s - c.t_start_s, ev.link_index, link_ok)
+        )
+    detected = [s for s in scores if s.detected]
+    linked = [s for s in detected if s.link_correct is not None]
+    return Score(
+        detected=len(detected),
+        missed=len(scores) - len(detected),
+        false=len(events) - len(used),
+        delays_s=tuple(s.delay_s for s in detected if s.delay_s is not None),
+        link_correct=sum(1 for s in linked if s.link_correct),
+        link_total=len(linked),
+        contacts=tuple(scores),
+    )
