@@ -1,10 +1,83 @@
-"""`collide analyze`: detection, isolation and (when known) scoring of one or more logs."""
+"""`collide analyze`: when the robot was hit, on which link, where and how hard."""
 
 from __future__ import annotations
 
-from collide.cli.app import app
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from collide.analysis import Analysis, run_analysis
+from collide.cli.app import app, console, handles_errors, warn
+from collide.cli.options import (
+    BetaOpt,
+    KoOpt,
+    MonitorOpt,
+    PackageDirOpt,
+    RobotOpt,
+    SignalOpt,
+    StiffnessOpt,
+    ThresholdsOpt,
+    TimeOpt,
+    UrdfOpt,
+    VariantOpt,
+    build_robot,
+    build_settings,
+    parse_bindings,
+)
+from collide.monitors import MONITORS
+from collide.monitors.momentum import default_monitor
+from collide.report import analyses_csv, analyses_json, events_table, score_table, write_atomic
+
+
+def resolve_monitors(names: list[str] | None, default: str) -> list[str]:
+    """--monitor values ('all' expands to the registry) or the default monitor."""
+    if not names:
+        return [default]
+    if "all" in names:
+        return sorted(MONITORS)
+    return list(dict.fromkeys(names))
 
 
 @app.command()
-def analyze() -> None:
-    """Detect collisions in a log (work in progress)."""
+@handles_errors
+def analyze(
+    logs: Annotated[list[Path], typer.Argument(help="Log files (MCAP, .bag, rosbag2 folder, CSV).")],
+    monitor: MonitorOpt = None,
+    signal: SignalOpt = None,
+    thresholds: ThresholdsOpt = None,
+    robot: RobotOpt = "panda",
+    urdf: UrdfOpt = None,
+    package_dir: PackageDirOpt = None,
+    k_o: KoOpt = 50.0,
+    beta_method: BetaOpt = "rnea",
+    variant: VariantOpt = "raw",
+    stiffness: StiffnessOpt = None,
+    tcp: Annotated[
+        Optional[str], typer.Option("--tcp", help="Frame of a task contact (J_c = J_TCP, eq. 65).")
+    ] = None,
+    time: TimeOpt = "log",
+    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the JSON report here.")] = None,
+    csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write one CSV row per event here.")] = None,
+) -> None:
+    """Detect, isolate and (with ground truth) score collisions in each log."""
+    model = build_robot(robot, urdf, package_dir)
+    settings = build_settings(model, k_o, beta_method, variant, stiffness)
+    bindings = parse_bindings(signal)
+    from collide.io import read_log  # imported here: io pulls in every reader
+    analyses: list[Analysis] = []
+    for path in logs:
+        rec = read_log(path, bindings=bindings or None, joint_names=model.joint_names, time_source=time)
+        for w in rec.warnings:
+            warn(f"{path}: {w}")
+        names = resolve_monitors(monitor, default_monitor(rec))
+        analysis = run_analysis(rec, model, names, settings, thresholds, tcp_frame=tcp)
+        analyses.append(analysis)
+        console.print(events_table(analysis))
+        scores = score_table(analysis)
+        if scores is not None:
+            console.print(scores)
+    if json_out is not None:
+        write_atomic(json_out, analyses_json(analyses))
+    if csv_out is not None:
+        write_atomic(csv_out, analyses_csv(analyses))

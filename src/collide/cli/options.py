@@ -1,0 +1,101 @@
+"""Options shared by analyze, compare and calibrate-threshold, and how they become core objects."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from collide.errors import ConfigError
+from collide.monitors import MonitorSettings
+from collide.robot import RobotModel, load_robot, load_urdf
+from collide.signals import SIGNAL_NAMES
+
+RobotOpt = Annotated[str, typer.Option("--robot", help="Built-in robot model.")]
+UrdfOpt = Annotated[
+    Optional[Path], typer.Option("--urdf", help="URDF of another arm (joints matched to the log by name).")
+]
+PackageDirOpt = Annotated[
+    Optional[list[Path]], typer.Option("--package-dir", help="Folder that resolves package:// mesh URIs.")
+]
+SignalOpt = Annotated[
+    Optional[list[str]],
+    typer.Option(
+        "--signal",
+        help="Bind a signal to a message path, e.g. tau_J=/joint_states.effort (repeatable). "
+        f"Signals: {', '.join(SIGNAL_NAMES)}.",
+    ),
+]
+MonitorOpt = Annotated[
+    Optional[list[str]],
+    typer.Option("--monitor", "-m", help="Monitor to run (repeatable); 'all' for every one."),
+]
+ThresholdsOpt = Annotated[
+    Optional[Path], typer.Option("--thresholds", help="TOML thresholds (from calibrate-threshold).")
+]
+KoOpt = Annotated[float, typer.Option("--k-o", help="Observer gain K_O [1/s], every joint.")]
+BetaOpt = Annotated[
+    str, typer.Option("--beta-method", help="How beta = g - C^T dq is computed (Section III-F).")
+]
+VariantOpt = Annotated[
+    str, typer.Option("--variant", help="Monitoring signal: raw, highpass (eq. 55), difference (eq. 56).")
+]
+StiffnessOpt = Annotated[
+    Optional[str],
+    typer.Option("--stiffness", help="Joint stiffness K_J [Nm/rad]: one value or n comma-separated."),
+]
+TimeOpt = Annotated[str, typer.Option("--time", help="Time stamps: log (receive) or header.")]
+
+
+def parse_bindings(signals: list[str] | None) -> dict[str, str]:
+    """Turn ['tau_J=/joint_states.effort', ...] into {'tau_J': '/joint_states.effort'}.
+
+    Raises:
+        ConfigError: malformed item or unknown signal name.
+    """
+    out: dict[str, str] = {}
+    for item in signals or []:
+        name, sep, path = item.partition("=")
+        name, path = name.strip(), path.strip()
+        if not sep or not name or not path:
+            raise ConfigError(f"--signal '{item}': expected NAME=/topic.field, e.g. tau_J=/joint_states.effort")
+        if name not in SIGNAL_NAMES:
+            raise ConfigError(f"--signal '{item}': unknown signal '{name}' (known: {', '.join(SIGNAL_NAMES)})")
+        out[name] = path
+    return out
+
+
+def parse_floats(text: str | None, option: str) -> tuple[float, ...] | None:
+    """'5000' or '5000,5000,...' -> tuple of floats."""
+    if text is None:
+        return None
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{option} '{text}': expected numbers separated by commas") from None
+    if not values or any(v <= 0 for v in values):
+        raise ConfigError(f"{option} '{text}': values must be > 0")
+    return values
+
+
+def build_robot(robot: str, urdf: Path | None, package_dir: list[Path] | None) -> RobotModel:
+    """The robot model the options name: --urdf wins over --robot."""
+    if urdf is not None:
+        return load_urdf(urdf, package_dirs=package_dir or [urdf.parent])
+    return load_robot(robot)
+
+
+def build_settings(
+    robot: RobotModel, k_o: float, beta_method: str, variant: str, stiffness: str | None
+) -> MonitorSettings:
+    """MonitorSettings from CLI options; a single stiffness value applies to every joint."""
+    if k_o <= 0:
+        raise ConfigError(f"--k-o {k_o}: the observer gain must be > 0 s^-1")
+    k_j = parse_floats(stiffness, "--stiffness")
+    if k_j is not None:
+        if len(k_j) == 1:
+            k_j = k_j * robot.n
+        if len(k_j) != robot.n:
+            raise ConfigError(f"--stiffness: expected 1 or {robot.n} values, got {len(k_j)}")
+    return MonitorSettings(k_o=k_o, beta_method=beta_method, variant=variant, joint_stiffness=k_j)

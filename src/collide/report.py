@@ -1,0 +1,227 @@
+"""Reports of an Analysis: the JSON contract, CSV rows, rich tables, and atomic file writes."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+from rich.table import Table
+
+from collide.analysis import Analysis, EventReport, MonitorReport
+from collide.errors import ConfigError
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """Write text to path through a temporary file in the same folder and a rename.
+
+    Raises:
+        ConfigError: the folder does not exist or is not writable.
+    """
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise ConfigError(f"cannot write '{path}': folder '{folder}' does not exist")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as err:
+        raise ConfigError(f"cannot write '{path}': {err.strerror}") from err
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _vec(x: Any) -> list[float] | None:
+    if x is None:
+        return None
+    return [float(v) for v in np.asarray(x, dtype=np.float64).ravel()]
+
+
+def contact_fields(est: Any | None) -> tuple[list[float] | None, list[float] | None, float | None]:
+    """(force_world_n, contact_point_world_m, confidence) of an isolation estimate, or Nones."""
+    if est is None:
+        return None, None, None
+    settled = getattr(est, "settled", est)
+    force = _vec(getattr(settled, "force_world_n", None))
+    point = _vec(getattr(settled, "contact_point_world_m", None))
+    confidence = getattr(settled, "confidence", None)
+    return force, point, (float(confidence) if confidence is not None else None)
+
+
+def event_dict(report: EventReport) -> dict[str, Any]:
+    """One event in the analyze --json layout (times in s from the first sample, 1-based indices)."""
+    ev = report.event
+    force, point, confidence = contact_fields(report.contact)
+    return {
+        "t_detect_s": ev.t_detect_s,
+        "t_end_s": ev.t_end_s,
+        "joints": list(ev.joints),
+        "link": report.link,
+        "link_index": ev.link_index,
+        "peak_residual_nm": list(ev.peak_residual),
+        "force_world_n": force,
+        "contact_point_world_m": point,
+        "confidence": confidence,
+    }
+
+
+def score_dict(m: MonitorReport) -> dict[str, Any] | None:
+    s = m.score
+    if s is None:
+        return None
+    return {
+        "detected": s.detected,
+        "missed": s.missed,
+        "false": s.false,
+        "delay_ms_median": s.delay_ms_median,
+        "delay_ms_max": s.delay_ms_max,
+        "link_correct": s.link_correct,
+        "link_total": s.link_total,
+        "link_accuracy": s.link_accuracy,
+        "contacts": [
+            {
+                "t_start_s": c.contact.t_start_s,
+                "link_index": c.contact.link_index,
+                "detected": c.detected,
+                "delay_ms": c.delay_s * 1e3 if c.delay_s is not None else None,
+                "link_index_found": c.link_index,
+                "link_correct": c.link_correct,
+            }
+            for c in s.contacts
+        ],
+    }
+
+
+def analysis_dict(a: Analysis) -> dict[str, Any]:
+    """The analyze --json document (a contract: keys keep their meaning; extra keys may be added)."""
+    rec = a.recording
+    return {
+        "log": rec.path,
+        "robot": a.robot,
+        "n_samples": rec.n_samples,
+        "rate_hz": rec.rate_hz,
+        "duration_s": rec.duration_s,
+        "time_source": rec.time_source,
+        "signals": dict(rec.sources),
+        "warnings": list(rec.warnings),
+        "monitors": [
+            {
+                "name": m.name,
+                "skipped": m.skipped,
+                "unit": m.result.unit if m.result else None,
+                "thresholds": _vec(m.thresholds.values) if m.thresholds else None,
+                "threshold_source": m.thresholds.source if m.thresholds else None,
+                "compute_s": m.seconds,
+                "events": [event_dict(e) for e in m.events],
+                "score": score_dict(m),
+            }
+            for m in a.monitors
+        ],
+    }
+
+
+def analyses_json(analyses: Iterable[Analysis]) -> str:
+    """JSON text: one analysis object, or a list of them for several logs."""
+    docs = [analysis_dict(a) for a in analyses]
+    return json.dumps(docs[0] if len(docs) == 1 else docs, indent=2) + "\n"
+
+
+CSV_COLUMNS = (
+    "log", "monitor", "event", "t_detect_s", "t_end_s", "joints", "link", "link_index",
+    "peak_residual_max_nm", "peak_residual_nm", "force_world_n", "force_norm_n",
+    "contact_point_world_m", "confidence",
+)  # fmt: skip
+
+
+def analyses_csv(analyses: Iterable[Analysis]) -> str:
+    """CSV text, one row per event (vectors as space-separated numbers)."""
+
+    def join(x: list[float] | None) -> str:
+        return "" if x is None else " ".join(f"{v:.6g}" for v in x)
+
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(CSV_COLUMNS)
+    for a in analyses:
+        for m in a.monitors:
+            for k, e in enumerate(m.events, start=1):
+                d = event_dict(e)
+                force = d["force_world_n"]
+                w.writerow([
+                    a.recording.path, m.name, k, f"{d['t_detect_s']:.6f}",
+                    "" if d["t_end_s"] is None else f"{d['t_end_s']:.6f}",
+                    " ".join(map(str, d["joints"])), d["link"], d["link_index"],
+                    f"{max(d['peak_residual_nm']):.6g}", join(d["peak_residual_nm"]), join(force),
+                    "" if force is None else f"{np.linalg.norm(force):.6g}",
+                    join(d["contact_point_world_m"]),
+                    "" if d["confidence"] is None else f"{d['confidence']:.3f}",
+                ])  # fmt: skip
+    return buf.getvalue()
+
+
+def _fmt(x: float | None, spec: str = ".3f") -> str:
+    return "–" if x is None else format(x, spec)
+
+
+def events_table(a: Analysis) -> Table:
+    """Rich table of the detected events of every monitor on one log."""
+    rec = a.recording
+    table = Table(
+        title=f"{Path(rec.path).name}: {rec.n_samples} samples, {rec.rate_hz:.0f} Hz, "
+        f"{rec.duration_s:.2f} s, robot {a.robot}",
+        title_justify="left",
+    )
+    for col, just in (
+        ("monitor", "left"), ("#", "right"), (r"t_detect \[s]", "right"), (r"t_end \[s]", "right"),
+        ("joints", "left"), ("link", "left"), (r"peak |μ| \[unit]", "right"),
+        (r"|F| \[N]", "right"), (r"contact point, world \[m]", "left"),
+    ):  # fmt: skip
+        table.add_column(col, justify=just)  # type: ignore[arg-type]
+    for m in a.monitors:
+        if m.skipped:
+            table.add_row(m.name, "", f"[dim]skipped: {m.skipped}[/]", *[""] * 6)
+            continue
+        unit = m.result.unit if m.result else ""
+        if not m.events:
+            table.add_row(m.name, "", "[dim]no event[/]", *[""] * 6)
+        for k, e in enumerate(m.events, start=1):
+            d = event_dict(e)
+            force, point = d["force_world_n"], d["contact_point_world_m"]
+            table.add_row(
+                m.name, str(k), f"{e.event.t_detect_s:.3f}", _fmt(e.event.t_end_s),
+                ",".join(map(str, e.event.joints)),
+                f"{e.event.link_index} {e.link}" if e.event.link_index else "–",
+                f"{max(e.event.peak_residual):.2f} {unit}",
+                "–" if force is None else f"{np.linalg.norm(force):.1f}",
+                "–" if point is None else "(" + ", ".join(f"{v:+.3f}" for v in point) + ")",
+            )  # fmt: skip
+    return table
+
+
+def score_table(a: Analysis) -> Table | None:
+    """Rich table of detection quality against the log's ground truth, or None without it."""
+    if a.recording.ground_truth is None:
+        return None
+    table = Table(title="against ground truth", title_justify="left")
+    for col in ("monitor", "contacts", "detected", "missed", "false",
+                r"delay median \[ms]", r"delay max \[ms]", "link right"):  # fmt: skip
+        table.add_column(col, justify="left" if col == "monitor" else "right")
+    for m in a.monitors:
+        s = m.score
+        if s is None:
+            continue
+        table.add_row(
+            m.name, str(len(s.contacts)), str(s.detected), str(s.missed), str(s.false),
+            _fmt(s.delay_ms_median, ".1f"), _fmt(s.delay_ms_max, ".1f"),
+            f"{s.link_correct}/{s.link_total}" if s.link_total else "–",
+        )  # fmt: skip
+    return table
