@@ -58,6 +58,7 @@ class RobotModel:
     joint_names: tuple[str, ...]
     link_frames: tuple[str, ...]
     _pool: pin.ModelPool | None = field(default=None, repr=False)
+    _pool_free: pin.ModelPool | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.model.nq != self.model.nv:
@@ -100,31 +101,42 @@ class RobotModel:
 
     # ---- batch dynamics, inputs and outputs (N, n) ----
 
-    def _rnea(self, q: FloatArray, v: FloatArray, a: FloatArray) -> FloatArray:
-        """Batch RNEA: tau = M(q) a + C(q, v) v + g(q), all (N, n)."""
+    def _rnea(self, q: FloatArray, v: FloatArray, a: FloatArray, gravity: bool = True) -> FloatArray:
+        """Batch RNEA: M(q) a + C(q, v) v (+ g(q) when gravity), all (N, n).
+
+        The gravity-free variant runs on a copy of the model with zero gravity, so that
+        M a and C v come out of one call each (NE_0 of Section III-F).
+        """
         if self._pool is None:
+            free = self.model.copy()
+            free.gravity.linear[:] = 0.0
             self._pool = pin.ModelPool(self.model, _THREADS)
-        qT = np.asfortranarray(q.T)
+            self._pool_free = pin.ModelPool(free, _THREADS)
+        pool = self._pool if gravity else self._pool_free
         out = pin.rneaInParallel(
-            _THREADS, self._pool, qT, np.asfortranarray(v.T), np.asfortranarray(a.T)
+            _THREADS, pool, np.asfortranarray(q.T), np.asfortranarray(v.T), np.asfortranarray(a.T)
         )
         return np.ascontiguousarray(np.asarray(out).T)
 
     def gravity(self, q: FloatArray) -> FloatArray:
-        """g(q) [Nm], (N, n)."""
+        """g(q) = NE(q, 0, 0) [Nm], (N, n)."""
         zero = np.zeros_like(q)
         return self._rnea(q, zero, zero)
 
     def momentum(self, q: FloatArray, dq: FloatArray) -> FloatArray:
-        """Generalized momentum p = M(q) dq (eq. 9), (N, n)."""
-        return self._without_gravity(q, np.zeros_like(q), dq)
+        """Generalized momentum p = M(q) dq = NE_0(q, 0, dq) (eq. 9), (N, n)."""
+        return self._rnea(q, np.zeros_like(q), dq, gravity=False)
 
     def coriolis(self, q: FloatArray, dq: FloatArray) -> FloatArray:
-        """C(q, dq) dq [Nm], (N, n)."""
-        return self._without_gravity(q, dq, np.zeros_like(q))
+        """C(q, dq) dq = NE_0(q, dq, 0) [Nm], (N, n)."""
+        return self._rnea(q, dq, np.zeros_like(q), gravity=False)
 
     def mass_matrix_dot_times(self, q: FloatArray, dq: FloatArray, step: float = 1e-6) -> FloatArray:
-        """Mdot(q, dq) dq: the directional derivative of M along dq times dq, (N, n)."""
+        """Mdot(q, dq) dq: the directional derivative of M along dq, times dq, (N, n).
+
+        Central difference in configuration (not in time), so it is exact to O(step^2)
+        whatever the log's sample rate.
+        """
         plus = self.momentum(q + step * dq, dq)
         minus = self.momentum(q - step * dq, dq)
         return (plus - minus) / (2.0 * step)
@@ -136,6 +148,10 @@ class RobotModel:
     def beta(self, q: FloatArray, dq: FloatArray) -> FloatArray:
         """beta = g(q) - C^T(q, dq) dq (eq. 43), (N, n)."""
         return self.gravity(q) - self.coriolis_transpose(q, dq)
+
+    def momentum_and_beta(self, q: FloatArray, dq: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(p, beta) of the momentum observer in five batched RNEA calls, each (N, n)."""
+        return self.momentum(q, dq), self.beta(q, dq)
 
     def inverse_dynamics(self, q: FloatArray, dq: FloatArray, ddq: FloatArray) -> FloatArray:
         """M(q) ddq + C(q, dq) dq + g(q) [Nm], (N, n)."""
@@ -149,9 +165,6 @@ class RobotModel:
             M = pin.crba(model, data, q[k])
             out[k] = np.triu(M) + np.triu(M, 1).T
         return out
-
-    def _without_gravity(self, q: FloatArray, v: FloatArray, a: FloatArray) -> FloatArray:
-        return self._rnea(q, v, a) - self.gravity(q)
 
     # ---- kinematics ----
 
