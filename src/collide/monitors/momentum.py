@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from typing import Callable, ClassVar
 
+import numpy as np
+import pinocchio as pin
 
 from collide.errors import MonitorError
 from collide.monitors.base import (
@@ -15,11 +17,11 @@ from collide.monitors.base import (
     MonitorResult,
     MonitorSettings,
     first_order_observer,
-    high_pass,
     link_state,
     missing_signals,
     register,
 )
+from collide.monitors.common import apply_variant, missing_variant
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -29,8 +31,39 @@ def _beta_rnea(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> F
     return robot.beta(q, dq)
 
 
+def _beta_ne_fd(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> FloatArray:
+    """Section III-F method 1: beta = NE(q, dq, 0) - (M_k - M_{k-1}) / T_s dq.
+
+    Mdot by a backward time difference of M along the log (forward at the first sample);
+    NE(q, dq, 0) = C dq + g. Accurate to O(T_s): differs from the exact beta where M changes fast.
+    """
+    mass = robot.mass_matrices(q)  # (N, n, n)
+    mdot = np.zeros_like(mass)
+    if q.shape[0] > 1:
+        mdot[1:] = np.diff(mass, axis=0) / dt
+        mdot[0] = mdot[1]
+    ne = robot.inverse_dynamics(q, dq, np.zeros_like(q))  # C dq + g
+    return ne - np.einsum("kij,kj->ki", mdot, dq)
+
+
+def _beta_coriolis(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> FloatArray:
+    """Section III-F methods 2/3: beta = g - C^T(q, dq) dq with the exact C matrix per sample.
+
+    pin.computeCoriolisMatrix stands in for the symbolic dynamics (method 2) and the n calls
+    of the modified NE (method 3): both give the exact C. One C++ call per sample.
+    """
+    model, data = robot.model, robot.data
+    ctq = np.empty_like(q)
+    for k in range(q.shape[0]):
+        c = pin.computeCoriolisMatrix(model, data, q[k], dq[k])
+        ctq[k] = c.T @ dq[k]
+    return robot.gravity(q) - ctq
+
+
 BETA_METHODS: dict[str, Callable[[RobotModel, FloatArray, FloatArray, float], FloatArray]] = {
     "rnea": _beta_rnea,
+    "ne-fd": _beta_ne_fd,
+    "coriolis": _beta_coriolis,
 }
 
 
@@ -54,18 +87,6 @@ def momentum_residual(
     return first_order_observer(p, tau - beta, dt, settings.k_o)
 
 
-def _apply_variant(
-    name: str, r: FloatArray, dt: float, settings: MonitorSettings
-) -> tuple[FloatArray, dict[str, FloatArray], tuple[str, ...]]:
-    """Return (mu, extras, notes) for the chosen monitoring signal variant."""
-    extras: dict[str, FloatArray] = {"residual": r}
-    if settings.variant == "raw":
-        return r, extras, ()
-    if settings.variant == "highpass":
-        return high_pass(r, dt, settings.k_o), extras, ("mu' = s/(s+k_O) tau_ext (eq. 55)",)
-    raise MonitorError(f"monitor '{name}' has no variant '{settings.variant}' (known: raw, highpass)")
-
-
 @register
 class MomentumObserver:
     """Generalized momentum observer for rigid robots with motor torque (eq. 46)."""
@@ -75,13 +96,15 @@ class MomentumObserver:
     summary: ClassVar[str] = "momentum observer, eq. 46: r = K_O/(s+K_O) tau_ext"
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        return missing_signals(rec, ("tau_m", "q"))
+        return missing_signals(rec, ("tau_m", "q")) or missing_variant(rec, settings, self.name)
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
         q, dq, how = link_state(rec, settings)
-        r = momentum_residual(robot, q, dq, rec["tau_m"], rec.dt_s, settings)
-        mu, extras, notes = _apply_variant(self.name, r, rec.dt_s, settings)
-        return MonitorResult(self.name, mu, notes=(how, *notes), extras=extras)
+        tau = rec["tau_m"]
+        r = momentum_residual(robot, q, dq, tau, rec.dt_s, settings)
+        mu, extras, notes = apply_variant(self.name, r, rec, robot, settings, tau)
+        beta = f"beta: {settings.beta_method} (Section III-F)"
+        return MonitorResult(self.name, mu, notes=(how, beta, *notes), extras=extras)
 
 
 @register
@@ -95,17 +118,19 @@ class LinkMomentumObserver:
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
         if not rec.has("tau_J"):
             return missing_signals(rec, ("tau_J",))
-        if rec.has("q"):
-            return None
-        if rec.has("theta") and (settings.joint_stiffness or rec.meta.get("joint_stiffness")):
-            return None
+        if rec.has("q") or (
+            rec.has("theta") and (settings.joint_stiffness or rec.meta.get("joint_stiffness"))
+        ):
+            return missing_variant(rec, settings, self.name)
         return "needs q, or theta with a joint stiffness (--stiffness) for q_hat (eq. 25)"
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
         q, dq, how = link_state(rec, settings)
-        r = momentum_residual(robot, q, dq, rec["tau_J"], rec.dt_s, settings)
-        mu, extras, notes = _apply_variant(self.name, r, rec.dt_s, settings)
-        return MonitorResult(self.name, mu, notes=(how, *notes), extras=extras)
+        tau = rec["tau_J"]
+        r = momentum_residual(robot, q, dq, tau, rec.dt_s, settings)
+        mu, extras, notes = apply_variant(self.name, r, rec, robot, settings, tau)
+        beta = f"beta: {settings.beta_method} (Section III-F)"
+        return MonitorResult(self.name, mu, notes=(how, beta, *notes), extras=extras)
 
 
 def default_monitor(rec: Recording) -> str:

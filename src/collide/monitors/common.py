@@ -1,0 +1,191 @@
+"""Helpers shared by the monitor families: the torque signal, the desired trajectory, the
+inverse-dynamics estimate (eqs. 33-34) and the monitoring-signal variants (eqs. 55-56).
+
+Flexible joints (Section VI, Table II): every method of Section III applies with tau_m replaced
+by the joint torque tau_J and q by the link position q (or q_hat, eq. 25). The torque-based
+monitors here therefore read `torque_signal`: tau_J when the log has it, else tau_m (or the one
+named by settings.options["torque"]), and say which in their result notes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from collide.errors import MonitorError
+from collide.monitors.base import (
+    FloatArray,
+    MonitorSettings,
+    derivative,
+    high_pass,
+    missing_signals,
+)
+from collide.robot import RobotModel
+from collide.signals import Recording
+
+TORQUE_SIGNALS = ("tau_J", "tau_m")
+VARIANTS = ("raw", "highpass", "difference")
+
+
+def torque_name(rec: Recording, settings: MonitorSettings) -> str | None:
+    """Name of the input torque: settings.options["torque"], else tau_J if present, else tau_m.
+
+    Returns None when the log has neither (or not the one asked for).
+    """
+    asked = settings.options.get("torque")
+    if asked is not None:
+        if asked not in TORQUE_SIGNALS:
+            raise MonitorError(f"option torque='{asked}' must be one of {', '.join(TORQUE_SIGNALS)}")
+        return str(asked) if rec.has(str(asked)) else None
+    for name in TORQUE_SIGNALS:
+        if rec.has(name):
+            return name
+    return None
+
+
+def torque_signal(rec: Recording, settings: MonitorSettings) -> tuple[FloatArray, str]:
+    """(tau, note): the input torque (N, n) and a note naming it, for result notes.
+
+    Raises:
+        MonitorError: the log has neither tau_J nor tau_m.
+    """
+    name = torque_name(rec, settings)
+    if name is None:
+        raise MonitorError(
+            f"{rec.path or 'log'} has neither tau_J nor tau_m; bind one with --signal tau_m=/topic.field"
+        )
+    if name == "tau_J":
+        return rec["tau_J"], "torque: tau_J (Table II: tau_m replaced by tau_J, Section VI)"
+    return rec["tau_m"], "torque: tau_m"
+
+
+def missing_torque(rec: Recording, settings: MonitorSettings) -> str | None:
+    """One-line reason when no usable torque signal is present, else None."""
+    if torque_name(rec, settings) is not None:
+        return None
+    asked = settings.options.get("torque")
+    if asked is not None:
+        return missing_signals(rec, (str(asked),))
+    return f"needs tau_J or tau_m (log has {', '.join(sorted(rec.signals)) or 'none'})"
+
+
+def missing_link_state(rec: Recording, settings: MonitorSettings) -> str | None:
+    """Reason when neither q nor (theta, tau_J, stiffness) gives the link position (eq. 25)."""
+    if rec.has("q"):
+        return None
+    if rec.has("theta", "tau_J") and (settings.joint_stiffness or rec.meta.get("joint_stiffness")):
+        return None
+    return "needs q, or theta and tau_J with a joint stiffness (--stiffness) for q_hat (eq. 25)"
+
+
+def desired_trajectory(rec: Recording) -> tuple[FloatArray, FloatArray, FloatArray, str]:
+    """(q_d, dq_d, ddq_d, note): the desired trajectory, differentiating what the log lacks.
+
+    Raises:
+        MonitorError: the log has no q_d.
+    """
+    if not rec.has("q_d"):
+        raise MonitorError("needs the desired trajectory q_d; bind it with --signal q_d=/topic.field")
+    q_d = rec["q_d"]
+    notes = []
+    if rec.has("dq_d"):
+        dq_d = rec["dq_d"]
+    else:
+        dq_d = derivative(q_d, rec.dt_s)
+        notes.append("dq_d differentiated")
+    if rec.has("ddq_d"):
+        ddq_d = rec["ddq_d"]
+    else:
+        ddq_d = derivative(dq_d, rec.dt_s)
+        notes.append("ddq_d differentiated")
+    return q_d, dq_d, ddq_d, ", ".join(notes) or "q_d, dq_d, ddq_d from the log"
+
+
+def inverse_dynamics_estimate(robot: RobotModel, rec: Recording, tau: FloatArray) -> FloatArray:
+    """tau_ext_hat = tau_ff - tau with tau_ff = M(q_d) ddq_d + C(q_d, dq_d) dq_d + g(q_d), eqs. 33-34.
+
+    tau: (N, n) the applied torque (tau_m, or tau_J for flexible joints, Table II). Returns (N, n).
+    """
+    q_d, dq_d, ddq_d, _ = desired_trajectory(rec)
+    tau_ff = robot.inverse_dynamics(q_d, dq_d, ddq_d)  # eq. 33
+    return tau_ff - tau  # eq. 34
+
+
+def missing_variant(
+    rec: Recording, settings: MonitorSettings, name: str, supports_difference: bool = True
+) -> str | None:
+    """Reason why settings.variant cannot apply to monitor `name` on rec, else None."""
+    if settings.variant not in VARIANTS:
+        return f"unknown variant '{settings.variant}' (known: {', '.join(VARIANTS)})"
+    if settings.variant == "difference":
+        if not supports_difference:
+            return f"variant 'difference' (eq. 56) applies to per-joint tau_ext observers, not {name}"
+        if not rec.has("q_d"):
+            return "variant 'difference' (eq. 56) needs the desired trajectory q_d (and dq_d, ddq_d)"
+    return None
+
+
+def apply_variant(
+    name: str,
+    r: FloatArray,
+    rec: Recording,
+    robot: RobotModel,
+    settings: MonitorSettings,
+    tau: FloatArray | None = None,
+) -> tuple[FloatArray, dict[str, FloatArray], tuple[str, ...]]:
+    """Return (mu, extras, notes) for settings.variant.
+
+    raw: mu = r. highpass: mu' = s/(s+k_O) tau_ext (eq. 55). difference: mu'' = tau_ext_hat - r
+    with tau_ext_hat from inverse dynamics (eqs. 34, 56; needs q_d, valid while q ~ q_d, eq. 32).
+    tau: the torque the observer used (needed for "difference").
+
+    Raises:
+        MonitorError: unknown variant, or "difference" without tau or q_d.
+    """
+    extras: dict[str, FloatArray] = {"residual": r}
+    if settings.variant == "raw":
+        return r, extras, ()
+    if settings.variant == "highpass":
+        return high_pass(r, rec.dt_s, settings.k_o), extras, ("mu' = s/(s+k_O) tau_ext (eq. 55)",)
+    if settings.variant == "difference":
+        if tau is None:
+            raise MonitorError(f"monitor '{name}' has no variant 'difference' (known: raw, highpass)")
+        tau_hat = inverse_dynamics_estimate(robot, rec, tau)
+        extras["tau_ext_invdyn"] = tau_hat
+        mu = tau_hat - r  # eq. 56
+        return mu, extras, ("mu'' = tau_ext_invdyn - r ~ s/(s+k_O) tau_ext (eq. 56), while q ~ q_d",)
+    raise MonitorError(
+        f"monitor '{name}' has no variant '{settings.variant}' (known: {', '.join(VARIANTS)})"
+    )
+
+
+def lowpass_first_order(x: FloatArray, dt: float, k: float) -> FloatArray:
+    """y = k / (s + k) x, discretized exactly for a zero-order hold on the interval mean.
+
+    x: (N, m). y_0 = x_0 (the filter starts settled on the first sample).
+    """
+    from scipy.signal import lfilter
+
+    if x.shape[0] < 2:
+        return x.copy()
+    a = float(np.exp(-k * dt))
+    u = np.empty_like(x)
+    u[0] = x[0]
+    u[1:] = 0.5 * (x[1:] + x[:-1])
+    zi = (a * x[0])[None, :]
+    y: FloatArray = lfilter([1.0 - a], [1.0, -a], u[1:], axis=0, zi=zi)[0]
+    return np.vstack([x[:1], y])
+
+
+__all__ = [
+    "TORQUE_SIGNALS",
+    "VARIANTS",
+    "apply_variant",
+    "desired_trajectory",
+    "inverse_dynamics_estimate",
+    "lowpass_first_order",
+    "missing_link_state",
+    "missing_torque",
+    "missing_variant",
+    "torque_name",
+    "torque_signal",
+]

@@ -1,0 +1,157 @@
+"""The three industrial schemes of Table I (Section V): absolute torque, torque change, torque tube.
+
+Model free; with tau_J instead of tau_m on flexible joints (Table II, via torque_signal).
+Absolute torque and torque change give no isolation (Section V: "no isolation and
+identification are possible"); the torque tube coarsely estimates tau_ext = tau_ref - tau.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from collide.errors import MonitorError
+from collide.monitors.base import FloatArray, MonitorResult, MonitorSettings, register
+from collide.monitors.common import (
+    lowpass_first_order,
+    missing_torque,
+    torque_name,
+    torque_signal,
+)
+from collide.robot import RobotModel
+from collide.signals import Recording
+
+# The torque change tau_dot is a backward difference, low-passed at this cutoff by default
+# (settings.options["torque_change_cutoff_hz"]; 0 disables): a raw difference of a quantized
+# or noisy torque at 1 kHz is mostly noise.
+TORQUE_CHANGE_CUTOFF_HZ = 50.0
+
+
+@register
+class AbsoluteTorque:
+    """|tau| >= tau_max (Table I): mu = tau itself, thresholded per joint."""
+
+    name: ClassVar[str] = "abs-torque"
+    needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J",)
+    summary: ClassVar[str] = "absolute torque, |tau| >= tau_max: heuristic, no isolation"
+
+    def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
+        return missing_torque(rec, settings)
+
+    def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
+        tau, note = torque_signal(rec, settings)
+        return MonitorResult(
+            self.name,
+            tau.copy(),
+            isolates=False,
+            notes=(note, "mu = tau: gravity and dynamics are in it (friction dependent, low sensitivity)"),
+        )
+
+
+@register
+class TorqueChange:
+    """|dtau/dt| >= tau_dot_max (Table I): mu = tau_dot by a filtered backward difference."""
+
+    name: ClassVar[str] = "torque-change"
+    needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J",)
+    summary: ClassVar[str] = "torque change, |dtau/dt| >= max: fast transients only, no isolation"
+
+    def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
+        return missing_torque(rec, settings)
+
+    def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
+        tau, note = torque_signal(rec, settings)
+        dt = rec.dt_s
+        tau_dot = np.zeros_like(tau)
+        if tau.shape[0] > 1:
+            tau_dot[1:] = np.diff(tau, axis=0) / dt  # causal backward difference
+        cutoff = float(settings.options.get("torque_change_cutoff_hz", TORQUE_CHANGE_CUTOFF_HZ))
+        notes = [note]
+        if cutoff > 0:
+            tau_dot = lowpass_first_order(tau_dot, dt, 2.0 * np.pi * cutoff)
+            notes.append(f"tau_dot: backward difference, first-order low-pass at {cutoff:g} Hz")
+        else:
+            notes.append("tau_dot: backward difference, unfiltered")
+        return MonitorResult(self.name, tau_dot, unit="Nm/s", isolates=False, notes=tuple(notes))
+
+
+def tube_reference(
+    rec: Recording, runs: tuple[Recording, ...], signal: str
+) -> tuple[FloatArray, FloatArray, tuple[str, ...]]:
+    """(tau_ref, margin, notes): mean and envelope of earlier runs of the same trajectory.
+
+    Each run is aligned by time from its first sample and interpolated onto rec's clock
+    (held at its last value past its end). tau_ref (N, n) is the mean over runs; margin (N, n)
+    is max over runs of |run - tau_ref| (zero with a single run).
+
+    Raises:
+        MonitorError: a run lacks the signal or has a different number of joints.
+    """
+    t = rec.t_s
+    n = rec.n_joints
+    aligned = []
+    notes: list[str] = []
+    for k, run in enumerate(runs):
+        if not run.has(signal):
+            raise MonitorError(
+                f"reference run {run.path or k + 1} has no {signal}; record the same signals"
+            )
+        x = run[signal]
+        if x.shape[1] != n:
+            raise MonitorError(
+                f"reference run {run.path or k + 1} has {x.shape[1]} joints, the log {n}"
+            )
+        if run.duration_s + run.dt_s < rec.duration_s:
+            notes.append(
+                f"reference {run.path or k + 1} is shorter ({run.duration_s:.3f} s) than the log "
+                f"({rec.duration_s:.3f} s): held at its last value"
+            )
+        ts = run.t_s
+        aligned.append(np.column_stack([np.interp(t, ts, x[:, j]) for j in range(n)]))
+    stack = np.stack(aligned)  # (R, N, n)
+    ref = stack.mean(axis=0)
+    margin = np.max(np.abs(stack - ref), axis=0)
+    return ref, margin, tuple(notes)
+
+
+@register
+class TorqueTube:
+    """tau_ext_hat ~ tau_ref(t) - tau(t) (Table I, Section V), tau_ref from earlier runs."""
+
+    name: ClassVar[str] = "torque-tube"
+    needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "reference run")
+    summary: ClassVar[str] = "torque tube, tau_ref(t) - tau(t): model free, needs prior runs"
+
+    def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
+        reason = missing_torque(rec, settings)
+        if reason is not None:
+            return reason
+        if not settings.reference_runs:
+            return "needs an earlier run of the same trajectory (--reference LOG)"
+        signal = torque_name(rec, settings)
+        lacking = [r.path or str(k + 1) for k, r in enumerate(settings.reference_runs) if not r.has(str(signal))]
+        if lacking:
+            return f"reference run(s) {', '.join(lacking)} lack {signal}"
+        return None
+
+    def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
+        tau, note = torque_signal(rec, settings)
+        signal = str(torque_name(rec, settings))
+        ref, margin, ref_notes = tube_reference(rec, settings.reference_runs, signal)
+        mu = ref - tau  # tau_ext ~ tau_ref - tau: same motion, so the difference is external
+        excess = np.sign(mu) * np.maximum(np.abs(mu) - margin, 0.0)
+        return MonitorResult(
+            self.name,
+            mu,
+            notes=(
+                note,
+                f"tau_ref: mean of {len(settings.reference_runs)} reference run(s) aligned by time",
+                "valid only while the trajectory and controller repeat the reference runs",
+                *ref_notes,
+            ),
+            extras={"tau_ref": ref, "margin": margin, "excess": excess},
+        )
+
+
+__all__ = ["TORQUE_CHANGE_CUTOFF_HZ", "tube_reference"]
