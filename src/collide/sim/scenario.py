@@ -1,0 +1,306 @@
+"""What to simulate: trajectory, contacts, realistic effects, controller and model parameters.
+
+Everything here is a frozen dataclass so a scenario can be hashed, printed and stored in a log
+(`as_dict`). Defaults give a ready-to-run rigid Panda scenario; tests build one in a line:
+    Scenario(duration_s=1.0, contacts=(ContactSpec(link=4, peak_force_n=30, t_start_s=0.4, duration_s=0.3),))
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from collide.errors import ConfigError
+
+FloatArray = npt.NDArray[np.float64]
+
+# A comfortable mid-workspace pose of the Panda (elbow up, wrist bent), rad.
+Q_READY: tuple[float, ...] = (0.0, -0.35, 0.0, -2.2, 0.0, 1.9, 0.785)
+
+Q_STEP: tuple[float, ...] = (0.5, 0.2, 0.2, 0.25, 0.2, 0.2, 0.3)  # default quintic move
+
+PROFILES = ("half-sine", "ramp-hold-release")
+TRAJECTORY_KINDS = ("quintic", "sine", "hold")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Desired joint trajectory q_d(t), smooth to the second derivative.
+
+    kind: "quintic" (fifth-order rest-to-rest q0 -> q1 over T_s, starting at t0_s, then hold),
+          "sine" (q0 + amplitude * sin(2 pi frequency_hz (t - t0_s)), started smoothly from rest
+          over the first period by a quintic blend of the amplitude), "hold" (q0).
+    q0, q1: joint positions [rad]; q0 None = Q_READY, q1 None = Q_READY + Q_STEP.
+    amplitude [rad] and frequency_hz [Hz]: one value for all joints or one per joint.
+    """
+
+    kind: str = "quintic"
+    q0: tuple[float, ...] | None = None
+    q1: tuple[float, ...] | None = None
+    t0_s: float = 0.2
+    T_s: float = 1.5
+    amplitude: float | tuple[float, ...] = 0.3
+    frequency_hz: float | tuple[float, ...] = 0.25
+
+    def validate(self, n: int) -> None:
+        if self.kind not in TRAJECTORY_KINDS:
+            raise ConfigError(
+                f"trajectory kind '{self.kind}' unknown; use one of {', '.join(TRAJECTORY_KINDS)}"
+            )
+        for name in ("q0", "q1"):
+            value = getattr(self, name)
+            if value is not None and len(value) != n:
+                raise ConfigError(f"trajectory {name} has {len(value)} values, expected {n}")
+        if self.kind == "quintic" and self.T_s <= 0:
+            raise ConfigError(f"quintic trajectory needs T_s > 0, got {self.T_s}")
+
+    def start(self) -> FloatArray:
+        return np.asarray(self.q0 if self.q0 is not None else Q_READY, dtype=np.float64)
+
+    def evaluate(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Return q_d, dq_d, ddq_d, each (N, n), at times t (N,) seconds."""
+        t = np.asarray(t, dtype=np.float64)[:, None]
+        q0 = self.start()[None, :]
+        if self.kind == "hold":
+            z = np.zeros((t.shape[0], q0.shape[1]))
+            return np.repeat(q0, t.shape[0], axis=0), z, z.copy()
+        if self.kind == "quintic":
+            end = self.q1 if self.q1 is not None else tuple(a + b for a, b in zip(Q_READY, Q_STEP))
+            q1 = np.asarray(end, dtype=np.float64)[None, :]
+            s, ds, dds = _quintic((t - self.t0_s) / self.T_s)
+            d = q1 - q0
+            return q0 + d * s, d * ds / self.T_s, d * dds / self.T_s**2
+        # sine, with its amplitude blended in by a quintic over the first period so q_d starts at rest
+        n = q0.shape[1]
+        amp = np.broadcast_to(np.asarray(self.amplitude, dtype=np.float64), (n,))[None, :]
+        freq = np.broadcast_to(np.asarray(self.frequency_hz, dtype=np.float64), (n,))[None, :]
+        w = 2.0 * math.pi * freq
+        tau = np.maximum(t - self.t0_s, 0.0)
+        blend_T = 1.0 / max(float(freq.min()), 1e-6)
+        b, db, ddb = _quintic(tau / blend_T)
+        db, ddb = db / blend_T, ddb / blend_T**2
+        sn, cs = np.sin(w * tau), np.cos(w * tau)
+        x, dx, ddx = amp * sn, amp * w * cs, -amp * w**2 * sn
+        q = q0 + b * x
+        dq = db * x + b * dx
+        ddq = ddb * x + 2.0 * db * dx + b * ddx
+        return q, dq, ddq
+
+
+def _quintic(u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Fifth-order rest-to-rest s(u) on [0, 1], clamped outside; returns s, ds/du, d2s/du2."""
+    u = np.clip(u, 0.0, 1.0)
+    s = u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+    ds = 30.0 * u**2 * (1.0 - u) ** 2
+    dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)
+    return s, ds, dds
+
+
+@dataclass(frozen=True)
+class ContactSpec:
+    """One contact: a pure force at a point on the surface of a link's collision mesh.
+
+    link: 1-based link index (link i moves with joint i) or the link frame name ("panda_link4").
+    point: point in the link frame [m]; snapped to the closest point of the mesh surface.
+           None: drawn deterministically from the seed among surface points where the force
+           pushes into the link and gives a clear joint torque.
+    direction_world: force direction, world frame (normalised); None: into the surface (-normal).
+    peak_force_n: peak force magnitude [N].
+    t_start_s, duration_s: contact interval, seconds from the log start.
+    profile: "half-sine" (impact) or "ramp-hold-release" (quarter-duration cosine ramps).
+    """
+
+    link: int | str = 4
+    peak_force_n: float = 30.0
+    t_start_s: float = 0.5
+    duration_s: float = 0.3
+    profile: str = "ramp-hold-release"
+    point: tuple[float, float, float] | None = None
+    direction_world: tuple[float, float, float] | None = None
+
+    def validate(self, duration_s: float) -> None:
+        if self.profile not in PROFILES:
+            raise ConfigError(f"contact profile '{self.profile}' unknown; use one of {', '.join(PROFILES)}")
+        if self.duration_s <= 0 or self.peak_force_n < 0:
+            raise ConfigError(
+                f"contact needs duration_s > 0 and peak_force_n >= 0, got {self.duration_s}, {self.peak_force_n}"
+            )
+        if self.t_start_s < 0 or self.t_start_s + self.duration_s > duration_s:
+            raise ConfigError(
+                f"contact [{self.t_start_s}, {self.t_start_s + self.duration_s}] s lies outside the "
+                f"log [0, {duration_s}] s; move it or lengthen the log"
+            )
+        if self.direction_world is not None and np.linalg.norm(self.direction_world) == 0:
+            raise ConfigError("contact direction_world is the zero vector; give a direction or None")
+
+    def profile_at(self, t: FloatArray) -> FloatArray:
+        """Force scale in [0, 1] at times t (any shape), smooth (C1) at the interval ends."""
+        u = (np.asarray(t, dtype=np.float64) - self.t_start_s) / self.duration_s
+        inside = (u > 0.0) & (u < 1.0)
+        if self.profile == "half-sine":
+            return np.where(inside, np.sin(math.pi * np.clip(u, 0.0, 1.0)), 0.0)
+        ramp = 0.25
+        up = 0.5 - 0.5 * np.cos(math.pi * np.clip(u / ramp, 0.0, 1.0))
+        down = 0.5 - 0.5 * np.cos(math.pi * np.clip((1.0 - u) / ramp, 0.0, 1.0))
+        return np.where(inside, np.minimum(up, down), 0.0)
+
+    @property
+    def t_end_s(self) -> float:
+        return self.t_start_s + self.duration_s
+
+    @property
+    def t_peak_s(self) -> float:
+        return self.t_start_s + 0.5 * self.duration_s
+
+
+@dataclass(frozen=True)
+class Effects:
+    """Realistic effects of the survey's Section VII-B; a zero (or 1.0 for factors) switches one off.
+
+    Measurement chain (applied to the logged samples, in this order): encoder quantization of the
+    position signals; on the torque signal (tau_J when flexible, else tau_m): hysteresis (play
+    operator of the given width), uniform noise, quantization to `torque_bits` over +-effort limit;
+    first-order low-pass at `filter_hz` (positions, velocities, torque); `delay_s` on positions,
+    velocities and torque.  Velocities: when the encoder is quantized they are numerically
+    differentiated from the quantized position (as the survey does), else the true ones.
+    Physical effects (in the simulated dynamics, unknown to the logged torques): harmonic-drive
+    ripple `ripple_nm * sin(2 N theta + phase)` (N = gear_ratio, twice the motor-velocity
+    frequency), link-side Coulomb friction, motor-side Coulomb friction tau_F,theta (flexible only),
+    and the true end-effector mass = `ee_mass_factor` x the nominal hand mass (monitors use nominal).
+    """
+
+    encoder_increments: int = 0
+    gear_ratio: float = 100.0
+    torque_noise_nm: float = 0.0
+    torque_hysteresis_nm: float = 0.0
+    torque_bits: int = 0
+    filter_hz: float = 0.0
+    ripple_nm: float = 0.0
+    link_friction_nm: float = 0.0
+    motor_friction_nm: float = 0.0
+    delay_s: float = 0.0
+    ee_mass_factor: float = 1.0
+
+    @staticmethod
+    def realistic() -> Effects:
+        """All effects at the survey's values (VII-B), motor friction 1 Nm, hand mass x2."""
+        return Effects(
+            encoder_increments=400 * 4,  # 400-line motor encoder, quadrature decoded
+            torque_noise_nm=0.3,
+            torque_hysteresis_nm=0.2,
+            torque_bits=12,
+            filter_hz=300.0,
+            ripple_nm=0.2,
+            link_friction_nm=0.5,
+            motor_friction_nm=1.0,
+            delay_s=1e-3,
+            ee_mass_factor=2.0,
+        )
+
+    def only(self, *names: str) -> Effects:
+        """Keep only the named effects of this set (others off), e.g. realistic().only("torque_noise_nm")."""
+        base = Effects()
+        unknown = [n for n in names if n not in EFFECT_NAMES]
+        if unknown:
+            raise ConfigError(f"unknown effects {unknown}; known: {', '.join(EFFECT_NAMES)}")
+        return replace(base, gear_ratio=self.gear_ratio, **{n: getattr(self, n) for n in names})
+
+    def without(self, *names: str) -> Effects:
+        """Switch the named effects off."""
+        base = Effects()
+        unknown = [n for n in names if n not in EFFECT_NAMES]
+        if unknown:
+            raise ConfigError(f"unknown effects {unknown}; known: {', '.join(EFFECT_NAMES)}")
+        return replace(self, **{n: getattr(base, n) for n in names})
+
+    @property
+    def active(self) -> tuple[str, ...]:
+        """Names of the effects that are switched on."""
+        base = Effects()
+        return tuple(n for n in EFFECT_NAMES if getattr(self, n) != getattr(base, n))
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+EFFECT_NAMES: tuple[str, ...] = tuple(f.name for f in fields(Effects) if f.name != "gear_ratio")
+EFFECT_PRESETS: dict[str, Effects] = {"ideal": Effects(), "realistic": Effects.realistic()}
+
+# Controller gains (joint space PD + gravity), Franka's joint impedance example values.
+DEFAULT_KP: tuple[float, ...] = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
+DEFAULT_KD: tuple[float, ...] = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
+# Flexible joints: link-side joint stiffness K_J [Nm/rad] and reflected motor inertia B [kg m^2]
+# of a harmonic-drive arm (LWR-like: K_J a few 1e3 to 1e4, B = J_motor * N^2 ~ 0.1-0.6).
+DEFAULT_KJ: tuple[float, ...] = (1.0e4, 1.0e4, 8.0e3, 8.0e3, 5.0e3, 4.0e3, 3.0e3)
+DEFAULT_B: tuple[float, ...] = (0.6, 0.6, 0.5, 0.5, 0.25, 0.2, 0.15)
+# Motor-side PD for the flexible robot (on theta, with gravity compensation at q_d).
+DEFAULT_KP_FLEX: tuple[float, ...] = (1500.0, 1500.0, 1200.0, 1200.0, 500.0, 400.0, 200.0)
+DEFAULT_KD_FLEX: tuple[float, ...] = (60.0, 60.0, 50.0, 50.0, 20.0, 15.0, 8.0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A simulated run: robot, model kind, clock, trajectory, contacts, effects, seed, gains.
+
+    rate_hz: log rate; the integration runs at an integer fraction of the log period, no longer
+    than dt_internal_s (and short enough to resolve the flexible-joint eigenfrequency).
+    kp, kd: PD gains (on q for rigid, on theta for flexible); None = defaults above.
+    controller: "pd" (PD + nominal gravity compensation) or "none" (tau_m = 0, e.g. free fall).
+    joint_stiffness (K_J), motor_inertia (B): flexible model parameters; None = defaults above.
+    """
+
+    name: str = "custom"
+    robot: str = "panda"
+    flexible: bool = False
+    duration_s: float = 2.0
+    rate_hz: float = 1000.0
+    trajectory: Trajectory = field(default_factory=Trajectory)
+    contacts: tuple[ContactSpec, ...] = ()
+    effects: Effects = field(default_factory=Effects)
+    seed: int = 0
+    kp: tuple[float, ...] | None = None
+    kd: tuple[float, ...] | None = None
+    joint_stiffness: tuple[float, ...] | None = None
+    motor_inertia: tuple[float, ...] | None = None
+    dt_internal_s: float = 2e-4
+    controller: str = "pd"
+    description: str = ""
+
+    def validate(self, n: int) -> None:
+        """Raise ConfigError on an inconsistent scenario."""
+        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)) or self.rate_hz > 20000:
+            raise ConfigError(f"log rate {self.rate_hz} Hz invalid; use 1..20000 Hz (e.g. --rate 1000)")
+        if not self.duration_s > 0 or self.duration_s * self.rate_hz < 2:
+            raise ConfigError(
+                f"duration {self.duration_s} s at {self.rate_hz} Hz gives fewer than 2 samples; lengthen it"
+            )
+        if not 0 < self.dt_internal_s <= 2e-4:
+            raise ConfigError(f"dt_internal_s must be in (0, 2e-4] s, got {self.dt_internal_s}")
+        if self.controller not in ("pd", "none"):
+            raise ConfigError(f"controller '{self.controller}' unknown; use 'pd' or 'none'")
+        self.trajectory.validate(n)
+        for c in self.contacts:
+            c.validate(self.duration_s)
+        for name in ("kp", "kd", "joint_stiffness", "motor_inertia"):
+            value = getattr(self, name)
+            if value is not None and (len(value) != n or min(value) <= 0):
+                raise ConfigError(f"{name} needs {n} positive values, got {value}")
+
+    def gains(self) -> tuple[FloatArray, FloatArray]:
+        kp = self.kp or (DEFAULT_KP_FLEX if self.flexible else DEFAULT_KP)
+        kd = self.kd or (DEFAULT_KD_FLEX if self.flexible else DEFAULT_KD)
+        return np.asarray(kp, dtype=np.float64), np.asarray(kd, dtype=np.float64)
+
+    def flexible_parameters(self) -> tuple[FloatArray, FloatArray]:
+        """K_J [Nm/rad] and B [kg m^2], (n,) each."""
+        return (
+            np.asarray(self.joint_stiffness or DEFAULT_KJ, dtype=np.float64),
+            np.asarray(self.motor_inertia or DEFAULT_B, dtype=np.float64),
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
