@@ -1,0 +1,146 @@
+"""Put signals of different topics and rates on ONE uniform clock.
+
+The rule (documented in docs/formats.md):
+1. Each signal's raw samples are cleaned: rows with NaN/inf are dropped with a warning when they
+   are at most 1% of the signal (more is a SignalError); out-of-order stamps are sorted (stable)
+   with a warning; duplicate stamps keep their first sample, with a warning.
+2. The clock is uniform at the primary topic's rate (the median spacing of its stamps, or
+   ``rate_hz``), anchored on the primary's first stamp, and spans the overlap of all signals
+   (first sample >= every signal's first stamp, last <= every signal's last stamp).
+3. Each signal is linearly interpolated onto it (np.interp per column); flag signals
+   (collision_ref) are held from the last sample at or before each clock tick (zero-order hold).
+   Never a nearest-neighbour pick.
+4. Gaps longer than 10 periods of a signal's own rate are reported as warnings (the values across
+   them are interpolated linearly, so treat events there with care).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from collide.errors import SignalError
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+NONFINITE_DROP_FRACTION = 0.01
+GAP_PERIODS = 10.0
+
+
+def clean(
+    file: str, signal: str, source: str, t_ns: IntArray, values: FloatArray, warnings: list[str]
+) -> tuple[IntArray, FloatArray]:
+    """Drop non-finite rows, sort, drop duplicate stamps. Appends warnings; returns (t, values).
+
+    t_ns: (M,) int64; values: (M, k). Returns (M', ) and (M', k) with strictly increasing t.
+
+    Raises:
+        SignalError: more than 1% non-finite rows, or fewer than 2 samples left.
+    """
+    m = t_ns.shape[0]
+    finite = np.isfinite(values).all(axis=1)
+    bad = int(m - finite.sum())
+    if bad:
+        if bad > max(1, int(NONFINITE_DROP_FRACTION * m)):
+            raise SignalError(
+                f"{file}: signal '{signal}' ({source}) has {bad} of {m} samples with NaN or inf; "
+                "expected finite numbers: fix the recorder or bind another field with --signal"
+            )
+        warnings.append(
+            f"signal '{signal}' ({source}): dropped {bad} of {m} samples with NaN or inf "
+            "(values there are interpolated from their neighbours)"
+        )
+        t_ns, values = t_ns[finite], values[finite]
+    d = np.diff(t_ns)
+    n_back = int((d < 0).sum())
+    if n_back:
+        order = np.argsort(t_ns, kind="stable")
+        t_ns, values = t_ns[order], values[order]
+        warnings.append(
+            f"signal '{signal}' ({source}): {n_back} stamps out of order; sorted by time"
+        )
+        d = np.diff(t_ns)
+    dup = d == 0
+    n_dup = int(dup.sum())
+    if n_dup:
+        keep = np.concatenate(([True], ~dup))
+        t_ns, values = t_ns[keep], values[keep]
+        warnings.append(
+            f"signal '{signal}' ({source}): dropped {n_dup} samples with a duplicate stamp "
+            "(kept the first of each)"
+        )
+    if t_ns.shape[0] < 2:
+        raise SignalError(
+            f"{file}: signal '{signal}' ({source}) has {t_ns.shape[0]} usable samples; "
+            "expected at least 2: record longer or bind another field"
+        )
+    return t_ns, values
+
+
+def gap_warnings(signal: str, source: str, t_ns: IntArray, t0_ns: int) -> list[str]:
+    """Warn about gaps longer than GAP_PERIODS periods of the signal's own (median) spacing."""
+    d = np.diff(t_ns)
+    period = float(np.median(d))
+    big = np.flatnonzero(d > GAP_PERIODS * period)
+    if big.size == 0:
+        return []
+    worst = int(big[np.argmax(d[big])])
+    return [
+        f"signal '{signal}' ({source}): {big.size} gaps longer than {GAP_PERIODS:g} periods "
+        f"({period * 1e-6:.3g} ms), the longest {d[worst] * 1e-9:.3g} s at t={(t_ns[worst] - t0_ns) * 1e-9:.3f} s; "
+        "values across gaps are linearly interpolated"
+    ]
+
+
+def uniform_clock(
+    file: str, primary_t: IntArray, spans: list[tuple[str, int, int]], rate_hz: float | None
+) -> IntArray:
+    """(N,) int64 uniform clock at the primary's rate over the overlap of all spans.
+
+    spans: (signal, first_ns, last_ns) per signal.
+
+    Raises:
+        SignalError: no overlap, or the rate is not positive.
+    """
+    if rate_hz is not None:
+        if not rate_hz > 0:
+            raise SignalError(f"rate {rate_hz} Hz is not positive; pass --rate with a positive value")
+        dt = 1e9 / rate_hz
+    else:
+        dt = float(np.median(np.diff(primary_t)))
+    start = max(s for _, s, _ in spans)
+    end = min(e for _, _, e in spans)
+    if end <= start:
+        desc = ", ".join(f"{n}: {s * 1e-9:.3f}..{e * 1e-9:.3f} s" for n, s, e in spans)
+        raise SignalError(
+            f"{file}: the bound signals do not overlap in time ({desc}); bind topics recorded together"
+        )
+    p0 = int(primary_t[0])
+    k0 = int(np.ceil((start - p0) / dt - 1e-9))
+    k1 = int(np.floor((end - p0) / dt + 1e-9))
+    if k1 - k0 + 1 < 2:
+        raise SignalError(
+            f"{file}: the bound signals overlap for {(end - start) * 1e-9:.4f} s, less than two samples; "
+            "bind topics recorded together"
+        )
+    t = p0 + np.round(np.arange(k0, k1 + 1, dtype=np.float64) * dt).astype(np.int64)
+    t = np.clip(t, start, end)
+    return t
+
+
+def interpolate(t_src: IntArray, v_src: FloatArray, t_dst: IntArray, hold: bool = False) -> FloatArray:
+    """(N, k) values at t_dst: linear interpolation, or zero-order hold for flags.
+
+    t_src: (M,) strictly increasing; v_src: (M, k); t_dst: (N,) within [t_src[0], t_src[-1]].
+    """
+    if hold:
+        idx = np.searchsorted(t_src, t_dst, side="right") - 1
+        return v_src[np.clip(idx, 0, len(t_src) - 1)].astype(np.float64, copy=True)
+    # float64 seconds relative to the first stamp keep ns resolution for logs up to days.
+    x = (t_src - t_src[0]).astype(np.float64)
+    xd = (t_dst - t_src[0]).astype(np.float64)
+    out = np.empty((t_dst.shape[0], v_src.shape[1]), dtype=np.float64)
+    for j in range(v_src.shape[1]):
+        out[:, j] = np.interp(xd, x, v_src[:, j])
+    return out

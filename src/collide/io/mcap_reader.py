@@ -1,0 +1,254 @@
+"""MCAP files (ROS 2 CDR, ROS 1, JSON encodings; chunked or not, any compression).
+
+One sequential pass over the records with CRC validation (mcap's StreamReader), keeping the raw
+bytes of the wanted channels only; decoding happens per wanted topic afterwards. A file that
+ends early keeps what was complete, with a warning; a corrupt chunk is an error.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+from collide.errors import LogReadError
+from collide.io.messages import Series, extract, stamp_ns
+from collide.io.paths import MessagePath
+from collide.io.source import TopicInfo
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class _Channel:
+    id: int
+    topic: str
+    encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    count: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+    raw: list[tuple[int, bytes]] = field(default_factory=list)
+
+
+class McapSource:
+    """A log in one MCAP file, opened read-only."""
+
+    format = "mcap"
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.warnings: list[str] = []
+        self._channels: dict[int, _Channel] | None = None
+        self._loaded: set[str] = set()
+        self._cache: dict[str, list[tuple[int, Any]]] = {}
+        self._size = os.path.getsize(path)
+        if self._size == 0:
+            raise LogReadError(f"{path}: empty file (0 bytes), expected an MCAP log; re-record or re-copy it")
+        with open(path, "rb") as f:
+            head = f.read(8)
+        if head != MCAP_MAGIC:
+            raise LogReadError(
+                f"{path}: not an MCAP file (bad magic bytes); expected a .mcap written by a ROS 2 / MCAP recorder"
+            )
+
+    # ---- scanning ----
+
+    def _scan(self, want: set[str]) -> dict[int, _Channel]:
+        """Read every record once; keep message bytes of channels whose topic is in want."""
+        from mcap.records import Channel, Message, Metadata, Schema
+        from mcap.stream_reader import StreamReader
+
+        schemas: dict[int, Any] = {}
+        channels: dict[int, _Channel] = {}
+        metadata: dict[str, dict[str, str]] = {}
+        n_msgs = 0
+        try:
+            with open(self.path, "rb") as f:
+                reader = StreamReader(f, validate_crcs=True, record_size_limit=self._size + 1)
+                for rec in reader.records:
+                    if isinstance(rec, Message):
+                        ch = channels.get(rec.channel_id)
+                        if ch is None:
+                            raise LogReadError(
+                                f"{self.path}: message on unknown channel {rec.channel_id}; the file is damaged: "
+                                "re-copy it or repair it with `mcap recover`"
+                            )
+                        n_msgs += 1
+                        ch.count += 1
+                        t = rec.log_time
+                        if ch.first_ns is None or t < ch.first_ns:
+                            ch.first_ns = t
+                        if ch.last_ns is None or t > ch.last_ns:
+                            ch.last_ns = t
+                        if ch.topic in want:
+                            ch.raw.append((t, rec.data))
+                    elif isinstance(rec, Channel):
+                        if rec.id not in channels:
+                            sch = schemas.get(rec.schema_id)
+                            channels[rec.id] = _Channel(
+                                id=rec.id,
+                                topic=rec.topic,
+                                encoding=rec.message_encoding,
+                                schema_name=sch.name if sch is not None else "",
+                                schema_encoding=sch.encoding if sch is not None else "",
+                                schema_data=bytes(sch.data) if sch is not None else b"",
+                            )
+                    elif isinstance(rec, Schema):
+                        schemas[rec.id] = rec
+                    elif isinstance(rec, Metadata):
+                        metadata[rec.name] = dict(rec.metadata)
+        except LogReadError:
+            raise
+        except Exception as err:  # mcap raises many types on damaged input; name the damage
+            kind = type(err).__name__
+            truncated = kind in ("EndOfFile", "error") or "unpack requires" in str(err)
+            if truncated and n_msgs > 0:
+                self.warnings.append(
+                    f"{self.path}: file ends early (truncated); read the {n_msgs} complete messages, "
+                    "the rest is lost"
+                )
+            elif truncated:
+                raise LogReadError(
+                    f"{self.path}: file is truncated before its first complete message; "
+                    "re-copy it, or repair it with `mcap recover`"
+                ) from None
+            elif "crc" in str(err).lower():
+                raise LogReadError(
+                    f"{self.path}: corrupt chunk (CRC mismatch: {err}); the file is damaged: "
+                    "re-copy it or repair it with `mcap recover`"
+                ) from None
+            else:
+                raise LogReadError(
+                    f"{self.path}: cannot read MCAP records ({kind}: {err}); the file is damaged: "
+                    "re-copy it or repair it with `mcap recover`"
+                ) from None
+        self.metadata = metadata
+        return channels
+
+    def _ensure(self, topics: set[str]) -> dict[int, _Channel]:
+        if self._channels is None or not topics <= self._loaded:
+            self.warnings.clear()
+            self._channels = self._scan(topics | self._loaded)
+            self._loaded |= topics
+        return self._channels
+
+    def topics(self) -> dict[str, TopicInfo]:
+        channels = self._ensure(set())
+        out: dict[str, TopicInfo] = {}
+        for ch in channels.values():
+            prev = out.get(ch.topic)
+            if prev is None:
+                out[ch.topic] = TopicInfo(ch.topic, ch.schema_name, ch.encoding, ch.count, ch.first_ns, ch.last_ns)
+            else:  # several channels on one topic: merge counts
+                firsts = [x for x in (prev.first_ns, ch.first_ns) if x is not None]
+                lasts = [x for x in (prev.last_ns, ch.last_ns) if x is not None]
+                out[ch.topic] = TopicInfo(
+                    ch.topic, prev.type, prev.encoding, prev.count + ch.count,
+                    min(firsts) if firsts else None, max(lasts) if lasts else None,
+                )
+        return out
+
+    # ---- decoding ----
+
+    def _decoder(self, ch: _Channel) -> Callable[[bytes], Any]:
+        enc = ch.encoding.lower()
+        if enc == "json":
+            return lambda data: json.loads(data)
+        if not ch.schema_data:
+            raise LogReadError(
+                f"{self.path}: topic '{ch.topic}' ({ch.schema_name or 'no type'}) has no message definition "
+                "in the file, so it cannot be decoded; re-record with a recorder that embeds schemas"
+            )
+        from mcap.records import Schema
+
+        schema = Schema(id=1, name=ch.schema_name, encoding=ch.schema_encoding, data=ch.schema_data)
+        try:
+            if enc == "cdr" and ch.schema_encoding == "ros2msg":
+                from mcap_ros2.decoder import DecoderFactory as Ros2Factory
+
+                dec = Ros2Factory().decoder_for(enc, schema)
+            elif enc == "ros1" and ch.schema_encoding == "ros1msg":
+                from mcap_ros1.decoder import DecoderFactory as Ros1Factory
+
+                dec = Ros1Factory().decoder_for(enc, schema)
+            else:
+                dec = None
+        except Exception as err:
+            raise LogReadError(
+                f"{self.path}: the message definition of '{ch.topic}' ({ch.schema_name}) cannot be parsed "
+                f"({type(err).__name__}: {err}); re-record with a valid schema"
+            ) from None
+        if dec is None:
+            raise LogReadError(
+                f"{self.path}: topic '{ch.topic}' uses encoding '{ch.encoding}' with schema encoding "
+                f"'{ch.schema_encoding}'; collide reads cdr/ros2msg, ros1/ros1msg and json"
+            )
+        return dec
+
+    def _decoded(self, topic: str) -> list[tuple[int, Any]]:
+        """(log_time_ns, decoded message) of one topic, in file order."""
+        cached = self._cache.get(topic)
+        if cached is not None:
+            return cached
+        channels = self._ensure({topic})
+        out: list[tuple[int, Any]] = []
+        for ch in channels.values():
+            if ch.topic != topic:
+                continue
+            dec = self._decoder(ch)
+            for i, (t, data) in enumerate(ch.raw):
+                try:
+                    out.append((t, dec(data)))
+                except Exception as err:
+                    raise LogReadError(
+                        f"{self.path}: message {i} on '{topic}' ({ch.schema_name}) does not decode "
+                        f"({type(err).__name__}: {err}); the file is damaged or its schema is wrong"
+                    ) from None
+        self._cache[topic] = out
+        return out
+
+    def read_raw(self, topic: str) -> list[tuple[int, Any]]:
+        return self._decoded(topic)
+
+    def read(self, paths: Sequence[MessagePath], time_source: str) -> list[Series]:
+        """Series of each path (in the order given), stamped by log time or header stamp."""
+        from collide.io import fastpath
+
+        by_topic: dict[str, list[int]] = {}
+        for i, p in enumerate(paths):
+            by_topic.setdefault(p.topic, []).append(i)
+        out: dict[int, Series] = {}
+        for topic, idx in by_topic.items():
+            tpaths = [paths[i] for i in idx]
+            got = fastpath.try_read(self, topic, tpaths, time_source)
+            if got is None:
+                got = extract(self.path, topic, tpaths, restamp(self.path, topic, self._decoded(topic), time_source))
+            out.update(zip(idx, got))
+        return [out[i] for i in range(len(paths))]
+
+
+def restamp(path: str, topic: str, msgs: list[tuple[int, Any]], time_source: str) -> list[tuple[int, Any]]:
+    """Swap log times for header stamps when asked.
+
+    Raises:
+        LogReadError: header time asked for a topic without header.
+    """
+    if time_source == "log":
+        return msgs
+    out = []
+    for t, m in msgs:
+        s = stamp_ns(m)
+        if s is None:
+            raise LogReadError(
+                f"{path}: topic '{topic}' has no header stamp; use --time log (log receive times)"
+            )
+        out.append((s, m))
+    return out
+
+
+__all__ = ["McapSource", "restamp"]

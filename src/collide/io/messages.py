@@ -1,0 +1,259 @@
+"""Pull numbers out of decoded messages (objects from mcap_ros1/ros2 or rosbags, or JSON dicts).
+
+This is the exact, general path: one Python step per message. The numpy fast path for
+fixed-layout JointState CDR lives in fastpath.py and must agree with this one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from collide.errors import LogReadError
+from collide.io.paths import MessagePath
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+# Leaves of these names get their joint names from a sibling ``name`` field (sensor_msgs/JointState).
+NAMED_LEAVES = ("position", "velocity", "effort")
+
+
+@dataclass(frozen=True)
+class Series:
+    """Raw samples of one message path, in the order the log holds them.
+
+    t_ns: (M,) int64 stamps (log time or header stamp).
+    values: (M, k) float64; rows whose length differed were dropped (see reasons).
+    names: joint names of the k columns when the message carries them (JointState), else None.
+    """
+
+    path: str
+    topic: str
+    t_ns: IntArray
+    values: FloatArray
+    names: tuple[str, ...] | None
+    notes: tuple[str, ...] = ()
+
+
+class MissingFieldError(LogReadError):
+    """A message path names a field the message does not have."""
+
+
+def get_field(msg: Any, name: str) -> Any:
+    """Return one field of a decoded message (attribute or dict key); KeyError if absent."""
+    if isinstance(msg, dict):
+        return msg[name]
+    try:
+        return getattr(msg, name)
+    except AttributeError:
+        raise KeyError(name) from None
+
+
+def field_names(msg: Any) -> list[str]:
+    """Field names of a decoded message, for error messages."""
+    if isinstance(msg, dict):
+        return list(msg)
+    slots = getattr(msg, "__slots__", None)
+    if slots:
+        return [s for s in slots if not s.startswith("_")]
+    fields = getattr(msg, "__dataclass_fields__", None)
+    if fields:
+        return list(fields)
+    return [k for k in vars(msg) if not k.startswith("_")] if hasattr(msg, "__dict__") else []
+
+
+def walk(msg: Any, fields: Sequence[str]) -> Any:
+    """Follow fields from the message root; KeyError(name) names the first missing one."""
+    value = msg
+    for name in fields:
+        value = get_field(value, name)
+    return value
+
+
+def to_row(value: Any) -> list[float] | None:
+    """Turn a leaf into a list of floats: arrays, scalars, bools, or a struct of numeric scalars
+    (e.g. iiwa_msgs/JointQuantity a1..a7). None when it is not numeric."""
+    if isinstance(value, np.ndarray):
+        return [float(x) for x in value.ravel()] if value.dtype.kind in "biuf" else None
+    if isinstance(value, (bool, int, float, np.number, np.bool_)):
+        return [float(value)]
+    if isinstance(value, (bytes, bytearray)):
+        return [float(x) for x in value]
+    if isinstance(value, (list, tuple)):
+        out: list[float] = []
+        for x in value:
+            if isinstance(x, (bool, int, float, np.number, np.bool_)):
+                out.append(float(x))
+            else:
+                return None
+        return out
+    if isinstance(value, (str, dict)) or value is None:
+        return None
+    names = field_names(value)
+    if names:
+        out = []
+        for n in names:
+            x = getattr(value, n, None)
+            if isinstance(x, (bool, int, float, np.number, np.bool_)):
+                out.append(float(x))
+            else:
+                return None
+        return out
+    return None
+
+
+def stamp_ns(msg: Any) -> int | None:
+    """header.stamp of a message in ns (ROS 2 sec/nanosec, ROS 1 secs/nsecs), None if absent."""
+    try:
+        stamp = walk(msg, ("header", "stamp"))
+    except KeyError:
+        return None
+    for s, n in (("sec", "nanosec"), ("secs", "nsecs")):
+        try:
+            return int(get_field(stamp, s)) * 1_000_000_000 + int(get_field(stamp, n))
+        except KeyError:
+            continue
+    to_nsec = getattr(stamp, "to_nsec", None)
+    return int(to_nsec()) if callable(to_nsec) else None
+
+
+def names_for(msg: Any, path: MessagePath) -> tuple[str, ...] | None:
+    """Joint names of a path's leaf from its sibling ``name`` field, if it has one."""
+    if path.fields[-1] not in NAMED_LEAVES:
+        return None
+    try:
+        names = walk(msg, path.fields[:-1] + ("name",))
+    except KeyError:
+        return None
+    if isinstance(names, (list, tuple)) and all(isinstance(n, str) for n in names):
+        return tuple(names)
+    return None
+
+
+def _select_names(path: MessagePath, names: tuple[str, ...] | None) -> tuple[str, ...] | None:
+    if names is None:
+        return None
+    try:
+        return tuple(path.select(list(names)))
+    except IndexError:
+        return None
+
+
+def extract(
+    file: str,
+    topic: str,
+    paths: Sequence[MessagePath],
+    stamps: Sequence[tuple[int, Any]],
+) -> list[Series]:
+    """Extract every path of one topic from (stamp_ns, decoded message) pairs.
+
+    Messages whose row length differs from the most common one are dropped with a note if they
+    are at most 1% of the topic; more than that is an error (wrong array length).
+    When joint names change between messages, each row is put in the first message's order.
+
+    Raises:
+        LogReadError: a field is missing or not numeric, or array lengths vary too much.
+    """
+    out: list[Series] = []
+    n_msgs = len(stamps)
+    for path in paths:
+        rows: list[list[float]] = []
+        t: list[int] = []
+        ref_names: tuple[str, ...] | None = None
+        row_names: list[tuple[str, ...] | None] = []
+        lengths: dict[int, int] = {}
+        for t_ns, msg in stamps:
+            try:
+                leaf = walk(msg, path.fields)
+            except KeyError as err:
+                raise MissingFieldError(
+                    f"{file}: topic '{topic}' has no field '{err.args[0]}' for path '{path.text}' "
+                    f"(fields there: {', '.join(_fields_at(msg, path.fields, err.args[0])) or 'none'}); "
+                    "fix the --signal path"
+                ) from None
+            row = to_row(leaf)
+            if row is None:
+                raise LogReadError(
+                    f"{file}: '{path.text}' is a {type(leaf).__name__}, not numbers; "
+                    "bind a numeric array or scalar field"
+                )
+            row_names.append(names_for(msg, path))
+            rows.append(row)
+            t.append(t_ns)
+            lengths[len(row)] = lengths.get(len(row), 0) + 1
+        notes: list[str] = []
+        if not rows:
+            values = np.zeros((0, 0))
+        else:
+            k = max(lengths, key=lambda L: lengths[L])
+            ref_names = next((nm for r, nm in zip(rows, row_names) if len(r) == k and nm is not None and len(nm) == k), None)
+            bad = n_msgs - lengths[k]
+            if bad:
+                seen = ", ".join(f"{c}x{L}" for L, c in sorted(lengths.items()))
+                if bad > max(1, n_msgs // 100):
+                    raise LogReadError(
+                        f"{file}: '{path.text}' has arrays of varying length ({seen} values); "
+                        "expected one length per topic: fix the recorder or bind a slice like [0:7]"
+                    )
+                keep = [i for i, r in enumerate(rows) if len(r) == k]
+                rows = [rows[i] for i in keep]
+                t = [t[i] for i in keep]
+                notes.append(
+                    f"'{path.text}': dropped {bad} of {n_msgs} messages with a wrong array length "
+                    f"(expected {k}, seen {seen})"
+                )
+                row_names = [row_names[i] for i in keep]
+            if ref_names is not None:
+                ref_set = sorted(ref_names)
+                for i, nm in enumerate(row_names):
+                    if nm is None or len(nm) != k or nm == ref_names:
+                        continue
+                    if sorted(nm) != ref_set:
+                        raise LogReadError(
+                            f"{file}: joint names on '{topic}' change from {list(ref_names)} to "
+                            f"{list(nm)}; split the log or bind one joint set"
+                        )
+                    pos = {n: j for j, n in enumerate(nm)}
+                    rows[i] = [rows[i][pos[n]] for n in ref_names]
+            values = np.asarray(rows, dtype=np.float64).reshape(len(rows), k)
+            try:
+                if path.index is not None:
+                    values = values[:, path.index] if isinstance(path.index, int) else values[:, path.index[0]:path.index[1]]
+                    values = values.reshape(len(rows), -1)
+            except IndexError:
+                raise LogReadError(
+                    f"{file}: index {path.index} out of range for '{path.text}' "
+                    f"({k} values per message); fix the index"
+                ) from None
+            if path.negate:
+                values = -values
+            ref_names = _select_names(path, ref_names) if ref_names is not None else None
+            if ref_names is not None and len(ref_names) != values.shape[1]:
+                ref_names = None
+        out.append(
+            Series(
+                path=path.text,
+                topic=topic,
+                t_ns=np.asarray(t, dtype=np.int64),
+                values=values,
+                names=ref_names,
+                notes=tuple(notes),
+            )
+        )
+    return out
+
+
+def _fields_at(msg: Any, fields: Sequence[str], missing: str) -> list[str]:
+    value = msg
+    for name in fields:
+        if name == missing:
+            break
+        try:
+            value = get_field(value, name)
+        except KeyError:
+            break
+    return field_names(value)

@@ -1,0 +1,49 @@
+"""What every reader provides: topic listing, metadata, and raw series for message paths."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol, Sequence
+
+from collide.io.messages import Series
+from collide.io.paths import MessagePath
+
+JOINT_STATE_TYPES = ("sensor_msgs/msg/JointState", "sensor_msgs/JointState")
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic (channel) of a log. Stamps are log times in ns; rate_hz = (count-1)/span."""
+
+    name: str
+    type: str
+    encoding: str
+    count: int
+    first_ns: int | None
+    last_ns: int | None
+
+    @property
+    def rate_hz(self) -> float:
+        if self.count < 2 or self.first_ns is None or self.last_ns is None:
+            return 0.0
+        span = (self.last_ns - self.first_ns) * 1e-9
+        return (self.count - 1) / span if span > 0 else 0.0
+
+    @property
+    def is_joint_state(self) -> bool:
+        return self.type in JOINT_STATE_TYPES
+
+
+class LogSource(Protocol):
+    """A readable log. Implementations: McapSource, BagSource, TableSource."""
+
+    path: str
+    format: str
+    metadata: dict[str, dict[str, str]]
+    warnings: list[str]
+
+    def topics(self) -> dict[str, TopicInfo]: ...
+
+    def read(self, paths: Sequence[MessagePath], time_source: str) -> list[Series]: ...
+
+    def read_raw(self, topic: str) -> list[tuple[int, Any]]: ...
