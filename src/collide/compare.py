@@ -1,0 +1,467 @@
+"""Compare monitors on the same logs: measured cost and detection quality beside the survey's
+rated columns (Tables I and II). Builds rows only; the CLI prints them.
+
+Measured per monitor (over every log given): the compute cost of `run` in microseconds per
+sample (wall clock, this run); with ground truth, detected / missed / false events, detection
+delay (median, max), isolated-link accuracy (eq. 58) and whether contacts at rest and forces
+orthogonal to the contact velocity were detected (the energy observer's blind spots, eq. 30).
+
+Contact classes come from the ground truth kinematics: the velocity of the contact point
+V_c = J_c(q) dq (eq. 3) of the motion the robot was commanded (q_d, dq_d when the log has them,
+otherwise the measured q, dq) over the contact interval. At rest: max |V_c| < REST_SPEED_M_S.
+Orthogonal: moving, and |F . V_c| <= ORTHOGONAL_COS |F| |V_c| at every sample where it moves.
+"""
+
+from __future__ import annotations
+
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from collide.detect import (
+    Score,
+    Thresholds,
+    auto_thresholds,
+    detect_events,
+    load_thresholds,
+    score_events,
+)
+from collide.errors import MonitorError
+from collide.monitors import MonitorResult, MonitorSettings, get_monitor
+from collide.robot import RobotModel
+from collide.signals import Contact, Recording
+
+REST_SPEED_M_S = 0.01
+ORTHOGONAL_COS = 0.2
+REFERENCE_ROW = "tau_ext_ref"
+
+
+@dataclass(frozen=True)
+class Rated:
+    """The survey's rated columns for one method (Table I; Table II lists measurements only).
+
+    Ratings from * (very low) to ***** (very high), as printed in the survey's Table I.
+    """
+
+    method: str
+    complexity: str | None
+    memory: str | None
+    dual_use: str | None
+    overall: str | None
+    measurements_rigid: str | None  # Table I
+    measurements_flexible: str | None  # Table II
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "method": self.method,
+            "complexity": self.complexity,
+            "memory": self.memory,
+            "dual_use": self.dual_use,
+            "overall": self.overall,
+            "measurements_rigid": self.measurements_rigid,
+            "measurements_flexible": self.measurements_flexible,
+        }
+
+
+_QH = "q or q_hat = theta - K_J^-1 tau_J"
+_DQH = "dq or dq_hat = dtheta - K_J^-1 dtau_J"
+_TJ = "tau_J or K_J (theta - q)"
+
+# Table I (rigid: complexity, memory, dual use, overall, measurements) and Table II (flexible:
+# measurements), as printed in the survey (the ratings are the survey's, not collide's).
+PAPER_TABLE: dict[str, Rated] = {
+    "abs-torque": Rated("absolute motor/joint torque", "*", "*", "no", "*", "tau_m = K_i i_m", _TJ),
+    "torque-change": Rated(
+        "motor/joint torque change", "*", "*", "no", "*", "tau_m, dtau_m = K_i di_m", f"{_TJ}, dtau_J"
+    ),
+    "torque-tube": Rated("motor/joint torque tube", "*", "****", "no", "*", "tau_m = K_i i_m", _TJ),
+    "energy": Rated("energy observer", "**", "**", "partly", "**", "tau_m, q, dq", f"{_QH}, {_TJ}, {_DQH}"),
+    "direct": Rated(
+        "direct estimation", "*****", "*", "yes", "***", "tau_m, q, dq, ddq", f"{_QH}, {_DQH}, ddq, {_TJ}"
+    ),
+    "inverse-dynamics": Rated("inverse dynamics", "*****", "**", "no", "*****", "tau_m", _TJ),
+    "velocity": Rated("velocity observer", "*****", "*", "partly", "*", "tau_m, q, dq", f"{_QH}, {_TJ}, {_DQH}"),
+    "momentum": Rated("momentum observer", "*****", "*", "partly", "****", "tau_m, q, dq", None),
+    "link-momentum": Rated("link momentum observer", None, None, None, None, None, f"{_QH}, {_TJ}, {_DQH}"),
+    "total-momentum": Rated("total momentum observer", None, None, None, None, None, f"theta, dtheta, {_QH}, {_DQH}"),
+    "motor-friction": Rated(
+        "motor-side residual (Section VI, not in the tables)", None, None, None, None, None, "tau_m, tau_J, theta, dtheta"
+    ),
+}
+
+
+@dataclass(frozen=True)
+class ContactClass:
+    """How one ground-truth contact relates to the motion: at rest, orthogonal, or neither."""
+
+    at_rest: bool
+    orthogonal: bool
+    max_speed_m_s: float
+    max_abs_cos: float | None
+
+
+@dataclass(frozen=True)
+class CompareRow:
+    """One monitor (or the robot's own estimate) over every log compared.
+
+    us_per_sample: wall-clock cost of the monitor's run over all samples of all logs it ran on.
+    Detection fields are None without ground truth; link_accuracy is None for monitors that
+    do not isolate. at_rest / orthogonal: (detected, total) over contacts of that class.
+    """
+
+    name: str
+    needs: tuple[str, ...]
+    summary: str
+    skipped: str | None = None
+    reference: bool = False
+    logs_run: int = 0
+    samples: int = 0
+    us_per_sample: float | None = None
+    unit: str = ""
+    isolates: bool = False
+    thresholds: str = ""
+    detected: int | None = None
+    missed: int | None = None
+    false: int | None = None
+    delays_s: tuple[float, ...] = ()
+    link_correct: int = 0
+    link_total: int = 0
+    at_rest: tuple[int, int] | None = None
+    orthogonal: tuple[int, int] | None = None
+    notes: tuple[str, ...] = ()
+    rated: Rated | None = None
+
+    @property
+    def delay_ms_median(self) -> float | None:
+        return float(np.median(self.delays_s) * 1e3) if self.delays_s else None
+
+    @property
+    def delay_ms_max(self) -> float | None:
+        return float(np.max(self.delays_s) * 1e3) if self.delays_s else None
+
+    @property
+    def link_accuracy(self) -> float | None:
+        if not self.isolates or not self.link_total:
+            return None
+        return self.link_correct / self.link_total
+
+    def as_dict(self) -> dict[str, Any]:
+        """The row in the compare --json layout."""
+        return {
+            "name": self.name,
+            "needs": list(self.needs),
+            "summary": self.summary,
+            "skipped": self.skipped,
+            "reference": self.reference,
+            "logs_run": self.logs_run,
+            "samples": self.samples,
+            "us_per_sample": self.us_per_sample,
+            "unit": self.unit,
+            "isolates": self.isolates,
+            "thresholds": self.thresholds,
+            "detected": self.detected,
+            "missed": self.missed,
+            "false": self.false,
+            "delay_ms_median": self.delay_ms_median,
+            "delay_ms_max": self.delay_ms_max,
+            "link_correct": self.link_correct if self.isolates else None,
+            "link_total": self.link_total if self.isolates else None,
+            "link_accuracy": self.link_accuracy,
+            "at_rest_detected": self.at_rest[0] if self.at_rest else None,
+            "at_rest_total": self.at_rest[1] if self.at_rest else None,
+            "orthogonal_detected": self.orthogonal[0] if self.orthogonal else None,
+            "orthogonal_total": self.orthogonal[1] if self.orthogonal else None,
+            "notes": list(self.notes),
+            "paper": self.rated.as_dict() if self.rated else None,
+        }
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Rows of every monitor compared on the same logs."""
+
+    logs: tuple[str, ...]
+    robot: str
+    rows: tuple[CompareRow, ...]
+    ground_truth: bool
+    contact_classes: str
+    notes: tuple[str, ...] = field(default=())
+
+    def as_dict(self) -> dict[str, Any]:
+        """The compare --json document: {"logs", "robot", ..., "monitors": [row, ...]}."""
+        return {
+            "logs": list(self.logs),
+            "robot": self.robot,
+            "ground_truth": self.ground_truth,
+            "contact_classes": self.contact_classes,
+            "notes": list(self.notes),
+            "monitors": [r.as_dict() for r in self.rows],
+        }
+
+
+# ---- contact classes ----
+
+
+def _point_velocity(
+    robot: RobotModel, frame: int, point_local: np.ndarray, q: np.ndarray, dq: np.ndarray
+) -> np.ndarray:
+    """World velocity of a point fixed in a frame, for each sample: (K, 3)."""
+    model, data = robot.model, robot.data
+    out = np.empty((q.shape[0], 3))
+    for k in range(q.shape[0]):
+        pin.forwardKinematics(model, data, q[k], dq[k])
+        pin.updateFramePlacements(model, data)
+        v = pin.getFrameVelocity(model, data, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        r = data.oMf[frame].rotation @ point_local
+        out[k] = v.linear + np.cross(v.angular, r)
+    return out
+
+
+def classify_contact(robot: RobotModel, rec: Recording, contact: Contact) -> ContactClass:
+    """At rest / orthogonal for one contact, from the commanded (or measured) motion."""
+    t = rec.t_s
+    idx = np.flatnonzero((t >= contact.t_start_s) & (t <= contact.t_end_s))
+    if idx.size == 0:
+        return ContactClass(False, False, 0.0, None)
+    idx = idx[:: max(1, idx.size // 200)]  # <= ~200 samples per contact: enough for a class
+    if rec.has("q_d", "dq_d"):
+        q, dq = rec["q_d"][idx], rec["dq_d"][idx]
+    elif rec.has("q", "dq"):
+        q, dq = rec["q"][idx], rec["dq"][idx]
+    else:
+        return ContactClass(False, False, 0.0, None)
+    link = contact.link_index if contact.link_index > 0 else None
+    if link is None and contact.link in robot.link_frames:
+        link = robot.link_index_of(contact.link)
+    frame = int(robot.model.getFrameId(contact.link)) if robot.model.existFrame(contact.link) else (
+        robot.link_frame_id(link) if link else -1
+    )
+    if frame < 0:
+        return ContactClass(False, False, 0.0, None)
+    v = _point_velocity(robot, frame, np.asarray(contact.point_link_m, dtype=np.float64), q, dq)
+    speed = np.linalg.norm(v, axis=1)
+    vmax = float(speed.max())
+    if vmax < REST_SPEED_M_S:
+        return ContactClass(True, False, vmax, None)
+    f = np.asarray(contact.force_world_n, dtype=np.float64)
+    fn = float(np.linalg.norm(f))
+    moving = speed >= REST_SPEED_M_S
+    if fn == 0.0:
+        return ContactClass(False, False, vmax, None)
+    cos = np.abs(v[moving] @ f) / (speed[moving] * fn)
+    max_cos = float(cos.max())
+    return ContactClass(False, max_cos <= ORTHOGONAL_COS, vmax, max_cos)
+
+
+# ---- running ----
+
+
+def _thresholds(path: str | Path | None, name: str, result: MonitorResult) -> Thresholds:
+    mu = result.residual
+    if path is not None:
+        try:
+            doc = tomllib.loads(Path(path).read_text())
+        except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+            return load_thresholds(path, name, mu.shape[1])  # raises the ConfigError that says why
+        if name in doc.get("monitors", {}) or "threshold" in doc:
+            return load_thresholds(path, name, mu.shape[1])
+    return auto_thresholds(mu, floor=result.threshold_floor)
+
+
+@dataclass
+class _Acc:
+    """Accumulates one monitor's results over logs."""
+
+    seconds: float = 0.0
+    samples: int = 0
+    logs: int = 0
+    unit: str = ""
+    isolates: bool = False
+    thresholds: set[str] = field(default_factory=set)
+    scores: list[Score] = field(default_factory=list)
+    at_rest: list[int] = field(default_factory=lambda: [0, 0])
+    orthogonal: list[int] = field(default_factory=lambda: [0, 0])
+    skipped: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def add_score(self, score: Score, classes: Sequence[ContactClass]) -> None:
+        self.scores.append(score)
+        for cs, cls in zip(score.contacts, classes):
+            if cls.at_rest:
+                self.at_rest[0] += int(cs.detected)
+                self.at_rest[1] += 1
+            if cls.orthogonal:
+                self.orthogonal[0] += int(cs.detected)
+                self.orthogonal[1] += 1
+
+
+def _row(name: str, needs: tuple[str, ...], summary: str, acc: _Acc, ground_truth: bool,
+         reference: bool = False) -> CompareRow:  # fmt: skip
+    rated = PAPER_TABLE.get(name)
+    if acc.logs == 0:
+        return CompareRow(name, needs, summary, skipped="; ".join(dict.fromkeys(acc.skipped)) or "not run",
+                          reference=reference, rated=rated)  # fmt: skip
+    notes = list(dict.fromkeys(acc.notes))
+    if acc.skipped:
+        notes.append("skipped on some logs: " + "; ".join(dict.fromkeys(acc.skipped)))
+    scored = bool(acc.scores)
+    return CompareRow(
+        name=name,
+        needs=needs,
+        summary=summary,
+        reference=reference,
+        logs_run=acc.logs,
+        samples=acc.samples,
+        us_per_sample=(acc.seconds / acc.samples * 1e6) if (acc.samples and not reference) else None,
+        unit=acc.unit,
+        isolates=acc.isolates,
+        thresholds="; ".join(sorted(acc.thresholds)),
+        detected=sum(s.detected for s in acc.scores) if scored else None,
+        missed=sum(s.missed for s in acc.scores) if scored else None,
+        false=sum(s.false for s in acc.scores) if scored else None,
+        delays_s=tuple(d for s in acc.scores for d in s.delays_s),
+        link_correct=sum(s.link_correct for s in acc.scores),
+        link_total=sum(s.link_total for s in acc.scores),
+        at_rest=tuple(acc.at_rest) if (scored and acc.at_rest[1]) else None,  # type: ignore[arg-type]
+        orthogonal=tuple(acc.orthogonal) if (scored and acc.orthogonal[1]) else None,  # type: ignore[arg-type]
+        notes=tuple(notes),
+        rated=rated,
+    )
+
+
+def compare_monitors(
+    recordings: Sequence[Recording],
+    robot: RobotModel,
+    names: Sequence[str],
+    settings: MonitorSettings,
+    thresholds_file: str | Path | None = None,
+) -> Comparison:
+    """Run each named monitor on every recording and build one comparison row per monitor.
+
+    A monitor that cannot run on a log (its `missing()`) is skipped there with the reason; a
+    row whose monitor ran on no log carries only the reason. The robot's own estimate
+    tau_ext_ref becomes a reference row where a log has it. Thresholds come from
+    thresholds_file for the monitors it lists, otherwise detect.auto_thresholds.
+
+    Raises:
+        MonitorError: an unknown monitor name.
+        ConfigError: a malformed thresholds file.
+    """
+    monitors = [get_monitor(n) for n in names]
+    accs = {m.name: _Acc() for m in monitors}
+    ref_acc = _Acc()
+    ground_truth = any(r.ground_truth is not None for r in recordings)
+    # warm-up: Pinocchio's thread pool and first-call costs are not any monitor's
+    if recordings and recordings[0].n_samples:
+        q0 = np.zeros((2, robot.n))
+        robot.inverse_dynamics(q0, q0, q0)
+    sources: set[str] = set()
+    for rec in recordings:
+        t_s = rec.t_s
+        classes: list[ContactClass] = []
+        if rec.ground_truth is not None:
+            classes = [classify_contact(robot, rec, c) for c in rec.ground_truth.contacts]
+            sources.add("q_d, dq_d" if rec.has("q_d", "dq_d") else "q, dq")
+        for monitor in monitors:
+            acc = accs[monitor.name]
+            reason = monitor.missing(rec, settings)
+            if reason is not None:
+                acc.skipped.append(reason)
+                continue
+            start = time.perf_counter()
+            try:
+                result = monitor.run(rec, robot, settings)
+            except MonitorError as err:
+                acc.skipped.append(str(err))
+                continue
+            acc.seconds += time.perf_counter() - start
+            acc.samples += rec.n_samples
+            acc.logs += 1
+            acc.unit = result.unit
+            acc.isolates = result.isolates and result.per_joint
+            acc.notes.extend(result.notes)
+            thr = _thresholds(thresholds_file, monitor.name, result)
+            acc.thresholds.add(thr.source)
+            if rec.ground_truth is not None:
+                events = detect_events(t_s, result.residual, thr, isolates=acc.isolates)
+                acc.add_score(score_events(events, rec.ground_truth), classes)
+        if rec.has(REFERENCE_ROW):
+            result = MonitorResult(REFERENCE_ROW, rec[REFERENCE_ROW], notes=("the robot's own estimate",))
+            thr = _thresholds(thresholds_file, REFERENCE_ROW, result)
+            ref_acc.logs += 1
+            ref_acc.samples += rec.n_samples
+            ref_acc.unit = "Nm"
+            ref_acc.isolates = True
+            ref_acc.thresholds.add(thr.source)
+            ref_acc.notes.append(f"from {rec.sources.get(REFERENCE_ROW, 'the log')}")
+            if rec.ground_truth is not None:
+                events = detect_events(t_s, result.residual, thr, isolates=True)
+                ref_acc.add_score(score_events(events, rec.ground_truth), classes)
+    rows = [_row(m.name, tuple(m.needs), m.summary, accs[m.name], ground_truth) for m in monitors]
+    if ref_acc.logs:
+        rows.append(_row(REFERENCE_ROW, (REFERENCE_ROW,), "the robot's built-in tau_ext estimate",
+                         ref_acc, ground_truth, reference=True))  # fmt: skip
+    how = (
+        f"from ground truth: contact-point velocity J_c(q) dq of the commanded motion "
+        f"({', '.join(sorted(sources))}); at rest if max |V_c| < {REST_SPEED_M_S} m/s, orthogonal if "
+        f"|cos(F, V_c)| <= {ORTHOGONAL_COS} while moving (eq. 30)"
+        if sources
+        else "no ground truth"
+    )
+    scenarios = sorted({str(r.meta["scenario"]) for r in recordings if r.meta.get("scenario")})
+    notes = (f"scenarios: {', '.join(scenarios)}",) if scenarios else ()
+    return Comparison(
+        logs=tuple(r.path for r in recordings),
+        robot=robot.name,
+        rows=tuple(rows),
+        ground_truth=ground_truth,
+        contact_classes=how,
+        notes=notes,
+    )
+
+
+CSV_COLUMNS = (
+    "name", "needs", "skipped", "reference", "us_per_sample", "detected", "missed", "false",
+    "delay_ms_median", "delay_ms_max", "link_accuracy", "at_rest_detected", "at_rest_total",
+    "orthogonal_detected", "orthogonal_total", "isolates", "unit", "thresholds",
+    "paper_complexity", "paper_memory", "paper_dual_use", "paper_overall",
+    "paper_measurements_rigid", "paper_measurements_flexible",
+)  # fmt: skip
+
+
+def comparison_csv_rows(c: Comparison) -> list[list[str]]:
+    """Rows of the compare --csv table (header first), strings, empty for missing values."""
+
+    def s(x: Any) -> str:
+        if x is None:
+            return ""
+        if isinstance(x, float):
+            return f"{x:.6g}"
+        if isinstance(x, (list, tuple)):
+            return " ".join(map(str, x))
+        return str(x)
+
+    out = [list(CSV_COLUMNS)]
+    for r in c.rows:
+        d = r.as_dict()
+        p = d["paper"] or {}
+        d.update({f"paper_{k}": v for k, v in p.items()})
+        out.append([s(d.get(col)) for col in CSV_COLUMNS])
+    return out
+
+
+__all__ = [
+    "PAPER_TABLE",
+    "CompareRow",
+    "Comparison",
+    "ContactClass",
+    "Rated",
+    "classify_contact",
+    "compare_monitors",
+    "comparison_csv_rows",
+]
