@@ -1,0 +1,488 @@
+"""Where and how hard: link wrench, line of action, contact point, contact force (IV-B, IV-C).
+
+Frames. J_i is Pinocchio's frame Jacobian of link i's body frame in LOCAL_WORLD_ALIGNED: rows
+[v_o; omega] of the frame origin o_i in world axes. Then tau = J_i^T F for the wrench
+F = [f; m] with world-axis components and the moment taken about o_i, so eq. 61 gives f̂ and
+m̂ about o_i directly, eq. 63 reads S^T(f) r = m with r = x_c - o_i in world axes, and the
+contact Jacobian of a point x is J_c = J_v - S(x - o_i) J_omega (eq. 60). The wrench is then
+reported in the link frame (LOCAL: rotated into link axes, moment about o_i) and in the world
+frame (Pinocchio's WORLD convention: world axes, moment about the world origin).
+
+Rank. J_i loses row rank structurally for i < 6 (7-DoF arm: J_i has only i non-zero columns)
+and near singularities. Singular values below rank_tol * sigma_max count as zero; the wrenches
+in the null space of J_i^T produce no joint torque and cannot be seen. Then the line of action
+and the contact point are not computed (None), and the null space is described.
+
+Everything is computed for a batch of samples at once: a per-sample loop only for Pinocchio's
+kinematics (one FK + Jacobian call per sample), numpy for the rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from collide.errors import ModelError
+from collide.isolate.meshes import LinkSurface, intersect, link_surface, nearest_to_lines
+from collide.robot import RobotModel
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_LOCAL = pin.ReferenceFrame.LOCAL
+
+
+@dataclass(frozen=True)
+class IsolationSettings:
+    """Tolerances of isolation and identification, and the confidence rule's scales.
+
+    rank_tol: singular values of a Jacobian below rank_tol * sigma_max count as zero.
+    mu_noise_nm: noise level of mu per joint [Nm] (the Panda at rest: ~0.5 Nm offsets).
+    pitch_scale_m: |f.m|/|f|^2 (the pitch of the estimated wrench: 0 for a pure force) at
+        which the pure-force factor of the confidence falls to 1/e.
+    miss_scale_m: miss distance at which the miss factor of the confidence falls to 1/e.
+    max_miss_m: a line missing the mesh by more than this gives no contact point (None).
+    min_force_n: below this |f̂| no line of action is computed.
+    vs_frame: frame of the virtual wrist sensor (eq. 66); None: the last link's frame.
+    """
+
+    rank_tol: float = 1e-2
+    mu_noise_nm: float = 0.5
+    pitch_scale_m: float = 0.02
+    miss_scale_m: float = 0.01
+    max_miss_m: float = 0.05
+    min_force_n: float = 1e-6
+    vs_frame: str | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class ContactEstimate:
+    """Isolation and identification of one contact on link i_c at one instant.
+
+    Vectors are float64 arrays; None where the quantity is unobservable or undefined.
+    mu: (n,) the residual used, = tau_ext estimate (Section IV-C).
+    wrench_link: (6,) [f; m] of eq. 61 in link axes, moment about the link origin [N, Nm].
+    wrench_world: (6,) the same wrench in world axes, moment about the world origin.
+    jacobian_rank, jacobian_singular_values: of J_i (6 x n, LOCAL_WORLD_ALIGNED).
+    unobservable: text naming the null space of J_i^T, or None at full row rank.
+    unobservable_basis_link: (6, k) orthonormal wrench directions [f; m] (link axes, moment
+        about the link origin) that produce no joint torque, or None.
+    pitch_m: f.m / |f|^2 of the estimated wrench: 0 for a pure force (eq. 62).
+    line_point_world: (3,) point D of eq. 64 (nearest to the link origin on the line of action).
+    line_direction_world: (3,) unit f̂.
+    candidates: (A, B) world points where the line enters (push) and leaves (pull) the mesh.
+    contact_point_world_m / contact_point_link_m: the push point A, or when the line misses by
+        at most max_miss_m the nearest surface point; with tcp_frame the TCP origin.
+    miss_distance_m: 0 when the line hits the mesh, else distance of the nearest surface point.
+    nearest_surface_point_world: (3,) that nearest point when the line misses.
+    force_world_n: (3,) F̂_ext of eq. 65 at the contact point (or the force part of the TCP
+        wrench), world axes.
+    moment_world_nm: (3,) moment about the TCP (world axes), only with tcp_frame.
+    fit_residual_nm: |mu - J_c^T F̂_ext|: the part of mu the identified contact leaves unexplained.
+    wrench_virtual_sensor: (6,) F̂_vs of eq. 66 in the sensor frame's axes, moment about its
+        origin; only when the contact is on the last link (a wrist sensor sees only what acts
+        beyond it).
+    confidence: 0..1 (see confidence_rule in docs/isolation.md), for the contact point.
+    """
+
+    link_index: int
+    link: str
+    mu: FloatArray
+    wrench_link: FloatArray | None
+    wrench_world: FloatArray | None
+    jacobian_rank: int
+    jacobian_singular_values: FloatArray
+    unobservable: str | None
+    unobservable_basis_link: FloatArray | None
+    pitch_m: float | None
+    line_point_world: FloatArray | None
+    line_direction_world: FloatArray | None
+    candidates: tuple[FloatArray, ...]
+    contact_point_world_m: FloatArray | None
+    contact_point_link_m: FloatArray | None
+    miss_distance_m: float | None
+    nearest_surface_point_world: FloatArray | None
+    confidence: float
+    force_world_n: FloatArray | None
+    moment_world_nm: FloatArray | None = None
+    fit_residual_nm: float | None = None
+    tcp_frame: str | None = None
+    virtual_sensor_frame: str | None = None
+    wrench_virtual_sensor: FloatArray | None = None
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def force_magnitude_n(self) -> float | None:
+        return None if self.force_world_n is None else float(np.linalg.norm(self.force_world_n))
+
+
+@dataclass(frozen=True, eq=False)
+class _Batch:
+    """Per-sample results for B samples (arrays with leading dimension B); NaN where undefined."""
+
+    rank: IntArray  # (B,)
+    sv: FloatArray  # (B, m) singular values of J_i
+    u: FloatArray  # (B, 6, 6) left singular vectors of J_i (wrench space, LWA)
+    wrench_lwa: FloatArray  # (B, 6) eq. 61, world axes, moment about o_i
+    origin: FloatArray  # (B, 3) link frame origin o_i
+    rotation: FloatArray  # (B, 3, 3) link frame orientation
+    pitch: FloatArray  # (B,)
+    line_point: FloatArray  # (B, 3) world
+    line_dir: FloatArray  # (B, 3) world
+    point_a: FloatArray  # (B, 3) push candidate
+    point_b: FloatArray  # (B, 3) pull candidate
+    nearest: FloatArray  # (B, 3)
+    miss: FloatArray  # (B,)
+    contact: FloatArray  # (B, 3) world
+    force: FloatArray  # (B, 3) world
+    moment: FloatArray  # (B, 3) world, TCP only
+    fit_residual: FloatArray  # (B,)
+    confidence: FloatArray  # (B,)
+    vs_wrench: FloatArray  # (B, 6)
+    jc_rank: IntArray  # (B,) rank of the contact Jacobian used in eq. 65
+
+
+def _pinv_transpose(J: FloatArray, rank_tol: float) -> tuple[FloatArray, IntArray, FloatArray, FloatArray]:
+    """(J^T)# for a batch J (B, m, n) by SVD with a relative tolerance.
+
+    Returns (pinv (B, m, n) such that F = pinv @ mu, rank (B,), singular values (B, k),
+    U (B, m, m)).
+    """
+    U, s, Vt = np.linalg.svd(J, full_matrices=True)  # J = U diag(s) Vt
+    smax = s[:, :1]
+    keep = s > rank_tol * np.maximum(smax, 1e-300)
+    inv_s = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)  # (B, k)
+    k = s.shape[1]
+    # J^T = V diag(s) U^T, so (J^T)# = U diag(1/s) V^T, restricted to the kept values.
+    pinv = np.einsum("bik,bk,bkj->bij", U[:, :, :k], inv_s, Vt[:, :k, :])
+    return pinv, keep.sum(axis=1).astype(np.int64), s, U
+
+
+def _skew(v: FloatArray) -> FloatArray:
+    """S(v) for a batch (B, 3) -> (B, 3, 3), S(a) b = a x b."""
+    z = np.zeros(v.shape[0])
+    return np.stack(
+        [
+            np.stack([z, -v[:, 2], v[:, 1]], axis=1),
+            np.stack([v[:, 2], z, -v[:, 0]], axis=1),
+            np.stack([-v[:, 1], v[:, 0], z], axis=1),
+        ],
+        axis=1,
+    )
+
+
+def _frame_id(robot: RobotModel, name: str, what: str) -> int:
+    if not robot.model.existFrame(name):
+        names = [f.name for f in robot.model.frames]
+        raise ModelError(f"{what} frame '{name}' not in robot '{robot.name}' (frames: {', '.join(names)})")
+    return int(robot.model.getFrameId(name))
+
+
+def _kinematics(robot: RobotModel, q: FloatArray, frame_ids: list[int], joint_id: int,
+                local: set[int]) -> tuple[dict[int, FloatArray], dict[int, FloatArray], FloatArray]:
+    """Per-sample FK and frame Jacobians: {fid: (B, 6, n)}, {fid: (B, 4, 4) oMf}, (B, 4, 4) oMi."""
+    model, data = robot.model, robot.data
+    B, n = q.shape
+    jac = {f: np.empty((B, 6, n)) for f in frame_ids}
+    pose = {f: np.empty((B, 4, 4)) for f in frame_ids}
+    joint_pose = np.empty((B, 4, 4))
+    for k in range(B):  # Pinocchio has no batch Jacobian; ~5 µs per sample
+        pin.computeJointJacobians(model, data, q[k])
+        pin.updateFramePlacements(model, data)
+        for f in frame_ids:
+            jac[f][k] = pin.getFrameJacobian(model, data, f, _LOCAL if f in local else _LWA)
+            pose[f][k] = data.oMf[f].homogeneous
+        joint_pose[k] = data.oMi[joint_id].homogeneous
+    return jac, pose, joint_pose
+
+
+def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index: int,
+                    tcp_frame: str | None, settings: IsolationSettings) -> _Batch:
+    B, n = q.shape
+    fid = robot.link_frame_id(link_index)
+    joint_id = int(robot.model.frames[fid].parentJoint)
+    vs_name = settings.vs_frame or robot.link_frames[-1]
+    vs_id = _frame_id(robot, vs_name, "virtual sensor")
+    frame_ids = [fid, vs_id]
+    tcp_id = None
+    if tcp_frame is not None:
+        tcp_id = _frame_id(robot, tcp_frame, "TCP")
+        frame_ids.append(tcp_id)
+    frame_ids = list(dict.fromkeys(frame_ids))
+    # The virtual sensor measures in its own axes (LOCAL); if it is the link frame too, derive it.
+    jac, pose, joint_pose = _kinematics(robot, q, frame_ids, joint_id, local=set())
+    J = jac[fid]
+    origin = pose[fid][:, :3, 3]
+    rotation = pose[fid][:, :3, :3]
+
+    # eq. 61: F̂_i = (J_i^T)# mu, world axes, moment about o_i.
+    pinv, rank, sv, U = _pinv_transpose(J, settings.rank_tol)
+    wrench = np.einsum("bij,bj->bi", pinv, mu)
+    f, m = wrench[:, :3], wrench[:, 3:]
+    fnorm = np.linalg.norm(f, axis=1)
+    full = rank >= 6
+    has_line = full & (fnorm > settings.min_force_n)
+    safe = np.where(fnorm > 0, fnorm, 1.0)
+    u_dir = f / safe[:, None]
+    pitch = np.einsum("bk,bk->b", f, m) / safe**2  # 0 for a pure force (eq. 62)
+    # eq. 64: r_d = (S^T(f))# m = f x m / |f|^2 (the pseudoinverse of S^T(f) in closed form).
+    r_d = np.cross(f, m) / (safe**2)[:, None]
+    line_point = origin + r_d
+
+    nan3 = np.full((B, 3), np.nan)
+    point_a, point_b, nearest, contact = nan3.copy(), nan3.copy(), nan3.copy(), nan3.copy()
+    miss = np.full(B, np.nan)
+    line_point = np.where(has_line[:, None], line_point, np.nan)
+    line_dir = np.where(has_line[:, None], u_dir, np.nan)
+    pitch = np.where(has_line, pitch, np.nan)
+
+    surface: LinkSurface | None = None
+    if tcp_id is None and np.any(has_line):
+        surface = link_surface(robot, link_index)
+        idx = np.flatnonzero(has_line)
+        Rj = joint_pose[idx, :3, :3]
+        pj = joint_pose[idx, :3, 3]
+        # Lines into the surface's (joint) frame.
+        p_loc = np.einsum("bji,bj->bi", Rj, line_point[idx] - pj)
+        d_loc = np.einsum("bji,bj->bi", Rj, u_dir[idx])
+        hits = intersect(surface, p_loc, d_loc)
+        count = hits.count
+        hit = count > 0
+        # A: the first point along f where the line enters the surface (d . n < 0): a force
+        # pushing there points into the link. B: the last point (leaves): pulling.
+        entering = np.where(np.isfinite(hits.t) & (hits.normal_dot < 0), hits.t, np.inf)
+        t_a = np.min(entering, axis=1)
+        t_first = np.nanmin(np.where(np.isfinite(hits.t), hits.t, np.inf), axis=1)
+        t_a = np.where(np.isfinite(t_a), t_a, t_first)
+        t_b = np.max(np.where(np.isfinite(hits.t), hits.t, -np.inf), axis=1)
+        for arr, tt in ((point_a, t_a), (point_b, t_b)):
+            vals = line_point[idx] + tt[:, None] * u_dir[idx]
+            arr[idx[hit]] = vals[hit]
+        miss[idx[hit]] = 0.0
+        contact[idx[hit]] = point_a[idx[hit]]
+        if np.any(~hit):
+            jm = np.flatnonzero(~hit)
+            sp, _, dist = nearest_to_lines(surface, p_loc[jm], d_loc[jm])
+            sp_world = np.einsum("bij,bj->bi", Rj[jm], sp) + pj[jm]
+            nearest[idx[jm]] = sp_world
+            miss[idx[jm]] = dist
+            close = dist <= settings.max_miss_m
+            contact[idx[jm[close]]] = sp_world[close]
+
+    # eq. 65 at the contact point: J_c = J_v - S(x_c - o_i) J_omega (3 x n, world axes).
+    force, moment = nan3.copy(), nan3.copy()
+    fit = np.full(B, np.nan)
+    jc_rank = np.zeros(B, dtype=np.int64)
+    if tcp_id is not None:
+        Jt = jac[tcp_id]
+        pinv_t, jc_rank, _, _ = _pinv_transpose(Jt, settings.rank_tol)
+        w_t = np.einsum("bij,bj->bi", pinv_t, mu)
+        ok = jc_rank >= 6
+        force[ok], moment[ok] = w_t[ok, :3], w_t[ok, 3:]
+        contact = pose[tcp_id][:, :3, 3].copy()
+        fit = np.linalg.norm(mu - np.einsum("bji,bj->bi", Jt, w_t), axis=1)
+    else:
+        ok = np.all(np.isfinite(contact), axis=1)
+        if np.any(ok):
+            r = contact[ok] - origin[ok]
+            Jc = J[ok, :3] - np.einsum("bij,bjk->bik", _skew(r), J[ok, 3:])
+            pinv_c, rk, _, _ = _pinv_transpose(Jc, settings.rank_tol)
+            fc = np.einsum("bij,bj->bi", pinv_c, mu[ok])
+            force[ok] = fc
+            jc_rank[ok] = rk
+            fit[ok] = np.linalg.norm(mu[ok] - np.einsum("bji,bj->bi", Jc, fc), axis=1)
+        # No contact point but a full-rank wrench: the force of eq. 61 is the contact force.
+        fallback = ~ok & has_line
+        force[fallback] = f[fallback]
+
+    # eq. 66: the virtual wrist sensor, in its own axes (moment about its origin).
+    vs_wrench = np.full((B, 6), np.nan)
+    if link_index == robot.n:
+        Jvs_lwa = jac[vs_id]
+        pinv_v, rk_v, _, _ = _pinv_transpose(Jvs_lwa, settings.rank_tol)
+        w_v = np.einsum("bij,bj->bi", pinv_v, mu)
+        Rv = pose[vs_id][:, :3, :3]
+        local = np.concatenate(
+            [np.einsum("bji,bj->bi", Rv, w_v[:, :3]), np.einsum("bji,bj->bi", Rv, w_v[:, 3:])], axis=1
+        )
+        vs_wrench[rk_v >= 6] = local[rk_v >= 6]
+
+    confidence = _confidence(settings, J, pinv, rank, fnorm, pitch, miss, contact, fit, mu,
+                             tcp=tcp_id is not None, jc_rank=jc_rank)
+    return _Batch(
+        rank=rank, sv=sv, u=U, wrench_lwa=wrench, origin=origin, rotation=rotation, pitch=pitch,
+        line_point=line_point, line_dir=line_dir, point_a=point_a, point_b=point_b,
+        nearest=nearest, miss=miss, contact=contact, force=force, moment=moment,
+        fit_residual=fit, confidence=confidence, vs_wrench=vs_wrench, jc_rank=jc_rank,
+    )
+
+
+def _confidence(settings: IsolationSettings, J: FloatArray, pinv: FloatArray, rank: IntArray,
+                fnorm: FloatArray, pitch: FloatArray, miss: FloatArray, contact: FloatArray,
+                fit: FloatArray, mu: FloatArray, *, tcp: bool, jc_rank: IntArray) -> FloatArray:
+    """Confidence of the contact point and force, 0..1: a product of factors.
+
+    rank:  0 unless J_i has full row rank (6), then 1.
+    snr:   1 - f_noise/|f̂|, f_noise = mu_noise * ||force rows of (J_i^T)#||_2: the force the
+           noise level of mu can fake in the worst direction.
+    pure:  exp(-|pitch| / pitch_scale): a pure force (eq. 62) has zero pitch.
+    miss:  exp(-miss / miss_scale): 1 when the line hits the mesh.
+    With tcp_frame, rank and snr use J_TCP and the pure/miss factors are replaced by
+    exp(-fit/(3 mu_noise)) (how well the TCP wrench explains mu).
+    """
+    if tcp:
+        c_rank = (jc_rank >= 6).astype(np.float64)
+        c_fit = np.exp(-np.nan_to_num(fit, nan=np.inf) / (3.0 * settings.mu_noise_nm))
+        return c_rank * c_fit
+    c_rank = (rank >= 6).astype(np.float64)
+    f_noise = settings.mu_noise_nm * np.linalg.norm(pinv[:, :3, :], ord=2, axis=(1, 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c_snr = np.clip(1.0 - f_noise / fnorm, 0.0, 1.0)
+    c_pure = np.exp(-np.abs(np.nan_to_num(pitch, nan=np.inf)) / settings.pitch_scale_m)
+    c_miss = np.exp(-np.nan_to_num(miss, nan=np.inf) / settings.miss_scale_m)
+    c_point = np.all(np.isfinite(contact), axis=1).astype(np.float64)
+    return np.nan_to_num(c_rank * c_snr * c_pure * c_miss * c_point, nan=0.0)
+
+
+def _describe_null(basis_link: FloatArray, link: str) -> str:
+    """Describe the null space of J_i^T (6, k) in words, link axes."""
+    parts = []
+    for col in basis_link.T:
+        fpart, mpart = col[:3], col[3:]
+        fn, mn = np.linalg.norm(fpart), np.linalg.norm(mpart)
+        if mn < 1e-3 * max(fn, 1e-300):
+            parts.append(f"force along ({fpart[0]/fn:+.2f}, {fpart[1]/fn:+.2f}, {fpart[2]/fn:+.2f})")
+        elif fn < 1e-3 * max(mn, 1e-300):
+            parts.append(f"moment about ({mpart[0]/mn:+.2f}, {mpart[1]/mn:+.2f}, {mpart[2]/mn:+.2f})")
+        else:
+            parts.append(
+                f"wrench f=({fpart[0]:+.2f}, {fpart[1]:+.2f}, {fpart[2]:+.2f}) "
+                f"m=({mpart[0]:+.2f}, {mpart[1]:+.2f}, {mpart[2]:+.2f})"
+            )
+    k = basis_link.shape[1]
+    return (
+        f"{k} of 6 wrench directions on {link} produce no joint torque (null space of J^T, "
+        f"{link} axes, moment about its origin, N and Nm per unit): " + "; ".join(parts)
+    )
+
+
+def _check_inputs(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index: int) -> None:
+    if q.shape != mu.shape or q.ndim != 2 or q.shape[1] != robot.n:
+        raise ModelError(
+            f"q {q.shape} and mu {mu.shape} must both be (N, {robot.n}) for robot '{robot.name}'"
+        )
+    if not 1 <= link_index <= robot.n:
+        raise ModelError(f"link index {link_index} outside 1..{robot.n}; pass the isolated link i_c")
+
+
+def _contact_from_batch(robot: RobotModel, b: _Batch, k: int, mu: FloatArray, link_index: int,
+                        tcp_frame: str | None, settings: IsolationSettings) -> ContactEstimate:
+    link = robot.link_frames[link_index - 1]
+    notes: list[str] = []
+    R, o = b.rotation[k], b.origin[k]
+    w = b.wrench_lwa[k]
+    rank = int(b.rank[k])
+    full = rank >= 6
+    wrench_link = np.concatenate([R.T @ w[:3], R.T @ w[3:]])
+    wrench_world = np.concatenate([w[:3], w[3:] + np.cross(o, w[:3])])
+    unobservable = None
+    basis_link = None
+    if not full:
+        basis = b.u[k][:, rank:]  # null space of J_i^T in LWA wrench coordinates
+        basis_link = np.concatenate([R.T @ basis[:3], R.T @ basis[3:]], axis=0)
+        unobservable = _describe_null(basis_link, link)
+        notes.append(
+            f"J of {link} has rank {rank} < 6: the wrench shown is its observable part only "
+            "(minimum norm); no line of action or contact point"
+        )
+
+    def vec(a: FloatArray) -> FloatArray | None:
+        return a.copy() if np.all(np.isfinite(a)) else None
+
+    candidates = tuple(p.copy() for p in (b.point_a[k], b.point_b[k]) if np.all(np.isfinite(p)))
+    contact = vec(b.contact[k])
+    miss = float(b.miss[k]) if np.isfinite(b.miss[k]) else None
+    if tcp_frame is None and full:
+        if miss is not None and miss > 0:
+            if contact is None:
+                notes.append(
+                    f"line of action misses {link}'s mesh by {miss * 1e3:.1f} mm "
+                    f"(> {settings.max_miss_m * 1e3:.0f} mm): no contact point; force from eq. 61"
+                )
+            else:
+                notes.append(
+                    f"line of action misses {link}'s mesh by {miss * 1e3:.1f} mm: "
+                    "contact point is the nearest surface point"
+                )
+        if b.pitch[k] is not None and np.isfinite(b.pitch[k]) and abs(b.pitch[k]) > settings.pitch_scale_m:
+            notes.append(
+                f"wrench is not a pure force (pitch {b.pitch[k] * 1e3:.0f} mm): "
+                "contact moments or a second contact"
+            )
+    if tcp_frame is not None:
+        tcp_joint = int(robot.model.frames[robot.model.getFrameId(tcp_frame)].parentJoint)
+        if link_index != tcp_joint:
+            notes.append(
+                f"isolated link {link_index} is not the TCP's link (joint {tcp_joint}): "
+                "the TCP wrench may not explain mu"
+            )
+        if int(b.jc_rank[k]) < 6:
+            notes.append(f"J of TCP frame {tcp_frame} has rank {int(b.jc_rank[k])} < 6: no TCP wrench")
+    contact_link = None if contact is None else R.T @ (contact - o)
+    force = vec(b.force[k])
+    vs_name = settings.vs_frame or robot.link_frames[-1]
+    return ContactEstimate(
+        link_index=link_index,
+        link=link,
+        mu=mu.copy(),
+        wrench_link=wrench_link,
+        wrench_world=wrench_world if full else None,
+        jacobian_rank=rank,
+        jacobian_singular_values=b.sv[k].copy(),
+        unobservable=unobservable,
+        unobservable_basis_link=basis_link,
+        pitch_m=float(b.pitch[k]) if np.isfinite(b.pitch[k]) else None,
+        line_point_world=vec(b.line_point[k]),
+        line_direction_world=vec(b.line_dir[k]),
+        candidates=candidates,
+        contact_point_world_m=contact,
+        contact_point_link_m=contact_link,
+        miss_distance_m=miss,
+        nearest_surface_point_world=vec(b.nearest[k]),
+        confidence=float(b.confidence[k]),
+        force_world_n=force,
+        moment_world_nm=vec(b.moment[k]) if tcp_frame is not None else None,
+        fit_residual_nm=float(b.fit_residual[k]) if np.isfinite(b.fit_residual[k]) else None,
+        tcp_frame=tcp_frame,
+        virtual_sensor_frame=vs_name,
+        wrench_virtual_sensor=vec(b.vs_wrench[k]),
+        notes=tuple(notes),
+    )
+
+
+def estimate_contact(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index: int,
+                     tcp_frame: str | None = None,
+                     settings: IsolationSettings | None = None) -> ContactEstimate:
+    """Isolate and identify one contact from the settled residual mu at configuration q.
+
+    Args:
+        robot: the model, with collision meshes for contact points.
+        q: (n,) joint positions [rad].
+        mu: (n,) the residual, an estimate of tau_ext [Nm] (survey sign, eq. 5).
+        link_index: isolated link i_c, 1-based (eq. 58).
+        tcp_frame: a frame name for task contacts: J_c = J_TCP, full 6-D wrench (IV-C, 1).
+        settings: tolerances and the confidence rule's scales.
+
+    Raises:
+        ModelError: shapes do not match the robot, unknown frame, or no collision geometry.
+    """
+    settings = settings or IsolationSettings()
+    q2 = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    mu2 = np.atleast_2d(np.asarray(mu, dtype=np.float64))
+    _check_inputs(robot, q2, mu2, link_index)
+    b = _estimate_batch(robot, q2[:1], mu2[:1], link_index, tcp_frame, settings)
+    return _contact_from_batch(robot, b, 0, mu2[0], link_index, tcp_frame, settings)

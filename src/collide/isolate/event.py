@@ -1,0 +1,155 @@
+"""One detected event: the settled estimate and the time series over the event.
+
+Settling. The momentum residual follows tau_ext through the first-order filter of eq. 47, so
+r lags tau_ext with time constant 1/K_O (95 % of a step after 3/K_O). The settled estimate is
+computed from the mean of q and mu over the window
+    W = {k : i_detect + ceil(3 / (K_O dt)) <= k <= i_end  and  |mu_k| >= 0.5 max_event |mu|},
+i.e. after the residual has had time to settle and while the contact is strong. For a force
+fixed on the link and a still robot, mu keeps its direction, and the mean only averages noise;
+during motion the rising and falling parts of a contact bias the direction in opposite senses.
+When W has fewer than 2 samples (an impact shorter than 3/K_O) the sample of peak |mu| is
+used instead: there d tau_ext/dt = 0, so the lag error (about (1/K_O) d tau_ext/dt) vanishes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from collide.errors import ModelError
+from collide.isolate.contact import (
+    ContactEstimate,
+    IsolationSettings,
+    _check_inputs,
+    _contact_from_batch,
+    _estimate_batch,
+)
+from collide.robot import RobotModel
+
+FloatArray = npt.NDArray[np.float64]
+
+SETTLE_TIME_CONSTANTS = 3.0
+WINDOW_FRACTION = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class EventEstimate:
+    """Settled estimate of one event and its time series over the event.
+
+    settled: the estimate from the settling window (see module docstring).
+    method: "window-mean" or "peak".
+    window: (first, last) sample indices (inclusive) the settled estimate used.
+    i_peak: sample of the largest |mu| in the event.
+    t_s: (M,) seconds, samples i_detect..i_end inclusive.
+    force_world_n: (M, 3) per-sample contact force (eq. 65), NaN where unobservable.
+    contact_point_world_m: (M, 3) per-sample contact point, NaN where none.
+    confidence: (M,) per-sample confidence, 0..1.
+    mu_norm: (M,) |mu| [Nm].
+    """
+
+    settled: ContactEstimate
+    method: str
+    window: tuple[int, int]
+    i_peak: int
+    t_s: FloatArray
+    force_world_n: FloatArray
+    contact_point_world_m: FloatArray
+    confidence: FloatArray
+    mu_norm: FloatArray
+
+    def rows(self) -> list[dict[str, float | None]]:
+        """One dict per sample for CSV / JSON (NaN -> None)."""
+        def val(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+
+        out = []
+        for k in range(self.t_s.shape[0]):
+            f, p = self.force_world_n[k], self.contact_point_world_m[k]
+            out.append({
+                "t_s": float(self.t_s[k]),
+                "fx_n": val(f[0]), "fy_n": val(f[1]), "fz_n": val(f[2]),
+                "x_m": val(p[0]), "y_m": val(p[1]), "z_m": val(p[2]),
+                "confidence": float(self.confidence[k]),
+                "mu_norm_nm": float(self.mu_norm[k]),
+            })
+        return out
+
+
+def settling_window(mu_norm: FloatArray, i_detect: int, i_end: int, k_o: float, dt_s: float
+                    ) -> tuple[str, int, int, int]:
+    """Return (method, first, last, i_peak) of the settling window (module docstring).
+
+    mu_norm: (N,) |mu| over the whole recording.
+    """
+    seg = mu_norm[i_detect : i_end + 1]
+    i_peak = i_detect + int(np.argmax(seg))
+    settle = int(math.ceil(SETTLE_TIME_CONSTANTS / (k_o * dt_s))) if k_o > 0 and dt_s > 0 else 0
+    idx = np.arange(i_detect, i_end + 1)
+    ok = (idx >= i_detect + settle) & (seg >= WINDOW_FRACTION * seg.max())
+    if ok.sum() < 2:
+        return "peak", i_peak, i_peak, i_peak
+    sel = idx[ok]
+    return "window-mean", int(sel[0]), int(sel[-1]), i_peak
+
+
+def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatArray,
+                   i_detect: int, i_end: int, link_index: int, k_o: float,
+                   tcp_frame: str | None = None,
+                   settings: IsolationSettings | None = None) -> EventEstimate:
+    """Isolate and identify the contact of one detected event.
+
+    Args:
+        q, mu: (N, n) joint positions [rad] and residual [Nm] of the whole recording.
+        t_s: (N,) seconds (uniform clock).
+        i_detect, i_end: first and last sample of the event (inclusive).
+        link_index: isolated link i_c (1-based, eq. 58).
+        k_o: observer gain [1/s] of the residual (sets the settling time).
+        tcp_frame: see estimate_contact.
+
+    Raises:
+        ModelError: shapes do not match, or the event indices are outside the recording.
+    """
+    settings = settings or IsolationSettings()
+    q = np.asarray(q, dtype=np.float64)
+    mu = np.asarray(mu, dtype=np.float64)
+    t_s = np.asarray(t_s, dtype=np.float64)
+    _check_inputs(robot, q, mu, link_index)
+    N = q.shape[0]
+    if not (0 <= i_detect <= i_end < N) or t_s.shape != (N,):
+        raise ModelError(
+            f"event samples {i_detect}..{i_end} and t_s {t_s.shape} must lie in a recording of "
+            f"{N} samples; pass indices from detect_events on the same recording"
+        )
+    dt = float(t_s[1] - t_s[0]) if N > 1 else 0.0
+    mu_norm = np.linalg.norm(mu, axis=1)
+    method, first, last, i_peak = settling_window(mu_norm, i_detect, i_end, k_o, dt)
+    sl = slice(first, last + 1)
+    q_set = q[sl].mean(axis=0, keepdims=True)
+    mu_set = mu[sl].mean(axis=0, keepdims=True)
+    b_set = _estimate_batch(robot, q_set, mu_set, link_index, tcp_frame, settings)
+    settled = _contact_from_batch(robot, b_set, 0, mu_set[0], link_index, tcp_frame, settings)
+    if method == "peak":
+        settled = _with_note(settled, "impact shorter than 3/K_O: estimate at the peak of |mu|")
+
+    ev = slice(i_detect, i_end + 1)
+    b = _estimate_batch(robot, q[ev], mu[ev], link_index, tcp_frame, settings)
+    return EventEstimate(
+        settled=settled,
+        method=method,
+        window=(first, last),
+        i_peak=i_peak,
+        t_s=t_s[ev].copy(),
+        force_world_n=b.force,
+        contact_point_world_m=b.contact,
+        confidence=b.confidence,
+        mu_norm=mu_norm[ev].copy(),
+    )
+
+
+def _with_note(est: ContactEstimate, note: str) -> ContactEstimate:
+    from dataclasses import replace
+
+    return replace(est, notes=est.notes + (note,))

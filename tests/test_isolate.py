@@ -1,0 +1,323 @@
+"""Isolation and identification (survey IV-B, IV-C) on ideal static cases: mu = tau_ext = J_c^T f."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from collide.errors import ModelError
+from collide.isolate import IsolationSettings, estimate_contact, estimate_event
+from collide.isolate.meshes import (
+    intersect_lines,
+    intersect_lines_embree,
+    link_surface,
+    nearest_to_lines,
+)
+from collide.robot import RobotModel, load_robot
+
+Q_POSES = (
+    np.array([0.1, -0.4, 0.2, -2.0, 0.1, 1.7, 0.6]),
+    np.array([-0.8, 0.5, -0.3, -1.2, 0.9, 2.3, -1.1]),
+    np.array([1.2, -1.1, 0.8, -2.5, -1.4, 1.0, 2.0]),
+)
+
+
+@pytest.fixture(scope="module")
+def robot() -> RobotModel:
+    return load_robot("panda")
+
+
+def _frame_state(robot: RobotModel, q: np.ndarray, frame: str) -> tuple[np.ndarray, np.ndarray, pin.SE3]:
+    m, d = robot.model, robot.data
+    fid = m.getFrameId(frame)
+    pin.computeJointJacobians(m, d, q)
+    pin.updateFramePlacements(m, d)
+    J = pin.getFrameJacobian(m, d, fid, pin.LOCAL_WORLD_ALIGNED).copy()
+    return J, d.oMf[fid].translation.copy(), d.oMf[fid].copy()
+
+
+def _point_jacobian(robot: RobotModel, q: np.ndarray, link: int, p_world: np.ndarray) -> np.ndarray:
+    """3 x n linear Jacobian of a point fixed on link i, world axes (independent of isolate)."""
+    J, o, _ = _frame_state(robot, q, robot.link_frames[link - 1])
+    return J[:3] - pin.skew(p_world - o) @ J[3:]
+
+
+def _ideal_cases(robot: RobotModel, link: int, count: int, seed: int):
+    """Points on link i's outer surface with a force pushing into it; only points that are the
+    first surface point along the force line (not hidden inside another merged part)."""
+    rng = np.random.default_rng(seed)
+    surface = link_surface(robot, link)
+    pts, normals = surface.sample(count * 4, seed=seed)
+    m, d = robot.model, robot.data
+    jid = m.frames[robot.link_frame_id(link)].parentJoint
+    out = []
+    for k, (p, n) in enumerate(zip(pts, normals)):
+        q = Q_POSES[k % len(Q_POSES)]
+        # direction into the surface, up to 50 deg off the inward normal
+        tangent = np.cross(n, rng.normal(size=3))
+        tangent /= np.linalg.norm(tangent)
+        ang = np.deg2rad(rng.uniform(0, 50))
+        d_loc = -np.cos(ang) * n + np.sin(ang) * tangent
+        hits = intersect_lines(surface, p[None], d_loc[None])
+        t0 = hits.t[0][np.isfinite(hits.t[0])]
+        if t0.size == 0 or abs(t0.min()) > 1e-9:
+            continue  # hidden: another part of the link is hit first
+        pin.forwardKinematics(m, d, q)
+        oMi = d.oMi[jid]
+        p_w = oMi.act(p)
+        f_w = rng.uniform(10, 60) * (oMi.rotation @ d_loc)
+        out.append((q, p_w, f_w))
+        if len(out) == count:
+            break
+    return out
+
+
+@pytest.mark.parametrize("link", [6, 7])
+def test_ideal_static_recovers_point_and_force(robot: RobotModel, link: int) -> None:
+    cases = _ideal_cases(robot, link, 12, seed=link)
+    assert len(cases) >= 8
+    for q, p_w, f_w in cases:
+        mu = _point_jacobian(robot, q, link, p_w).T @ f_w  # tau_ext = J_c^T f (eq. 6)
+        est = estimate_contact(robot, q, mu, link)
+        assert est.jacobian_rank == 6 and est.unobservable is None
+        assert est.contact_point_world_m is not None and est.force_world_n is not None
+        np.testing.assert_allclose(est.contact_point_world_m, p_w, atol=1e-6)
+        np.testing.assert_allclose(est.force_world_n, f_w, atol=1e-6)
+        assert est.miss_distance_m == 0.0
+        assert est.pitch_m is not None and abs(est.pitch_m) < 1e-9
+        assert est.fit_residual_nm is not None and est.fit_residual_nm < 1e-8
+        assert len(est.candidates) == 2  # A (push) and B (pull)
+        a, b = est.candidates
+        # B lies further along f than A, on the same line
+        assert np.dot(b - a, f_w) >= -1e-12
+        # exact data: only the noise factor (mu_noise_nm = 0.5 Nm by default) lowers confidence
+        assert 0.0 < est.confidence <= 1.0
+        exact = estimate_contact(robot, q, mu, link, settings=IsolationSettings(mu_noise_nm=0.0))
+        assert exact.confidence > 1 - 1e-9
+        noisy = estimate_contact(robot, q, mu, link, settings=IsolationSettings(mu_noise_nm=2.0))
+        assert noisy.confidence < est.confidence or est.confidence == 0.0
+
+
+def test_line_of_action_eqs_63_64(robot: RobotModel) -> None:
+    link = 6
+    q, p_w, f_w = _ideal_cases(robot, link, 1, seed=3)[0]
+    mu = _point_jacobian(robot, q, link, p_w).T @ f_w
+    est = estimate_contact(robot, q, mu, link)
+    _, o, oMf = _frame_state(robot, q, robot.link_frames[link - 1])
+    # wrench in world axes about the link origin, from the link-frame wrench
+    R = oMf.rotation
+    f, m = R @ est.wrench_link[:3], R @ est.wrench_link[3:]
+    np.testing.assert_allclose(f, f_w, atol=1e-8)
+    np.testing.assert_allclose(m, np.cross(p_w - o, f_w), atol=1e-8)  # m = r x f = S^T(f) r (63)
+    r_d = est.line_point_world - o
+    np.testing.assert_allclose(r_d, np.linalg.pinv(pin.skew(f).T) @ m, atol=1e-9)  # eq. 64
+    assert abs(np.dot(r_d, f)) < 1e-9  # D is the foot of the perpendicular from o_i
+    # the true point lies on the line of action
+    u = est.line_direction_world
+    off = (p_w - est.line_point_world) - np.dot(p_w - est.line_point_world, u) * u
+    assert np.linalg.norm(off) < 1e-9
+    # world wrench: moment about the world origin
+    np.testing.assert_allclose(est.wrench_world[3:], np.cross(p_w, f_w), atol=1e-8)
+
+
+@pytest.mark.parametrize("link", [1, 3, 4, 5])
+def test_rank_deficient_links_report_unobservable(robot: RobotModel, link: int) -> None:
+    q = Q_POSES[0]
+    J, _, oMf = _frame_state(robot, q, robot.link_frames[link - 1])
+    mu = J.T @ np.array([5.0, -3.0, 8.0, 0.4, -0.2, 0.3])
+    est = estimate_contact(robot, q, mu, link)
+    assert est.jacobian_rank == link  # J_i has i non-zero columns
+    assert est.unobservable is not None and f"{6 - link} of 6" in est.unobservable
+    assert est.contact_point_world_m is None and est.force_world_n is None
+    assert est.line_point_world is None and est.confidence == 0.0
+    basis = est.unobservable_basis_link
+    assert basis is not None and basis.shape == (6, 6 - link)
+    R = oMf.rotation
+    basis_lwa = np.vstack([R @ basis[:3], R @ basis[3:]])
+    # the null-space wrenches produce no joint torque
+    np.testing.assert_allclose(J.T @ basis_lwa, 0.0, atol=1e-9)
+    # the reported wrench reproduces mu (it is the observable, minimum-norm part)
+    w_lwa = np.concatenate([R @ est.wrench_link[:3], R @ est.wrench_link[3:]])
+    np.testing.assert_allclose(J.T @ w_lwa, mu, atol=1e-9)
+
+
+def test_singular_configuration_is_flagged(robot: RobotModel) -> None:
+    q = np.zeros(7)  # stretched up: joints 1, 3, 5 and 7 axes aligned -> J_6 loses rank
+    J, _, _ = _frame_state(robot, q, "panda_link6")
+    mu = J.T @ np.array([0.0, 10.0, 0.0, 0.0, 0.0, 0.0])
+    est = estimate_contact(robot, q, mu, 6)
+    assert est.jacobian_rank < 6
+    assert est.unobservable is not None
+    assert est.contact_point_world_m is None
+    assert est.jacobian_singular_values[-1] < 1e-2 * est.jacobian_singular_values[0]
+
+
+def test_line_missing_the_mesh(robot: RobotModel) -> None:
+    link = 7
+    q = Q_POSES[0]
+    surface = link_surface(robot, link)
+    _, o, oMf = _frame_state(robot, q, robot.link_frames[link - 1])
+    # a force whose line passes 0.3 m beside the link (pure force, not on the mesh)
+    p_w = o + oMf.rotation @ np.array([0.3, 0.0, 0.1])
+    f_w = oMf.rotation @ np.array([0.0, 0.0, -20.0])
+    mu = _point_jacobian(robot, q, link, p_w).T @ f_w
+    est = estimate_contact(robot, q, mu, link)
+    assert est.candidates == ()
+    assert est.miss_distance_m is not None and est.miss_distance_m > 0.1
+    assert est.contact_point_world_m is None  # beyond max_miss_m
+    assert est.nearest_surface_point_world is not None
+    assert est.force_world_n is not None  # eq. 61's force is still the contact force
+    np.testing.assert_allclose(est.force_world_n, f_w, atol=1e-8)
+    assert est.confidence < 1e-3
+    assert any("misses" in n for n in est.notes)
+    # the nearest point really is the nearest: no surface sample is closer to the line
+    pts, _ = surface.sample(20000, seed=1)
+    pm, dm = robot.data.oMi[7], None
+    pts_w = (pm.rotation @ pts.T).T + pm.translation
+    u = f_w / np.linalg.norm(f_w)
+    rel = pts_w - p_w
+    dist = np.linalg.norm(rel - np.outer(rel @ u, u), axis=1)
+    assert est.miss_distance_m <= dist.min() + 1e-9
+    assert est.miss_distance_m >= dist.min() - 5e-3
+
+
+def test_small_miss_uses_nearest_surface_point(robot: RobotModel) -> None:
+    link = 6
+    q, p_w, f_w = _ideal_cases(robot, link, 1, seed=11)[0]
+    # shift the line sideways by 5 mm: the pure-force line now passes beside the true point
+    side = np.cross(f_w, [0.3, -0.2, 0.9])
+    side = 0.005 * side / np.linalg.norm(side)
+    est0 = estimate_contact(robot, q, _point_jacobian(robot, q, link, p_w).T @ f_w, link)
+    est = estimate_contact(robot, q, _point_jacobian(robot, q, link, p_w + side).T @ f_w, link)
+    assert est.contact_point_world_m is not None
+    if est.miss_distance_m and est.miss_distance_m > 0:
+        assert est.miss_distance_m <= 0.005 + 1e-9
+        assert est.confidence < est0.confidence
+    assert np.linalg.norm(est.contact_point_world_m - p_w) < 0.02
+
+
+def test_tcp_wrench_and_virtual_sensor(robot: RobotModel) -> None:
+    q = Q_POSES[1]
+    tcp = "panda_hand_tcp"
+    Jt, p_tcp, _ = _frame_state(robot, q, tcp)
+    F = np.array([12.0, -4.0, 30.0, 0.5, -1.0, 0.2])  # force and moment at the TCP, world axes
+    mu = Jt.T @ F
+    est = estimate_contact(robot, q, mu, 7, tcp_frame=tcp)
+    np.testing.assert_allclose(est.force_world_n, F[:3], atol=1e-8)
+    np.testing.assert_allclose(est.moment_world_nm, F[3:], atol=1e-8)
+    np.testing.assert_allclose(est.contact_point_world_m, p_tcp, atol=1e-12)
+    assert est.confidence > 0.99
+    # virtual wrist sensor (eq. 66) at the last link's frame, in its own axes
+    _, o7, oMf7 = _frame_state(robot, q, "panda_link7")
+    R7 = oMf7.rotation
+    expect = np.concatenate([R7.T @ F[:3], R7.T @ (F[3:] + np.cross(p_tcp - o7, F[:3]))])
+    assert est.virtual_sensor_frame == "panda_link7"
+    np.testing.assert_allclose(est.wrench_virtual_sensor, expect, atol=1e-8)
+    # flange frame as the sensor
+    est8 = estimate_contact(robot, q, mu, 7, settings=IsolationSettings(vs_frame="panda_link8"))
+    _, o8, oMf8 = _frame_state(robot, q, "panda_link8")
+    R8 = oMf8.rotation
+    expect8 = np.concatenate([R8.T @ F[:3], R8.T @ (F[3:] + np.cross(p_tcp - o8, F[:3]))])
+    np.testing.assert_allclose(est8.wrench_virtual_sensor, expect8, atol=1e-8)
+    # a contact on link 6 is not seen by a wrist sensor
+    J6, _, _ = _frame_state(robot, q, "panda_link6")
+    assert estimate_contact(robot, q, J6.T @ F, 6).wrench_virtual_sensor is None
+
+
+def test_bad_inputs_raise(robot: RobotModel) -> None:
+    with pytest.raises(ModelError, match="must both be"):
+        estimate_contact(robot, np.zeros(6), np.zeros(6), 6)
+    with pytest.raises(ModelError, match="outside 1..7"):
+        estimate_contact(robot, np.zeros(7), np.zeros(7), 8)
+    with pytest.raises(ModelError, match="TCP frame 'nope'"):
+        estimate_contact(robot, Q_POSES[0], np.ones(7), 7, tcp_frame="nope")
+
+
+def test_embree_and_moller_trumbore_agree(robot: RobotModel) -> None:
+    surface = link_surface(robot, 7)
+    rng = np.random.default_rng(0)
+    center = surface.vertices.mean(axis=0)
+    p = center + rng.normal(scale=0.05, size=(400, 3))
+    d = rng.normal(size=(400, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    a = intersect_lines(surface, p, d)
+    b = intersect_lines_embree(surface, p, d)
+    assert a.count.sum() > 300
+    np.testing.assert_array_equal(a.count, b.count)
+    w = min(a.t.shape[1], b.t.shape[1])
+    np.testing.assert_allclose(a.t[:, :w], b.t[:, :w], atol=1e-6, equal_nan=True)
+    np.testing.assert_allclose(a.normal_dot[:, :w], b.normal_dot[:, :w], atol=1e-6, equal_nan=True)
+
+
+def test_nearest_to_lines_matches_dense_sampling(robot: RobotModel) -> None:
+    surface = link_surface(robot, 6)
+    pts, _ = surface.sample(30000, seed=2)
+    rng = np.random.default_rng(5)
+    p = surface.vertices.mean(axis=0) + rng.normal(scale=0.3, size=(20, 3))
+    d = rng.normal(size=(20, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    hits = intersect_lines(surface, p, d)
+    sp, _, dist = nearest_to_lines(surface, p, d)
+    for k in np.flatnonzero(hits.count == 0):
+        rel = pts - p[k]
+        brute = np.linalg.norm(rel - np.outer(rel @ d[k], d[k]), axis=1).min()
+        assert dist[k] <= brute + 1e-9 and dist[k] >= brute - 3e-3
+        rel_sp = sp[k] - p[k]
+        assert abs(np.linalg.norm(rel_sp - (rel_sp @ d[k]) * d[k]) - dist[k]) < 1e-9
+
+
+def _filtered(tau: np.ndarray, k_o: float, dt: float) -> np.ndarray:
+    """r of eq. 47 for a given tau_ext: exact first-order discretization, r(0) = 0."""
+    a = np.exp(-k_o * dt)
+    r = np.zeros_like(tau)
+    for k in range(1, tau.shape[0]):
+        r[k] = a * r[k - 1] + (1 - a) * tau[k - 1]
+    return r
+
+
+def test_event_settles_on_the_contact(robot: RobotModel) -> None:
+    link = 7
+    q0, p_w, f_w = _ideal_cases(robot, link, 1, seed=21)[0]
+    dt, k_o = 0.001, 50.0
+    t = np.arange(800) * dt
+    profile = np.clip((t - 0.2) / 0.05, 0, 1) * np.clip((0.55 - t) / 0.05, 0, 1)  # ramp-hold-release
+    tau = np.outer(profile, _point_jacobian(robot, q0, link, p_w).T @ f_w)
+    mu = _filtered(tau, k_o, dt)
+    q = np.tile(q0, (t.size, 1))
+    i_detect, i_end = 205, 600
+    ev = estimate_event(robot, q, mu, t, i_detect, i_end, link, k_o)
+    assert ev.method == "window-mean"
+    assert ev.window[0] >= i_detect + 60  # 3 / K_O = 60 ms = 60 samples
+    np.testing.assert_allclose(ev.settled.contact_point_world_m, p_w, atol=1e-6)
+    # the residual reaches ~ (1 - e^-3..) of the force within the window; the mean is a bit lower
+    assert np.linalg.norm(ev.settled.force_world_n) == pytest.approx(np.linalg.norm(f_w), rel=0.05)
+    fdir = ev.settled.force_world_n / np.linalg.norm(ev.settled.force_world_n)
+    assert np.dot(fdir, f_w / np.linalg.norm(f_w)) > np.cos(np.deg2rad(0.01))
+    assert ev.t_s.shape == (i_end - i_detect + 1,)
+    assert ev.force_world_n.shape == ev.contact_point_world_m.shape == (ev.t_s.size, 3)
+    inside = np.all(np.isfinite(ev.contact_point_world_m), axis=1)
+    assert inside.mean() > 0.9
+    np.testing.assert_allclose(ev.contact_point_world_m[inside], np.broadcast_to(p_w, (inside.sum(), 3)), atol=1e-6)
+    rows = json.loads(json.dumps(ev.rows()))
+    assert len(rows) == ev.t_s.size and set(rows[0]) >= {"t_s", "fx_n", "x_m", "confidence"}
+
+
+def test_short_impact_falls_back_to_peak(robot: RobotModel) -> None:
+    link = 6
+    q0, p_w, f_w = _ideal_cases(robot, link, 1, seed=31)[0]
+    dt, k_o = 0.001, 50.0
+    t = np.arange(300) * dt
+    profile = np.exp(-0.5 * ((t - 0.1) / 0.004) ** 2)  # ~10 ms impact
+    tau = np.outer(profile, _point_jacobian(robot, q0, link, p_w).T @ f_w)
+    mu = _filtered(tau, k_o, dt)
+    q = np.tile(q0, (t.size, 1))
+    ev = estimate_event(robot, q, mu, t, 95, 140, link, k_o)
+    assert ev.method == "peak"
+    assert ev.window == (ev.i_peak, ev.i_peak)
+    np.testing.assert_allclose(ev.settled.contact_point_world_m, p_w, atol=1e-6)
+    assert any("peak" in n for n in ev.settled.notes)
+    with pytest.raises(ModelError, match="event samples"):
+        estimate_event(robot, q, mu, t, 200, 400, link, k_o)
