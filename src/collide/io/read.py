@@ -349,9 +349,20 @@ def read_log(
         SignalError: a signal is malformed (NaN/inf, too short, no overlap).
         ModelError: joint names or counts do not match joint_names.
     """
+    return read_source(open_source(path), bindings, joint_names, time_source, rate_hz, joint_limits)
+
+
+def read_source(
+    source: LogSource,
+    bindings: Mapping[str, str] | None = None,
+    joint_names: Sequence[str] | None = None,
+    time_source: str = "log",
+    rate_hz: float | None = None,
+    joint_limits: tuple[Sequence[float], Sequence[float]] | None = None,
+) -> Recording:
+    """read_log on an opened source (see read_log)."""
     if time_source not in TIME_SOURCES:
         raise SignalError(f"time source '{time_source}' unknown; use one of {', '.join(TIME_SOURCES)}")
-    source = open_source(path)
     from collide.io.tables import TableSource, read_table
 
     if isinstance(source, TableSource):

@@ -1,0 +1,57 @@
+"""`collide info LOG`: topics, rates, span, the signals collide finds and how, joints, gaps."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from collide.cli.app import app, console, handles_errors, warn
+from collide.cli.options import SignalOpt, TimeOpt, parse_bindings
+
+
+def _stamp(ns: int | None, t0: int | None) -> str:
+    if ns is None or t0 is None:
+        return "-"
+    return f"{(ns - t0) * 1e-9:.3f}"
+
+
+@app.command()
+@handles_errors
+def info(
+    log: Annotated[Path, typer.Argument(help="Log file (MCAP, .bag, rosbag2 folder, CSV).")],
+    signal: SignalOpt = None,
+    time: TimeOpt = "log",
+) -> None:
+    """Show what a log holds and which signals collide reads from it."""
+    from collide.io import inspect_log
+
+    li = inspect_log(log, bindings=parse_bindings(signal) or None, time_source=time)
+    console.print(f"[bold]{li.path}[/]  ({li.format}, {li.duration_s:.3f} s)", highlight=False)
+    t0 = li.start_ns
+    table = Table(title="topics")
+    table.add_column("topic", overflow="fold")
+    table.add_column("type", overflow="fold")
+    for col in ("encoding", "msgs", "Hz", "first \\[s]", "last \\[s]"):
+        table.add_column(col, justify="right" if col != "encoding" else "left", no_wrap=True)
+    for t in li.topics:
+        table.add_row(t.name, t.type or "-", t.encoding, str(t.count), f"{t.rate_hz:.1f}",
+                      _stamp(t.first_ns, t0), _stamp(t.last_ns, t0))
+    console.print(table)
+    if li.signals:
+        st = Table(title=f"signals (clock {li.clock_rate_hz:.1f} Hz, {li.n_samples} samples, {li.time_source} time)")
+        st.add_column("signal")
+        st.add_column("source")
+        st.add_column("how")
+        for s in li.signals:
+            st.add_row(s.signal, s.path, s.how + (f" ({s.detail})" if s.detail else ""))
+        console.print(st)
+        console.print(f"joints: {', '.join(li.joint_names)}", highlight=False)
+    for g in li.gaps:
+        console.print(f"gap: {g}", highlight=False)
+    for w in li.warnings:
+        warn(w)
+    if li.read_error:
+        warn(f"signals not readable: {li.read_error}")

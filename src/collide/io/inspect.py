@@ -1,0 +1,111 @@
+"""inspect_log: what a log holds and what collide would read from it (for `collide info`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+from collide.errors import CollideError
+from collide.io.read import SLOW_RATE_HZ, open_source, read_source, resolve_bindings
+from collide.io.source import TopicInfo
+
+
+@dataclass(frozen=True)
+class SignalInfo:
+    """One signal collide found: where from and how it was chosen ("auto", "metadata", "--signal")."""
+
+    signal: str
+    path: str
+    how: str
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class LogInfo:
+    """Summary of a log. Times are ns (log time); rates in Hz.
+
+    signals: what read_log binds (after reading; a default that failed is not listed).
+    read_error: why read_log failed on this log with these options, or None.
+    """
+
+    path: str
+    format: str
+    topics: tuple[TopicInfo, ...]
+    start_ns: int | None
+    end_ns: int | None
+    signals: tuple[SignalInfo, ...]
+    joint_names: tuple[str, ...]
+    clock_rate_hz: float
+    n_samples: int
+    time_source: str
+    gaps: tuple[str, ...]
+    warnings: tuple[str, ...]
+    read_error: str | None = None
+    metadata: Mapping[str, Mapping[str, str]] | None = None
+
+    @property
+    def duration_s(self) -> float:
+        if self.start_ns is None or self.end_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) * 1e-9
+
+
+def inspect_log(
+    path: str | Path, bindings: Mapping[str, str] | None = None, time_source: str = "log"
+) -> LogInfo:
+    """Describe a log: topics, counts, rates, span, the signals read_log would use, joints, gaps.
+
+    Raises:
+        LogReadError: the file cannot be opened at all (a failure to bind signals is reported in
+        LogInfo.read_error instead, so the topics can still be shown).
+    """
+    source = open_source(path)
+    topics = source.topics()
+    firsts = [t.first_ns for t in topics.values() if t.first_ns is not None]
+    lasts = [t.last_ns for t in topics.values() if t.last_ns is not None]
+    warnings: list[str] = list(source.warnings)
+    signals: tuple[SignalInfo, ...] = ()
+    joint_names: tuple[str, ...] = ()
+    rate = 0.0
+    n_samples = 0
+    error = None
+    try:
+        chosen = {b.signal: b for b in resolve_bindings(source, topics, bindings)} if source.format != "csv" else {}
+        rec = read_source(source, bindings=bindings, time_source=time_source)
+        how = rec.meta.get("bindings_how", {})
+        signals = tuple(
+            SignalInfo(s, p, str(how.get(s, "auto")) if isinstance(how, dict) else "auto",
+                       chosen[s].detail if s in chosen else "")
+            for s, p in rec.sources.items()
+        )
+        joint_names = rec.joint_names
+        rate = rec.rate_hz
+        n_samples = rec.n_samples
+        warnings.extend(rec.warnings)
+    except CollideError as err:
+        error = str(err)
+    bound_topics = {p.lstrip("-").split(".", 1)[0] for p in (s.path for s in signals)}
+    for t in topics.values():
+        if t.name in bound_topics and 0 < t.rate_hz < SLOW_RATE_HZ:
+            warnings.append(
+                f"topic {t.name} is recorded at {t.rate_hz:.3g} Hz (franka_ros publishes franka_states at 30 Hz "
+                "by default): detection delays cannot be judged from it; record at >= 1 kHz"
+            )
+    gaps = tuple(w for w in warnings if "gaps longer than" in w)
+    return LogInfo(
+        path=str(path),
+        format=source.format,
+        topics=tuple(sorted(topics.values(), key=lambda t: t.name)),
+        start_ns=min(firsts) if firsts else None,
+        end_ns=max(lasts) if lasts else None,
+        signals=signals,
+        joint_names=joint_names,
+        clock_rate_hz=rate,
+        n_samples=n_samples,
+        time_source=time_source,
+        gaps=gaps,
+        warnings=tuple(dict.fromkeys(w for w in warnings if w not in gaps)),
+        read_error=error,
+        metadata=dict(source.metadata),
+    )
