@@ -74,11 +74,11 @@ def walk(msg: Any, fields: Sequence[str]) -> Any:
     return value
 
 
-def to_row(value: Any) -> list[float] | None:
+def to_row(value: Any) -> Any:
     """Turn a leaf into a list of floats: arrays, scalars, bools, or a struct of numeric scalars
     (e.g. iiwa_msgs/JointQuantity a1..a7). None when it is not numeric."""
     if isinstance(value, np.ndarray):
-        return [float(x) for x in value.ravel()] if value.dtype.kind in "biuf" else None
+        return value.astype(np.float64).ravel() if value.dtype.kind in "biuf" else None
     if isinstance(value, (bool, int, float, np.number, np.bool_)):
         return [float(value)]
     if isinstance(value, (bytes, bytearray)):

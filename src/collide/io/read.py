@@ -398,9 +398,22 @@ def assemble(
     order = [s for s in SIGNAL_NAMES if s in raw]
     primary = "q" if "q" in raw else order[0]
     cleaned: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    grouped: dict[tuple[str, str], list[str]] = {}
     for s in order:
         r = raw[s]
-        cleaned[s] = align.clean(file, s, r.path, r.t_ns, r.values, warnings)
+        mine: list[str] = []
+        cleaned[s] = align.clean(file, s, r.path, r.t_ns, r.values, mine)
+        for w in mine:
+            rest = w.split("): ", 1)[1] if "): " in w else w
+            # stamp problems are per topic: say them once for all its signals
+            key = (r.topic, rest) if "stamp" in rest else (f"{s}:{r.path}", rest)
+            grouped.setdefault(key, []).append(s)
+    for (where, rest), sigs in grouped.items():
+        if "stamp" in rest:
+            label = "table rows" if where == "table" else f"topic {where}"
+            warnings.append(f"{label} ({', '.join(sigs)}): {rest}")
+        else:
+            warnings.append(f"signal '{sigs[0]}' ({raw[sigs[0]].path}): {rest}")
     # Joint order: the model's, else the primary's names, else the first named signal's.
     target: tuple[str, ...] | None = tuple(joint_names) if joint_names else None
     if target is None:

@@ -1,20 +1,224 @@
-"""Tables (CSV) -> Recording (work in progress)."""
+"""Tables (CSV) -> Recording, with a column map or the auto-detected layout.
+
+Auto-detection (no bindings): a time column (``time``, ``t``, ``timestamp``, ``stamp``, ``time_s``
+in seconds; ``time_ns``/``stamp_ns`` in ns) and, for each signal name, a numbered column group
+``<signal>0..<signal>{n-1}`` (or ``<signal>_1..``), e.g. ``q0..q6``, ``dq0..dq6``, ``tau_J0..tau_J6``.
+Two groups get special meaning, as in franka_ros/libfranka dumps such as the franka-tactile dataset:
+``tau_ext0..`` is Franka's tau_ext_hat_filtered, bound as ``tau_ext_ref`` with its sign flipped
+(survey convention, see collide.io.franka); a ``label`` column (1 while in contact) becomes
+ground-truth contact intervals with an unknown link (link="", link_index=0, point and force NaN).
+
+Column maps (bindings) name columns instead of message paths: ``q=q0..q6``, ``tau_J=a,b,c``,
+``tau_ext_ref=-tau_ext0..tau_ext6``.
+"""
 
 from __future__ import annotations
 
-from typing import Any
+import csv
+import re
+from pathlib import Path
+from typing import Any, Mapping, Sequence
 
-from collide.errors import LogReadError
+import numpy as np
+
+from collide.errors import LogReadError, SignalError
+from collide.io.messages import Series
+from collide.io.paths import parse_columns
+from collide.io.source import TopicInfo
+from collide.signals import SIGNAL_NAMES, Contact, GroundTruth, Recording
+
+TIME_COLUMNS_S = ("time", "t", "timestamp", "stamp", "time_s", "t_s")
+TIME_COLUMNS_NS = ("time_ns", "stamp_ns", "t_ns", "timestamp_ns")
+FRANKA_TAU_EXT = "tau_ext"
+LABEL = "label"
 
 
 class TableSource:
+    """One CSV file, opened read-only."""
+
     format = "csv"
 
     def __init__(self, path: str) -> None:
         self.path = path
         self.metadata: dict[str, dict[str, str]] = {}
         self.warnings: list[str] = []
+        p = Path(path)
+        if p.stat().st_size == 0:
+            raise LogReadError(f"{path}: empty file (0 bytes), expected a CSV table with a header row")
+        try:
+            with open(p, newline="", encoding="utf-8") as f:
+                sample = f.read(65536)
+                f.seek(0)
+                try:
+                    dialect: Any = csv.Sniffer().sniff(sample.splitlines()[0], delimiters=",;\t ")
+                    self.delimiter = dialect.delimiter
+                except csv.Error:
+                    self.delimiter = ","
+                header = next(csv.reader(f, delimiter=self.delimiter))
+        except (UnicodeDecodeError, StopIteration) as err:
+            raise LogReadError(
+                f"{path}: not a text table ({type(err).__name__}); expected CSV with a header row"
+            ) from None
+        self.columns = [h.strip() for h in header]
+        if not self.columns or all(_is_number(c) for c in self.columns):
+            raise LogReadError(f"{path}: the first row is not a header; expected column names like time,q0,..,q6")
+        self._data: np.ndarray | None = None
+
+    def data(self) -> np.ndarray:
+        """(rows, columns) float64; non-numeric cells are an error naming the row."""
+        if self._data is None:
+            try:
+                arr = np.loadtxt(self.path, delimiter=self.delimiter, skiprows=1, dtype=np.float64, ndmin=2)
+            except ValueError as err:
+                raise LogReadError(
+                    f"{self.path}: a cell is not a number ({err}); expected a numeric table after the header"
+                ) from None
+            if arr.shape[0] == 0:
+                raise LogReadError(f"{self.path}: the table has a header but no rows")
+            if arr.shape[1] != len(self.columns):
+                raise LogReadError(
+                    f"{self.path}: rows have {arr.shape[1]} cells but the header names {len(self.columns)} columns"
+                )
+            self._data = arr
+        return self._data
+
+    def column(self, name: str) -> np.ndarray:
+        try:
+            j = self.columns.index(name)
+        except ValueError:
+            raise LogReadError(
+                f"{self.path}: no column '{name}' (columns: {', '.join(self.columns[:12])}"
+                f"{', ...' if len(self.columns) > 12 else ''}); fix the column map, e.g. --signal q=q0..q6"
+            ) from None
+        return self.data()[:, j]
+
+    def time_column(self) -> tuple[str, float] | None:
+        for c in self.columns:
+            if c.lower() in TIME_COLUMNS_NS:
+                return c, 1.0
+        for c in self.columns:
+            if c.lower() in TIME_COLUMNS_S:
+                return c, 1e9
+        return None
+
+    def groups(self) -> dict[str, tuple[str, ...]]:
+        """Numbered column groups: stem -> columns in index order (consecutive indices only)."""
+        found: dict[str, dict[int, str]] = {}
+        for c in self.columns:
+            m = re.match(r"^(?P<stem>[A-Za-z_][A-Za-z0-9_]*?)_?(?P<i>\d+)$", c)
+            if m:
+                found.setdefault(m.group("stem"), {})[int(m.group("i"))] = c
+        out: dict[str, tuple[str, ...]] = {}
+        for stem, idx in found.items():
+            keys = sorted(idx)
+            if keys == list(range(keys[0], keys[0] + len(keys))):
+                out[stem] = tuple(idx[k] for k in keys)
+        return out
+
+    def topics(self) -> dict[str, TopicInfo]:
+        tc = self.time_column()
+        first = last = None
+        n = self.data().shape[0]
+        if tc is not None:
+            t = self.column(tc[0]) * tc[1]
+            first, last = int(np.nanmin(t)), int(np.nanmax(t))
+        return {"table": TopicInfo("table", f"csv ({len(self.columns)} columns)", "csv", n, first, last)}
+
+    def read_raw(self, topic: str) -> list[tuple[int, Any]]:
+        return []
 
 
-def read_table(source: TableSource, *args: Any) -> Any:
-    raise LogReadError(f"{source.path}: CSV reading is not implemented yet")
+def default_columns(source: TableSource) -> dict[str, str]:
+    """Signal -> column spec from the column names (see the module docstring)."""
+    groups = source.groups()
+    out: dict[str, str] = {}
+    for s in SIGNAL_NAMES:
+        if s in groups:
+            cols = groups[s]
+            out[s] = f"{cols[0]}..{cols[-1]}" if len(cols) > 1 else cols[0]
+    if "tau_ext_ref" not in out and FRANKA_TAU_EXT in groups:
+        cols = groups[FRANKA_TAU_EXT]
+        out["tau_ext_ref"] = f"-{cols[0]}..{cols[-1]}"
+    return out
+
+
+def read_table(
+    source: TableSource,
+    bindings: Mapping[str, str] | None,
+    joint_names: Sequence[str] | None,
+    time_source: str,
+    rate_hz: float | None,
+    joint_limits: tuple[Sequence[float], Sequence[float]] | None,
+) -> Recording:
+    """A CSV table -> Recording; same cleaning and alignment as the message readers."""
+    from collide.io.read import Binding, assemble
+
+    if time_source != "log":
+        raise SignalError(
+            f"{source.path}: a table has one time column, so --time {time_source} does not apply; use --time log"
+        )
+    tc = source.time_column()
+    if tc is None:
+        raise LogReadError(
+            f"{source.path}: no time column (expected one of {', '.join(TIME_COLUMNS_S + TIME_COLUMNS_NS)}); "
+            "rename the time column"
+        )
+    t_col = source.column(tc[0])
+    if not np.isfinite(t_col).all():
+        raise SignalError(f"{source.path}: time column '{tc[0]}' has NaN or inf; expected finite times")
+    t_ns = np.round(t_col * tc[1]).astype(np.int64)
+    chosen: dict[str, Binding] = {}
+    for s, spec in (bindings or {}).items():
+        if s not in SIGNAL_NAMES:
+            raise SignalError(f"unknown signal '{s}' (known: {', '.join(SIGNAL_NAMES)}); fix --signal")
+        chosen[s] = Binding(s, spec, "--signal")
+    used = {c for b in chosen.values() for c in parse_columns(b.path).columns}
+    for s, spec in default_columns(source).items():
+        if s not in chosen and not (set(parse_columns(spec).columns) & used):
+            chosen[s] = Binding(s, spec, "auto", "column names")
+    if not chosen:
+        raise LogReadError(
+            f"{source.path}: no signal columns recognised (columns: {', '.join(source.columns[:12])}); "
+            "map them, e.g. --signal q=q0..q6 --signal tau_J=tau_J0..tau_J6"
+        )
+    raw: dict[str, Series] = {}
+    for s, b in chosen.items():
+        spec = parse_columns(b.path)
+        values = np.column_stack([source.column(c) for c in spec.columns])
+        if spec.negate:
+            values = -values
+        raw[s] = Series(path=b.path, topic="table", t_ns=t_ns, values=values, names=None)
+    warnings: list[str] = []
+    label = source.column(LABEL) if LABEL in source.columns else None
+
+    def gt(clock: np.ndarray, names: tuple[str, ...]) -> tuple[GroundTruth | None, dict[str, Any]]:
+        if label is None:
+            return None, {}
+        return _label_contacts(t_ns, label, clock), {"ground_truth": "label column (link unknown)"}
+
+    return assemble(source.path, raw, chosen, joint_names, time_source, rate_hz, joint_limits, warnings, gt=gt)
+
+
+def _label_contacts(t_ns: np.ndarray, label: np.ndarray, clock: np.ndarray) -> GroundTruth:
+    """Contact intervals from runs of label == 1 (times in s from the clock's first sample)."""
+    order = np.argsort(t_ns, kind="stable")
+    t, lab = t_ns[order], np.nan_to_num(label[order]) > 0.5
+    edges = np.diff(np.concatenate(([0], lab.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    nan3 = (float("nan"),) * 3
+    contacts = []
+    for a, b in zip(starts, ends):
+        t0 = (int(t[a]) - int(clock[0])) * 1e-9
+        t1 = (int(t[b]) - int(clock[0])) * 1e-9
+        if t1 < 0 or t0 > (int(clock[-1]) - int(clock[0])) * 1e-9:
+            continue
+        contacts.append(Contact(t0, t1, "", 0, nan3, nan3, nan3, profile="label"))  # type: ignore[arg-type]
+    return GroundTruth(contacts=tuple(contacts), tau_ext=None, meta={"source": "label column"})
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

@@ -1,0 +1,120 @@
+"""ROS 1 .bag files and rosbag2 folders (sqlite3 or mcap storage), through rosbags' AnyReader.
+
+Custom message types (franka_msgs, iiwa_msgs, ...) are decoded from the definitions the bag
+embeds; a rosbag2 bag without embedded definitions falls back to the standard ROS 2 types.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+from collide.errors import LogReadError
+from collide.io.messages import Series, extract
+from collide.io.paths import MessagePath
+from collide.io.source import TopicInfo
+
+
+def _ros1_name(msgtype: str) -> str:
+    """rosbags names ROS 1 types pkg/msg/Name; show them as the bag does (pkg/Name)."""
+    parts = msgtype.split("/")
+    return f"{parts[0]}/{parts[-1]}" if len(parts) == 3 and parts[1] == "msg" else msgtype
+
+
+class BagSource:
+    """A ROS 1 bag or a rosbag2 folder, opened read-only."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.warnings: list[str] = []
+        p = Path(path)
+        self.is_ros1 = p.is_file()
+        self.format = "bag" if self.is_ros1 else "rosbag2"
+        if self.is_ros1 and p.stat().st_size == 0:
+            raise LogReadError(f"{path}: empty file (0 bytes), expected a ROS 1 bag; re-record or re-copy it")
+        self._topics: dict[str, TopicInfo] | None = None
+        self._cache: dict[str, list[tuple[int, Any]]] = {}
+
+    def _reader(self) -> Any:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        try:
+            reader = AnyReader([Path(self.path)], default_typestore=get_typestore(Stores.LATEST))
+            reader.open()
+        except Exception as err:
+            raise LogReadError(
+                f"{self.path}: cannot open the {'ROS 1 bag' if self.is_ros1 else 'rosbag2 folder'} "
+                f"({type(err).__name__}: {err}); the file is damaged, or re-record it"
+            ) from None
+        return reader
+
+    def topics(self) -> dict[str, TopicInfo]:
+        if self._topics is None:
+            reader = self._reader()
+            try:
+                out: dict[str, TopicInfo] = {}
+                for c in reader.connections:
+                    count = int(getattr(c, "msgcount", 0) or 0)
+                    typ = _ros1_name(c.msgtype) if self.is_ros1 else c.msgtype
+                    prev = out.get(c.topic)
+                    out[c.topic] = TopicInfo(
+                        c.topic, typ, "ros1" if self.is_ros1 else "cdr",
+                        count + (prev.count if prev else 0), None, None,
+                    )
+                # first/last stamps per topic: one pass without deserializing
+                firsts: dict[str, int] = {}
+                lasts: dict[str, int] = {}
+                for conn, t, _ in reader.messages():
+                    firsts.setdefault(conn.topic, t)
+                    lasts[conn.topic] = max(t, lasts.get(conn.topic, t))
+                for name, ti in out.items():
+                    out[name] = TopicInfo(ti.name, ti.type, ti.encoding, ti.count, firsts.get(name), lasts.get(name))
+            except LogReadError:
+                raise
+            except Exception as err:
+                raise LogReadError(
+                    f"{self.path}: cannot read the bag's messages ({type(err).__name__}: {err}); "
+                    "the file is damaged: re-copy it (rosbag reindex may repair a ROS 1 bag)"
+                ) from None
+            finally:
+                reader.close()
+            self._topics = out
+        return self._topics
+
+    def read_raw(self, topic: str) -> list[tuple[int, Any]]:
+        """(log_time_ns, decoded message) of one topic, in file order."""
+        if topic in self._cache:
+            return self._cache[topic]
+        reader = self._reader()
+        try:
+            conns = [c for c in reader.connections if c.topic == topic]
+            out: list[tuple[int, Any]] = []
+            for conn, t, raw in reader.messages(connections=conns):
+                try:
+                    out.append((t, reader.deserialize(raw, conn.msgtype)))
+                except Exception as err:
+                    raise LogReadError(
+                        f"{self.path}: a message on '{topic}' ({conn.msgtype}) does not decode "
+                        f"({type(err).__name__}: {err}); the bag is damaged or its definition is missing"
+                    ) from None
+        except LogReadError:
+            raise
+        except Exception as err:
+            raise LogReadError(
+                f"{self.path}: cannot read '{topic}' ({type(err).__name__}: {err}); the bag is damaged"
+            ) from None
+        finally:
+            reader.close()
+        self._cache[topic] = out
+        return out
+
+    def read(self, paths: Sequence[MessagePath], time_source: str) -> list[Series]:
+        from collide.io.mcap_reader import restamp
+
+        out: list[Series] = []
+        for p in paths:
+            msgs = restamp(self.path, p.topic, self.read_raw(p.topic), time_source)
+            out.extend(extract(self.path, p.topic, [p], msgs))
+        return out
