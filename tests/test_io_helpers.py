@@ -101,3 +101,117 @@ def uniform_js(
         eff = 10.0 * np.arange(1, n + 1) + ts if with_eff else []
         out.append((t_ns, js_msg(t_ns, names, pos, vel, eff)))
     return out
+
+
+# ---- ROS 1 / rosbag2 / other encodings, written with rosbags' and mcap's own writers ----
+
+FRANKA_STATE_ROS1 = """std_msgs/Header header
+float64[7] q
+float64[7] q_d
+float64[7] dq
+float64[7] dq_d
+float64[7] ddq_d
+float64[7] theta
+float64[7] dtheta
+float64[7] tau_J
+float64[7] dtau_J
+float64[7] tau_J_d
+float64[7] joint_contact
+float64[7] joint_collision
+float64[7] tau_ext_hat_filtered
+float64[6] O_F_ext_hat_K
+"""
+
+IIWA_JOINT_QUANTITY = """float32 a1
+float32 a2
+float32 a3
+float32 a4
+float32 a5
+float32 a6
+float32 a7
+"""
+
+
+def typestore(ros1: bool, extra: Mapping[str, str] | None = None) -> Any:
+    """A rosbags typestore with the standard types and the given (type -> msg text) ones."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.LATEST)
+    for name, text in (extra or {}).items():
+        ts.register(get_types_from_msg(text, name))
+    return ts
+
+
+def rosbags_js(ts: Any, t_ns: int, names: Sequence[str], pos: Any, vel: Any, eff: Any, ros1: bool) -> Any:
+    Header = ts.types["std_msgs/msg/Header"]
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    JS = ts.types["sensor_msgs/msg/JointState"]
+    stamp = Time(sec=int(t_ns) // 1_000_000_000, nanosec=int(t_ns) % 1_000_000_000)
+    hdr = Header(seq=0, stamp=stamp, frame_id="") if ros1 else Header(stamp=stamp, frame_id="")
+    f = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
+    return JS(header=hdr, name=list(names), position=f(pos), velocity=f(vel), effort=f(eff))
+
+
+def write_bag(path: Path, msgs: Mapping[str, Sequence[tuple[int, Any, str]]], ts: Any, kind: str = "ros1") -> Path:
+    """msgs: topic -> [(t_ns, message object, msgtype)]. kind: ros1 | sqlite3 | mcap."""
+    events = sorted((t, topic, m, typ) for topic, items in msgs.items() for t, m, typ in items)
+    if kind == "ros1":
+        from rosbags.rosbag1 import Writer as W1
+
+        with W1(path) as w:
+            conns = {}
+            for topic, items in msgs.items():
+                conns[topic] = w.add_connection(topic, items[0][2], typestore=ts)
+            for t, topic, m, typ in events:
+                w.write(conns[topic], t, ts.serialize_ros1(m, typ))
+        return path
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as W2
+
+    plugin = StoragePlugin.SQLITE3 if kind == "sqlite3" else StoragePlugin.MCAP
+    with W2(path, version=9, storage_plugin=plugin) as w:
+        conns = {}
+        for topic, items in msgs.items():
+            conns[topic] = w.add_connection(topic, items[0][2], typestore=ts)
+        for t, topic, m, typ in events:
+            w.write(conns[topic], t, ts.serialize_cdr(m, typ))
+    return path
+
+
+def write_ros1_mcap(path: Path, msgs: Mapping[str, Sequence[tuple[int, Any, str]]], ts: Any,
+                    compression: str = "zstd") -> Path:
+    """A ROS 1-encoded MCAP (profile ros1): ros1msg schemas, ros1-serialized messages."""
+    from mcap.writer import CompressionType, Writer
+
+    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+    with open(path, "wb") as f:
+        w = Writer(f, compression=comp)
+        w.start(profile="ros1", library="collide-tests")
+        chans = {}
+        for topic, items in msgs.items():
+            typ = items[0][2]
+            text, _ = ts.generate_msgdef(typ)
+            parts = typ.split("/")
+            sid = w.register_schema(f"{parts[0]}/{parts[-1]}", "ros1msg", text.encode())
+            chans[topic] = w.register_channel(topic, "ros1", sid)
+        events = sorted((t, topic, m, typ) for topic, items in msgs.items() for t, m, typ in items)
+        for t, topic, m, typ in events:
+            w.add_message(chans[topic], t, ts.serialize_ros1(m, typ), t)
+        w.finish()
+    return path
+
+
+def write_json_mcap(path: Path, msgs: Mapping[str, Sequence[tuple[int, dict]]], typename: str = "sensor_msgs/msg/JointState") -> Path:
+    """A JSON-encoded MCAP (Foxglove style)."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="collide-tests")
+        sid = w.register_schema(typename, "jsonschema", b'{"type": "object"}')
+        chans = {topic: w.register_channel(topic, "json", sid) for topic in msgs}
+        events = sorted((t, topic, m) for topic, items in msgs.items() for t, m in items)
+        for t, topic, m in events:
+            w.add_message(chans[topic], t, json.dumps(m).encode(), t)
+        w.finish()
+    return path

@@ -62,7 +62,7 @@ def field_names(msg: Any) -> list[str]:
         return [s for s in slots if not s.startswith("_")]
     fields = getattr(msg, "__dataclass_fields__", None)
     if fields:
-        return list(fields)
+        return [k for k in fields if not k.startswith("_")]
     return [k for k in vars(msg) if not k.startswith("_")] if hasattr(msg, "__dict__") else []
 
 
