@@ -107,6 +107,11 @@ def true_robot(nominal: RobotModel, ee_mass_factor: float) -> RobotModel:
     )
 
 
+def _gravity(robot: RobotModel, q: FloatArray) -> FloatArray:
+    """g(q) for one configuration (n,) (RobotModel.gravity batches (N, n) and squeezes N = 1)."""
+    return np.array(pin.computeGeneralizedGravity(robot.model, robot.data, q))
+
+
 def _equilibrium(
     scenario: Scenario, nominal: RobotModel, true: RobotModel, q_d: FloatArray, kp: FloatArray, g_nom_d: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
@@ -117,12 +122,12 @@ def _equilibrium(
         K, _ = scenario.flexible_parameters()
         theta_d = q_d + g_nom_d / K
         for _ in range(50):
-            g_true = true.gravity(q[None, :])[0]
+            g_true = _gravity(true, q)
             theta = theta_d - (g_true - g_nom_d) / kp
             q = theta - g_true / K
     else:
         for _ in range(50):
-            g_err = true.gravity(q[None, :])[0] - nominal.gravity(q[None, :])[0]
+            g_err = _gravity(true, q) - _gravity(nominal, q)
             q = q_d - g_err / kp
     return q, theta
 
@@ -214,7 +219,7 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
         thd_h = qd_h + g_nom_h / K
         dthd_h = np.gradient(thd_h, 0.5 * h, axis=0)
 
-    q0, theta0 = _equilibrium(scenario, nominal, true, q_d0, kp, nominal.gravity(q_d0[None, :])[0])
+    q0, theta0 = _equilibrium(scenario, nominal, true, q_d0, kp, _gravity(nominal, q_d0))
     if flexible:
         x = np.concatenate([q0, np.zeros(n), theta0, np.zeros(n)])
     else:

@@ -94,4 +94,6 @@ def measure(
     if effects.delay_s > 0:
         for name in measured:
             out[name] = delay(out[name], t_s, effects.delay_s)
+    if effects.torque_delay_s > 0:
+        out[torque_name] = delay(out[torque_name], t_s, effects.torque_delay_s)
     return out

@@ -12,7 +12,9 @@ MOVE = Trajectory(kind="quintic", q0=Q_READY, q1=Q_TARGET, t0_s=0.3, T_s=2.0)
 HOLD = Trajectory(kind="hold", q0=Q_READY)
 # Only joint 1 turns: every point of the arm moves horizontally, so a vertical force is orthogonal
 # to its velocity (and has no moment about the vertical joint-1 axis): eq. 30.
-TURN_J1 = Trajectory(kind="quintic", q0=Q_READY, q1=(1.2,) + Q_READY[1:], t0_s=0.3, T_s=2.2)
+# The arm reaches out (elbow ~0.5 m from the axis) so the pushed point moves fast (~0.5 m/s).
+Q_REACH: tuple[float, ...] = (-0.6, 0.25, 0.0, -1.6, 0.0, 1.85, 0.785)
+TURN_J1 = Trajectory(kind="quintic", q0=Q_REACH, q1=(0.6,) + Q_REACH[1:], t0_s=0.3, T_s=2.2)
 # Sinusoids around the ready pose, 0.12-0.25 Hz (0.75-1.6 rad/s as in the survey's Fig. 7).
 SINE = Trajectory(
     kind="sine",

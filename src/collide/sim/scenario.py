@@ -165,7 +165,8 @@ class Effects:
     position signals; on the torque signal (tau_J when flexible, else tau_m): hysteresis (play
     operator of the given width), uniform noise, quantization to `torque_bits` over +-effort limit;
     first-order low-pass at `filter_hz` (positions, velocities, torque); `delay_s` on positions,
-    velocities and torque.  Velocities: when the encoder is quantized they are numerically
+    velocities and torque (the survey's item 8: theta and tau_J both 1 ms late), and
+    `torque_delay_s` on the torque only (the torque lagging the positions, Fig. 8's t_d,tauJ).  Velocities: when the encoder is quantized they are numerically
     differentiated from the quantized position (as the survey does), else the true ones.
     Physical effects (in the simulated dynamics, unknown to the logged torques): harmonic-drive
     ripple `ripple_nm * sin(2 N theta + phase)` (N = gear_ratio, twice the motor-velocity
@@ -183,13 +184,16 @@ class Effects:
     link_friction_nm: float = 0.0
     motor_friction_nm: float = 0.0
     delay_s: float = 0.0
+    torque_delay_s: float = 0.0
     ee_mass_factor: float = 1.0
 
     @staticmethod
     def realistic() -> Effects:
         """All effects at the survey's values (VII-B), motor friction 1 Nm, hand mass x2."""
         return Effects(
-            encoder_increments=400 * 4,  # 400-line motor encoder, quadrature decoded
+            # The survey's "400 increments" on the motor side, read as a 400-line encoder decoded x4
+            # (1600 counts per motor turn, 3.9e-5 rad at the link through a 100:1 gear).
+            encoder_increments=400 * 4,
             torque_noise_nm=0.3,
             torque_hysteresis_nm=0.2,
             torque_bits=12,
