@@ -67,7 +67,8 @@ def _cells(r: CompareRow) -> list[str]:
     name = f"[italic]{r.name}[/] (robot)" if r.reference else r.name
     needs = ", ".join(r.needs)
     if r.skipped is not None:
-        return [name, needs, f"[dim]skipped: {r.skipped}[/]", *[""] * 8, *paper]
+        reason = r.skipped.split(" (log has ")[0]  # the full reason is in --json / --csv
+        return [name, needs, f"[dim]skipped: {reason}[/]", *[""] * 8, *paper]
     link = "no isolation" if not r.isolates else _fmt(r.link_accuracy, ".0%")
     return [
         name, needs, _fmt(r.us_per_sample, ".2f"),

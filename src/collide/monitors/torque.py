@@ -109,6 +109,14 @@ def tube_reference(
             )
         ts = run.t_s
         aligned.append(np.column_stack([np.interp(t, ts, x[:, j]) for j in range(n)]))
+        if rec.has("q_d") and run.has("q_d") and run["q_d"].shape[1] == n:
+            ref_qd = np.column_stack([np.interp(t, ts, run["q_d"][:, j]) for j in range(n)])
+            gap = float(np.abs(ref_qd - rec["q_d"]).max())
+            if gap > 1e-3:
+                notes.append(
+                    f"reference {run.path or k + 1}: desired trajectory differs from the log's by up to "
+                    f"{gap:.3g} rad: not the same trajectory"
+                )
     stack = np.stack(aligned)  # (R, N, n)
     ref = stack.mean(axis=0)
     margin = np.max(np.abs(stack - ref), axis=0)

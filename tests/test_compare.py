@@ -1,0 +1,119 @@
+"""`collide compare`: rows built from real monitor runs on simulated logs with ground truth."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from collide.cli import app
+from collide.compare import PAPER_TABLE, classify_contact, compare_monitors
+from collide.monitors import MONITORS, MonitorSettings
+from collide.simulate import Q_READY, ContactSpec, Scenario, Trajectory, simulate, write_log
+
+TURN_J1 = Trajectory(kind="quintic", q0=Q_READY, q1=(0.9,) + tuple(Q_READY[1:]), t0_s=0.1, T_s=1.1)
+HOLD = Trajectory(kind="hold", q0=Q_READY)
+
+
+def _scenario(name: str, trajectory: Trajectory, direction=None, contact: bool = True) -> Scenario:
+    contacts = (
+        (ContactSpec(link=4, peak_force_n=30.0, t_start_s=0.35, duration_s=0.6, direction_world=direction),)
+        if contact
+        else ()
+    )
+    return Scenario(name=name, duration_s=1.3, trajectory=trajectory, contacts=contacts)
+
+
+@pytest.fixture(scope="module")
+def sims():
+    """At rest, orthogonal to the motion (eq. 30), and a contact-free run of the orthogonal motion."""
+    return {
+        "rest": simulate(_scenario("rest", HOLD)),
+        "ortho": simulate(_scenario("ortho", TURN_J1, (0.0, 0.0, -1.0))),
+        "free": simulate(_scenario("free", TURN_J1, contact=False)),
+    }
+
+
+def test_contact_classes_from_ground_truth(panda, sims):
+    rest, ortho = sims["rest"].recording, sims["ortho"].recording
+    c_rest = classify_contact(panda, rest, rest.ground_truth.contacts[0])
+    c_ortho = classify_contact(panda, ortho, ortho.ground_truth.contacts[0])
+    assert c_rest.at_rest and not c_rest.orthogonal
+    assert not c_ortho.at_rest and c_ortho.orthogonal and c_ortho.max_speed_m_s > 0.05
+    assert c_ortho.max_abs_cos is not None and c_ortho.max_abs_cos < 1e-6  # vertical force, horizontal V_c
+
+
+def test_compare_rows(panda, sims):
+    recs = [sims["rest"].recording, sims["ortho"].recording]
+    settings = MonitorSettings(reference_runs=(sims["free"].recording,))
+    c = compare_monitors(recs, panda, sorted(MONITORS), settings)
+    rows = {r.name: r for r in c.rows}
+    assert set(rows) == set(MONITORS)
+    assert c.ground_truth
+    # rigid logs: the flexible-only monitors are skipped with their reason
+    for name in ("link-momentum", "total-momentum", "motor-friction"):
+        assert rows[name].skipped and "needs" in rows[name].skipped
+    mom = rows["momentum"]
+    assert (mom.detected, mom.missed, mom.false) == (2, 0, 0)
+    assert mom.at_rest == (1, 1) and mom.orthogonal == (1, 1)
+    assert mom.link_accuracy == 1.0 and mom.us_per_sample is not None and mom.us_per_sample > 0
+    assert mom.delay_ms_median is not None and 0 <= mom.delay_ms_median < 200
+    energy = rows["energy"]
+    assert energy.orthogonal == (0, 1)  # eq. 30: F_ext orthogonal to V_c is not seen
+    assert energy.link_accuracy is None and not energy.isolates
+    # the torque tube runs wherever a reference exists, and says when its trajectory differs
+    assert rows["torque-tube"].logs_run == 2
+    assert any("differs" in n for n in rows["torque-tube"].notes)
+    assert rows["momentum"].rated is PAPER_TABLE["momentum"]
+    d = c.as_dict()
+    for key in ("name", "needs", "us_per_sample", "detected", "missed", "false", "delay_ms_median",
+                "delay_ms_max", "link_accuracy"):  # fmt: skip
+        assert key in d["monitors"][0]
+    json.dumps(d)
+
+
+def test_reference_row_from_tau_ext_ref(panda, sims):
+    rec = sims["ortho"].recording
+    rec = rec.with_signals(tau_ext_ref=rec.ground_truth.tau_ext)
+    c = compare_monitors([rec], panda, ["momentum"], MonitorSettings())
+    ref = c.rows[-1]
+    assert ref.reference and ref.name == "tau_ext_ref"
+    assert ref.detected == 1 and ref.us_per_sample is None
+
+
+def test_thresholds_file_for_listed_monitors_auto_for_others(panda, sims, tmp_path):
+    path = tmp_path / "thr.toml"
+    path.write_text('[monitors.momentum]\nthreshold = [1e6, 1e6, 1e6, 1e6, 1e6, 1e6, 1e6]\n')
+    c = compare_monitors([sims["ortho"].recording], panda, ["momentum", "direct"], MonitorSettings(), path)
+    rows = {r.name: r for r in c.rows}
+    assert rows["momentum"].detected == 0 and "file" in rows["momentum"].thresholds
+    assert rows["direct"].detected == 1 and "auto" in rows["direct"].thresholds
+
+
+@pytest.mark.slow
+def test_compare_cli_end_to_end(sims, tmp_path):
+    logs = []
+    for name, res in sims.items():
+        logs.append(str(write_log(res, tmp_path / f"{name}.mcap")))
+    out_json, out_csv = tmp_path / "cmp.json", tmp_path / "cmp.csv"
+    r = CliRunner().invoke(
+        app,
+        ["compare", logs[0], logs[1], "--monitor", "all", "--reference", logs[2],
+         "--json", str(out_json), "--csv", str(out_csv)],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "momentum" in r.output and "skipped" in r.output
+    doc = json.loads(out_json.read_text())
+    names = [m["name"] for m in doc["monitors"]]
+    assert sorted(names) == sorted(MONITORS)
+    mom = next(m for m in doc["monitors"] if m["name"] == "momentum")
+    assert mom["detected"] == 2 and mom["missed"] == 0 and mom["link_accuracy"] == 1.0
+    rows = list(csv.reader(out_csv.open()))
+    assert len(rows) == 1 + len(MONITORS) and rows[0][0] == "name"
+    # a bad monitor name is one error line, exit 1
+    bad = CliRunner().invoke(app, ["compare", logs[0], "--monitor", "nope"])
+    assert bad.exit_code == 1 and "unknown monitor" in bad.output
+    assert np.isfinite(mom["us_per_sample"])
