@@ -12,5 +12,6 @@ from collide.cli import analyze as _analyze  # noqa: F401,E402
 from collide.cli import calibrate as _calibrate  # noqa: F401,E402
 from collide.cli import compare as _compare  # noqa: F401,E402
 from collide.cli import info as _info  # noqa: F401,E402
+from collide.cli import simulate as _simulate  # noqa: F401,E402
 
 __all__ = ["app", "main"]

@@ -1,0 +1,97 @@
+"""`collide simulate PRESET --out x.mcap`: write a ground-truth log; `--list` shows the presets."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.table import Table
+
+from collide.cli.app import app, console, handles_errors
+from collide.errors import ConfigError
+
+
+def _effects(spec: str):  # type: ignore[no-untyped-def]
+    """'ideal', 'realistic', or comma-separated effect names (switched on at their realistic values)."""
+    from collide.simulate import EFFECT_NAMES, EFFECT_PRESETS, Effects
+
+    if spec in EFFECT_PRESETS:
+        return EFFECT_PRESETS[spec]
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    unknown = [n for n in names if n not in EFFECT_NAMES]
+    if unknown or not names:
+        raise ConfigError(
+            f"--effects '{spec}' unknown; use ideal, realistic, or a comma list of: {', '.join(EFFECT_NAMES)}"
+        )
+    return Effects.realistic().only(*names)
+
+
+@app.command()
+@handles_errors
+def simulate(
+    preset: Annotated[Optional[str], typer.Argument(help="Scenario preset (see --list).")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output .mcap (default PRESET.mcap).")] = None,
+    seed: Annotated[Optional[int], typer.Option(help="Seed for contact points and noise (default: the preset's).")] = None,
+    rate: Annotated[Optional[float], typer.Option(help="Log rate [Hz] (default 1000).")] = None,
+    duration: Annotated[Optional[float], typer.Option(help="Log duration [s] (default: the preset's).")] = None,
+    effects: Annotated[
+        Optional[str], typer.Option(help="ideal | realistic | comma list of effect names (default: the preset's).")
+    ] = None,
+    list_presets: Annotated[bool, typer.Option("--list", help="List the presets and exit.")] = False,
+) -> None:
+    """Simulate a Panda run with known contacts and write it as a ROS 2 MCAP log."""
+    from collide.simulate import PRESETS
+    from collide.simulate import simulate as run
+    from collide.simulate import write_log
+
+    if list_presets:
+        table = Table(title="simulate presets")
+        table.add_column("preset", no_wrap=True)
+        table.add_column("model", no_wrap=True)
+        table.add_column("\\[s]", justify="right")
+        table.add_column("description")
+        for name, sc in PRESETS.items():
+            model = ("flexible" if sc.flexible else "rigid") + (", realistic" if sc.effects.active else "")
+            table.add_row(name, model, f"{sc.duration_s:g}", sc.description)
+        console.print(table)
+        return
+    if preset is None:
+        raise ConfigError("give a preset name: collide simulate PRESET --out x.mcap (see collide simulate --list)")
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset '{preset}' (known: {', '.join(PRESETS)}); see collide simulate --list")
+    scenario = PRESETS[preset]
+    if rate is not None:
+        scenario = replace(scenario, rate_hz=rate)
+    if duration is not None:
+        scenario = replace(scenario, duration_s=duration)
+    if effects is not None:
+        scenario = replace(scenario, effects=_effects(effects))
+    path = out if out is not None else Path(f"{preset}.mcap")
+    if path.suffix != ".mcap":
+        raise ConfigError(f"--out '{path}' must end in .mcap")
+
+    start = time.perf_counter()
+    res = run(scenario, seed=seed)
+    write_log(res, path)
+    wall = time.perf_counter() - start
+    rec = res.recording
+    sc = res.scenario
+    contacts = rec.ground_truth.contacts if rec.ground_truth is not None else ()
+    hits = "; ".join(
+        f"link {c.link_index} {sum(f * f for f in c.force_world_n) ** 0.5:.0f} N {c.profile} "
+        f"{c.t_start_s:.2f}-{c.t_end_s:.2f} s"
+        for c in contacts
+    ) or "no contact"
+    size_mb = path.stat().st_size / 1e6
+    fx = ", ".join(sc.effects.active) or "ideal"
+    console.print(
+        f"[bold green]wrote[/] {path}: [bold]{sc.name}[/], {'flexible' if sc.flexible else 'rigid'}, "
+        f"{rec.duration_s:.2f} s at {rec.rate_hz:.0f} Hz ({rec.n_samples} samples), {hits}, "
+        f"effects: {fx}, seed {sc.seed}, {size_mb:.2f} MB in {wall:.1f} s "
+        f"({rec.duration_s / wall:.1f}x real time)",
+        highlight=False,
+        soft_wrap=True,
+    )
