@@ -9,6 +9,12 @@ fixed on the link and a still robot, mu keeps its direction, and the mean only a
 during motion the rising and falling parts of a contact bias the direction in opposite senses.
 When W has fewer than 2 samples (an impact shorter than 3/K_O) the sample of peak |mu| is
 used instead: there d tau_ext/dt = 0, so the lag error (about (1/K_O) d tau_ext/dt) vanishes.
+
+Baseline. Model errors (a heavier tool, friction) leave an offset in mu that the contact
+wrench would absorb as a spurious force (on the simulator's realistic effects it moved the
+point by 1-2 cm). With baseline="pre-event" the median of mu over
+[i_detect - 3/K_O - 0.1 s, i_detect - 3/K_O) (before the contact's rise) is subtracted first;
+skipped with a note when fewer than 10 samples precede the event.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from collide.errors import ModelError
+from collide.errors import ConfigError, ModelError
 from collide.isolate.contact import (
     ContactEstimate,
     IsolationSettings,
@@ -33,6 +39,8 @@ FloatArray = npt.NDArray[np.float64]
 
 SETTLE_TIME_CONSTANTS = 3.0
 WINDOW_FRACTION = 0.5
+BASELINE_S = 0.1
+BASELINES = ("pre-event", "none")
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +49,7 @@ class EventEstimate:
 
     settled: the estimate from the settling window (see module docstring).
     method: "window-mean" or "peak".
+    baseline_nm: (n,) offset subtracted from mu before the estimates, or None.
     window: (first, last) sample indices (inclusive) the settled estimate used.
     i_peak: sample of the largest |mu| in the event.
     t_s: (M,) seconds, samples i_detect..i_end inclusive.
@@ -48,17 +57,21 @@ class EventEstimate:
     contact_point_world_m: (M, 3) per-sample contact point, NaN where none.
     confidence: (M,) per-sample confidence, 0..1.
     mu_norm: (M,) |mu| [Nm].
+    peak_force_n: largest |force_world_n| over the event [N] (NaN if never identified). The
+        residual lags: for impacts shorter than ~3/K_O it under-reads the true peak.
     """
 
     settled: ContactEstimate
     method: str
     window: tuple[int, int]
+    baseline_nm: FloatArray | None
     i_peak: int
     t_s: FloatArray
     force_world_n: FloatArray
     contact_point_world_m: FloatArray
     confidence: FloatArray
     mu_norm: FloatArray
+    peak_force_n: float
 
     def rows(self) -> list[dict[str, float | None]]:
         """One dict per sample for CSV / JSON (NaN -> None)."""
@@ -98,7 +111,8 @@ def settling_window(mu_norm: FloatArray, i_detect: int, i_end: int, k_o: float, 
 def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatArray,
                    i_detect: int, i_end: int, link_index: int, k_o: float,
                    tcp_frame: str | None = None,
-                   settings: IsolationSettings | None = None) -> EventEstimate:
+                   settings: IsolationSettings | None = None,
+                   baseline: str = "pre-event") -> EventEstimate:
     """Isolate and identify the contact of one detected event.
 
     Args:
@@ -108,9 +122,11 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
         link_index: isolated link i_c (1-based, eq. 58).
         k_o: observer gain [1/s] of the residual (sets the settling time).
         tcp_frame: see estimate_contact.
+        baseline: "pre-event" (subtract mu's median before the event) or "none".
 
     Raises:
         ModelError: shapes do not match, or the event indices are outside the recording.
+        ConfigError: unknown baseline.
     """
     settings = settings or IsolationSettings()
     q = np.asarray(q, dtype=np.float64)
@@ -123,7 +139,12 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
             f"event samples {i_detect}..{i_end} and t_s {t_s.shape} must lie in a recording of "
             f"{N} samples; pass indices from detect_events on the same recording"
         )
+    if baseline not in BASELINES:
+        raise ConfigError(f"baseline '{baseline}' unknown; use one of {', '.join(BASELINES)}")
     dt = float(t_s[1] - t_s[0]) if N > 1 else 0.0
+    offset, note = _baseline(mu, i_detect, k_o, dt) if baseline == "pre-event" else (None, None)
+    if offset is not None:
+        mu = mu - offset
     mu_norm = np.linalg.norm(mu, axis=1)
     method, first, last, i_peak = settling_window(mu_norm, i_detect, i_end, k_o, dt)
     sl = slice(first, last + 1)
@@ -133,6 +154,8 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
     settled = _contact_from_batch(robot, b_set, 0, mu_set[0], link_index, tcp_frame, settings)
     if method == "peak":
         settled = _with_note(settled, "impact shorter than 3/K_O: estimate at the peak of |mu|")
+    if note:
+        settled = _with_note(settled, note)
 
     ev = slice(i_detect, i_end + 1)
     b = _estimate_batch(robot, q[ev], mu[ev], link_index, tcp_frame, settings)
@@ -140,13 +163,32 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
         settled=settled,
         method=method,
         window=(first, last),
+        baseline_nm=offset,
         i_peak=i_peak,
         t_s=t_s[ev].copy(),
         force_world_n=b.force,
         contact_point_world_m=b.contact,
         confidence=b.confidence,
         mu_norm=mu_norm[ev].copy(),
+        peak_force_n=_peak(b.force),
     )
+
+
+def _peak(force: FloatArray) -> float:
+    norms = np.linalg.norm(force, axis=1)
+    return float(np.nanmax(norms)) if np.isfinite(norms).any() else math.nan
+
+
+def _baseline(mu: FloatArray, i_detect: int, k_o: float, dt: float
+              ) -> tuple[FloatArray | None, str | None]:
+    """Median of mu before the event's rise, (n,), or None with the reason."""
+    gap = int(math.ceil(SETTLE_TIME_CONSTANTS / (k_o * dt))) if k_o > 0 and dt > 0 else 0
+    length = int(round(BASELINE_S / dt)) if dt > 0 else 0
+    stop = i_detect - gap
+    start = max(0, stop - length)
+    if stop - start < 10:
+        return None, "fewer than 10 samples before the event: mu used without baseline"
+    return np.median(mu[start:stop], axis=0), None
 
 
 def _with_note(est: ContactEstimate, note: str) -> ContactEstimate:
