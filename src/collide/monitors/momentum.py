@@ -104,6 +104,12 @@ class MomentumObserver:
         r = momentum_residual(robot, q, dq, tau, rec.dt_s, settings)
         mu, extras, notes = apply_variant(self.name, r, rec, robot, settings, tau)
         beta = f"beta: {settings.beta_method} (Section III-F)"
+        if rec.has("tau_J") or rec.has("theta"):
+            notes = (
+                *notes,
+                "flexible-joint log: the rigid observer on tau_m ignores B ddtheta (eq. 17); "
+                "link-momentum (eq. 67) or total-momentum (eq. 70) fit it",
+            )
         return MonitorResult(self.name, mu, notes=(how, beta, *notes), extras=extras)
 
 
