@@ -46,6 +46,23 @@ def test_free_fall_conserves_energy(panda):
     assert np.abs(E - E[0]).max() < 1e-6 * T.max()
 
 
+def test_flexible_free_fall_conserves_energy(panda):
+    """Flexible joints, zero motor torque: T + 1/2 dtheta^T B dtheta + U_g + 1/2 delta^T K_J delta constant."""
+    res = simulate(Scenario(flexible=True, duration_s=0.4, controller="none", trajectory=Trajectory(kind="hold")))
+    rec = res.recording
+    K, B = res.scenario.flexible_parameters()
+    m, d = panda.model, panda.data
+    E = np.array(
+        [
+            pin.computeKineticEnergy(m, d, q, v) + pin.computePotentialEnergy(m, d, q) + 0.5 * w @ (B * w)
+            + 0.5 * (th - q) @ (K * (th - q))
+            for q, v, th, w in zip(rec["q"], rec["dq"], rec["theta"], rec["dtheta"])
+        ]
+    )
+    assert np.abs(rec["tau_J"]).max() > 5.0  # the joints really wind up
+    assert np.abs(E - E[0]).max() < 1e-6 * np.ptp(np.array([pin.computePotentialEnergy(m, d, q) for q in rec["q"]]))
+
+
 def test_rigid_log_satisfies_equation_5(rigid_push, panda):
     """M q'' + C q' + g = tau_m + tau_ext on the logged samples (q'' by central differences)."""
     rec = rigid_push.recording
@@ -178,6 +195,8 @@ def test_same_seed_same_file_other_seed_other_noise(tmp_path):
     noise_a = a.recording["tau_m"] - a.true_signals["tau_m"]
     noise_c = c.recording["tau_m"] - c.true_signals["tau_m"]
     assert np.abs(noise_a - noise_c).max() > 0.1
+    assert a.recording.ground_truth.contacts == b.recording.ground_truth.contacts
+    assert a.recording.ground_truth.contacts[0].point_link_m != c.recording.ground_truth.contacts[0].point_link_m
 
 
 def test_effects_switch_on_and_off():

@@ -233,22 +233,26 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
     zero_force = pin.Force.Zero()
     active_any = profiles.any(axis=0) if resolved else np.zeros(t_half.shape[0], dtype=bool)
 
+    # carries a force at the contact point to the joint origin: (f, p x f), both in the joint frame
+    at_point = [pin.SE3(np.eye(3), c.point_joint) for c in resolved]
+    zero3 = np.zeros(3)
+    touched: list[int] = []
+
     def forces(i: int, q: FloatArray) -> pin.StdVec_Force | None:
         if not active_any[i]:
             return None
         pin.forwardKinematics(tm, td, q)
-        for j in range(tm.njoints):
+        for j in touched:
             fext[j] = zero_force
-        acc: dict[int, FloatArray] = {}
-        for c in resolved:
+        touched.clear()
+        for c, X in zip(resolved, at_point):
             s = profiles[c.spec_index, i]
             if s == 0.0:
                 continue
             f_local = td.oMi[c.joint].rotation.T @ (s * c.force_peak_world)
-            w = np.concatenate([f_local, np.cross(c.point_joint, f_local)])
-            acc[c.joint] = acc.get(c.joint, 0.0) + w
-        for j, w in acc.items():
-            fext[j] = pin.Force(w)
+            w = X.act(pin.Force(f_local, zero3))
+            fext[c.joint] = fext[c.joint] + w if c.joint in touched else w
+            touched.append(c.joint)
         return fext
 
     def disturbance(q: FloatArray, v: FloatArray, motor_pos: FloatArray) -> FloatArray:

@@ -173,6 +173,9 @@ def write_log(res: SimulationResult, path: str | Path, chunk_size: int = 1 << 20
                 },
             )
             writer.finish()
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp_name, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp_name, path)
     except BaseException:
         if os.path.exists(tmp_name):
