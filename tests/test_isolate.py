@@ -169,8 +169,9 @@ def test_line_missing_the_mesh(robot: RobotModel) -> None:
     assert est.miss_distance_m is not None and est.miss_distance_m > 0.1
     assert est.contact_point_world_m is None  # beyond max_miss_m
     assert est.nearest_surface_point_world is not None
-    assert est.force_world_n is not None  # eq. 61's force is still the contact force
-    np.testing.assert_allclose(est.force_world_n, f_w, atol=1e-8)
+    assert est.force_world_n is None  # not a pure force on this link's surface
+    # the wrench itself is still the exact one (eq. 61), for whoever wants it
+    np.testing.assert_allclose(est.wrench_world[:3], f_w, atol=1e-8)
     assert est.confidence < 1e-3
     assert any("misses" in n for n in est.notes)
     # the nearest point really is the nearest: no surface sample is closer to the line
@@ -321,3 +322,30 @@ def test_short_impact_falls_back_to_peak(robot: RobotModel) -> None:
     assert any("peak" in n for n in ev.settled.notes)
     with pytest.raises(ModelError, match="event samples"):
         estimate_event(robot, q, mu, t, 200, 400, link, k_o)
+
+
+def test_pre_event_baseline_removes_a_model_offset(robot: RobotModel) -> None:
+    link = 6
+    q0, p_w, f_w = _ideal_cases(robot, link, 1, seed=41)[0]
+    dt, k_o = 0.001, 50.0
+    t = np.arange(800) * dt
+    profile = np.clip((t - 0.3) / 0.05, 0, 1) * np.clip((0.65 - t) / 0.05, 0, 1)
+    tau = np.outer(profile, _point_jacobian(robot, q0, link, p_w).T @ f_w)
+    offset = np.array([0.8, -1.2, 0.5, 0.9, -0.3, 0.4, 0.1])  # e.g. a heavier tool than modelled
+    mu = _filtered(tau, k_o, dt) + offset
+    q = np.tile(q0, (t.size, 1))
+    ev = estimate_event(robot, q, mu, t, 305, 700, link, k_o)
+    np.testing.assert_allclose(ev.baseline_nm, offset, atol=1e-9)
+    np.testing.assert_allclose(ev.settled.contact_point_world_m, p_w, atol=1e-6)
+    raw = estimate_event(robot, q, mu, t, 305, 700, link, k_o, baseline="none")
+    assert raw.baseline_nm is None
+    assert raw.settled.contact_point_world_m is None or (
+        np.linalg.norm(raw.settled.contact_point_world_m - p_w) > 1e-3
+    )
+    from collide.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="baseline 'x' unknown"):
+        estimate_event(robot, q, mu, t, 305, 700, link, k_o, baseline="x")
+    # too little history before the event: no baseline, said in the notes
+    early = estimate_event(robot, q, mu, t, 20, 700, link, k_o)
+    assert early.baseline_nm is None and any("baseline" in n for n in early.settled.notes)

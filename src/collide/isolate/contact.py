@@ -80,7 +80,7 @@ class ContactEstimate:
     miss_distance_m: 0 when the line hits the mesh, else distance of the nearest surface point.
     nearest_surface_point_world: (3,) that nearest point when the line misses.
     force_world_n: (3,) F̂_ext of eq. 65 at the contact point (or the force part of the TCP
-        wrench), world axes.
+        wrench), world axes; None without a contact point.
     moment_world_nm: (3,) moment about the TCP (world axes), only with tcp_frame.
     fit_residual_nm: |mu - J_c^T F̂_ext|: the part of mu the identified contact leaves unexplained.
     wrench_virtual_sensor: (6,) F̂_vs of eq. 66 in the sensor frame's axes, moment about its
@@ -295,9 +295,8 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
             force[ok] = fc
             jc_rank[ok] = rk
             fit[ok] = np.linalg.norm(mu[ok] - np.einsum("bji,bj->bi", Jc, fc), axis=1)
-        # No contact point but a full-rank wrench: the force of eq. 61 is the contact force.
-        fallback = ~ok & has_line
-        force[fallback] = f[fallback]
+        # A line missing the surface by more than max_miss_m contradicts "a pure force on link
+        # i_c": the force of eq. 61 is then not trusted either (force None).
 
     # eq. 66: the virtual wrist sensor, in its own axes (moment about its origin).
     vs_wrench = np.full((B, 6), np.nan)
@@ -411,7 +410,9 @@ def _contact_from_batch(robot: RobotModel, b: _Batch, k: int, mu: FloatArray, li
             if contact is None:
                 notes.append(
                     f"line of action misses {link}'s mesh by {miss * 1e3:.1f} mm "
-                    f"(> {settings.max_miss_m * 1e3:.0f} mm): no contact point; force from eq. 61"
+                    f"(> {settings.max_miss_m * 1e3:.0f} mm): not a pure force on {link}; the "
+                    "contact may be on a more proximal link, carry a moment, or be several; "
+                    "no contact point or force"
                 )
             else:
                 notes.append(
