@@ -64,9 +64,10 @@ def test_compare_rows(panda, sims):
     energy = rows["energy"]
     assert energy.orthogonal == (0, 1)  # eq. 30: F_ext orthogonal to V_c is not seen
     assert energy.link_accuracy is None and not energy.isolates
-    # the torque tube runs wherever a reference exists, and says when its trajectory differs
-    assert rows["torque-tube"].logs_run == 2
-    assert any("differs" in n for n in rows["torque-tube"].notes)
+    # the torque tube runs where the reference follows the same trajectory, skips the other log
+    tube = rows["torque-tube"]
+    assert tube.logs_run == 1 and tube.detected == 1
+    assert any("another trajectory" in n for n in tube.notes)
     assert rows["momentum"].rated is PAPER_TABLE["momentum"]
     d = c.as_dict()
     for key in ("name", "needs", "us_per_sample", "detected", "missed", "false", "delay_ms_median",

@@ -76,6 +76,18 @@ class TorqueChange:
         return MonitorResult(self.name, tau_dot, unit="Nm/s", isolates=False, notes=tuple(notes))
 
 
+SAME_TRAJECTORY_RAD = 1e-3
+
+
+def trajectory_gap(rec: Recording, run: Recording) -> float | None:
+    """max |q_d - q_d,run| [rad] with run's q_d interpolated onto rec's clock; None without q_d."""
+    if not (rec.has("q_d") and run.has("q_d")) or run["q_d"].shape[1] != rec["q_d"].shape[1]:
+        return None
+    t, ts, qd = rec.t_s, run.t_s, run["q_d"]
+    ref = np.column_stack([np.interp(t, ts, qd[:, j]) for j in range(qd.shape[1])])
+    return float(np.abs(ref - rec["q_d"]).max())
+
+
 def tube_reference(
     rec: Recording, runs: tuple[Recording, ...], signal: str
 ) -> tuple[FloatArray, FloatArray, tuple[str, ...]]:
@@ -109,14 +121,7 @@ def tube_reference(
             )
         ts = run.t_s
         aligned.append(np.column_stack([np.interp(t, ts, x[:, j]) for j in range(n)]))
-        if rec.has("q_d") and run.has("q_d") and run["q_d"].shape[1] == n:
-            ref_qd = np.column_stack([np.interp(t, ts, run["q_d"][:, j]) for j in range(n)])
-            gap = float(np.abs(ref_qd - rec["q_d"]).max())
-            if gap > 1e-3:
-                notes.append(
-                    f"reference {run.path or k + 1}: desired trajectory differs from the log's by up to "
-                    f"{gap:.3g} rad: not the same trajectory"
-                )
+
     stack = np.stack(aligned)  # (R, N, n)
     ref = stack.mean(axis=0)
     margin = np.max(np.abs(stack - ref), axis=0)
@@ -141,6 +146,13 @@ class TorqueTube:
         lacking = [r.path or str(k + 1) for k, r in enumerate(settings.reference_runs) if not r.has(str(signal))]
         if lacking:
             return f"reference run(s) {', '.join(lacking)} lack {signal}"
+        for k, run in enumerate(settings.reference_runs):
+            gap = trajectory_gap(rec, run)
+            if gap is not None and gap > SAME_TRAJECTORY_RAD:
+                return (
+                    f"reference run {run.path or k + 1} follows another trajectory "
+                    f"(|q_d - q_d,ref| up to {gap:.3g} rad): the tube needs the same one"
+                )
         return None
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
@@ -162,4 +174,4 @@ class TorqueTube:
         )
 
 
-__all__ = ["TORQUE_CHANGE_CUTOFF_HZ", "tube_reference"]
+__all__ = ["SAME_TRAJECTORY_RAD", "TORQUE_CHANGE_CUTOFF_HZ", "trajectory_gap", "tube_reference"]
