@@ -12,7 +12,7 @@ import pytest
 from scipy.signal import lfilter
 
 from collide.monitors import MonitorSettings, get_monitor
-from collide.monitors.base import first_order_observer
+from collide.monitors.base import first_order_filter, first_order_observer
 from collide.signals import Recording
 
 Q0 = np.array([0.0, -0.4, 0.0, -2.0, 0.0, 1.6, 0.8])
@@ -91,3 +91,10 @@ def test_observer_is_stable_for_any_gain_step():
         # after one sample the response is 1 - exp(-k_O dt) of the step (eq. 48, exact)
         assert r[201, 0] == pytest.approx(2.0 * (1 - np.exp(-k_o * dt)), rel=1e-9)
         assert r[-1, 0] == pytest.approx(2.0, rel=1e-3)
+
+
+@pytest.mark.parametrize("a", [0.0, 0.5, np.exp(-0.05), np.exp(-5e-4), np.exp(-5.0)])
+@pytest.mark.parametrize("n", [1, 7, 1000, 20011])
+def test_vectorised_first_order_filter_equals_lfilter(a, n):
+    x = np.random.default_rng(n).normal(size=(n, 3))
+    assert np.allclose(first_order_filter(x, a), lfilter([1 - a], [1, -a], x, axis=0), rtol=1e-9, atol=1e-12)

@@ -181,11 +181,11 @@ def events_table(a: Analysis) -> Table:
         title_justify="left",
     )
     for col, just in (
-        ("monitor", "left"), ("#", "right"), (r"t_detect \[s]", "right"), (r"t_end \[s]", "right"),
-        ("joints", "left"), ("link", "left"), (r"peak |μ| \[unit]", "right"),
-        (r"|F| \[N]", "right"), (r"contact point, world \[m]", "left"),
+        ("monitor", "left"), ("#", "right"), (r"detect \[s]", "right"), (r"end \[s]", "right"),
+        ("joints", "left"), ("link", "left"), ("peak |μ|", "right"),
+        (r"|F| \[N]", "right"), (r"point, world \[m]", "left"),
     ):  # fmt: skip
-        table.add_column(col, justify=just)  # type: ignore[arg-type]
+        table.add_column(col, justify=just, no_wrap=col.startswith("point"))  # type: ignore[arg-type]
     for m in a.monitors:
         if m.skipped:
             table.add_row(m.name, "", f"[dim]skipped: {m.skipped}[/]", *[""] * 6)
@@ -199,10 +199,10 @@ def events_table(a: Analysis) -> Table:
             table.add_row(
                 m.name, str(k), f"{e.event.t_detect_s:.3f}", _fmt(e.event.t_end_s),
                 ",".join(map(str, e.event.joints)),
-                f"{e.event.link_index} {e.link}" if e.event.link_index else "–",
-                f"{max(e.event.peak_residual):.2f} {unit}",
+                str(e.event.link_index) if e.event.link_index else "–",
+                f"{max(e.event.peak_residual):.1f} {unit}",
                 "–" if force is None else f"{np.linalg.norm(force):.1f}",
-                "–" if point is None else "(" + ", ".join(f"{v:+.3f}" for v in point) + ")",
+                "–" if point is None else " ".join(f"{v:+.3f}" for v in point),
             )  # fmt: skip
     return table
 

@@ -7,7 +7,6 @@ from typing import Callable, ClassVar, Mapping, Protocol, Sequence, TypeVar
 
 import numpy as np
 import numpy.typing as npt
-from scipy.signal import lfilter
 
 from collide.errors import MonitorError
 from collide.robot import RobotModel
@@ -123,8 +122,34 @@ def first_order_observer(p: FloatArray, u: FloatArray, dt: float, k_o: float) ->
     a = float(np.exp(-k_o * dt))
     drive = np.zeros_like(p)
     drive[1:] = np.diff(p, axis=0) / dt - 0.5 * (u[1:] + u[:-1])
-    r: FloatArray = lfilter([1.0 - a], [1.0, -a], drive, axis=0)
-    return r
+    return first_order_filter(drive, a)
+
+
+def first_order_filter(x: FloatArray, a: float, b: float | None = None) -> FloatArray:
+    """y_k = a y_{k-1} + b x_k (b = 1 - a by default), y_{-1} = 0, along axis 0 of (N, m) x.
+
+    Vectorised without a per-sample loop: in blocks of L samples, short enough that
+    a^-L stays below e^30, y = a^k * cumsum(a^-j b x_j); the block end states are then
+    carried forward (a loop over N / L blocks). Equal to scipy.signal.lfilter([b], [1, -a], x).
+    """
+    if not 0.0 <= a < 1.0:
+        raise MonitorError(f"first-order filter pole must be in [0, 1), got {a}")
+    gain = 1.0 - a if b is None else b
+    x = np.asarray(x, dtype=np.float64)
+    n = x.shape[0]
+    if a == 0.0 or n == 0:
+        return gain * x
+    block = int(max(1, min(n, 30.0 // -np.log(a))))
+    pad = (-n) % block
+    xb = np.concatenate([x, np.zeros((pad,) + x.shape[1:])]).reshape((-1, block) + x.shape[1:])
+    powers = a ** np.arange(block, dtype=np.float64)  # a^j within a block
+    shape = (1, block) + (1,) * (x.ndim - 1)
+    local = powers.reshape(shape) * np.cumsum(xb / powers.reshape(shape), axis=1) * gain
+    carry = np.zeros(x.shape[1:])
+    for k in range(local.shape[0]):  # N / L iterations: carry each block's end state
+        local[k] += (a * powers).reshape(shape[1:]) * carry
+        carry = local[k, -1].copy()
+    return local.reshape((-1,) + x.shape[1:])[:n]
 
 
 def high_pass(mu: FloatArray, dt: float, k_o: float) -> FloatArray:
