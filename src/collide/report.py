@@ -180,30 +180,47 @@ def events_table(a: Analysis) -> Table:
         f"{rec.duration_s:.2f} s, robot {a.robot}",
         title_justify="left",
     )
-    for col, just in (
-        ("monitor", "left"), ("#", "right"), (r"detect \[s]", "right"), (r"end \[s]", "right"),
-        ("joints", "left"), ("link", "left"), ("peak |μ|", "right"),
-        (r"|F| \[N]", "right"), (r"point, world \[m]", "left"),
-    ):  # fmt: skip
-        table.add_column(col, justify=just, no_wrap=col.startswith("point"))  # type: ignore[arg-type]
+    for col in ("monitor", "#", r"detect \[s]", r"end \[s]", "joints", "link", "peak |μ|"):
+        table.add_column(col, justify="left" if col in ("monitor", "joints") else "right", no_wrap=True)
     for m in a.monitors:
         if m.skipped:
-            table.add_row(m.name, "", f"[dim]skipped: {m.skipped}[/]", *[""] * 6)
+            table.add_row(m.name, "", f"[dim]skipped: {m.skipped}[/]")
             continue
         unit = m.result.unit if m.result else ""
         if not m.events:
-            table.add_row(m.name, "", "[dim]no event[/]", *[""] * 6)
+            table.add_row(m.name, "", "[dim]no event[/]")
         for k, e in enumerate(m.events, start=1):
-            d = event_dict(e)
-            force, point = d["force_world_n"], d["contact_point_world_m"]
             table.add_row(
                 m.name, str(k), f"{e.event.t_detect_s:.3f}", _fmt(e.event.t_end_s),
                 ",".join(map(str, e.event.joints)),
-                str(e.event.link_index) if e.event.link_index else "–",
+                f"{e.event.link_index} {e.link}" if e.event.link_index else "–",
                 f"{max(e.event.peak_residual):.1f} {unit}",
-                "–" if force is None else f"{np.linalg.norm(force):.1f}",
-                "–" if point is None else " ".join(f"{v:+.3f}" for v in point),
             )  # fmt: skip
+    return table
+
+
+def contacts_table(a: Analysis) -> Table | None:
+    """Rich table of contact point and force per isolated event, or None when none was found."""
+    rows = []
+    for m in a.monitors:
+        for k, e in enumerate(m.events, start=1):
+            force, point, confidence = contact_fields(e.contact)
+            if force is None and point is None:
+                continue
+            rows.append((
+                f"{m.name} #{k}", f"{e.event.link_index}",
+                "–" if force is None else f"{np.linalg.norm(force):.1f}",
+                "–" if force is None else " ".join(f"{v:+.1f}" for v in force),
+                "–" if point is None else " ".join(f"{v:+.3f}" for v in point),
+                _fmt(confidence, ".2f"),
+            ))  # fmt: skip
+    if not rows:
+        return None
+    table = Table(title="where and how hard (Sections IV-B, IV-C)", title_justify="left")
+    for col in ("event", "link", r"|F| \[N]", r"F world \[N]", r"point world \[m]", "conf."):
+        table.add_column(col, justify="left" if col == "event" else "right", no_wrap=True)
+    for row in rows:
+        table.add_row(*row)
     return table
 
 
@@ -212,16 +229,16 @@ def score_table(a: Analysis) -> Table | None:
     if a.recording.ground_truth is None:
         return None
     table = Table(title="against ground truth", title_justify="left")
-    for col in ("monitor", "contacts", "detected", "missed", "false",
-                r"delay median \[ms]", r"delay max \[ms]", "link right"):  # fmt: skip
-        table.add_column(col, justify="left" if col == "monitor" else "right")
+    for col in ("monitor", "contacts", "found", "missed", "false",
+                r"delay med/max \[ms]", "link ok"):  # fmt: skip
+        table.add_column(col, justify="left" if col == "monitor" else "right", no_wrap=True)
     for m in a.monitors:
         s = m.score
         if s is None:
             continue
         table.add_row(
             m.name, str(len(s.contacts)), str(s.detected), str(s.missed), str(s.false),
-            _fmt(s.delay_ms_median, ".1f"), _fmt(s.delay_ms_max, ".1f"),
+            f"{_fmt(s.delay_ms_median, '.1f')} / {_fmt(s.delay_ms_max, '.1f')}",
             f"{s.link_correct}/{s.link_total}" if s.link_total else "–",
         )  # fmt: skip
     return table

@@ -27,7 +27,14 @@ from collide.cli.options import (
 )
 from collide.monitors import MONITORS
 from collide.monitors.momentum import default_monitor
-from collide.report import analyses_csv, analyses_json, events_table, score_table, write_atomic
+from collide.report import (
+    analyses_csv,
+    analyses_json,
+    contacts_table,
+    events_table,
+    score_table,
+    write_atomic,
+)
 
 
 def resolve_monitors(names: list[str] | None, default: str) -> list[str]:
@@ -74,9 +81,9 @@ def analyze(
         analysis = run_analysis(rec, model, names, settings, thresholds, tcp_frame=tcp)
         analyses.append(analysis)
         console.print(events_table(analysis))
-        scores = score_table(analysis)
-        if scores is not None:
-            console.print(scores)
+        for extra in (contacts_table(analysis), score_table(analysis)):
+            if extra is not None:
+                console.print(extra)
     if json_out is not None:
         write_atomic(json_out, analyses_json(analyses))
     if csv_out is not None:
