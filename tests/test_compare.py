@@ -114,6 +114,12 @@ def test_compare_cli_end_to_end(sims, tmp_path):
     assert mom["detected"] == 2 and mom["missed"] == 0 and mom["link_accuracy"] == 1.0
     rows = list(csv.reader(out_csv.open()))
     assert len(rows) == 1 + len(MONITORS) and rows[0][0] == "name"
+    # monitor options reach the monitors: the kinetic-energy form (eq. 28) notes itself
+    r2 = CliRunner().invoke(app, ["compare", logs[1], "-m", "energy", "--option", "energy_form=kinetic",
+                                  "--json", str(out_json)])  # fmt: skip
+    assert r2.exit_code == 0, r2.output
+    energy = json.loads(out_json.read_text())["monitors"][0]
+    assert any("eq. 28" in n for n in energy["notes"])
     # a bad monitor name is one error line, exit 1
     bad = CliRunner().invoke(app, ["compare", logs[0], "--monitor", "nope"])
     assert bad.exit_code == 1 and "unknown monitor" in bad.output

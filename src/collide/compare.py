@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -334,6 +334,23 @@ def _row(name: str, needs: tuple[str, ...], summary: str, acc: _Acc, ground_trut
     )
 
 
+def _warm_up(recordings: Sequence[Recording], robot: RobotModel, monitors: Sequence[Any],
+             settings: MonitorSettings) -> None:  # fmt: skip
+    """Run each monitor once on a short slice, so first-call costs (Pinocchio's thread pools,
+    lazy imports, caches) are not charged to whichever monitor happens to run first."""
+    if not recordings or recordings[0].n_samples < 4:
+        return
+    rec = recordings[0]
+    k = min(rec.n_samples, 64)
+    head = replace(rec, t_ns=rec.t_ns[:k], signals={n: v[:k] for n, v in rec.signals.items()}, ground_truth=None)
+    for monitor in monitors:
+        if monitor.missing(head, settings) is None:
+            try:
+                monitor.run(head, robot, settings)
+            except MonitorError:
+                pass  # reported by the real run
+
+
 def compare_monitors(
     recordings: Sequence[Recording],
     robot: RobotModel,
@@ -356,10 +373,7 @@ def compare_monitors(
     accs = {m.name: _Acc() for m in monitors}
     ref_acc = _Acc()
     ground_truth = any(r.ground_truth is not None for r in recordings)
-    # warm-up: Pinocchio's thread pool and first-call costs are not any monitor's
-    if recordings and recordings[0].n_samples:
-        q0 = np.zeros((2, robot.n))
-        robot.inverse_dynamics(q0, q0, q0)
+    _warm_up(recordings, robot, monitors, settings)
     sources: set[str] = set()
     for rec in recordings:
         t_s = rec.t_s

@@ -30,6 +30,7 @@ from collide.cli.options import (
     parse_bindings,
 )
 from collide.compare import Comparison, CompareRow, compare_monitors, comparison_csv_rows
+from collide.errors import ConfigError
 from collide.monitors import MONITORS
 from collide.report import write_atomic
 
@@ -78,6 +79,24 @@ def _cells(r: CompareRow) -> list[str]:
     ]  # fmt: skip
 
 
+def parse_options(items: list[str]) -> dict[str, object]:
+    """['energy_form=kinetic', 'torque_change_cutoff_hz=0'] -> {'energy_form': 'kinetic', ...: 0.0}.
+
+    Raises:
+        ConfigError: an item without '='.
+    """
+    out: dict[str, object] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--option '{item}': expected KEY=VALUE, e.g. energy_form=kinetic")
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            out[key.strip()] = value.strip()
+    return out
+
+
 def comparison_json(c: Comparison) -> str:
     """The compare --json text."""
     return json.dumps(c.as_dict(), indent=2) + "\n"
@@ -108,6 +127,14 @@ def compare(
         Optional[list[Path]],
         typer.Option("--reference", help="Earlier run of the same trajectory, for torque-tube (repeatable)."),
     ] = None,
+    option: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--option",
+            help="Monitor option KEY=VALUE (repeatable): energy_form=kinetic, direct_filter=none, "
+            "ddq=backward, torque_change_cutoff_hz=0, torque=tau_m.",
+        ),
+    ] = None,
     time: TimeOpt = "log",
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the comparison as JSON here.")] = None,
     csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write one CSV row per monitor here.")] = None,
@@ -116,6 +143,8 @@ def compare(
     model = build_robot(robot, urdf, package_dir)
     settings = build_settings(model, k_o, beta_method, variant, stiffness)
     bindings = parse_bindings(signal)
+    if option:
+        settings = replace(settings, options=parse_options(option))
     from collide.io import read_log  # imported here: io pulls in every reader
 
     def read(path: Path):  # type: ignore[no-untyped-def]
