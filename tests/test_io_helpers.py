@@ -45,6 +45,7 @@ def write_ros2_mcap(
     chunk_size: int = 1024 * 1024,
     log_times: Mapping[str, Sequence[int]] | None = None,
     schemas: Mapping[str, tuple[str, str]] | None = None,
+    enable_crcs: bool = True,
 ) -> Path:
     """Write JointState (or other registered types) messages, interleaved by time, with mcap_ros2.
 
@@ -56,7 +57,7 @@ def write_ros2_mcap(
 
     comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
     with open(path, "wb") as f:
-        w = Writer(f, chunk_size=chunk_size, compression=comp)
+        w = Writer(f, chunk_size=chunk_size, compression=comp, enable_crcs=enable_crcs)
         reg: dict[str, Any] = {}
         for topic in topics:
             name, text = (schemas or {}).get(topic, ("sensor_msgs/msg/JointState", JOINT_STATE_DEF))

@@ -119,6 +119,16 @@ def uniform_clock(
     p0 = int(primary_t[0])
     k0 = int(np.ceil((start - p0) / dt - 1e-9))
     k1 = int(np.floor((end - p0) / dt + 1e-9))
+    # A corrupt stamp or a long pause would make the clock mostly invented samples: refuse.
+    native = float(np.median(np.diff(primary_t)))
+    held = int(((primary_t >= start) & (primary_t <= end)).sum())
+    expected = (end - start) / native + 1
+    if held < 0.25 * expected or (k1 - k0) > 500_000_000:
+        raise SignalError(
+            f"{file}: the stamps span {(end - start) * 1e-9:.6g} s but hold {held} samples at "
+            f"{1e9 / native:.4g} Hz ({100 * held / expected:.2g}% coverage); a stamp is corrupt or the log "
+            "pauses for long: crop the log or bind topics recorded together"
+        )
     if k1 - k0 + 1 < 2:
         raise SignalError(
             f"{file}: the bound signals overlap for {(end - start) * 1e-9:.4f} s, less than two samples; "

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Mapping
 
 from collide.errors import CollideError
-from collide.io.read import SLOW_RATE_HZ, open_source, read_source, resolve_bindings
+from collide.io.read import SLOW_RATE_HZ, one_line_errors, open_source, read_source, resolve_bindings
 from collide.io.source import TopicInfo
 
 
@@ -60,6 +60,11 @@ def inspect_log(
         LogReadError: the file cannot be opened at all (a failure to bind signals is reported in
         LogInfo.read_error instead, so the topics can still be shown).
     """
+    with one_line_errors():
+        return _inspect(path, bindings, time_source)
+
+
+def _inspect(path: str | Path, bindings: Mapping[str, str] | None, time_source: str) -> LogInfo:
     source = open_source(path)
     topics = source.topics()
     firsts = [t.first_ns for t in topics.values() if t.first_ns is not None]
@@ -84,7 +89,7 @@ def inspect_log(
         n_samples = rec.n_samples
         warnings.extend(rec.warnings)
     except CollideError as err:
-        error = str(err)
+        error = "".join(c if c.isprintable() else "?" for c in str(err))
     bound_topics = {p.lstrip("-").split(".", 1)[0] for p in (s.path for s in signals)}
     for t in topics.values():
         if t.name in bound_topics and 0 < t.rate_hz < SLOW_RATE_HZ:

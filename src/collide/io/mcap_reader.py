@@ -7,6 +7,8 @@ ends early keeps what was complete, with a warning; a corrupt chunk is an error.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 from dataclasses import dataclass, field
@@ -51,6 +53,9 @@ class McapSource:
             raise LogReadError(f"{path}: empty file (0 bytes), expected an MCAP log; re-record or re-copy it")
         with open(path, "rb") as f:
             head = f.read(8)
+        with open(path, "rb") as f:
+            f.seek(max(0, self._size - 8))
+            self._ends_with_magic = f.read(8) == MCAP_MAGIC
         if head != MCAP_MAGIC:
             raise LogReadError(
                 f"{path}: not an MCAP file (bad magic bytes); expected a .mcap written by a ROS 2 / MCAP recorder"
@@ -106,7 +111,13 @@ class McapSource:
             raise
         except Exception as err:  # mcap raises many types on damaged input; name the damage
             kind = type(err).__name__
-            truncated = kind in ("EndOfFile", "error") or "unpack requires" in str(err)
+            # a record longer than the file (RecordLengthLimitExceeded, limit = file size) is cut off too
+            truncated = kind in ("EndOfFile", "error", "RecordLengthLimitExceeded") or "unpack requires" in str(err)
+            if truncated and self._ends_with_magic:
+                raise LogReadError(
+                    f"{self.path}: a record runs past its end ({kind}: {err}) although the file is complete; "
+                    "the file is damaged: re-copy it or repair it with `mcap recover`"
+                ) from None
             if truncated and n_msgs > 0:
                 self.warnings.append(
                     f"{self.path}: file ends early (truncated); read the {n_msgs} complete messages, "
@@ -168,16 +179,8 @@ class McapSource:
 
         schema = Schema(id=1, name=ch.schema_name, encoding=ch.schema_encoding, data=ch.schema_data)
         try:
-            if enc == "cdr" and ch.schema_encoding == "ros2msg":
-                from mcap_ros2.decoder import DecoderFactory as Ros2Factory
-
-                dec = Ros2Factory().decoder_for(enc, schema)
-            elif enc == "ros1" and ch.schema_encoding == "ros1msg":
-                from mcap_ros1.decoder import DecoderFactory as Ros1Factory
-
-                dec = Ros1Factory().decoder_for(enc, schema)
-            else:
-                dec = None
+            with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                dec = self._make_decoder(enc, ch, schema)
         except Exception as err:
             raise LogReadError(
                 f"{self.path}: the message definition of '{ch.topic}' ({ch.schema_name}) cannot be parsed "
@@ -189,6 +192,19 @@ class McapSource:
                 f"'{ch.schema_encoding}'; collide reads cdr/ros2msg, ros1/ros1msg and json"
             )
         return dec
+
+    @staticmethod
+    def _make_decoder(enc: str, ch: _Channel, schema: Any) -> Callable[[bytes], Any] | None:
+        """mcap_ros2 / mcap_ros1 decoder for the channel (their parsers print on bad schemas: muted)."""
+        if enc == "cdr" and ch.schema_encoding == "ros2msg":
+            from mcap_ros2.decoder import DecoderFactory as Ros2Factory
+
+            return Ros2Factory().decoder_for(enc, schema)  # type: ignore[no-any-return]
+        if enc == "ros1" and ch.schema_encoding == "ros1msg":
+            from mcap_ros1.decoder import DecoderFactory as Ros1Factory
+
+            return Ros1Factory().decoder_for(enc, schema)  # type: ignore[no-any-return]
+        return None
 
     def _decoded(self, topic: str) -> list[tuple[int, Any]]:
         """(log_time_ns, decoded message) of one topic, in file order."""

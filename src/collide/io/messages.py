@@ -234,17 +234,28 @@ def extract(
             ref_names = _select_names(path, ref_names) if ref_names is not None else None
             if ref_names is not None and len(ref_names) != values.shape[1]:
                 ref_names = None
+        t_arr = _stamps(file, topic, t)
         out.append(
             Series(
                 path=path.text,
                 topic=topic,
-                t_ns=np.asarray(t, dtype=np.int64),
+                t_ns=t_arr,
                 values=values,
                 names=ref_names,
                 notes=tuple(notes),
             )
         )
     return out
+
+
+def _stamps(file: str, topic: str, t: list[int]) -> IntArray:
+    """(M,) int64 stamps; stamps beyond int64 ns (year 2262) are corrupt."""
+    try:
+        return np.asarray(t, dtype=np.int64)
+    except OverflowError:
+        raise LogReadError(
+            f"{file}: a stamp on '{topic}' is beyond the int64 ns range; the log is damaged: re-copy it"
+        ) from None
 
 
 def _fields_at(msg: Any, fields: Sequence[str], missing: str) -> list[str]:

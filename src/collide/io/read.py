@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from collide.errors import LogReadError, ModelError, SignalError
+from collide.errors import CollideError, LogReadError, ModelError, SignalError
 from collide.io import align
 from collide.io.franka import franka_bindings, iiwa_bindings
 from collide.io.messages import MissingFieldError, Series
@@ -349,7 +350,21 @@ def read_log(
         SignalError: a signal is malformed (NaN/inf, too short, no overlap).
         ModelError: joint names or counts do not match joint_names.
     """
-    return read_source(open_source(path), bindings, joint_names, time_source, rate_hz, joint_limits)
+    with one_line_errors():
+        return read_source(open_source(path), bindings, joint_names, time_source, rate_hz, joint_limits)
+
+
+@contextlib.contextmanager
+def one_line_errors() -> Iterator[None]:
+    """Keep error messages one printable line even when they quote bytes of a damaged file."""
+    try:
+        yield
+    except CollideError as err:
+        text = str(err)
+        clean = "".join(c if c.isprintable() else "?" for c in text)
+        if clean == text:
+            raise
+        raise type(err)(clean) from None
 
 
 def read_source(
