@@ -123,6 +123,37 @@ def test_line_of_action_eqs_63_64(robot: RobotModel) -> None:
     np.testing.assert_allclose(est.wrench_world[3:], np.cross(p_w, f_w), atol=1e-8)
 
 
+def test_surface_search_on_link5_and_ambiguity_on_link4(robot: RobotModel) -> None:
+    """Rank-deficient J_i: pure-force points of the surface that explain mu (k = 5 equations
+    for 5 unknowns: isolated solutions; k = 4: a curve, reported as ambiguous)."""
+    exact = IsolationSettings(mu_noise_nm=0.0)
+    located = 0
+    for q, p_w, f_w in _ideal_cases(robot, 5, 10, seed=5):
+        mu = _point_jacobian(robot, q, 5, p_w).T @ f_w
+        est = estimate_contact(robot, q, mu, 5, settings=exact)
+        assert est.jacobian_rank == 5 and est.unobservable is not None
+        assert est.force_range_n is not None
+        lo, hi = est.force_range_n
+        assert lo - 1.0 <= np.linalg.norm(f_w) <= hi + 1.0  # the truth is among the consistent
+        if est.method == "surface-search":
+            located += 1
+            assert est.ambiguity_m <= exact.max_ambiguity_m
+            assert np.linalg.norm(est.contact_point_world_m - p_w) < 0.005  # 4 mm grid
+            assert np.linalg.norm(est.force_world_n - f_w) < 0.1 * np.linalg.norm(f_w)
+        else:
+            assert est.contact_point_world_m is None and est.force_world_n is None
+            assert len(est.candidates) >= 2 and est.ambiguity_m > exact.max_ambiguity_m
+    assert located >= 2
+    for q, p_w, f_w in _ideal_cases(robot, 4, 4, seed=4):
+        mu = _point_jacobian(robot, q, 4, p_w).T @ f_w
+        est = estimate_contact(robot, q, mu, 4, settings=exact)
+        assert est.method == "none" and est.contact_point_world_m is None
+        assert est.ambiguity_m > 0.05  # a curve of candidates
+        assert est.force_range_n[0] - 1.0 <= np.linalg.norm(f_w)
+        # some candidate lies near the truth
+        assert min(np.linalg.norm(c - p_w) for c in est.candidates) < est.ambiguity_m + 1e-9
+
+
 @pytest.mark.parametrize("link", [1, 3, 4, 5])
 def test_rank_deficient_links_report_unobservable(robot: RobotModel, link: int) -> None:
     q = Q_POSES[0]

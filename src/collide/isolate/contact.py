@@ -48,6 +48,9 @@ class IsolationSettings:
     max_miss_m: a line missing the mesh by more than this gives no contact point (None).
     min_force_n: below this |f̂| no line of action is computed.
     vs_frame: frame of the virtual wrist sensor (eq. 66); None: the last link's frame.
+    grid_spacing_m: spacing of the surface points of the surface search (rank-deficient J_i).
+    max_ambiguity_m: the surface search gives a contact point only when all surface points
+        consistent with mu lie within this distance of the best one.
     """
 
     rank_tol: float = 1e-2
@@ -57,6 +60,8 @@ class IsolationSettings:
     max_miss_m: float = 0.05
     min_force_n: float = 1e-6
     vs_frame: str | None = None
+    grid_spacing_m: float = 0.004
+    max_ambiguity_m: float = 0.02
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,7 +91,14 @@ class ContactEstimate:
     wrench_virtual_sensor: (6,) F̂_vs of eq. 66 in the sensor frame's axes, moment about its
         origin; only when the contact is on the last link (a wrist sensor sees only what acts
         beyond it).
-    confidence: 0..1 (see confidence_rule in docs/isolation.md), for the contact point.
+    confidence: 0..1 (see _confidence and docs/isolation.md), for the contact point.
+    method: how the point was found: "line" (eqs. 63-64 and the mesh), "surface-search"
+        (rank-deficient J_i: the pure-force points of the surface that explain mu), "tcp", or
+        "none".
+    ambiguity_m: surface search only: how far the surface points consistent with mu spread
+        from the best one (0: unique). Above max_ambiguity_m no point or force is given, and
+        candidates holds up to 5 points spread over the consistent set.
+    force_range_n: surface search only: (min, max) |f| over the consistent points [N].
     """
 
     link_index: int
@@ -113,6 +125,9 @@ class ContactEstimate:
     tcp_frame: str | None = None
     virtual_sensor_frame: str | None = None
     wrench_virtual_sensor: FloatArray | None = None
+    method: str = "line"
+    ambiguity_m: float | None = None
+    force_range_n: tuple[float, float] | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     @property
@@ -144,6 +159,10 @@ class _Batch:
     confidence: FloatArray  # (B,)
     vs_wrench: FloatArray  # (B, 6)
     jc_rank: IntArray  # (B,) rank of the contact Jacobian used in eq. 65
+    searched: npt.NDArray[np.bool_]  # (B,) surface search used
+    ambiguity: FloatArray  # (B,)
+    force_range: FloatArray  # (B, 2)
+    spread_points: FloatArray  # (B, K, 3) points over the consistent set (NaN padded)
 
 
 def _pinv_transpose(J: FloatArray, rank_tol: float) -> tuple[FloatArray, IntArray, FloatArray, FloatArray]:
@@ -201,7 +220,8 @@ def _kinematics(robot: RobotModel, q: FloatArray, frame_ids: list[int], joint_id
 
 
 def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index: int,
-                    tcp_frame: str | None, settings: IsolationSettings) -> _Batch:
+                    tcp_frame: str | None, settings: IsolationSettings,
+                    search_surface: bool = True) -> _Batch:
     B, n = q.shape
     fid = robot.link_frame_id(link_index)
     joint_id = int(robot.model.frames[fid].parentJoint)
@@ -312,12 +332,138 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
 
     confidence = _confidence(settings, J, pinv, rank, fnorm, pitch, miss, contact, fit, mu,
                              tcp=tcp_id is not None, jc_rank=jc_rank)
+
+    # Rank-deficient J_i: search the surface for pure-force points that explain mu.
+    n_cols = int(np.sum(np.linalg.norm(J[0], axis=0) > 1e-12)) if B else 0
+    search = _SearchResult.empty(B)
+    todo = np.flatnonzero(~full & (np.linalg.norm(mu, axis=1) > 0))
+    if search_surface and tcp_id is None and n_cols > 3 and todo.size:
+        surface = link_surface(robot, link_index)
+        search = _surface_search(surface, J, origin, joint_pose, mu, todo, n_cols, settings)
+        ok = search.searched & (search.ambiguity <= settings.max_ambiguity_m)
+        contact[ok] = search.best[ok]
+        force[ok] = search.force[ok]
+        miss[ok] = 0.0
+        fit[ok] = search.residual[ok]
+        confidence[ok] = search.confidence[ok]
     return _Batch(
         rank=rank, sv=sv, u=U, wrench_lwa=wrench, origin=origin, rotation=rotation, pitch=pitch,
         line_point=line_point, line_dir=line_dir, point_a=point_a, point_b=point_b,
         nearest=nearest, miss=miss, contact=contact, force=force, moment=moment,
         fit_residual=fit, confidence=confidence, vs_wrench=vs_wrench, jc_rank=jc_rank,
+        searched=search.searched, ambiguity=search.ambiguity, force_range=search.force_range,
+        spread_points=search.points,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class _SearchResult:
+    searched: npt.NDArray[np.bool_]  # (B,)
+    best: FloatArray  # (B, 3) world
+    force: FloatArray  # (B, 3)
+    residual: FloatArray  # (B,)
+    ambiguity: FloatArray  # (B,)
+    force_range: FloatArray  # (B, 2)
+    points: FloatArray  # (B, K, 3)
+    confidence: FloatArray  # (B,)
+
+    @staticmethod
+    def empty(B: int, k: int = 5) -> _SearchResult:
+        return _SearchResult(
+            searched=np.zeros(B, dtype=bool), best=np.full((B, 3), np.nan),
+            force=np.full((B, 3), np.nan), residual=np.full(B, np.nan),
+            ambiguity=np.full(B, np.nan), force_range=np.full((B, 2), np.nan),
+            points=np.full((B, k, 3), np.nan), confidence=np.zeros(B),
+        )
+
+
+_SEARCH_BUDGET = 100_000  # samples x surface points per vectorised chunk
+_SPREAD_POINTS = 5
+
+
+def _surface_search(surface: LinkSurface, J: FloatArray, origin: FloatArray,
+                    joint_pose: FloatArray, mu: FloatArray, idx: IntArray, n_cols: int,
+                    settings: IsolationSettings) -> _SearchResult:
+    """Pure-force contact points on the surface that explain mu when J_i lacks row rank.
+
+    For every surface point x (grid, outward normal n): J_c(x) = J_v - S(x - o_i) J_omega
+    (eq. 60), f(x) = (J_c^T)# mu (eq. 65) and the residual rho(x) = |mu - J_c^T f|; only points
+    where f pushes into the surface (f . n < 0) count. With k non-zero columns there are k
+    equations for 5 unknowns (2 on the surface, 3 of f): k = 5 leaves isolated solutions,
+    k = 4 a curve of them (ambiguous). Points with rho <= rho_min + delta are "consistent",
+    delta = max(2 mu_noise sqrt(k - 3), 0.02 |mu|).
+    """
+    out = _SearchResult.empty(J.shape[0])
+    pts, nrm = surface.grid(settings.grid_spacing_m)
+    P = pts.shape[0]
+    dof = max(n_cols - 3, 1)
+    chunk = max(1, _SEARCH_BUDGET // P)
+    for c in range(0, idx.size, chunk):
+        sel = idx[c : c + chunk]
+        R, t = joint_pose[sel, :3, :3], joint_pose[sel, :3, 3]
+        xw = np.einsum("bij,pj->bpi", R, pts) + t[:, None, :]  # (b, P, 3)
+        nw = np.einsum("bij,pj->bpi", R, nrm)
+        r = xw - origin[sel][:, None, :]
+        Jv, Jw = J[sel, :3], J[sel, 3:]  # (b, 3, n)
+        # S(r) J_omega, column by column: r x J_omega[:, k]
+        SJw = np.cross(r[:, :, None, :], np.swapaxes(Jw, 1, 2)[:, None, :, :])  # (b, P, n, 3)
+        Jc = Jv[:, None] - np.swapaxes(SJw, 2, 3)  # (b, P, 3, n)
+        G = Jc @ np.swapaxes(Jc, 2, 3) + 1e-12 * np.eye(3)
+        rhs = np.einsum("bpin,bn->bpi", Jc, mu[sel])
+        f = np.linalg.solve(G, rhs[..., None])[..., 0]  # (b, P, 3)
+        res = np.linalg.norm(mu[sel][:, None, :] - np.einsum("bpin,bpi->bpn", Jc, f), axis=2)
+        push = np.einsum("bpi,bpi->bp", f, nw) < 0
+        score = np.where(push, res, np.inf)
+        best = np.argmin(score, axis=1)
+        rows = np.arange(sel.size)
+        rho_min = score[rows, best]
+        valid = np.isfinite(rho_min)
+        delta = np.maximum(2.0 * settings.mu_noise_nm * np.sqrt(dof), 0.02 * np.linalg.norm(mu[sel], axis=1))
+        consistent = score <= (rho_min + delta)[:, None]
+        xb = xw[rows, best]
+        dist = np.linalg.norm(xw - xb[:, None, :], axis=2)
+        spread = np.max(np.where(consistent, dist, 0.0), axis=1)
+        fn = np.linalg.norm(f, axis=2)
+        fmin = np.min(np.where(consistent, fn, np.inf), axis=1)
+        fmax = np.max(np.where(consistent, fn, -np.inf), axis=1)
+        for j, k in enumerate(sel):
+            if not valid[j]:
+                continue
+            out.points[k] = _farthest_points(xw[j][consistent[j]], xb[j], _SPREAD_POINTS)
+        fb = f[rows, best]
+        # confidence: noise-fakeable force vs |f|, fit quality, ambiguity (as in _confidence)
+        Jcb = Jc[rows, best]
+        pinv_norm = np.linalg.norm(np.linalg.pinv(np.swapaxes(Jcb, 1, 2)), ord=2, axis=(1, 2))
+        fbn = np.linalg.norm(fb, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            c_snr = np.clip(1.0 - settings.mu_noise_nm * pinv_norm / fbn, 0.0, 1.0)
+        c_fit = np.exp(-rho_min / (3.0 * settings.mu_noise_nm * np.sqrt(dof) + 1e-12))
+        c_amb = np.exp(-spread / settings.miss_scale_m)
+        out.searched[sel] = valid
+        out.best[sel] = np.where(valid[:, None], xb, np.nan)
+        out.force[sel] = np.where(valid[:, None], fb, np.nan)
+        out.residual[sel] = np.where(valid, rho_min, np.nan)
+        out.ambiguity[sel] = np.where(valid, spread, np.nan)
+        out.force_range[sel] = np.where(valid[:, None], np.stack([fmin, fmax], axis=1), np.nan)
+        out.confidence[sel] = np.where(valid, np.nan_to_num(c_snr * c_fit * c_amb), 0.0)
+    return out
+
+
+def _farthest_points(points: FloatArray, start: FloatArray, k: int) -> FloatArray:
+    """Up to k points of (m, 3) spread over the set (farthest-point sampling from start)."""
+    out = np.full((k, 3), np.nan)
+    if points.shape[0] == 0:
+        return out
+    chosen = [start]
+    d = np.linalg.norm(points - start, axis=1)
+    for _ in range(k - 1):
+        j = int(np.argmax(d))
+        if d[j] < 1e-3:
+            break
+        chosen.append(points[j])
+        d = np.minimum(d, np.linalg.norm(points - points[j], axis=1))
+    out[: len(chosen)] = np.array(chosen)
+    return out
 
 
 def _confidence(settings: IsolationSettings, J: FloatArray, pinv: FloatArray, rank: IntArray,
@@ -390,19 +536,39 @@ def _contact_from_batch(robot: RobotModel, b: _Batch, k: int, mu: FloatArray, li
     wrench_world = np.concatenate([w[:3], w[3:] + np.cross(o, w[:3])])
     unobservable = None
     basis_link = None
+    method = "tcp" if tcp_frame is not None else ("line" if full else "none")
+    candidates = tuple(p.copy() for p in (b.point_a[k], b.point_b[k]) if np.all(np.isfinite(p)))
+    ambiguity = force_range = None
     if not full:
         basis = b.u[k][:, rank:]  # null space of J_i^T in LWA wrench coordinates
         basis_link = np.concatenate([R.T @ basis[:3], R.T @ basis[3:]], axis=0)
         unobservable = _describe_null(basis_link, link)
         notes.append(
             f"J of {link} has rank {rank} < 6: the wrench shown is its observable part only "
-            "(minimum norm); no line of action or contact point"
+            "(minimum norm); no line of action"
         )
+        if tcp_frame is None and b.searched[k]:
+            ambiguity = float(b.ambiguity[k])
+            force_range = (float(b.force_range[k, 0]), float(b.force_range[k, 1]))
+            candidates = tuple(p.copy() for p in b.spread_points[k] if np.all(np.isfinite(p)))
+            if ambiguity <= settings.max_ambiguity_m:
+                method = "surface-search"
+                notes.append(
+                    f"contact point from the surface search: the pure-force points of {link} "
+                    f"that explain mu lie within {ambiguity * 1e3:.0f} mm"
+                )
+            else:
+                notes.append(
+                    f"pure-force contact points that explain mu spread over {ambiguity * 1e2:.0f} cm "
+                    f"of {link}'s surface (candidates): ambiguous, no contact point; "
+                    f"|f| between {force_range[0]:.1f} and {force_range[1]:.1f} N"
+                )
+        elif tcp_frame is None:
+            notes.append("too few joints react to locate a point (needs link index >= 4)")
 
     def vec(a: FloatArray) -> FloatArray | None:
         return a.copy() if np.all(np.isfinite(a)) else None
 
-    candidates = tuple(p.copy() for p in (b.point_a[k], b.point_b[k]) if np.all(np.isfinite(p)))
     contact = vec(b.contact[k])
     miss = float(b.miss[k]) if np.isfinite(b.miss[k]) else None
     if tcp_frame is None and full:
@@ -461,6 +627,9 @@ def _contact_from_batch(robot: RobotModel, b: _Batch, k: int, mu: FloatArray, li
         tcp_frame=tcp_frame,
         virtual_sensor_frame=vs_name,
         wrench_virtual_sensor=vec(b.vs_wrench[k]),
+        method=method if (contact is not None or method == "none") else "none",
+        ambiguity_m=ambiguity,
+        force_range_n=force_range,
         notes=tuple(notes),
     )
 

@@ -54,7 +54,8 @@ class EventEstimate:
     i_peak: sample of the largest |mu| in the event.
     t_s: (M,) seconds, samples i_detect..i_end inclusive.
     force_world_n: (M, 3) per-sample contact force (eq. 65), NaN where unobservable.
-    contact_point_world_m: (M, 3) per-sample contact point, NaN where none.
+    contact_point_world_m: (M, 3) per-sample contact point, NaN where none (always NaN when
+        J_i lacks rank: the surface search runs for the settled estimate only).
     confidence: (M,) per-sample confidence, 0..1.
     mu_norm: (M,) |mu| [Nm].
     peak_force_n: largest |force_world_n| over the event [N] (NaN if never identified). The
@@ -158,7 +159,9 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
         settled = _with_note(settled, note)
 
     ev = slice(i_detect, i_end + 1)
-    b = _estimate_batch(robot, q[ev], mu[ev], link_index, tcp_frame, settings)
+    # The surface search (rank-deficient J_i, ~20 ms per sample) runs for the settled
+    # estimate only; the time series then holds NaN for links below 6.
+    b = _estimate_batch(robot, q[ev], mu[ev], link_index, tcp_frame, settings, search_surface=False)
     return EventEstimate(
         settled=settled,
         method=method,

@@ -56,6 +56,29 @@ class LinkSurface:
         points, face_idx = trimesh.sample.sample_surface(self.mesh, count, seed=seed)
         return np.asarray(points, dtype=np.float64), self.normals[face_idx]
 
+    def grid(self, spacing_m: float = 0.004) -> tuple[FloatArray, FloatArray]:
+        """Surface points about spacing_m apart (deterministic, cached) and their normals.
+
+        Only points on the outside of the merged surface are kept: a point inside another
+        closed part of the same link (link 7 and the hand overlap) cannot be touched.
+        """
+        key = (id(self), spacing_m)
+        if key not in _GRIDS:
+            area = float(self.mesh.area)  # type: ignore[attr-defined]
+            count = max(200, int(area / spacing_m**2))
+            pts, nrm = self.sample(count, seed=0)
+            # inside another closed part iff the ray along the outward normal crosses the
+            # surface an odd number of times (a concave fold of the same part gives even)
+            hits = intersect(self, pts + 1e-6 * nrm, nrm)
+            t = np.where(np.isfinite(hits.t), hits.t, -np.inf)
+            outside = np.sum(t > 1e-6, axis=1) % 2 == 0
+            _GRIDS[key] = (self, pts[outside], nrm[outside])
+        _, pts, nrm = _GRIDS[key]
+        return pts, nrm
+
+
+_GRIDS: dict[tuple[int, float], tuple[LinkSurface, FloatArray, FloatArray]] = {}
+
 
 @dataclass(frozen=True)
 class LineHits:
