@@ -10,6 +10,8 @@ Contact classes come from the ground truth kinematics: the velocity of the conta
 V_c = J_c(q) dq (eq. 3) of the motion the robot was commanded (q_d, dq_d when the log has them,
 otherwise the measured q, dq) over the contact interval. At rest: max |V_c| < REST_SPEED_M_S.
 Orthogonal: moving, and |F . V_c| <= ORTHOGONAL_COS |F| |V_c| at every sample where it moves.
+Labelled contacts without a link or force (e.g. a tactile glove) are at rest when every
+commanded joint speed is below REST_JOINT_SPEED_RAD_S, and never classed orthogonal.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from collide.robot import RobotModel
 from collide.signals import Contact, Recording
 
 REST_SPEED_M_S = 0.01
+REST_JOINT_SPEED_RAD_S = 1e-3  # labels without a link: at rest if every commanded joint is slower
 ORTHOGONAL_COS = 0.2
 REFERENCE_ROW = "tau_ext_ref"
 
@@ -235,14 +238,14 @@ def classify_contact(robot: RobotModel, rec: Recording, contact: Contact) -> Con
         q, dq = rec["q"][idx], rec["dq"][idx]
     else:
         return ContactClass(False, False, 0.0, None)
-    link = contact.link_index if contact.link_index > 0 else None
-    if link is None and contact.link in robot.link_frames:
-        link = robot.link_index_of(contact.link)
-    frame = int(robot.model.getFrameId(contact.link)) if robot.model.existFrame(contact.link) else (
-        robot.link_frame_id(link) if link else -1
-    )
-    if frame < 0:
-        return ContactClass(False, False, 0.0, None)
+    if contact.link and robot.model.existFrame(contact.link):
+        frame = int(robot.model.getFrameId(contact.link))
+    elif 1 <= contact.link_index <= robot.n:
+        frame = robot.link_frame_id(contact.link_index)
+    else:
+        # a label without a link (e.g. a tactile glove): only "the whole arm is at rest" is known
+        joint_speed = float(np.abs(dq).max())
+        return ContactClass(joint_speed < REST_JOINT_SPEED_RAD_S, False, 0.0, None)
     v = _point_velocity(robot, frame, np.asarray(contact.point_link_m, dtype=np.float64), q, dq)
     speed = np.linalg.norm(v, axis=1)
     vmax = float(speed.max())
@@ -423,7 +426,8 @@ def compare_monitors(
     how = (
         f"from ground truth: contact-point velocity J_c(q) dq of the commanded motion "
         f"({', '.join(sorted(sources))}); at rest if max |V_c| < {REST_SPEED_M_S} m/s, orthogonal if "
-        f"|cos(F, V_c)| <= {ORTHOGONAL_COS} while moving (eq. 30)"
+        f"|cos(F, V_c)| <= {ORTHOGONAL_COS} while moving (eq. 30); labels without a link: at rest "
+        f"if every joint speed < {REST_JOINT_SPEED_RAD_S} rad/s"
         if sources
         else "no ground truth"
     )
