@@ -10,6 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from collide.cli import app
+from conftest import FRANKA_TACTILE, requires_franka_tactile
 from collide.compare import PAPER_TABLE, classify_contact, compare_monitors
 from collide.monitors import MONITORS, MonitorSettings
 from collide.simulate import Q_READY, ContactSpec, Scenario, Trajectory, simulate, write_log
@@ -124,3 +125,19 @@ def test_compare_cli_end_to_end(sims, tmp_path):
     bad = CliRunner().invoke(app, ["compare", logs[0], "--monitor", "nope"])
     assert bad.exit_code == 1 and "unknown monitor" in bad.output
     assert np.isfinite(mom["us_per_sample"])
+
+
+@requires_franka_tactile()
+def test_real_touches_at_rest_energy_blind_link_momentum_sees(panda):
+    """Real Panda, held pose, glove-labelled touches: eq. 30 at rest on real data."""
+    from collide.io import read_log
+
+    rec = read_log(FRANKA_TACTILE / "touch_a4.csv", joint_names=panda.joint_names)
+    c = compare_monitors([rec], panda, ["energy", "link-momentum"], MonitorSettings())
+    rows = {r.name: r for r in c.rows}
+    n_touch = len(rec.ground_truth.contacts)
+    assert n_touch >= 10 and rows["energy"].at_rest == (rows["energy"].detected, n_touch)
+    assert rows["energy"].detected <= 1  # q-dot ~ 0: no power, no residual (eq. 27)
+    assert rows["link-momentum"].detected >= 0.6 * n_touch and rows["link-momentum"].false == 0
+    ref = rows["tau_ext_ref"]  # Franka's own estimate, as a reference row
+    assert ref.reference and ref.detected is not None
