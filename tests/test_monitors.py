@@ -340,6 +340,18 @@ def test_torque_tube_estimates_tau_ext_from_a_reference_run(panda, rigid_push, r
     assert np.corrcoef(mu[contact].ravel(), truth[contact].ravel())[0, 1] > 0.95
 
 
+def test_torque_tube_margin_from_several_runs(panda, rigid_push, rigid_free):
+    """Two reference runs 0.2 Nm apart: tau_ref is their mean, the tube +-0.1 Nm; excess is outside it."""
+    shifted = rigid_free.with_signals(tau_m=rigid_free["tau_m"] + 0.2)
+    settings = MonitorSettings(reference_runs=(rigid_free, shifted), options={"tube_signal": "excess"})
+    res = get_monitor("torque-tube").run(rigid_push, panda, settings)
+    assert np.allclose(res.extras["margin"], 0.1)
+    est = res.extras["estimate"]
+    assert np.allclose(est[rigid_push.t_s < 0.34], 0.1)  # tau_ref = free + 0.1, tau = free
+    expected = np.sign(est) * np.maximum(np.abs(est) - 0.1, 0.0)
+    assert np.array_equal(res.residual, expected) and np.abs(res.residual[rigid_push.t_s < 0.34]).max() < 1e-9
+
+
 def test_abs_torque_and_torque_change(panda):
     n = 400
     t = np.arange(n) * 1e-3

@@ -130,7 +130,11 @@ def tube_reference(
 
 @register
 class TorqueTube:
-    """tau_ext_hat ~ tau_ref(t) - tau(t) (Table I, Section V), tau_ref from earlier runs."""
+    """tau_ext_hat ~ tau_ref(t) - tau(t) (Table I, Section V), tau_ref from earlier runs.
+
+    settings.options["tube_signal"]: "estimate" (default, mu = tau_ref - tau) or "excess" (mu =
+    what lies outside the tube tau_ref +- margin(t): the margin as the dynamic threshold of Section V).
+    """
 
     name: ClassVar[str] = "torque-tube"
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "reference run")
@@ -159,18 +163,26 @@ class TorqueTube:
         tau, note = torque_signal(rec, settings)
         signal = str(torque_name(rec, settings))
         ref, margin, ref_notes = tube_reference(rec, settings.reference_runs, signal)
-        mu = ref - tau  # tau_ext ~ tau_ref - tau: same motion, so the difference is external
-        excess = np.sign(mu) * np.maximum(np.abs(mu) - margin, 0.0)
+        estimate = ref - tau  # tau_ext ~ tau_ref - tau: same motion, so the difference is external
+        excess = np.sign(estimate) * np.maximum(np.abs(estimate) - margin, 0.0)
+        form = str(settings.options.get("tube_signal", "estimate"))
+        if form == "estimate":
+            mu, how = estimate, "mu = tau_ref - tau (the tube's margin in extras['margin'])"
+        elif form == "excess":
+            mu, how = excess, "mu = the part of tau_ref - tau outside the tube (margin = dynamic threshold)"
+        else:
+            raise MonitorError(f"unknown tube_signal '{form}' (known: estimate, excess)")
         return MonitorResult(
             self.name,
             mu,
             notes=(
                 note,
+                how,
                 f"tau_ref: mean of {len(settings.reference_runs)} reference run(s) aligned by time",
                 "valid only while the trajectory and controller repeat the reference runs",
                 *ref_notes,
             ),
-            extras={"tau_ref": ref, "margin": margin, "excess": excess},
+            extras={"tau_ref": ref, "margin": margin, "estimate": estimate, "excess": excess},
         )
 
 
