@@ -114,3 +114,25 @@ def test_bad_threshold_files_are_config_errors(tmp_path):
     assert np.allclose(load_thresholds(one, "momentum", 7).values, 2.5)
     with pytest.raises(ConfigError, match="not found"):
         load_thresholds(tmp_path / "missing.toml", "momentum", 7)
+
+
+def test_overlapping_contacts_share_one_event_and_the_highest_link():
+    """A second contact starting during a running event is detected (delay 0); link = max (eq. 58)."""
+    t = np.arange(3000) * DT
+    mu = np.zeros((3000, 7))
+    mu[(t >= 0.8) & (t < 1.6), :4] = 3.0  # link-4 contact
+    mu[(t >= 1.2) & (t < 2.0), :6] += 2.0  # link-6 contact overlapping it
+    events = detect_events(t, mu, Thresholds(np.full(7, 1.0), "test"))
+    assert len(events) == 1 and events[0].link_index == 6
+    score = score_events(events, GroundTruth(contacts=(_contact(0.8, 1.6, 4), _contact(1.2, 2.0, 6))))
+    assert (score.detected, score.missed, score.false) == (2, 0, 0)
+    assert score.delays_s == (0.0, 0.0) and (score.link_correct, score.link_total) == (2, 2)
+
+
+def test_event_that_starts_before_a_contact_is_false_and_does_not_detect_it():
+    t = np.arange(2000) * DT
+    mu = np.zeros((2000, 2))
+    mu[(t >= 0.5) & (t < 1.5), 0] = 3.0  # starts 0.5 s before the contact
+    events = detect_events(t, mu, Thresholds(np.full(2, 1.0), "test"))
+    score = score_events(events, GroundTruth(contacts=(_contact(1.0, 1.2, 1),)))
+    assert (score.detected, score.missed, score.false) == (0, 1, 1)

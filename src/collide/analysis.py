@@ -13,7 +13,7 @@ from collide.detect import (
     Event,
     Score,
     Thresholds,
-    auto_thresholds,
+    auto_thresholds_for,
     detect_events,
     load_thresholds,
     score_events,
@@ -116,7 +116,7 @@ def run_analysis(
         if thresholds_file is not None:
             thresholds = load_thresholds(thresholds_file, name, mu.shape[1])
         else:
-            thresholds = auto_thresholds(mu, floor=result.threshold_floor)
+            thresholds = auto_thresholds_for(mu, result.unit, result.threshold_floor, robot.effort_limit)
         events = detect_events(t_s, mu, thresholds, isolates=result.isolates and result.per_joint)
         contacts: list[Any | None] = [None] * len(events)
         if isolate_contacts and events and result.per_joint and result.isolates:

@@ -20,8 +20,10 @@ from collide.signals import Contact, GroundTruth, Recording
 
 FloatArray = npt.NDArray[np.float64]
 
-# Auto thresholds: |median| + AUTO_SIGMAS * 1.4826 * MAD + epsilon_safe, per column.
+# Auto thresholds: |median| + AUTO_SIGMAS * 1.4826 * MAD + epsilon_safe, per column, with
+# epsilon_safe = max(the monitor's floor, AUTO_EFFORT_FRACTION * effort limit) for joint torques.
 AUTO_SIGMAS = 6.0
+AUTO_EFFORT_FRACTION = 0.02
 # Events closer than this are one event (a residual hovering at the threshold).
 MERGE_GAP_S = 0.05
 # A detection may precede the true onset by this much (interpolation of the log clock).
@@ -96,21 +98,40 @@ class Score:
         return self.link_correct / self.link_total if self.link_total else None
 
 
-def auto_thresholds(mu: FloatArray, floor: float = 0.5, sigmas: float = AUTO_SIGMAS) -> Thresholds:
+def auto_thresholds(
+    mu: FloatArray, floor: float | FloatArray = 0.5, sigmas: float = AUTO_SIGMAS
+) -> Thresholds:
     """Thresholds from the log itself: epsilon_i = |median| + sigmas * 1.4826 * MAD + floor.
 
     mu: (N, m). The median absolute deviation ignores the contacts as long as they cover
     less than half the log, so collision-free stretches set the level (a robust stand-in for
-    mu_max of eq. 54). floor is epsilon_safe, in the residual's units.
+    mu_max of eq. 54). floor is epsilon_safe, in the residual's units: one value or (m,).
     """
+    floor_arr = np.broadcast_to(np.asarray(floor, dtype=np.float64), mu.shape[1:])
     finite = np.where(np.isfinite(mu), mu, np.nan)
     center = np.nanmedian(finite, axis=0)
     spread = 1.4826 * np.nanmedian(np.abs(finite - center), axis=0)
-    values = np.abs(center) + sigmas * spread + floor
+    values = np.abs(center) + sigmas * spread + floor_arr
+    floors = " ".join(f"{v:.3g}" for v in floor_arr)
     return Thresholds(
-        values=np.nan_to_num(values, nan=floor),
-        source=f"auto: |median| + {sigmas:g}*1.4826*MAD + {floor:g}",
+        values=np.where(np.isfinite(values), values, floor_arr),
+        source=f"auto: |median| + {sigmas:g}*1.4826*MAD + [{floors}]",
     )
+
+
+def auto_thresholds_for(
+    mu: FloatArray, unit: str, floor: float, effort_limit: FloatArray | None = None
+) -> Thresholds:
+    """auto_thresholds with epsilon_safe scaled to each joint's torque range for Nm residuals.
+
+    Model errors grow with the torques a joint carries (the survey's own rule, VII-E, is
+    0.05 * tau_max), so a joint-torque residual gets epsilon_safe_i = max(floor,
+    AUTO_EFFORT_FRACTION * effort_limit_i); other units (W, Nm/s) keep the monitor's floor.
+    """
+    floors = np.full(mu.shape[1], floor)
+    if unit == "Nm" and effort_limit is not None and effort_limit.shape == floors.shape:
+        floors = np.maximum(floors, AUTO_EFFORT_FRACTION * np.nan_to_num(effort_limit))
+    return auto_thresholds(mu, floor=floors)
 
 
 def calibrate_thresholds(mus: Sequence[FloatArray], epsilon_safe: float) -> tuple[FloatArray, FloatArray]:
@@ -238,51 +259,52 @@ def score_events(
 ) -> Score:
     """Match events to true contacts; count detections, misses, false events and delays.
 
-    An event matches a contact when it starts no earlier than ONSET_TOLERANCE_S before the
-    contact's onset and no later than late_tolerance_s after its end. Several events on one
-    contact count once;
-    an event matching no contact is false. The link is right when the first matching event's
-    i_c equals the contact's link (contacts with link_index 0, e.g. glove labels, are not scored).
+    An event covers a contact when it overlaps the contact's interval, from ONSET_TOLERANCE_S
+    before its onset to late_tolerance_s after its end. An event is true when it starts inside
+    the window of a contact it covers, and false otherwise (it started with no contact). A
+    contact is detected by the first true event covering it; its delay is that event's start
+    minus the onset, or 0 when the event was already running for an earlier contact (a second,
+    overlapping contact cannot raise a new alarm). The expected link of an event is the highest
+    link among the contacts it covers: eq. 58 with several contacts, since joints beyond every
+    contacted link stay silent (eq. 57). Contacts with link_index 0 (e.g. glove labels) are not
+    scored for the link.
     """
-    used: set[int] = set()
+
+    def window(c: Contact) -> tuple[float, float]:
+        return c.t_start_s - ONSET_TOLERANCE_S, c.t_end_s + late_tolerance_s
+
+    def covers(ev: Event, c: Contact) -> bool:
+        lo, hi = window(c)
+        end = ev.t_end_s if ev.t_end_s is not None else np.inf
+        return ev.t_detect_s <= hi and end >= lo
+
+    def starts_in(ev: Event, c: Contact) -> bool:
+        lo, hi = window(c)
+        return lo <= ev.t_detect_s <= hi
+
+    contacts = truth.contacts
+    covered = [[c for c in contacts if covers(ev, c)] for ev in events]
+    is_true = [any(starts_in(ev, c) for c in cs) for ev, cs in zip(events, covered)]
     scores = []
-    for c in truth.contacts:
-        match = None
-        for k, ev in enumerate(events):
-            if c.t_start_s - ONSET_TOLERANCE_S <= ev.t_detect_s <= c.t_end_s + late_tolerance_s:
-                match = k if match is None else match
-                used.add(k)
-        if match is None:
+    for c in contacts:
+        k = next((k for k, ev in enumerate(events) if is_true[k] and covers(ev, c)), None)
+        if k is None:
             scores.append(ContactScore(c, False, None, None, None))
             continue
-        ev = events[match]
-        link_ok = (ev.link_index == c.link_index) if c.link_index > 0 else None
+        ev = events[k]
+        expected = max(other.link_index for other in covered[k])
+        link_ok = (ev.link_index == expected) if c.link_index > 0 and expected > 0 else None
         scores.append(
-            ContactScore(c, True, ev.t_detect_s - c.t_start_s, ev.link_index, link_ok)
+            ContactScore(c, True, max(0.0, ev.t_detect_s - c.t_start_s), ev.link_index, link_ok)
         )
     detected = [s for s in scores if s.detected]
     linked = [s for s in detected if s.link_correct is not None]
     return Score(
         detected=len(detected),
         missed=len(scores) - len(detected),
-        false=len(events) - len(used),
+        false=sum(1 for t in is_true if not t),
         delays_s=tuple(s.delay_s for s in detected if s.delay_s is not None),
         link_correct=sum(1 for s in linked if s.link_correct),
         link_total=len(linked),
         contacts=tuple(scores),
     )
-
-
-def contact_free_mask(rec: Recording, k_o: float, decay_time_constants: float = 5.0) -> npt.NDArray[np.bool_]:
-    """(N,) True where the recording is free of known contacts (and of their residual decay).
-
-    Contacts come from ground truth or labels; each interval is extended by
-    decay_time_constants / k_O so that the observer's decay (eq. 48) is excluded too.
-    """
-    keep = np.ones(rec.n_samples, dtype=bool)
-    if rec.ground_truth is None:
-        return keep
-    t = rec.t_s
-    for c in rec.ground_truth.contacts:
-        keep &= ~((t >= c.t_start_s) & (t <= c.t_end_s + decay_time_constants / k_o))
-    return keep
