@@ -226,7 +226,8 @@ def bench_real(console: Console, robot: RobotModel) -> None:
         return
     table = Table(title="franka-tactile (real Panda at rest, tau_ext = g(q) - tau_J), touches = detected events overlapping label==1")
     for col in ("file", "touches", "events", "i_c counts", "rank-6 events", "line hits mesh",
-                "|F| med \\[N]", "|F| range \\[N]", "conf med (rank 6)"):
+                "|F| med \\[N]", "|F| range \\[N]", "conf med (rank 6)", "rank<6: |f| lower bound med \\[N]",
+                "rank<6: ambiguity med \\[cm]"):
         table.add_column(col, justify="right")
     for path in sorted(DATA.glob("*.csv")):
         t, q, mu, label = franka_tactile(path, robot)
@@ -236,7 +237,7 @@ def bench_real(console: Console, robot: RobotModel) -> None:
         edges = np.diff(np.concatenate([[0], label, [0]]))
         touches = int((edges == 1).sum())
         ic = [e.link_index for e in events]
-        forces, hits, conf, full = [], 0, [], 0
+        forces, hits, conf, full, lower, amb = [], 0, [], 0, [], []
         for e in events:
             est = estimate_event(robot, q, mu, t, e.i_detect, e.i_end, e.link_index, k_o=1e6).settled
             if est.jacobian_rank == 6:
@@ -245,12 +246,17 @@ def bench_real(console: Console, robot: RobotModel) -> None:
                 hits += est.miss_distance_m == 0.0
                 if est.force_world_n is not None:
                     forces.append(float(np.linalg.norm(est.force_world_n)))
+            elif est.force_range_n is not None:
+                lower.append(est.force_range_n[0])
+                amb.append(est.ambiguity_m * 100)
         counts = ", ".join(f"{k}:{ic.count(k)}" for k in sorted(set(ic)))
         table.add_row(
             path.stem, str(touches), str(len(events)), counts, str(full), f"{hits}/{full}",
             f"{np.median(forces):.1f}" if forces else "-",
             f"{min(forces):.1f}-{max(forces):.1f}" if forces else "-",
             f"{np.median(conf):.2f}" if conf else "-",
+            f"{np.median(lower):.1f}" if lower else "-",
+            f"{np.median(amb):.0f}" if amb else "-",
         )
     console.print(table)
 

@@ -164,6 +164,8 @@ def test_rank_deficient_links_report_unobservable(robot: RobotModel, link: int) 
     assert est.unobservable is not None and f"{6 - link} of 6" in est.unobservable
     assert est.contact_point_world_m is None and est.force_world_n is None
     assert est.line_point_world is None and est.confidence == 0.0
+    doc = json.loads(json.dumps(est.as_dict(), allow_nan=False))  # no NaN leaks into JSON
+    assert doc["contact_point_world_m"] is None and doc["jacobian_rank"] == link
     basis = est.unobservable_basis_link
     assert basis is not None and basis.shape == (6, 6 - link)
     R = oMf.rotation
@@ -335,6 +337,9 @@ def test_event_settles_on_the_contact(robot: RobotModel) -> None:
     np.testing.assert_allclose(ev.contact_point_world_m[inside], np.broadcast_to(p_w, (inside.sum(), 3)), atol=1e-6)
     rows = json.loads(json.dumps(ev.rows()))
     assert len(rows) == ev.t_s.size and set(rows[0]) >= {"t_s", "fx_n", "x_m", "confidence"}
+    doc = json.loads(json.dumps(ev.as_dict(), allow_nan=False))
+    np.testing.assert_allclose(doc["settled"]["contact_point_world_m"], p_w, atol=1e-6)
+    assert doc["settled"]["unobservable"] is None and doc["method"] == "window-mean"
 
 
 def test_short_impact_falls_back_to_peak(robot: RobotModel) -> None:

@@ -19,7 +19,7 @@ kinematics (one FK + Jacobian call per sample), numpy for the rest.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import numpy.typing as npt
@@ -133,6 +133,26 @@ class ContactEstimate:
     @property
     def force_magnitude_n(self) -> float | None:
         return None if self.force_world_n is None else float(np.linalg.norm(self.force_world_n))
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready dict: arrays as lists, NaN and missing values as None."""
+        out: dict[str, object] = {}
+        for f in fields(self):
+            out[f.name] = _jsonable(getattr(self, f.name))
+        out["force_magnitude_n"] = self.force_magnitude_n
+        return out
+
+
+def _jsonable(value: object) -> object:
+    if isinstance(value, np.ndarray):
+        return [_jsonable(v) for v in value.tolist()] if value.ndim else _jsonable(value.item())
+    if isinstance(value, (tuple, list)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
 
 
 @dataclass(frozen=True, eq=False)

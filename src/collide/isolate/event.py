@@ -74,6 +74,18 @@ class EventEstimate:
     mu_norm: FloatArray
     peak_force_n: float
 
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready summary: the settled estimate, the window and the time series rows."""
+        return {
+            "settled": self.settled.as_dict(),
+            "method": self.method,
+            "window": list(self.window),
+            "i_peak": self.i_peak,
+            "peak_force_n": self.peak_force_n if math.isfinite(self.peak_force_n) else None,
+            "baseline_nm": None if self.baseline_nm is None else self.baseline_nm.tolist(),
+            "series": self.rows(),
+        }
+
     def rows(self) -> list[dict[str, float | None]]:
         """One dict per sample for CSV / JSON (NaN -> None)."""
         def val(x: float) -> float | None:
