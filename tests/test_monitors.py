@@ -104,7 +104,10 @@ def test_estimators_follow_tau_ext_on_an_ideal_flexible_log(name, panda, flexibl
     truth = rec.ground_truth.tau_ext
     hold = (rec.t_s > 0.6) & (rec.t_s < 0.75)  # the ramp ends at 0.5 s; 5 time constants later
     peak = np.abs(truth).max()
-    assert np.abs(r[hold] - truth[hold]).max() < 0.05 * peak
+    # the velocity observer's slowest mode is k_O lambda_min(M^-1) ~ 50 * 0.35 = 17 1/s here (eq. 41):
+    # it lags a tau_ext that keeps changing as the arm moves under the push
+    tol = 0.10 if name == "velocity" else 0.05
+    assert np.abs(r[hold] - truth[hold]).max() < tol * peak
 
 
 # ---- momentum: beta methods of Section III-F ----
