@@ -385,3 +385,16 @@ def test_pre_event_baseline_removes_a_model_offset(robot: RobotModel) -> None:
     # too little history before the event: no baseline, said in the notes
     early = estimate_event(robot, q, mu, t, 20, 700, link, k_o)
     assert early.baseline_nm is None and any("baseline" in n for n in early.settled.notes)
+
+
+def test_without_collision_meshes_the_force_remains(robot: RobotModel) -> None:
+    bare = RobotModel(name="panda-bare", model=robot.model.copy(), collision_model=None,
+                      joint_names=robot.joint_names, link_frames=robot.link_frames)
+    q, p_w, f_w = _ideal_cases(robot, 7, 1, seed=51)[0]
+    mu = _point_jacobian(robot, q, 7, p_w).T @ f_w
+    est = estimate_contact(bare, q, mu, 7)
+    assert est.contact_point_world_m is None and est.confidence == 0.0
+    np.testing.assert_allclose(est.force_world_n, f_w, atol=1e-8)  # eq. 61's force
+    assert est.line_point_world is not None
+    assert any("no collision geometry" in n for n in est.notes)
+    assert estimate_contact(bare, q, _point_jacobian(robot, q, 5, p_w).T @ f_w, 5).contact_point_world_m is None

@@ -33,7 +33,6 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-_LOCAL = pin.ReferenceFrame.LOCAL
 
 
 @dataclass(frozen=True)
@@ -183,6 +182,7 @@ class _Batch:
     ambiguity: FloatArray  # (B,)
     force_range: FloatArray  # (B, 2)
     spread_points: FloatArray  # (B, K, 3) points over the consistent set (NaN padded)
+    no_mesh: str | None  # why there is no surface, if so
 
 
 def _pinv_transpose(J: FloatArray, rank_tol: float) -> tuple[FloatArray, IntArray, FloatArray, FloatArray]:
@@ -221,8 +221,8 @@ def _frame_id(robot: RobotModel, name: str, what: str) -> int:
     return int(robot.model.getFrameId(name))
 
 
-def _kinematics(robot: RobotModel, q: FloatArray, frame_ids: list[int], joint_id: int,
-                local: set[int]) -> tuple[dict[int, FloatArray], dict[int, FloatArray], FloatArray]:
+def _kinematics(robot: RobotModel, q: FloatArray, frame_ids: list[int], joint_id: int
+                ) -> tuple[dict[int, FloatArray], dict[int, FloatArray], FloatArray]:
     """Per-sample FK and frame Jacobians: {fid: (B, 6, n)}, {fid: (B, 4, 4) oMf}, (B, 4, 4) oMi."""
     model, data = robot.model, robot.data
     B, n = q.shape
@@ -233,7 +233,7 @@ def _kinematics(robot: RobotModel, q: FloatArray, frame_ids: list[int], joint_id
         pin.computeJointJacobians(model, data, q[k])
         pin.updateFramePlacements(model, data)
         for f in frame_ids:
-            jac[f][k] = pin.getFrameJacobian(model, data, f, _LOCAL if f in local else _LWA)
+            jac[f][k] = pin.getFrameJacobian(model, data, f, _LWA)
             pose[f][k] = data.oMf[f].homogeneous
         joint_pose[k] = data.oMi[joint_id].homogeneous
     return jac, pose, joint_pose
@@ -253,8 +253,8 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
         tcp_id = _frame_id(robot, tcp_frame, "TCP")
         frame_ids.append(tcp_id)
     frame_ids = list(dict.fromkeys(frame_ids))
-    # The virtual sensor measures in its own axes (LOCAL); if it is the link frame too, derive it.
-    jac, pose, joint_pose = _kinematics(robot, q, frame_ids, joint_id, local=set())
+    # All Jacobians world-aligned; the virtual sensor's wrench is rotated into its axes below.
+    jac, pose, joint_pose = _kinematics(robot, q, frame_ids, joint_id)
     J = jac[fid]
     origin = pose[fid][:, :3, 3]
     rotation = pose[fid][:, :3, :3]
@@ -281,8 +281,13 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
     pitch = np.where(has_line, pitch, np.nan)
 
     surface: LinkSurface | None = None
+    no_mesh: str | None = None
     if tcp_id is None and np.any(has_line):
-        surface = link_surface(robot, link_index)
+        try:
+            surface = link_surface(robot, link_index)
+        except ModelError as err:  # no mesh: the wrench and its force still hold
+            no_mesh = str(err)
+    if surface is not None:
         idx = np.flatnonzero(has_line)
         Rj = joint_pose[idx, :3, :3]
         pj = joint_pose[idx, :3, 3]
@@ -336,7 +341,10 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
             jc_rank[ok] = rk
             fit[ok] = np.linalg.norm(mu[ok] - np.einsum("bji,bj->bi", Jc, fc), axis=1)
         # A line missing the surface by more than max_miss_m contradicts "a pure force on link
-        # i_c": the force of eq. 61 is then not trusted either (force None).
+        # i_c": the force of eq. 61 is then not trusted either (force None). Without a mesh
+        # there is no such evidence, and the force of eq. 61 is the contact force.
+        if no_mesh is not None:
+            force[has_line] = f[has_line]
 
     # eq. 66: the virtual wrist sensor, in its own axes (moment about its origin).
     vs_wrench = np.full((B, 6), np.nan)
@@ -358,7 +366,11 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
     search = _SearchResult.empty(B)
     todo = np.flatnonzero(~full & (np.linalg.norm(mu, axis=1) > 0))
     if search_surface and tcp_id is None and n_cols > 3 and todo.size:
-        surface = link_surface(robot, link_index)
+        try:
+            surface = link_surface(robot, link_index)
+        except ModelError as err:
+            no_mesh, surface = str(err), None
+    if surface is not None and search_surface and tcp_id is None and n_cols > 3 and todo.size:
         search = _surface_search(surface, J, origin, joint_pose, mu, todo, n_cols, settings)
         ok = search.searched & (search.ambiguity <= settings.max_ambiguity_m)
         contact[ok] = search.best[ok]
@@ -372,7 +384,7 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
         nearest=nearest, miss=miss, contact=contact, force=force, moment=moment,
         fit_residual=fit, confidence=confidence, vs_wrench=vs_wrench, jc_rank=jc_rank,
         searched=search.searched, ambiguity=search.ambiguity, force_range=search.force_range,
-        spread_points=search.points,
+        spread_points=search.points, no_mesh=no_mesh,
     )
 
 
@@ -619,6 +631,8 @@ def _contact_from_batch(robot: RobotModel, b: _Batch, k: int, mu: FloatArray, li
             )
         if int(b.jc_rank[k]) < 6:
             notes.append(f"J of TCP frame {tcp_frame} has rank {int(b.jc_rank[k])} < 6: no TCP wrench")
+    if b.no_mesh is not None and tcp_frame is None:
+        notes.append(f"no contact point: {b.no_mesh}")
     contact_link = None if contact is None else R.T @ (contact - o)
     force = vec(b.force[k])
     vs_name = settings.vs_frame or robot.link_frames[-1]
