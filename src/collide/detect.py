@@ -308,3 +308,18 @@ def score_events(
         link_total=len(linked),
         contacts=tuple(scores),
     )
+
+
+def contact_free_mask(rec: Recording, k_o: float, decay_time_constants: float = 5.0) -> npt.NDArray[np.bool_]:
+    """(N,) True where the recording is free of known contacts (and of their residual decay).
+
+    Contacts come from ground truth or labels; each interval is extended by
+    decay_time_constants / k_O so that the observer's decay (eq. 48) is excluded too.
+    """
+    keep = np.ones(rec.n_samples, dtype=bool)
+    if rec.ground_truth is None:
+        return keep
+    t = rec.t_s
+    for c in rec.ground_truth.contacts:
+        keep &= ~((t >= c.t_start_s) & (t <= c.t_end_s + decay_time_constants / k_o))
+    return keep
