@@ -110,14 +110,27 @@ def test_contact_point_lies_on_the_mesh_and_force_pushes_in(rigid_push, panda):
     assert f @ normal_world < -0.99 * np.linalg.norm(f)  # into the surface, along -normal
 
 
-def test_every_chosen_point_is_on_its_link_surface(panda):
+def test_every_chosen_point_is_on_its_link_surface_and_outside_the_others(panda):
     contacts = tuple(ContactSpec(link=i, peak_force_n=20.0, t_start_s=0.05, duration_s=0.02) for i in range(2, 8))
-    res = simulate(Scenario(duration_s=0.1, contacts=contacts))
-    for c in res.recording.ground_truth.contacts:
+    sc = Scenario(duration_s=0.08, contacts=contacts)
+    q = sc.trajectory.evaluate(np.array([0.05]))[0][0]
+    pin.forwardKinematics(panda.model, panda.data, q)
+    others = {}
+    for g in panda.collision_model.geometryObjects:
+        if str(g.meshPath).endswith(".stl"):
+            mesh = trimesh.load(g.meshPath, force="mesh")
+            mesh.apply_transform((panda.data.oMi[g.parentJoint] * g.placement).homogeneous)
+            others.setdefault(g.parentJoint, []).append(mesh)
+    runs = [simulate(sc, seed=seed) for seed in range(8)]
+    for c, res in ((c, r) for r in runs for c in r.recording.ground_truth.contacts):
         s = link_surface(panda, c.link_index)
         closest, _ = s.closest(np.array(c.point_link_m))
         assert np.linalg.norm(closest - np.array(c.point_link_m)) < 1e-9
         assert abs(res.recording.ground_truth.tau_ext[:, c.link_index - 1]).max() > 0.0
+        p_world = panda.data.oMi[c.link_index].act(np.array(c.point_link_m))
+        for joint, meshes in others.items():
+            if joint != c.link_index:
+                assert not any(m.contains(p_world[None, :])[0] for m in meshes), (c.link_index, joint)
 
 
 def test_flexible_model_equations_16_17(flexible_push, panda):

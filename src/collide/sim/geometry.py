@@ -16,6 +16,8 @@ from collide.robot import RobotModel
 FloatArray = npt.NDArray[np.float64]
 
 _MESH_SUFFIXES = (".stl", ".obj", ".dae", ".ply")
+APPROACH_CLEARANCE_M = 0.05
+PUSHER_RADIUS_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -84,6 +86,76 @@ def resolve_link(robot: RobotModel, link: int | str) -> int:
     return int(link)
 
 
+def world_meshes(robot: RobotModel, q: FloatArray) -> dict[int, FloatArray]:
+    """Mesh triangles of the base (0) and links 1..n in the world frame at q: body -> (F, 3, 3)."""
+    pin.forwardKinematics(robot.model, robot.data, q)
+    out: dict[int, FloatArray] = {}
+    for joint in range(0, robot.n + 1):
+        try:
+            local = link_surface(robot, joint).triangles if joint else _base_triangles(robot)
+        except ModelError:
+            continue
+        M = robot.data.oMi[joint]
+        out[joint] = local @ M.rotation.T + M.translation
+    return out
+
+
+def _base_triangles(robot: RobotModel) -> FloatArray:
+    assert robot.collision_model is not None
+    out = []
+    for geom in robot.collision_model.geometryObjects:
+        if geom.parentJoint == 0 and str(geom.meshPath).lower().endswith(_MESH_SUFFIXES):
+            vertices, faces = _load_mesh(str(geom.meshPath))
+            v = vertices * np.asarray(geom.meshScale)[None, :]
+            out.append((v @ geom.placement.rotation.T + geom.placement.translation)[faces])
+    if not out:
+        raise ModelError("no base mesh")
+    return np.concatenate(out, axis=0)
+
+
+def ray_hits(origins: FloatArray, directions: FloatArray, triangles: FloatArray, reach: float) -> npt.NDArray[np.int64]:
+    """Number of triangles (F, 3, 3) each ray (origins, unit directions (R, 3)) crosses within reach, (R,).
+
+    Moller-Trumbore, vectorized over rays x triangles.
+    """
+    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    e1, e2 = b - a, c - a  # (F, 3)
+    pvec = np.cross(directions[:, None, :], e2[None, :, :])  # (R, F, 3)
+    det = np.einsum("fk,rfk->rf", e1, pvec)
+    ok = np.abs(det) > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    tvec = origins[:, None, :] - a[None, :, :]
+    u = np.einsum("rfk,rfk->rf", tvec, pvec) * inv
+    qvec = np.cross(tvec, e1[None, :, :])
+    v = np.einsum("rk,rfk->rf", directions, qvec) * inv
+    t = np.einsum("fk,rfk->rf", e2, qvec) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t <= reach)
+    return np.asarray(hit.sum(axis=1))
+
+
+def reachable(points: FloatArray, approach: FloatArray, meshes: dict[int, FloatArray], own: int) -> npt.NDArray[np.bool_]:
+    """Surface points (world (R, 3)) a pusher can reach coming along `approach` (unit, (R, 3)).
+
+    False when the point lies inside another body's (closed) mesh (odd crossing count of a ray),
+    when the approach ray hits any mesh within APPROACH_CLEARANCE_M, or when one of four rays
+    offset sideways by PUSHER_RADIUS_M hits another body (the point sits in a crease).
+    """
+    start = points + 1e-4 * approach
+    ok = np.ones(len(points), dtype=bool)
+    probe = np.repeat(np.array([[0.5773, 0.5774, 0.5775]]) / np.linalg.norm([0.5773, 0.5774, 0.5775]), len(points), 0)
+    helper = np.where(np.abs(approach[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    e1 = np.cross(approach, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(approach, e1)
+    for body, tris in meshes.items():
+        ok &= ray_hits(start, approach, tris, APPROACH_CLEARANCE_M) == 0
+        if body != own:
+            ok &= ray_hits(points, probe, tris, np.inf) % 2 == 0
+            for side in (e1, -e1, e2, -e2):
+                ok &= ray_hits(start + PUSHER_RADIUS_M * side, approach, tris, APPROACH_CLEARANCE_M) == 0
+    return ok
+
+
 def joint_torque_of_force(
     model: pin.Model, data: pin.Data, q: FloatArray, joint: int, point_joint: FloatArray, force_world: FloatArray
 ) -> FloatArray:
@@ -109,10 +181,12 @@ def choose_point(
 ) -> tuple[FloatArray, FloatArray]:
     """Draw a surface point (joint frame) and the force direction (world) for one contact.
 
-    Candidates are triangles the force pushes into (direction . outward normal < -0.5 at q) and
-    whose unit force gives at least half the largest torque about the link's own joint and the
-    median total joint torque over the link (so a 20-60 N force is clearly visible and isolable by eq. 58); one is drawn with probability proportional to its area, then a uniform
-    point inside it.
+    One uniform point is drawn in every triangle the force pushes into (direction . outward
+    normal < -0.5 at q). Kept are the points whose unit force gives at least half the largest
+    torque about the link's own joint (so eq. 58 can isolate the link) and the upper quartile of
+    the total joint torque (a 20-60 N force is clearly visible), and that a pusher can reach:
+    not inside another link's mesh, the approach ray against the force clear of every mesh for
+    APPROACH_CLEARANCE_M, and of the other bodies within PUSHER_RADIUS_M of that ray. One is drawn with probability proportional to its triangle's area.
     """
     model, data = robot.model, robot.data
     pin.forwardKinematics(model, data, q)
@@ -132,21 +206,39 @@ def choose_point(
                 f"no surface of link {surface.link_index} faces against direction {tuple(d)}; "
                 "give another direction_world or a point"
             )
-    centroids = surface.triangles.mean(axis=1)
+    n_tri = len(surface.triangles)
+    r1, r2 = np.sqrt(rng.random(n_tri))[:, None], rng.random(n_tri)[:, None]
+    a, b, c = surface.triangles[:, 0], surface.triangles[:, 1], surface.triangles[:, 2]
+    points = (1.0 - r1) * a + r1 * (1.0 - r2) * b + r1 * r2 * c  # uniform in each triangle
     pin.computeJointJacobians(model, data, q)
     J = pin.getJointJacobian(model, data, surface.link_index, pin.ReferenceFrame.LOCAL)
     f_local = dirs @ R  # rows: R^T d
-    wrench = np.concatenate([f_local, np.cross(centroids, f_local)], axis=1)
+    wrench = np.concatenate([f_local, np.cross(points, f_local)], axis=1)
     torque = wrench @ J  # (F, n), rows: (J^T w)^T per unit force
     own = np.abs(torque[:, surface.link_index - 1])  # about the link's own joint: eq. 58 isolates it
-    ok &= own >= 0.5 * own[ok].max()
     total = np.linalg.norm(torque, axis=1)
-    ok &= total >= np.median(total[ok])
-    idx = np.flatnonzero(ok)
-    weights = surface.areas[idx] / surface.areas[idx].sum()
-    k = int(rng.choice(idx, p=weights))
-    r1, r2 = rng.random(2)
-    s = np.sqrt(r1)
-    a, b, c = surface.triangles[k]
-    point = (1.0 - s) * a + s * (1.0 - r2) * b + s * r2 * c
-    return point, dirs[k]
+    points_world = points @ R.T + data.oMi[surface.link_index].translation
+    meshes = world_meshes(robot, q)
+
+    def strong(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+        mask = mask & (own >= 0.5 * own[mask].max())
+        return mask & (total >= np.percentile(total[mask], 75.0))
+
+    def reach(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+        out = np.zeros_like(mask)
+        idx = np.flatnonzero(mask)
+        out[idx] = reachable(points_world[idx], -dirs[idx], meshes, surface.link_index)
+        return out
+
+    chosen = reach(strong(ok))
+    if not chosen.any():  # the strongest points are hidden: take the strongest reachable ones
+        reachable_any = reach(ok)
+        if not reachable_any.any():
+            raise ConfigError(
+                f"no surface point of link {surface.link_index} is reachable from outside at the "
+                "contact start; give a point or another direction_world"
+            )
+        chosen = strong(reachable_any)
+    idx = np.flatnonzero(chosen)
+    k = int(rng.choice(idx, p=surface.areas[idx] / surface.areas[idx].sum()))
+    return points[k], dirs[k]
