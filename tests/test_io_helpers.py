@@ -216,3 +216,65 @@ def write_json_mcap(path: Path, msgs: Mapping[str, Sequence[tuple[int, dict]]], 
             w.add_message(chans[topic], t, json.dumps(m).encode(), t)
         w.finish()
     return path
+
+
+def cdr_joint_state(
+    t_ns: int, names: Sequence[str], pos: Sequence[float], vel: Sequence[float], eff: Sequence[float],
+    frame: str = "", big_endian: bool = False, empty_frame_len0: bool = False,
+) -> bytes:
+    """Hand-made CDR of sensor_msgs/msg/JointState (either endianness; frame_id length 0 or 1 when empty)."""
+    import struct
+
+    e = ">" if big_endian else "<"
+    out = bytearray(b"\x00\x00\x00\x00" if big_endian else b"\x00\x01\x00\x00")
+
+    def align(a: int) -> None:
+        while (len(out) - 4) % a:
+            out.append(0)
+
+    def string(s: str, zero_len: bool = False) -> None:
+        align(4)
+        if zero_len and not s:
+            out.extend(struct.pack(e + "I", 0))
+            return
+        b = s.encode() + b"\x00"
+        out.extend(struct.pack(e + "I", len(b)))
+        out.extend(b)
+
+    out.extend(struct.pack(e + "iI", int(t_ns) // 1_000_000_000, int(t_ns) % 1_000_000_000))
+    string(frame, empty_frame_len0)
+    align(4)
+    out.extend(struct.pack(e + "I", len(names)))
+    for n in names:
+        string(n)
+    for arr in (pos, vel, eff):
+        align(4)
+        out.extend(struct.pack(e + "I", len(arr)))
+        if len(arr):
+            align(8)
+            out.extend(struct.pack(e + f"{len(arr)}d", *arr))
+    return bytes(out)
+
+
+def write_raw_cdr_mcap(
+    path: Path, events: Sequence[tuple[str, int, bytes]], compression: str = "zstd", chunk_size: int = 4096,
+    use_chunking: bool = True, other_types: Mapping[str, tuple[str, str]] | None = None,
+) -> Path:
+    """events: (topic, log_time_ns, CDR bytes) in file order; JointState unless other_types[topic]."""
+    from mcap.writer import CompressionType, Writer
+
+    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+    with open(path, "wb") as f:
+        w = Writer(f, compression=comp, chunk_size=chunk_size, use_chunking=use_chunking)
+        w.start(profile="ros2", library="collide-tests")
+        schemas: dict[str, int] = {}
+        chans: dict[str, int] = {}
+        for topic, t, data in events:
+            if topic not in chans:
+                name, text = (other_types or {}).get(topic, ("sensor_msgs/msg/JointState", JOINT_STATE_DEF))
+                if name not in schemas:
+                    schemas[name] = w.register_schema(name, "ros2msg", text.encode())
+                chans[topic] = w.register_channel(topic, "cdr", schemas[name])
+            w.add_message(chans[topic], t, data, t)
+        w.finish()
+    return path

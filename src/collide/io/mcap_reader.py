@@ -1,8 +1,11 @@
 """MCAP files (ROS 2 CDR, ROS 1, JSON encodings; chunked or not, any compression).
 
-One sequential pass over the records with CRC validation (mcap's StreamReader), keeping the raw
-bytes of the wanted channels only; decoding happens per wanted topic afterwards. A file that
-ends early keeps what was complete, with a warning; a corrupt chunk is an error.
+One sequential pass over the records, keeping the messages of the wanted channels only (the
+bound topics, every JointState / robot-state / JSON channel); decoding happens per topic
+afterwards. The pass is collide.io.fastpath's numpy scanner (JointState CDR as arrays, CRCs
+checked); when it meets anything it does not handle, the exact pass with mcap's StreamReader
+(CRC validation on) takes over, and gives the precise error. A file that ends early keeps what
+was complete, with a warning; a corrupt chunk is an error.
 """
 
 from __future__ import annotations
@@ -14,12 +17,32 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
+import numpy as np
+
 from collide.errors import LogReadError
 from collide.io.messages import Series, extract, stamp_ns
 from collide.io.paths import MessagePath
-from collide.io.source import TopicInfo
+from collide.io.franka import FRANKA_ROS1, FRANKA_ROS2, IIWA
+from collide.io.source import JOINT_STATE_TYPES, TopicInfo
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+KEEP_TYPES = JOINT_STATE_TYPES + FRANKA_ROS1 + FRANKA_ROS2 + tuple(IIWA)
+
+
+def _block_messages(b: Any) -> list[tuple[int, int, dict[str, Any]]]:
+    """Fast-path rows as JointState-like dicts (key, log time, message), for the exact extractor."""
+    from collide.io.fastpath import FIELDS
+
+    out = []
+    names = list(b.names)
+    lists = [a.tolist() for a in b.arrays]
+    for i in range(b.keys.shape[0]):
+        s = int(b.stamp[i])
+        msg = {"header": {"stamp": {"sec": s // 1_000_000_000, "nanosec": s % 1_000_000_000}}, "name": names}
+        for f, vals in zip(FIELDS, lists):
+            msg[f] = vals[i]
+        out.append((int(b.keys[i]), int(b.log_t[i]), msg))
+    return out
 
 
 @dataclass
@@ -33,7 +56,9 @@ class _Channel:
     count: int = 0
     first_ns: int | None = None
     last_ns: int | None = None
-    raw: list[tuple[int, bytes]] = field(default_factory=list)
+    raw: list[tuple[int, int, bytes]] = field(default_factory=list)  # (file-order key, log time, data)
+    blocks: list[Any] = field(default_factory=list)  # fastpath.Block: JointState messages as arrays
+    kept: bool = False
 
 
 class McapSource:
@@ -63,8 +88,36 @@ class McapSource:
 
     # ---- scanning ----
 
+    def _keep(self, want: set[str]) -> Callable[[str, str, str], bool]:
+        def keep(topic: str, typ: str, encoding: str) -> bool:
+            return topic in want or typ in KEEP_TYPES or encoding == "json"
+
+        return keep
+
     def _scan(self, want: set[str]) -> dict[int, _Channel]:
-        """Read every record once; keep message bytes of channels whose topic is in want."""
+        """Read every record once (fast scanner, else the exact one)."""
+        from collide.io import fastpath
+
+        keep = self._keep(want)
+        if fastpath.ENABLED:
+            try:
+                fs = fastpath.scan(self.path, keep)
+            except Exception:  # fastpath.Fallback, or a decompressor's error: the exact pass decides
+                pass
+            else:
+                self.metadata = fs.metadata
+                out: dict[int, _Channel] = {}
+                for c in fs.channels.values():
+                    out[c.id] = _Channel(
+                        c.id, c.topic, c.encoding, c.schema_name, c.schema_encoding, c.schema_data,
+                        c.count, c.first_ns, c.last_ns, raw=c.raw, blocks=c.blocks,
+                        kept=keep(c.topic, c.schema_name, c.encoding),
+                    )
+                return out
+        return self._scan_exact(keep)
+
+    def _scan_exact(self, keep: Callable[[str, str, str], bool]) -> dict[int, _Channel]:
+        """Read every record once with mcap's StreamReader (CRCs validated)."""
         from mcap.records import Channel, Message, Metadata, Schema
         from mcap.stream_reader import StreamReader
 
@@ -90,8 +143,8 @@ class McapSource:
                             ch.first_ns = t
                         if ch.last_ns is None or t > ch.last_ns:
                             ch.last_ns = t
-                        if ch.topic in want:
-                            ch.raw.append((t, rec.data))
+                        if ch.kept:
+                            ch.raw.append((n_msgs, t, rec.data))
                     elif isinstance(rec, Channel):
                         if rec.id not in channels:
                             sch = schemas.get(rec.schema_id)
@@ -103,6 +156,8 @@ class McapSource:
                                 schema_encoding=sch.encoding if sch is not None else "",
                                 schema_data=bytes(sch.data) if sch is not None else b"",
                             )
+                            c = channels[rec.id]
+                            c.kept = keep(c.topic, c.schema_name, c.encoding)
                     elif isinstance(rec, Schema):
                         schemas[rec.id] = rec
                     elif isinstance(rec, Metadata):
@@ -142,10 +197,14 @@ class McapSource:
         return channels
 
     def _ensure(self, topics: set[str]) -> dict[int, _Channel]:
-        if self._channels is None or not topics <= self._loaded:
-            self.warnings.clear()
-            self._channels = self._scan(topics | self._loaded)
-            self._loaded |= topics
+        """Scan once; scan again only for a topic whose messages were not kept."""
+        if self._channels is not None:
+            missing = {c.topic for c in self._channels.values() if c.topic in topics and not c.kept}
+            if not missing:
+                return self._channels
+        self.warnings.clear()
+        self._loaded |= topics
+        self._channels = self._scan(set(self._loaded))
         return self._channels
 
     def topics(self) -> dict[str, TopicInfo]:
@@ -212,20 +271,91 @@ class McapSource:
         if cached is not None:
             return cached
         channels = self._ensure({topic})
-        out: list[tuple[int, Any]] = []
+        keyed: list[tuple[int, int, Any]] = []
         for ch in channels.values():
             if ch.topic != topic:
                 continue
+            for b in ch.blocks:
+                keyed.extend(_block_messages(b))
+            if not ch.raw:
+                continue
             dec = self._decoder(ch)
-            for i, (t, data) in enumerate(ch.raw):
-                try:
-                    out.append((t, dec(data)))
-                except Exception as err:
-                    raise LogReadError(
-                        f"{self.path}: message {i} on '{topic}' ({ch.schema_name}) does not decode "
-                        f"({type(err).__name__}: {err}); the file is damaged or its schema is wrong"
-                    ) from None
+            for i, (key, t, data) in enumerate(ch.raw):
+                keyed.append((key, t, self._decode_one(dec, data, topic, ch, i)))
+        keyed.sort(key=lambda e: e[0])
+        out = [(t, m) for _, t, m in keyed]
         self._cache[topic] = out
+        return out
+
+    def _decode_one(self, dec: Callable[[bytes], Any], data: bytes, topic: str, ch: _Channel, i: int) -> Any:
+        try:
+            return dec(data)
+        except Exception as err:
+            raise LogReadError(
+                f"{self.path}: message {i} on '{topic}' ({ch.schema_name}) does not decode "
+                f"({type(err).__name__}: {err}); the file is damaged or its schema is wrong"
+            ) from None
+
+    def _fast_series(self, topic: str, paths: Sequence[MessagePath], time_source: str) -> list[Series] | None:
+        """Series straight from fast-path arrays; None when the layout varies (use the exact path)."""
+        from collide.io.fastpath import FIELDS
+
+        if not all(len(p.fields) == 1 and p.fields[0] in FIELDS for p in paths):
+            return None
+        chans = [c for c in self._ensure({topic}).values() if c.topic == topic]
+        if not chans or not all(c.blocks for c in chans):
+            return None
+        sig = (chans[0].blocks[0].names, tuple(a.shape[1] for a in chans[0].blocks[0].arrays))
+        keys, times, cols = [], [], {f: [] for f in FIELDS}  # type: ignore[var-annotated]
+        for c in chans:
+            for b in c.blocks:
+                if (b.names, tuple(a.shape[1] for a in b.arrays)) != sig:
+                    return None
+                keys.append(b.keys)
+                times.append(b.log_t if time_source == "log" else b.stamp)
+                for f, a in zip(FIELDS, b.arrays):
+                    cols[f].append(a)
+            if c.raw:  # messages the templates did not cover: exact decode, same layout required
+                dec = self._decoder(c)
+                for i, (key, t, data) in enumerate(c.raw):
+                    m = self._decode_one(dec, data, topic, c, i)
+                    names = tuple(m.name) if isinstance(getattr(m, "name", None), list) else None
+                    rows = [np.asarray(getattr(m, f, []), dtype=np.float64) for f in FIELDS]
+                    if names != sig[0] or tuple(len(x) for x in rows) != sig[1]:
+                        return None
+                    if time_source == "log":
+                        s = t
+                    else:
+                        s = stamp_ns(m)
+                        if s is None:
+                            return None
+                    keys.append(np.array([key], dtype=np.int64))
+                    times.append(np.array([s], dtype=np.int64))
+                    for f, x in zip(FIELDS, rows):
+                        cols[f].append(x[None, :])
+        order = np.argsort(np.concatenate(keys), kind="stable")
+        t_all = np.concatenate(times)[order]
+        names = sig[0] if sig[0] else None
+        out = []
+        for p in paths:
+            v = np.concatenate(cols[p.fields[0]])[order]
+            k = v.shape[1]
+            if names is not None and len(names) != k:
+                nm = None
+            else:
+                nm = names
+            if p.index is not None:
+                if isinstance(p.index, int):
+                    if not -k <= p.index < k:
+                        return None  # the exact path words the error
+                    v = v[:, [p.index]]
+                    nm = (nm[p.index],) if nm is not None else None
+                else:
+                    v = v[:, p.index[0] : p.index[1]]
+                    nm = nm[p.index[0] : p.index[1]] if nm is not None else None
+            if p.negate:
+                v = -v
+            out.append(Series(p.text, topic, t_all, np.ascontiguousarray(v), nm))
         return out
 
     def read_raw(self, topic: str) -> list[tuple[int, Any]]:
@@ -233,15 +363,13 @@ class McapSource:
 
     def read(self, paths: Sequence[MessagePath], time_source: str) -> list[Series]:
         """Series of each path (in the order given), stamped by log time or header stamp."""
-        from collide.io import fastpath
-
         by_topic: dict[str, list[int]] = {}
         for i, p in enumerate(paths):
             by_topic.setdefault(p.topic, []).append(i)
         out: dict[int, Series] = {}
         for topic, idx in by_topic.items():
             tpaths = [paths[i] for i in idx]
-            got = fastpath.try_read(self, topic, tpaths, time_source)
+            got = self._fast_series(topic, tpaths, time_source)
             if got is None:
                 got = extract(self.path, topic, tpaths, restamp(self.path, topic, self._decoded(topic), time_source))
             out.update(zip(idx, got))
