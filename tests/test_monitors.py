@@ -42,8 +42,11 @@ MOVE = Trajectory(
 )
 
 
-def _push(direction=None, t=0.35, d=0.6, force=30.0, link=4) -> ContactSpec:
-    return ContactSpec(link=link, peak_force_n=force, t_start_s=t, duration_s=d, direction_world=direction)
+def _push(direction=None, t=0.35, d=0.6, force=40.0, link=4, point=(-0.08, 0.0, 0.0)) -> ContactSpec:
+    """A push at a fixed point of the link (snapped to its mesh), so the tests do not depend on
+    how the simulator picks points."""
+    return ContactSpec(link=link, peak_force_n=force, t_start_s=t, duration_s=d, direction_world=direction,
+                       point=point)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -224,16 +227,19 @@ def test_energy_is_blind_at_rest_while_momentum_sees(panda):
     assert np.abs(r[-1] - tau_ext[-1]).max() < 1e-3
 
 
+SIDE = (0.0, -0.08, 0.0)  # a point on link 4 away from joint 1's axis, so the turn moves it
+
+
 @pytest.fixture(scope="module")
 def turning_pushes():
     """Joint 1 turns; 30 N on link 4 downward (orthogonal to V_c, eq. 30) or against the motion."""
     ortho = simulate(
-        Scenario(name="orthogonal", duration_s=1.3, trajectory=TURN_J1, contacts=(_push((0.0, 0.0, -1.0)),))
+        Scenario(name="orthogonal", duration_s=1.3, trajectory=TURN_J1, contacts=(_push((0.0, 0.0, -1.0), point=SIDE),))
     ).recording
     p = np.asarray(ortho.ground_truth.contacts[0].point_world_m)
     against = -np.array([-p[1], p[0], 0.0]) / np.hypot(p[0], p[1])  # minus the tangent of joint 1's turn
     opposed = simulate(
-        Scenario(name="against", duration_s=1.3, trajectory=TURN_J1, contacts=(_push(tuple(against)),))
+        Scenario(name="against", duration_s=1.3, trajectory=TURN_J1, contacts=(_push(tuple(against), point=SIDE),))
     ).recording
     return ortho, opposed
 
@@ -308,7 +314,7 @@ def test_inverse_dynamics_on_simulated_log_tracks_while_q_near_qd(panda, rigid_p
     track = np.abs(rec["q"] - rec["q_d"]).max(axis=1)
     peak = np.abs(truth).max()
     before = rec.t_s < 0.3  # no contact yet: q ~ q_d (PD + gravity, no feedforward: 5 mrad lag)
-    assert track[before].max() < 0.006 and err[before].max() < 0.08 * peak
+    assert track[before].max() < 0.006 and err[before].max() < 1.0 < 0.2 * peak
     # pushed off the path (|q - q_d| three times larger), eq. 32 fails and so does the estimate
     off = track > 0.015
     assert off.any() and err[off].max() > 2.0 * err[before].max()
@@ -351,7 +357,7 @@ def test_torque_tube_margin_from_several_runs(panda, rigid_push, rigid_free):
     assert np.allclose(res.extras["margin"], 0.1)
     est = res.extras["estimate"]
     assert np.allclose(est[rigid_push.t_s < 0.34], 0.1)  # tau_ref = free + 0.1, tau = free
-    expected = np.sign(est) * np.maximum(np.abs(est) - 0.1, 0.0)
+    expected = np.sign(est) * np.maximum(np.abs(est) - res.extras["margin"], 0.0)
     assert np.array_equal(res.residual, expected) and np.abs(res.residual[rigid_push.t_s < 0.34]).max() < 1e-9
 
 
