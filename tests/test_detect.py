@@ -136,3 +136,19 @@ def test_event_that_starts_before_a_contact_is_false_and_does_not_detect_it():
     events = detect_events(t, mu, Thresholds(np.full(2, 1.0), "test"))
     score = score_events(events, GroundTruth(contacts=(_contact(1.0, 1.2, 1),)))
     assert (score.detected, score.missed, score.false) == (0, 1, 1)
+
+
+def test_lag_counts_from_when_the_true_torque_exceeds_the_threshold():
+    """A ramp: the delay includes the rise time, the lag only what the monitor adds."""
+    t = np.arange(2000) * DT
+    tau = np.zeros((2000, 1))
+    tau[:, 0] = np.clip((t - 1.0) / 0.2, 0, 1) * 5.0 * (t < 1.5)  # 0 -> 5 Nm over 0.2 s
+    mu = np.zeros_like(tau)
+    mu[1010:] = tau[1000:-10]  # the "monitor" is 10 ms late
+    th = Thresholds(np.array([1.0]), "test")
+    events = detect_events(t, mu, th)
+    truth = GroundTruth(contacts=(_contact(1.0, 1.5, 1),), tau_ext=tau)
+    score = score_events(events, truth, t_s=t, thresholds=th)
+    assert score.delay_ms_median == pytest.approx(50.0, abs=1.5)  # 1 Nm of 5 reached at 40 ms, +10
+    assert score.lag_ms_median == pytest.approx(10.0, abs=1.5)
+    assert score.contacts[0].visible is True

@@ -130,6 +130,10 @@ def run_analysis(
             )
             for ev, est in zip(events, contacts)
         )
-        score = score_events(events, rec.ground_truth) if rec.ground_truth is not None else None
+        score = (
+            score_events(events, rec.ground_truth, t_s=t_s, thresholds=thresholds)
+            if rec.ground_truth is not None
+            else None
+        )
         reports.append(MonitorReport(name, result, thresholds, event_reports, score, seconds))
     return Analysis(recording=rec, robot=robot.name, monitors=tuple(reports))

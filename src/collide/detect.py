@@ -71,6 +71,8 @@ class ContactScore:
     delay_s: float | None
     link_index: int | None
     link_correct: bool | None
+    lag_s: float | None = None  # detection minus the first time the true |tau_ext_i| > epsilon_i
+    visible: bool | None = None  # whether the true tau_ext ever exceeds the thresholds
 
 
 @dataclass(frozen=True)
@@ -84,6 +86,15 @@ class Score:
     link_correct: int
     link_total: int
     contacts: tuple[ContactScore, ...] = field(default=())
+    lags_s: tuple[float, ...] = ()
+
+    @property
+    def lag_ms_median(self) -> float | None:
+        return float(np.median(self.lags_s) * 1e3) if self.lags_s else None
+
+    @property
+    def lag_ms_max(self) -> float | None:
+        return float(np.max(self.lags_s) * 1e3) if self.lags_s else None
 
     @property
     def delay_ms_median(self) -> float | None:
@@ -256,6 +267,8 @@ def score_events(
     events: Sequence[Event],
     truth: GroundTruth,
     late_tolerance_s: float = LATE_TOLERANCE_S,
+    t_s: FloatArray | None = None,
+    thresholds: Thresholds | None = None,
 ) -> Score:
     """Match events to true contacts; count detections, misses, false events and delays.
 
@@ -268,6 +281,10 @@ def score_events(
     link among the contacts it covers: eq. 58 with several contacts, since joints beyond every
     contacted link stay silent (eq. 57). Contacts with link_index 0 (e.g. glove labels) are not
     scored for the link.
+
+    With the true tau_ext (truth.tau_ext, (N, n)), t_s and per-joint thresholds, each contact
+    also gets its lag: detection time minus the first time |tau_ext_i| > epsilon_i. The delay
+    includes how slowly the force rises (a ramp); the lag is what the monitor adds (eq. 48).
     """
 
     def window(c: Contact) -> tuple[float, float]:
@@ -283,20 +300,24 @@ def score_events(
         return lo <= ev.t_detect_s <= hi
 
     contacts = truth.contacts
+    visible = _visible_onsets(truth, t_s, thresholds)
     covered = [[c for c in contacts if covers(ev, c)] for ev in events]
     is_true = [any(starts_in(ev, c) for c in cs) for ev, cs in zip(events, covered)]
     scores = []
-    for c in contacts:
+    for i, c in enumerate(contacts):
+        t_visible = visible[i] if visible is not None else None
+        seen = None if visible is None else t_visible is not None
         k = next((k for k, ev in enumerate(events) if is_true[k] and covers(ev, c)), None)
         if k is None:
-            scores.append(ContactScore(c, False, None, None, None))
+            scores.append(ContactScore(c, False, None, None, None, None, seen))
             continue
         ev = events[k]
         expected = max(other.link_index for other in covered[k])
         link_ok = (ev.link_index == expected) if c.link_index > 0 and expected > 0 else None
-        scores.append(
-            ContactScore(c, True, max(0.0, ev.t_detect_s - c.t_start_s), ev.link_index, link_ok)
-        )
+        own_alarm = ev.t_detect_s >= c.t_start_s - ONSET_TOLERANCE_S
+        delay = max(0.0, ev.t_detect_s - c.t_start_s) if own_alarm else 0.0
+        lag = ev.t_detect_s - t_visible if (own_alarm and t_visible is not None) else None
+        scores.append(ContactScore(c, True, delay, ev.link_index, link_ok, lag, seen))
     detected = [s for s in scores if s.detected]
     linked = [s for s in detected if s.link_correct is not None]
     return Score(
@@ -307,7 +328,26 @@ def score_events(
         link_correct=sum(1 for s in linked if s.link_correct),
         link_total=len(linked),
         contacts=tuple(scores),
+        lags_s=tuple(s.lag_s for s in detected if s.lag_s is not None),
     )
+
+
+def _visible_onsets(
+    truth: GroundTruth, t_s: FloatArray | None, thresholds: Thresholds | None
+) -> list[float | None] | None:
+    """Per contact, the first time the true |tau_ext_i| exceeds epsilon_i (None: never).
+
+    Returns None when the true tau_ext or per-joint thresholds are not available.
+    """
+    tau = truth.tau_ext
+    if tau is None or t_s is None or thresholds is None or thresholds.values.shape != tau.shape[1:]:
+        return None
+    over_any = (np.abs(tau) > thresholds.values).any(axis=1)
+    out: list[float | None] = []
+    for c in truth.contacts:
+        over = over_any & (t_s >= c.t_start_s) & (t_s <= c.t_end_s)
+        out.append(float(t_s[np.argmax(over)]) if over.any() else None)
+    return out
 
 
 def contact_free_mask(rec: Recording, k_o: float, decay_time_constants: float = 5.0) -> npt.NDArray[np.bool_]:

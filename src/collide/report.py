@@ -84,6 +84,8 @@ def score_dict(m: MonitorReport) -> dict[str, Any] | None:
         "false": s.false,
         "delay_ms_median": s.delay_ms_median,
         "delay_ms_max": s.delay_ms_max,
+        "lag_ms_median": s.lag_ms_median,
+        "lag_ms_max": s.lag_ms_max,
         "link_correct": s.link_correct,
         "link_total": s.link_total,
         "link_accuracy": s.link_accuracy,
@@ -93,6 +95,8 @@ def score_dict(m: MonitorReport) -> dict[str, Any] | None:
                 "link_index": c.contact.link_index,
                 "detected": c.detected,
                 "delay_ms": c.delay_s * 1e3 if c.delay_s is not None else None,
+                "lag_ms": c.lag_s * 1e3 if c.lag_s is not None else None,
+                "above_threshold": c.visible,
                 "link_index_found": c.link_index,
                 "link_correct": c.link_correct,
             }
@@ -230,7 +234,7 @@ def score_table(a: Analysis) -> Table | None:
         return None
     table = Table(title="against ground truth", title_justify="left")
     for col in ("monitor", "contacts", "found", "missed", "false",
-                r"delay med/max \[ms]", "link ok"):  # fmt: skip
+                r"delay med/max \[ms]", r"lag \[ms]", "link ok"):  # fmt: skip
         table.add_column(col, justify="left" if col == "monitor" else "right", no_wrap=True)
     for m in a.monitors:
         s = m.score
@@ -239,6 +243,7 @@ def score_table(a: Analysis) -> Table | None:
         table.add_row(
             m.name, str(len(s.contacts)), str(s.detected), str(s.missed), str(s.false),
             f"{_fmt(s.delay_ms_median, '.1f')} / {_fmt(s.delay_ms_max, '.1f')}",
+            _fmt(s.lag_ms_median, ".1f"),
             f"{s.link_correct}/{s.link_total}" if s.link_total else "–",
         )  # fmt: skip
     return table
