@@ -19,9 +19,11 @@ TURN_J1 = Trajectory(kind="quintic", q0=Q_READY, q1=(0.9,) + tuple(Q_READY[1:]),
 HOLD = Trajectory(kind="hold", q0=Q_READY)
 
 
-def _scenario(name: str, trajectory: Trajectory, direction=None, contact: bool = True) -> Scenario:
+def _scenario(name: str, trajectory: Trajectory, direction=None, contact: bool = True,
+              point=(0.0, -0.08, 0.0)) -> Scenario:  # fmt: skip
     contacts = (
-        (ContactSpec(link=4, peak_force_n=30.0, t_start_s=0.35, duration_s=0.6, direction_world=direction),)
+        (ContactSpec(link=4, peak_force_n=30.0, t_start_s=0.4, duration_s=0.4, direction_world=direction,
+                     point=point),)  # fmt: skip
         if contact
         else ()
     )
@@ -32,7 +34,7 @@ def _scenario(name: str, trajectory: Trajectory, direction=None, contact: bool =
 def sims():
     """At rest, orthogonal to the motion (eq. 30), and a contact-free run of the orthogonal motion."""
     return {
-        "rest": simulate(_scenario("rest", HOLD)),
+        "rest": simulate(_scenario("rest", HOLD, point=(-0.08, 0.0, 0.0))),
         "ortho": simulate(_scenario("ortho", TURN_J1, (0.0, 0.0, -1.0))),
         "free": simulate(_scenario("free", TURN_J1, contact=False)),
     }
