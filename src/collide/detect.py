@@ -20,7 +20,7 @@ from collide.signals import Contact, GroundTruth, Recording
 
 FloatArray = npt.NDArray[np.float64]
 
-# Auto thresholds: |median| + AUTO_SIGMAS * 1.4826 * MAD + epsilon_safe, per column, with
+# Auto thresholds: |mu - median| > AUTO_SIGMAS * 1.4826 * MAD + epsilon_safe, per column, with
 # epsilon_safe = max(the monitor's floor, AUTO_EFFORT_FRACTION * effort limit) for joint torques.
 AUTO_SIGMAS = 6.0
 AUTO_EFFORT_FRACTION = 0.02
@@ -36,11 +36,14 @@ LATE_TOLERANCE_S = 0.1
 class Thresholds:
     """Per-column detection thresholds epsilon_mu (eq. 54), in the residual's units.
 
-    values: (m,); source: how they were obtained, for reports.
+    values: (m,) epsilon; a sample is over threshold when |mu_i - center_i| > epsilon_i.
+    center: (m,) the collision-free offset the thresholds sit around, or None for 0 (eq. 54
+    as written; calibrated files). source: how they were obtained, for reports.
     """
 
     values: FloatArray
     source: str
+    center: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -112,21 +115,24 @@ class Score:
 def auto_thresholds(
     mu: FloatArray, floor: float | FloatArray = 0.5, sigmas: float = AUTO_SIGMAS
 ) -> Thresholds:
-    """Thresholds from the log itself: epsilon_i = |median| + sigmas * 1.4826 * MAD + floor.
+    """Thresholds from the log itself: |mu_i - median_i| > sigmas * 1.4826 * MAD_i + floor_i.
 
-    mu: (N, m). The median absolute deviation ignores the contacts as long as they cover
-    less than half the log, so collision-free stretches set the level (a robust stand-in for
-    mu_max of eq. 54). floor is epsilon_safe, in the residual's units: one value or (m,).
+    mu: (N, m). The median is the collision-free offset (model errors at the poses the log
+    holds, eqs. 52-53) and 1.4826 * MAD a robust standard deviation; neither moves with the
+    contacts as long as they cover less than half the log, so collision-free stretches set
+    the level (a robust stand-in for mu_max of eq. 54). floor is epsilon_safe, in the
+    residual's units: one value or (m,).
     """
     floor_arr = np.broadcast_to(np.asarray(floor, dtype=np.float64), mu.shape[1:])
     finite = np.where(np.isfinite(mu), mu, np.nan)
-    center = np.nanmedian(finite, axis=0)
+    center = np.nan_to_num(np.nanmedian(finite, axis=0))
     spread = 1.4826 * np.nanmedian(np.abs(finite - center), axis=0)
-    values = np.abs(center) + sigmas * spread + floor_arr
+    values = sigmas * spread + floor_arr
     floors = " ".join(f"{v:.3g}" for v in floor_arr)
     return Thresholds(
         values=np.where(np.isfinite(values), values, floor_arr),
-        source=f"auto: |median| + {sigmas:g}*1.4826*MAD + [{floors}]",
+        source=f"auto: |mu - median| > {sigmas:g}*1.4826*MAD + [{floors}]",
+        center=center,
     )
 
 
@@ -223,12 +229,13 @@ def detect_events(
     isolates: bool = True,
     merge_gap_s: float = MERGE_GAP_S,
 ) -> list[Event]:
-    """Find the intervals where any |mu_i| > epsilon_i (eq. 54) and isolate each (eq. 58).
+    """Find the intervals where any |mu_i - center_i| > epsilon_i (eq. 54), isolate each (eq. 58).
 
-    t_s: (N,) seconds from the first sample; mu: (N, m).
+    t_s: (N,) seconds from the first sample; mu: (N, m). peak_residual is max |mu_i| (raw).
     """
     eps = thresholds.values
-    over = np.abs(np.nan_to_num(mu)) > eps  # (N, m)
+    offset = thresholds.center if thresholds.center is not None else 0.0
+    over = np.abs(np.nan_to_num(mu) - offset) > eps  # (N, m), eq. 54
     hit = over.any(axis=1)
     if not hit.any():
         return []

@@ -123,6 +123,7 @@ def analysis_dict(a: Analysis) -> dict[str, Any]:
                 "skipped": m.skipped,
                 "unit": m.result.unit if m.result else None,
                 "thresholds": _vec(m.thresholds.values) if m.thresholds else None,
+                "threshold_center": _vec(m.thresholds.center) if m.thresholds else None,
                 "threshold_source": m.thresholds.source if m.thresholds else None,
                 "compute_s": m.seconds,
                 "events": [event_dict(e) for e in m.events],

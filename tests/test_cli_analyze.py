@@ -1,0 +1,104 @@
+"""`collide analyze` and `collide calibrate-threshold` end to end through the CLI, on real MCAP files."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from collide.cli import app
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
+runner = CliRunner()
+
+
+def _run(*args: str):
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def _check_contract(doc: dict, n_joints: int = 7) -> None:
+    """The analyze --json layout the README promises (types and index conventions)."""
+    assert isinstance(doc["log"], str) and isinstance(doc["robot"], str)
+    assert isinstance(doc["n_samples"], int) and doc["n_samples"] > 0
+    assert doc["rate_hz"] > 0 and doc["duration_s"] > 0
+    for m in doc["monitors"]:
+        assert isinstance(m["name"], str)
+        for e in m["events"]:
+            assert isinstance(e["t_detect_s"], float)
+            assert e["t_end_s"] is None or e["t_end_s"] >= e["t_detect_s"]
+            assert all(isinstance(j, int) and 1 <= j <= n_joints for j in e["joints"])
+            assert isinstance(e["link"], str) and isinstance(e["link_index"], int)
+            assert e["link_index"] == max(e["joints"])  # eq. 58
+            assert len(e["peak_residual_nm"]) == n_joints
+            for key in ("force_world_n", "contact_point_world_m"):
+                assert e[key] is None or (len(e[key]) == 3 and all(isinstance(v, float) for v in e[key]))
+
+
+@pytest.mark.slow
+def test_every_sample_log_is_analysed_right(tmp_path):
+    logs = sorted(SAMPLES.glob("*.mcap"))
+    assert len(logs) >= 5, "sample_logs/ should ship at least five logs"
+    for log in logs:
+        out = tmp_path / f"{log.stem}.json"
+        r = _run("analyze", str(log), "--json", str(out), "--csv", str(tmp_path / f"{log.stem}.csv"))
+        assert r.exit_code == 0, r.output
+        doc = json.loads(out.read_text())
+        _check_contract(doc)
+        (monitor,) = doc["monitors"]
+        if "free" in log.stem:
+            assert monitor["events"] == [], f"{log.name}: false events {monitor['events']}"
+            continue
+        score = monitor["score"]
+        assert score["missed"] == 0 and score["false"] == 0, f"{log.name}: {score}"
+        assert score["link_correct"] == score["link_total"] > 0, f"{log.name}: {score}"
+        # the monitor's own lag after the true tau_ext crosses the threshold: about 1/K_O or less
+        assert score["lag_ms_max"] is None or score["lag_ms_max"] <= 25.0, f"{log.name}: {score}"
+        if log.stem == "hit-moving":  # a 40 ms impact: detected within a few ms (Fig. 12: ~5 ms)
+            assert score["delay_ms_max"] <= 12.0, score
+        rows = list(csv.DictReader((tmp_path / f"{log.stem}.csv").open()))
+        assert len(rows) == len(monitor["events"])
+        assert float(rows[0]["t_detect_s"]) == pytest.approx(monitor["events"][0]["t_detect_s"], abs=1e-6)
+
+
+def test_analyze_prints_the_tables(tmp_path):
+    r = _run("analyze", str(SAMPLES / "hit-moving.mcap"))
+    assert r.exit_code == 0, r.output
+    assert "momentum" in r.output and "panda_link4" in r.output and "against ground truth" in r.output
+
+
+def test_calibrated_thresholds_detect_the_hit_and_stay_quiet_on_free_motion(tmp_path):
+    th = tmp_path / "th.toml"
+    r = _run("calibrate-threshold", str(SAMPLES / "free-motion.mcap"), "--out", str(th), "--margin", "1.0")
+    assert r.exit_code == 0, r.output
+    assert "[monitors.\"momentum\"]" in th.read_text()
+    out = tmp_path / "a.json"
+    r = _run("analyze", str(SAMPLES / "hit-moving.mcap"), str(SAMPLES / "free-motion.mcap"),
+             "--thresholds", str(th), "--json", str(out))  # fmt: skip
+    assert r.exit_code == 0, r.output
+    hit, free = json.loads(out.read_text())
+    assert hit["monitors"][0]["threshold_source"].startswith("file:")
+    assert hit["monitors"][0]["score"]["detected"] == 1 and hit["monitors"][0]["score"]["false"] == 0
+    assert free["monitors"][0]["events"] == []
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["analyze", "missing.mcap"], "missing.mcap"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--monitor", "nope"], "unknown monitor 'nope'"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--signal", "tau_m"], "expected NAME=/topic.field"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--signal", "torque=/x.y"], "unknown signal 'torque'"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--k-o", "-1"], "must be > 0"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--robot", "kuka"], "unknown robot 'kuka'"),
+    ],
+)
+def test_bad_input_is_one_error_line_and_exit_1(tmp_path, args, message):
+    out = tmp_path / "never.json"
+    r = runner.invoke(app, [*args, "--json", str(out)])
+    assert r.exit_code == 1, r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit)
+    assert message in r.output and "Traceback" not in r.output
+    assert not out.exists() and not list(tmp_path.glob(".never.json.*"))
