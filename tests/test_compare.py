@@ -126,6 +126,8 @@ def test_compare_cli_end_to_end(sims, tmp_path):
     # a bad monitor name is one error line, exit 1
     bad = CliRunner().invoke(app, ["compare", logs[0], "--monitor", "nope"])
     assert bad.exit_code == 1 and "unknown monitor" in bad.output
+    bad = CliRunner().invoke(app, ["compare", logs[0], "--beta-method", "nope"])
+    assert bad.exit_code == 1 and "--beta-method 'nope' unknown" in bad.output
     assert np.isfinite(mom["us_per_sample"])
 
 

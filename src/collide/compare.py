@@ -33,7 +33,7 @@ from collide.detect import (
     load_thresholds,
     score_events,
 )
-from collide.errors import MonitorError
+from collide.errors import ConfigError, MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.robot import RobotModel
 from collide.signals import Contact, Recording
@@ -337,6 +337,19 @@ def _row(name: str, needs: tuple[str, ...], summary: str, acc: _Acc, ground_trut
     )
 
 
+def _check_settings(settings: MonitorSettings) -> None:
+    """Reject an unknown beta method or variant up front (a typo, not a reason to skip)."""
+    from collide.monitors.common import VARIANTS
+    from collide.monitors.momentum import BETA_METHODS
+
+    if settings.beta_method not in BETA_METHODS:
+        raise ConfigError(
+            f"--beta-method '{settings.beta_method}' unknown (known: {', '.join(BETA_METHODS)})"
+        )
+    if settings.variant not in VARIANTS:
+        raise ConfigError(f"--variant '{settings.variant}' unknown (known: {', '.join(VARIANTS)})")
+
+
 def _warm_up(recordings: Sequence[Recording], robot: RobotModel, monitors: Sequence[Any],
              settings: MonitorSettings) -> None:  # fmt: skip
     """Run each monitor once on a short slice, so first-call costs (Pinocchio's thread pools,
@@ -370,8 +383,9 @@ def compare_monitors(
 
     Raises:
         MonitorError: an unknown monitor name.
-        ConfigError: a malformed thresholds file.
+        ConfigError: an unknown beta method or variant, or a malformed thresholds file.
     """
+    _check_settings(settings)
     monitors = [get_monitor(n) for n in names]
     accs = {m.name: _Acc() for m in monitors}
     ref_acc = _Acc()

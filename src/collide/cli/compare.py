@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from rich import box
 from rich.table import Table
 
 from collide.cli.app import app, console, handles_errors, warn
@@ -43,39 +44,77 @@ def _frac(x: tuple[int, int] | None) -> str:
     return "–" if x is None else f"{x[0]}/{x[1]}"
 
 
-def comparison_table(c: Comparison) -> Table:
-    """Rich table: one row per monitor, measured columns then the survey's rated ones."""
+WIDE = 150  # terminal columns from which the table also lists each monitor's needs
+
+
+def _stars(x: str | None) -> str:
+    """'*****' -> '5' (the survey's rating, * = very low .. ***** = very high); words pass."""
+    if x is None:
+        return "–"
+    return str(len(x)) if set(x) == {"*"} else x
+
+
+def comparison_table(c: Comparison, width: int = 80) -> Table:
+    """Rich table: one row per monitor, measured columns, then the survey's rated ones.
+
+    Skipped monitors show "skipped" and their reasons go in the caption; from WIDE columns on,
+    the signals each monitor needs get a column of their own.
+    """
+    wide = width >= WIDE
     logs = ", ".join(Path(p).name for p in c.logs)
-    table = Table(title=f"compare on {logs} (robot {c.robot})", title_justify="left")
-    columns = (
-        ("monitor", "left"), ("needs", "left"), (r"µs/sample", "right"), ("det", "right"),
-        ("miss", "right"), ("false", "right"), (r"delay med \[ms]", "right"), (r"delay max \[ms]", "right"),
-        ("link acc", "right"), ("at rest", "right"), ("orthogonal", "right"),
-        ("paper: cplx", "left"), ("mem", "left"), ("dual", "left"), ("overall", "left"),
-    )  # fmt: skip
-    for col, just in columns:
-        table.add_column(col, justify=just)  # type: ignore[arg-type]
+    table = Table(title=f"compare on {logs} (robot {c.robot})", title_justify="left", box=box.SIMPLE_HEAD)
+    name_width = max(len(r.name) + (8 if r.reference else 0) for r in c.rows) if c.rows else 8
+    table.add_column("monitor", no_wrap=True, min_width=name_width)
+    if wide:
+        table.add_column("needs")
+    for col, w in ((r"µs/ smp", 5), ("det/ miss/ false", 5), ("delay ms med/ max", 7), ("link", 4),
+                   ("rest", 4), ("orth.", 5)):  # fmt: skip
+        table.add_column(col, justify="right", min_width=w)
+    table.add_column("paper", no_wrap=True)
+    skipped = []
     for r in c.rows:
-        table.add_row(*_cells(r))
+        cells = _cells(r, wide)
+        if wide:
+            cells.insert(1, ", ".join(r.needs))
+        table.add_row(*cells)
+        if r.skipped is not None:
+            skipped.append(f"{r.name}: {r.skipped.split(' (log has ')[0]}")  # full reason in --json
+    caption = []
+    if skipped:
+        caption.append("skipped: " + "; ".join(skipped))
     if c.ground_truth:
-        table.caption = f"contact classes {c.contact_classes}"
+        caption.append(
+            "rest / orth.: contacts detected / total at rest, and with F orthogonal to V_c (eq. 30), "
+            "classed from the ground truth" + (f": {c.contact_classes}" if wide else " (--json: contact_classes)")
+        )
+    caption.append(
+        "paper: Table I complexity/memory/dual use"
+        + ("" if wide else " (y, p = partly, n)")
+        + "/overall, 1 = very low .. 5 = very high"
+    )
+    table.caption = "\n".join(caption)
+    table.caption_justify = "left"
     return table
 
 
-def _cells(r: CompareRow) -> list[str]:
+def _cells(r: CompareRow, wide: bool = False) -> list[str]:
     p = r.rated
-    paper = [p.complexity or "–", p.memory or "–", p.dual_use or "–", p.overall or "–"] if p else ["–"] * 4
-    name = f"[italic]{r.name}[/] (robot)" if r.reference else r.name
-    needs = ", ".join(r.needs)
+    paper = "–"
+    if p and p.complexity:
+        dual = p.dual_use if wide else {"no": "n", "yes": "y", "partly": "p"}.get(p.dual_use or "", "–")
+        paper = "/".join(_stars(x) for x in (p.complexity, p.memory, dual, p.overall))
+    name = f"{r.name} (robot)" if r.reference else r.name
     if r.skipped is not None:
-        reason = r.skipped.split(" (log has ")[0]  # the full reason is in --json / --csv
-        return [name, needs, f"[dim]skipped: {reason}[/]", *[""] * 8, *paper]
-    link = "no isolation" if not r.isolates else _fmt(r.link_accuracy, ".0%")
+        return [name, "[dim]skip[/]", "", "", "", "", "", paper]
+    scored = r.detected is not None
+    link = ("none" if not r.isolates else _fmt(r.link_accuracy, ".0%")) if scored else "–"
+    counts = f"{r.detected}/{r.missed}/{r.false}" if scored else "–"
+    delays = (
+        f"{_fmt(r.delay_ms_median, '.0f')}/{_fmt(r.delay_ms_max, '.0f')}" if r.delays_s else "–"
+    )
     return [
-        name, needs, _fmt(r.us_per_sample, ".2f"),
-        _fmt(r.detected, "d"), _fmt(r.missed, "d"), _fmt(r.false, "d"),
-        _fmt(r.delay_ms_median, ".1f"), _fmt(r.delay_ms_max, ".1f"),
-        link if r.detected is not None else "–", _frac(r.at_rest), _frac(r.orthogonal), *paper,
+        name, _fmt(r.us_per_sample, ".2f"), counts, delays, link,
+        _frac(r.at_rest), _frac(r.orthogonal), paper,
     ]  # fmt: skip
 
 
@@ -158,7 +197,7 @@ def compare(
         settings = replace(settings, reference_runs=tuple(read(p) for p in reference))
     names = sorted(MONITORS) if (not monitor or "all" in monitor) else list(dict.fromkeys(monitor))
     result = compare_monitors(recordings, model, names, settings, thresholds)
-    console.print(comparison_table(result))
+    console.print(comparison_table(result, console.width))
     if json_out is not None:
         write_atomic(json_out, comparison_json(result))
     if csv_out is not None:
