@@ -243,6 +243,37 @@ def test_friction_acts_in_the_dynamics_not_in_the_log(panda):
     np.testing.assert_allclose(resid[moving], -0.5 * np.sign(dq[1:-1][moving]), atol=0.03)
 
 
+def test_harmonic_drive_ripple_is_0_2_nm_at_twice_the_motor_angle(panda):
+    """The unmeasured link torque is 0.2 sin(2 N q + phi): fit it by least squares in sin/cos of 2 N q."""
+    res = simulate(Scenario(duration_s=1.5, effects=Effects(ripple_nm=0.2)))
+    rec = res.recording
+    q, dq, dt, mid = rec["q"], rec["dq"], rec.dt_s, slice(1, -1)
+    ddq = (dq[2:] - dq[:-2]) / (2 * dt)
+    resid = panda.inverse_dynamics(q[mid], dq[mid], ddq) - rec["tau_m"][mid]  # = tau_HD
+    arg = 2.0 * res.scenario.effects.gear_ratio * q[mid]
+    for j in range(7):
+        A = np.stack([np.sin(arg[:, j]), np.cos(arg[:, j])], axis=1)
+        coef, *_ = np.linalg.lstsq(A, resid[:, j], rcond=None)
+        assert np.hypot(*coef) == pytest.approx(0.2, abs=0.005)
+        assert np.abs(A @ coef - resid[:, j]).max() < 0.02  # central-difference error on the ripple
+
+
+def test_motor_friction_acts_on_the_motor_only(panda):
+    """tau_F,theta enters eq. 17 (B theta'' + tau_J = tau_m - tau_F,theta), not the link equation 16."""
+    res = simulate(Scenario(flexible=True, duration_s=1.2, effects=Effects(motor_friction_nm=1.0)))
+    rec = res.recording
+    K, B = res.scenario.flexible_parameters()
+    dt, mid = rec.dt_s, slice(1, -1)
+    ddq = (rec["dq"][2:] - rec["dq"][:-2]) / (2 * dt)
+    ddth = (rec["dtheta"][2:] - rec["dtheta"][:-2]) / (2 * dt)
+    motor = B * ddth + rec["tau_J"][mid] - rec["tau_m"][mid]
+    link = panda.inverse_dynamics(rec["q"][mid], rec["dq"][mid], ddq) - rec["tau_J"][mid]
+    moving = np.abs(rec["dtheta"][mid]) > 0.2
+    assert moving.sum() > 1000
+    np.testing.assert_allclose(motor[moving], -1.0 * np.sign(rec["dtheta"][mid][moving]), atol=0.05)
+    assert np.abs(link).max() < 0.05
+
+
 def test_true_robot_carries_twice_the_hand_mass(panda):
     hand = hand_inertia(panda)
     assert hand.mass == pytest.approx(0.76)
