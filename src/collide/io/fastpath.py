@@ -22,6 +22,7 @@ uses the exact reader, which also produces the precise error message.
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -179,6 +180,22 @@ def parse_template(data: bytes) -> Template | None:
     return Template(tuple(names), tuple(arrays), tuple(segments), bytes(data))
 
 
+def _segment_equal(rows: U8, off: int, want: bytes) -> npt.NDArray[np.bool_]:
+    """(k,) rows[:, off:off+len(want)] == want, compared 8 bytes at a time (rows C-contiguous)."""
+    n = len(want)
+    k, stride = rows.shape
+    if n < 8:
+        return (rows[:, off : off + n] == np.frombuffer(want, dtype=np.uint8)).all(axis=1)
+    nw = n // 8
+    # unaligned (k, nw) uint64 view of the rows: records start at odd offsets, numpy copes
+    words = np.ndarray((k, nw), dtype="<u8", buffer=rows, offset=off, strides=(stride, 8))
+    ok = (words == np.frombuffer(want[: 8 * nw], dtype="<u8")).all(axis=1)
+    if n % 8:
+        tail = np.ndarray((k,), dtype="<u8", buffer=rows, offset=off + n - 8, strides=(stride,))
+        ok &= tail == np.frombuffer(want[n - 8 :], dtype="<u8")[0]
+    return ok
+
+
 def _f8(rows: U8, a: int, b: int) -> npt.NDArray[np.float64]:
     return np.ascontiguousarray(rows[:, a:b]).view("<f8").astype(np.float64, copy=False)
 
@@ -196,10 +213,10 @@ def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], 
             pending = pending[1:]
             continue
         sub = rows if pending.size == rows.shape[0] else rows[pending]
+        sub = np.ascontiguousarray(sub)
         ok = np.ones(sub.shape[0], dtype=bool)
-        t_bytes = np.frombuffer(tmpl.data, dtype=np.uint8)
         for a, b in tmpl.segments:
-            ok &= (sub[:, MSG_HEADER + a : MSG_HEADER + b] == t_bytes[a:b]).all(axis=1)
+            ok &= _segment_equal(sub, MSG_HEADER + a, tmpl.data[a:b])
         m = sub if ok.all() else sub[ok]
         idx = pending[ok]
         sec = np.ascontiguousarray(m[:, MSG_HEADER + 4 : MSG_HEADER + 8]).view("<i4")[:, 0].astype(np.int64)
@@ -225,7 +242,7 @@ class _Scanner:
     # records other than messages
     def _record(self, op: int, buf: Any, p: int, end: int) -> bool:
         """Handle one non-message record at content offset p; False at the end of the data section."""
-        body = bytes(buf[p:end])
+        body = memoryview(buf)[p:end]  # no copy: chunks are parsed in place
         if op == OP_SCHEMA:
             (sid,) = struct.unpack_from("<H", body, 0)
             name, q = _str(body, 2)
@@ -352,14 +369,15 @@ class _Scanner:
 
 def _run_length(arr: U8, p: int, stride: int, kmax: int) -> int:
     """How many consecutive records from p share the opcode and length of the one at p."""
-    head = arr[p : p + 9]
+    length = int(np.ndarray((1,), dtype="<u8", buffer=arr, offset=p + 1)[0])
     k = 0
     window = 64
     while k < kmax:
         n = min(window, kmax - k)
         base = p + k * stride
-        block = arr[base : base + n * stride].reshape(n, stride)[:, :9]
-        ok = (block == head).all(axis=1)
+        ops = np.ndarray((n,), dtype=np.uint8, buffer=arr, offset=base, strides=(stride,))
+        lens = np.ndarray((n,), dtype="<u8", buffer=arr, offset=base + 1, strides=(stride,))
+        ok = (ops == OP_MESSAGE) & (lens == length)
         if not ok.all():
             return k + int(np.argmin(ok))
         k += n
@@ -373,12 +391,21 @@ def scan(path: str, keep: Callable[[str, str, str], bool]) -> FastScan:
     Raises:
         Fallback: the exact reader should do it (damaged file, unusual records).
     """
+    import mmap
+
     with open(path, "rb") as f:
-        buf = f.read()
-    if len(buf) < 16 or buf[:8] != MAGIC:
-        raise Fallback("no magic")
-    sc = _Scanner(keep)
-    complete = not sc.records(buf, 8, len(buf) - 8) or buf[-8:] == MAGIC
-    if not complete:
-        raise Fallback("no footer")
+        size = os.fstat(f.fileno()).st_size
+        if size < 16:
+            raise Fallback("too short")
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:  # read-only mapping
+            buf = memoryview(mm)
+            try:
+                if buf[:8] != MAGIC:
+                    raise Fallback("no magic")
+                sc = _Scanner(keep)
+                ended = not sc.records(buf, 8, size - 8)
+                if not ended and buf[size - 8 :] != MAGIC:
+                    raise Fallback("no footer")
+            finally:
+                buf.release()
     return FastScan(sc.channels, sc.metadata)

@@ -333,12 +333,18 @@ class McapSource:
                     times.append(np.array([s], dtype=np.int64))
                     for f, x in zip(FIELDS, rows):
                         cols[f].append(x[None, :])
-        order = np.argsort(np.concatenate(keys), kind="stable")
-        t_all = np.concatenate(times)[order]
+        key_all = np.concatenate(keys)
+        # file order: blocks come per template, so sort by key unless they already are in order
+        order = None if bool((np.diff(key_all) > 0).all()) else np.argsort(key_all, kind="stable")
+        t_all = np.concatenate(times)
+        if order is not None:
+            t_all = t_all[order]
         names = sig[0] if sig[0] else None
         out = []
         for p in paths:
-            v = np.concatenate(cols[p.fields[0]])[order]
+            v = np.concatenate(cols[p.fields[0]])
+            if order is not None:
+                v = v[order]
             k = v.shape[1]
             if names is not None and len(names) != k:
                 nm = None

@@ -230,6 +230,8 @@ def _order(
                 f"(log joint names: {list(s.names)}); pass the matching --robot/--urdf or fix the log"
             )
         idx = [s.names.index(j) for j in target]
+        if idx == list(range(v.shape[1])):
+            return v
         return v[:, idx]
     if n is not None and v.shape[1] != n:
         names = f" {list(target)}" if target else ""
