@@ -40,7 +40,7 @@ from collide.signals import Contact, Recording
 
 REST_SPEED_M_S = 0.01
 REST_JOINT_SPEED_RAD_S = 1e-3  # labels without a link: at rest if every commanded joint is slower
-ORTHOGONAL_COS = 0.2
+ORTHOGONAL_COS = 0.1  # |cos(F, V_c)| at most this (angle >= 84 deg) wherever the point moves
 REFERENCE_ROW = "tau_ext_ref"
 
 
