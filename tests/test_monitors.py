@@ -96,6 +96,26 @@ def test_monitor_runs_on_a_full_flexible_log(name, panda, flexible_push, rigid_f
     assert res.per_joint == (name != "energy")
 
 
+@pytest.mark.parametrize("variant", ["highpass", "difference"])
+@pytest.mark.parametrize("name", sorted(MONITORS))
+def test_monitor_variants_run_or_skip_with_a_reason(name, variant, panda, flexible_push):
+    """Every monitor either supports a variant (eqs. 55, 56) or says so in missing(); no crash."""
+    rec = flexible_push
+    settings = MonitorSettings(variant=variant, reference_runs=(flexible_push,))
+    monitor = get_monitor(name)
+    reason = monitor.missing(rec, settings)
+    if reason is not None:
+        assert variant in reason and "\n" not in reason
+        return
+    res = monitor.run(rec, panda, settings)
+    assert np.all(np.isfinite(res.residual))
+    if name in ("momentum", "link-momentum", "velocity", "total-momentum", "energy"):
+        assert any(("eq. 55" if variant == "highpass" else "eq. 56") in n for n in res.notes)
+    if variant == "highpass" and "residual" in res.extras:  # mu' = T_O d(r)/dt, eq. 55
+        r = res.extras["residual"]
+        assert np.allclose(res.residual[1:], np.diff(r, axis=0) / (50.0 * rec.dt_s))
+
+
 ESTIMATORS = ("velocity", "direct", "link-momentum", "total-momentum")  # rigid momentum: tau_m misses B ddtheta
 
 
