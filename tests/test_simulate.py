@@ -255,7 +255,7 @@ def test_harmonic_drive_ripple_is_0_2_nm_at_twice_the_motor_angle(panda):
         A = np.stack([np.sin(arg[:, j]), np.cos(arg[:, j])], axis=1)
         coef, *_ = np.linalg.lstsq(A, resid[:, j], rcond=None)
         assert np.hypot(*coef) == pytest.approx(0.2, abs=0.005)
-        assert np.abs(A @ coef - resid[:, j]).max() < 0.02  # central-difference error on the ripple
+        assert np.abs(A @ coef - resid[:, j]).max() < 0.005
 
 
 def test_motor_friction_acts_on_the_motor_only(panda):

@@ -15,7 +15,7 @@ import math
 import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field, replace
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import numpy.typing as npt
@@ -113,22 +113,32 @@ def _gravity(robot: RobotModel, q: FloatArray) -> FloatArray:
 
 
 def _equilibrium(
-    scenario: Scenario, nominal: RobotModel, true: RobotModel, q_d: FloatArray, kp: FloatArray, g_nom_d: FloatArray
+    scenario: Scenario,
+    nominal: RobotModel,
+    true: RobotModel,
+    q_d: FloatArray,
+    kp: FloatArray,
+    g_nom_d: FloatArray,
+    ripple: Callable[[FloatArray], FloatArray],
 ) -> tuple[FloatArray, FloatArray]:
-    """Rest state of the closed loop at q_d(0) (the heavier true hand sags it): (q, theta)."""
+    """Rest state of the closed loop at q_d(0), so a log starts without a transient: (q, theta).
+
+    The heavier true hand sags the arm and the ripple torque tau_HD(motor angle) pushes it;
+    friction vanishes at rest. A fixed-point iteration (a contraction while the ripple's
+    stiffness 2 N A stays below K_p).
+    """
     q = q_d.copy()
     theta = q_d.copy()
     if scenario.flexible:
         K, _ = scenario.flexible_parameters()
         theta_d = q_d + g_nom_d / K
-        for _ in range(50):
-            g_true = _gravity(true, q)
-            theta = theta_d - (g_true - g_nom_d) / kp
-            q = theta - g_true / K
+        for _ in range(200):
+            load = _gravity(true, q) - ripple(theta)  # = K_J (theta - q) at rest, eq. 16
+            theta = theta_d - (load - g_nom_d) / kp  # eq. 17 at rest
+            q = theta - load / K
     else:
-        for _ in range(50):
-            g_err = _gravity(true, q) - _gravity(nominal, q)
-            q = q_d - g_err / kp
+        for _ in range(200):
+            q = q_d - (_gravity(true, q) - _gravity(nominal, q) - ripple(q)) / kp
     return q, theta
 
 
@@ -219,7 +229,10 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
         thd_h = qd_h + g_nom_h / K
         dthd_h = np.gradient(thd_h, 0.5 * h, axis=0)
 
-    q0, theta0 = _equilibrium(scenario, nominal, true, q_d0, kp, _gravity(nominal, q_d0))
+    def ripple(motor_pos: FloatArray) -> FloatArray:
+        return ripple_a * np.sin(ripple_w * motor_pos + ripple_phase) if ripple_a else np.zeros(n)
+
+    q0, theta0 = _equilibrium(scenario, nominal, true, q_d0, kp, _gravity(nominal, q_d0), ripple)
     if flexible:
         x = np.concatenate([q0, np.zeros(n), theta0, np.zeros(n)])
     else:
