@@ -90,6 +90,10 @@ def test_rosbag2_folder(tmp_path: Path, storage: str) -> None:
     p = write_bag(tmp_path / "bag2", msgs, ts, storage)
     assert (p / "metadata.yaml").is_file()
     _check(read_log(p, joint_names=PANDA_JOINTS))
+    from collide.io.read import open_source
+
+    # one-file mcap storage is read by collide's own MCAP reader (fast path), sqlite3 by rosbags
+    assert open_source(p).format == ("rosbag2 (mcap)" if storage == "mcap" else "rosbag2")
 
 
 def _franka_ros1_msgs(ts: object, n: int = 100, rate: float = 1000.0) -> list:
@@ -264,3 +268,17 @@ def test_franka_tactile_csv_reads_with_no_options() -> None:
     # during touches Franka's estimate tracks tau_J - g: so ours moves against tau_J's deviation.
     raw = np.loadtxt(FRANKA_TACTILE / "touch_a4.csv", delimiter=",", skiprows=1, max_rows=1)
     np.testing.assert_allclose(rec["tau_ext_ref"][0], -raw[16:23])
+
+
+@pytest.mark.skipif(not (FRANKA_TACTILE / "touch_a4.csv").is_file(), reason="franka-tactile dataset not present")
+def test_franka_tau_ext_sign_matches_survey_convention() -> None:
+    """tau_ext_ref (flipped Franka estimate) follows eq. 16 at rest, tau_ext = g(q) - tau_J."""
+    from collide.robot import load_robot
+
+    model = load_robot("panda")
+    rec = read_log(FRANKA_TACTILE / "touch_a4.csv", joint_names=model.joint_names)
+    est = model.gravity(rec["q"]) - rec["tau_J"]
+    for j in (0, 2, 3, 4):  # joints the touches load clearly (std of est > 0.2 Nm)
+        a = est[:, j] - est[:, j].mean()
+        b = rec["tau_ext_ref"][:, j] - rec["tau_ext_ref"][:, j].mean()
+        assert np.corrcoef(a, b)[0, 1] > 0.8, j

@@ -51,6 +51,15 @@ def open_source(path: str | Path) -> LogSource:
         if (p / "metadata.yaml").is_file():
             from collide.io.bags import BagSource
 
+            # a rosbag2 folder of one MCAP file: read it directly (fast path, collide metadata)
+            mcaps = sorted(p.glob("*.mcap"))
+            meta = (p / "metadata.yaml").read_text(encoding="utf-8", errors="replace")
+            if len(mcaps) == 1 and "storage_identifier: mcap" in meta:
+                from collide.io.mcap_reader import McapSource
+
+                src = McapSource(str(mcaps[0]))
+                src.format = "rosbag2 (mcap)"
+                return src
             return BagSource(str(p))
         raise LogReadError(f"{p}: folder without metadata.yaml; expected a rosbag2 folder or a log file")
     suffix = p.suffix.lower()
