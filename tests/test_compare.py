@@ -88,6 +88,15 @@ def test_reference_row_from_tau_ext_ref(panda, sims):
     assert ref.detected == 1 and ref.us_per_sample is None
 
 
+def test_without_ground_truth_rows_count_events(panda, sims):
+    from dataclasses import replace
+
+    rec = replace(sims["ortho"].recording, ground_truth=None)
+    row = compare_monitors([rec], panda, ["momentum"], MonitorSettings()).rows[0]
+    assert row.detected is None and row.link_accuracy is None and row.at_rest is None
+    assert row.events == 1 and row.us_per_sample is not None
+
+
 def test_thresholds_file_for_listed_monitors_auto_for_others(panda, sims, tmp_path):
     path = tmp_path / "thr.toml"
     path.write_text('[monitors.momentum]\nthreshold = [1e6, 1e6, 1e6, 1e6, 1e6, 1e6, 1e6]\n')

@@ -113,6 +113,7 @@ class CompareRow:
     """One monitor (or the robot's own estimate) over every log compared.
 
     us_per_sample: wall-clock cost of the monitor's run over all samples of all logs it ran on.
+    events: how many events the thresholds gave, over all logs (with or without ground truth).
     Detection fields are None without ground truth; link_accuracy is None for monitors that
     do not isolate. at_rest / orthogonal: (detected, total) over contacts of that class.
     """
@@ -132,6 +133,7 @@ class CompareRow:
     missed: int | None = None
     false: int | None = None
     delays_s: tuple[float, ...] = ()
+    events: int | None = None
     link_correct: int = 0
     link_total: int = 0
     at_rest: tuple[int, int] | None = None
@@ -170,6 +172,7 @@ class CompareRow:
             "detected": self.detected,
             "missed": self.missed,
             "false": self.false,
+            "events": self.events,
             "delay_ms_median": self.delay_ms_median,
             "delay_ms_max": self.delay_ms_max,
             "link_correct": self.link_correct if self.isolates else None,
@@ -286,6 +289,7 @@ class _Acc:
     unit: str = ""
     isolates: bool = False
     thresholds: set[str] = field(default_factory=set)
+    events: int = 0
     scores: list[Score] = field(default_factory=list)
     at_rest: list[int] = field(default_factory=lambda: [0, 0])
     orthogonal: list[int] = field(default_factory=lambda: [0, 0])
@@ -327,6 +331,7 @@ def _row(name: str, needs: tuple[str, ...], summary: str, acc: _Acc, ground_trut
         detected=sum(s.detected for s in acc.scores) if scored else None,
         missed=sum(s.missed for s in acc.scores) if scored else None,
         false=sum(s.false for s in acc.scores) if scored else None,
+        events=acc.events,
         delays_s=tuple(d for s in acc.scores for d in s.delays_s),
         link_correct=sum(s.link_correct for s in acc.scores),
         link_total=sum(s.link_total for s in acc.scores),
@@ -418,8 +423,9 @@ def compare_monitors(
             acc.notes.extend(result.notes)
             thr = _thresholds(thresholds_file, monitor.name, result)
             acc.thresholds.add(thr.source)
+            events = detect_events(t_s, result.residual, thr, isolates=acc.isolates)
+            acc.events += len(events)
             if rec.ground_truth is not None:
-                events = detect_events(t_s, result.residual, thr, isolates=acc.isolates)
                 acc.add_score(score_events(events, rec.ground_truth), classes)
         if rec.has(REFERENCE_ROW):
             result = MonitorResult(REFERENCE_ROW, rec[REFERENCE_ROW], notes=("the robot's own estimate",))
@@ -430,8 +436,9 @@ def compare_monitors(
             ref_acc.isolates = True
             ref_acc.thresholds.add(thr.source)
             ref_acc.notes.append(f"from {rec.sources.get(REFERENCE_ROW, 'the log')}")
+            events = detect_events(t_s, result.residual, thr, isolates=True)
+            ref_acc.events += len(events)
             if rec.ground_truth is not None:
-                events = detect_events(t_s, result.residual, thr, isolates=True)
                 ref_acc.add_score(score_events(events, rec.ground_truth), classes)
     rows = [_row(m.name, tuple(m.needs), m.summary, accs[m.name], ground_truth) for m in monitors]
     if ref_acc.logs:
@@ -458,7 +465,7 @@ def compare_monitors(
 
 
 CSV_COLUMNS = (
-    "name", "needs", "skipped", "reference", "us_per_sample", "detected", "missed", "false",
+    "name", "needs", "skipped", "reference", "us_per_sample", "events", "detected", "missed", "false",
     "delay_ms_median", "delay_ms_max", "link_accuracy", "at_rest_detected", "at_rest_total",
     "orthogonal_detected", "orthogonal_total", "isolates", "unit", "thresholds",
     "paper_complexity", "paper_memory", "paper_dual_use", "paper_overall",

@@ -87,6 +87,8 @@ def comparison_table(c: Comparison, width: int = 80) -> Table:
             "rest / orth.: contacts detected / total at rest, and with F orthogonal to V_c (eq. 30), "
             "classed from the ground truth" + (f": {c.contact_classes}" if wide else " (--json: contact_classes)")
         )
+    if not c.ground_truth:
+        caption.append("no ground truth: det/miss/false shows the number of events found (ev.)")
     caption.append(
         "paper: Table I complexity/memory/dual use"
         + ("" if wide else " (y, p = partly, n)")
@@ -108,7 +110,7 @@ def _cells(r: CompareRow, wide: bool = False) -> list[str]:
         return [name, "[dim]skip[/]", "", "", "", "", "", paper]
     scored = r.detected is not None
     link = ("none" if not r.isolates else _fmt(r.link_accuracy, ".0%")) if scored else "–"
-    counts = f"{r.detected}/{r.missed}/{r.false}" if scored else "–"
+    counts = f"{r.detected}/{r.missed}/{r.false}" if scored else f"{r.events} ev."
     delays = (
         f"{_fmt(r.delay_ms_median, '.0f')}/{_fmt(r.delay_ms_max, '.0f')}" if r.delays_s else "–"
     )
