@@ -52,9 +52,20 @@ def test_info_cli_gaps_and_simulator_metadata(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     out = " ".join(r.output.split())
     assert "metadata" in out and "gap" in out and "0.101 s" in out
+    assert "ground truth" not in out  # no ground-truth channels in this log
 
 
 def test_info_cli_bad_signal_option(tmp_path: Path) -> None:
     p = write_ros2_mcap(tmp_path / "a.mcap", {"/js": uniform_js("/js", 10, 100.0)})
     r = CliRunner().invoke(app, ["info", str(p), "--signal", "qq=/js.position"])
     assert r.exit_code == 1 and "unknown signal 'qq'" in r.output
+
+
+def test_info_cli_franka_tactile() -> None:
+    csv = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "franka-tactile" / "touch_a4.csv"
+    if not csv.is_file():
+        pytest.skip("franka-tactile dataset not present")
+    r = CliRunner().invoke(app, ["info", str(csv)])
+    assert r.exit_code == 0, r.output
+    out = " ".join(r.output.split())
+    assert "ground truth: 15 contacts" in out and "-tau_ext0..tau_ext6" in out and "200.0 Hz" in out

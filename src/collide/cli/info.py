@@ -49,6 +49,8 @@ def info(
             st.add_row(s.signal, s.path, s.how + (f" ({s.detail})" if s.detail else ""))
         console.print(st)
         console.print(f"joints: {', '.join(li.joint_names)}", highlight=False)
+    if li.n_contacts is not None:
+        console.print(f"ground truth: {li.n_contacts} contacts", highlight=False)
     for g in li.gaps:
         console.print(f"gap: {g}", highlight=False)
     for w in li.warnings:

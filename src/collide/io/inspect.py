@@ -43,6 +43,7 @@ class LogInfo:
     warnings: tuple[str, ...]
     read_error: str | None = None
     metadata: Mapping[str, Mapping[str, str]] | None = None
+    n_contacts: int | None = None  # ground-truth contacts (simulator log or label column), None: no ground truth
 
     @property
     def duration_s(self) -> float:
@@ -74,6 +75,7 @@ def _inspect(path: str | Path, bindings: Mapping[str, str] | None, time_source: 
     joint_names: tuple[str, ...] = ()
     rate = 0.0
     n_samples = 0
+    n_contacts = None
     error = None
     try:
         chosen = {b.signal: b for b in resolve_bindings(source, topics, bindings)} if source.format != "csv" else {}
@@ -87,6 +89,7 @@ def _inspect(path: str | Path, bindings: Mapping[str, str] | None, time_source: 
         joint_names = rec.joint_names
         rate = rec.rate_hz
         n_samples = rec.n_samples
+        n_contacts = len(rec.ground_truth.contacts) if rec.ground_truth is not None else None
         warnings.extend(rec.warnings)
     except CollideError as err:
         error = "".join(c if c.isprintable() else "?" for c in str(err))
@@ -113,4 +116,5 @@ def _inspect(path: str | Path, bindings: Mapping[str, str] | None, time_source: 
         warnings=tuple(dict.fromkeys(w for w in warnings if w not in gaps)),
         read_error=error,
         metadata=dict(source.metadata),
+        n_contacts=n_contacts,
     )
