@@ -251,3 +251,15 @@ def test_wrong_array_length(tmp_path: Path) -> None:
     nameless = write_ros2_mcap(tmp_path / "w2.mcap", {"/js": bare})
     with pytest.raises(ModelError, match=r"has 7 values per message but the robot has 6 joints"):
         read_log(nameless, joint_names=PANDA_JOINTS[:6])
+
+
+def test_default_field_with_varying_length_dropped_with_warning(tmp_path: Path) -> None:
+    msgs = uniform_js("/js", 100, 100.0)
+    for i in range(0, 100, 5):  # effort has 6 values in 20% of the messages; position is fine
+        msgs[i][1]["effort"] = msgs[i][1]["effort"][:6]
+    p = write_ros2_mcap(tmp_path / "e.mcap", {"/js": msgs})
+    rec = read_log(p)
+    assert set(rec.signals) == {"q", "dq"}
+    assert any("tau_m=/js.effort skipped" in w and "varying length" in w for w in rec.warnings)
+    with pytest.raises(LogReadError, match="varying length"):
+        read_log(p, bindings={"tau_m": "/js.effort"})

@@ -13,7 +13,7 @@ import numpy as np
 from collide.errors import CollideError, LogReadError, ModelError, SignalError
 from collide.io import align
 from collide.io.franka import franka_bindings, iiwa_bindings
-from collide.io.messages import MissingFieldError, Series
+from collide.io.messages import Series
 from collide.io.paths import MessagePath, parse_path
 from collide.io.source import LogSource, TopicInfo
 from collide.signals import SIGNAL_NAMES, Contact, GroundTruth, Recording
@@ -199,10 +199,13 @@ def read_series(
         for b in todo:
             try:
                 results.extend(source.read([parsed[b.signal]], time_source))
-            except MissingFieldError as err:
+            except LogReadError as err:
+                # a default that fails (field missing, lengths varying) is dropped with a warning;
+                # if none survives, its error is raised below
                 if b.how == "--signal":
                     raise
                 results.append(err)
+    errors = [r for r in results if isinstance(r, LogReadError)]
     for b, res in zip(todo, results):
         if isinstance(res, LogReadError):
             warnings.append(f"default binding {b.signal}={b.path} skipped: {res}")
@@ -219,6 +222,8 @@ def read_series(
                 warnings.append(f"signal '{b.signal}' not read: {b.path} holds {what}")
             continue
         out[b.signal] = res
+    if not out and errors:
+        raise errors[0]
     return out
 
 
