@@ -147,10 +147,20 @@ def test_flexible_model_equations_16_17(flexible_push, panda):
     motor = B * ddth + rec["tau_J"][mid] - rec["tau_m"][mid]
     assert np.abs(link).max() < 0.05
     assert np.abs(motor).max() < 0.05
-    # the joint oscillation is resolved: omega_max * dt_internal <= 0.3, and it is a stiff system
+    # the joint oscillation is resolved: omega_max * dt_internal <= 0.5, and it is a stiff system
     assert rec.meta["omega_max_rad_s"] > 300.0
-    assert rec.meta["omega_max_rad_s"] * res.internal_dt_s <= 0.3 + 1e-12
+    assert rec.meta["omega_max_rad_s"] * res.internal_dt_s <= 0.5 + 1e-12
     assert rec.meta["joint_stiffness"] == tuple(K)
+
+
+def test_the_log_converges_with_the_integration_step():
+    """An 8x finer internal step changes the flexible log by < 1e-6 (the default step resolves it)."""
+    contact = ContactSpec(link=4, peak_force_n=40.0, t_start_s=0.1, duration_s=0.05, profile="half-sine")
+    sc = Scenario(flexible=True, duration_s=0.3, contacts=(contact,))
+    a, b = simulate(sc), simulate(replace(sc, dt_internal_s=2.5e-5))
+    assert a.internal_dt_s == pytest.approx(2e-4) and b.internal_dt_s == pytest.approx(2.5e-5)
+    for name, tol in (("q", 1e-9), ("dq", 1e-6), ("theta", 1e-9), ("tau_J", 1e-5), ("tau_m", 1e-5)):
+        assert np.abs(a.recording[name] - b.recording[name]).max() < tol, name
 
 
 def test_mcap_has_the_simulator_layout(flexible_push, tmp_path):

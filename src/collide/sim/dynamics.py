@@ -32,6 +32,7 @@ FloatArray = npt.NDArray[np.float64]
 
 LOG_START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: fixed, so files are reproducible
 FRICTION_VELOCITY = 0.02  # rad/s: Coulomb friction smoothed as tanh(v / v_s), keeps the ODE non-stiff
+STEP_RESOLUTION = 0.5  # largest omega * dt (and damping rate * dt) the integrator step may take
 _HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 
 
@@ -143,7 +144,11 @@ def _equilibrium(
 
 
 def _steps_per_sample(scenario: Scenario, true: RobotModel, q0: FloatArray, kp: FloatArray, kd: FloatArray) -> tuple[int, float]:
-    """Substeps per log period so that dt <= dt_internal_s and omega_max dt <= 0.3 (RK4 resolves it)."""
+    """Substeps per log period so that dt <= dt_internal_s and max(omega_max, damping rate) dt <= 0.5.
+
+    At 0.5 RK4's growth factor matches exp(z) to 1e-4 on a decaying mode and its phase error on
+    an oscillation is ~1e-4 rad per step: the joint oscillation and the fast PD modes are resolved.
+    """
     M = pin.crba(true.model, true.data, q0)
     M = np.triu(M) + np.triu(M, 1).T
     n = true.n
@@ -159,7 +164,7 @@ def _steps_per_sample(scenario: Scenario, true: RobotModel, q0: FloatArray, kp: 
     damping = float(np.linalg.eigvals(Minv @ Dbig).real.max())
     rate = max(omega, damping)
     log_dt = 1.0 / scenario.rate_hz
-    h_max = min(scenario.dt_internal_s, 0.3 / rate if rate > 0 else scenario.dt_internal_s)
+    h_max = min(scenario.dt_internal_s, STEP_RESOLUTION / rate if rate > 0 else scenario.dt_internal_s)
     return max(1, math.ceil(log_dt / h_max - 1e-9)), omega
 
 
@@ -227,7 +232,10 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
     if flexible:
         g_nom_h = nominal.gravity(qd_h)
         thd_h = qd_h + g_nom_h / K
-        dthd_h = np.gradient(thd_h, 0.5 * h, axis=0)
+        # dtheta_d/dt = dq_d + K^-1 (dg/dq) dq_d, the directional derivative by a central difference
+        eps = 1e-6
+        dg = (nominal.gravity(qd_h + eps * dqd_h) - nominal.gravity(qd_h - eps * dqd_h)) / (2 * eps)
+        dthd_h = dqd_h + dg / K
 
     def ripple(motor_pos: FloatArray) -> FloatArray:
         return ripple_a * np.sin(ripple_w * motor_pos + ripple_phase) if ripple_a else np.zeros(n)
