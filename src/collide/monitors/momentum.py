@@ -21,7 +21,7 @@ from collide.monitors.base import (
     missing_signals,
     register,
 )
-from collide.monitors.common import apply_variant, missing_variant
+from collide.monitors.common import apply_variant, mass_matrices, missing_variant
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -34,10 +34,11 @@ def _beta_rnea(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> F
 def _beta_ne_fd(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> FloatArray:
     """Section III-F method 1: beta = NE(q, dq, 0) - (M_k - M_{k-1}) / T_s dq.
 
-    Mdot by a backward time difference of M along the log (forward at the first sample);
+    Mdot by a backward time difference of M along the log (forward at the first sample; M by
+    batched NE_0 columns, common.mass_matrices);
     NE(q, dq, 0) = C dq + g. Accurate to O(T_s): differs from the exact beta where M changes fast.
     """
-    mass = robot.mass_matrices(q)  # (N, n, n)
+    mass = mass_matrices(robot, q)  # (N, n, n)
     mdot = np.zeros_like(mass)
     if q.shape[0] > 1:
         mdot[1:] = np.diff(mass, axis=0) / dt

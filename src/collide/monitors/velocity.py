@@ -30,6 +30,7 @@ from collide.monitors.base import (
 )
 from collide.monitors.common import (
     apply_variant,
+    mass_matrices,
     missing_link_state,
     missing_torque,
     missing_variant,
@@ -73,12 +74,12 @@ def velocity_residual(
     n_samples, n = q.shape
     if n_samples < 2:
         return np.zeros_like(q)
-    mass = robot.mass_matrices(q)  # (N, n, n)
+    mass = mass_matrices(robot, q)  # (N, n, n)
     u = tau - robot.inverse_dynamics(q, dq, np.zeros_like(q))  # tau - n(q, dq)
     m_mid = 0.5 * (mass[1:] + mass[:-1])  # interval mean M_k, k = 1..N-1
     lam, vec = np.linalg.eigh(m_mid)  # M_k = V diag(lam) V^T, lam > 0
     decay = np.exp(-k_o * dt / lam)  # eigenvalues of E_k = exp(-K_O M_k^-1 dt)
-    e = np.einsum("kij,kj,klj->kil", vec, decay, vec)
+    e = (vec * decay[:, None, :]) @ vec.transpose(0, 2, 1)  # V diag(decay) V^T
     d = np.einsum("kij,kj->ki", m_mid, np.diff(dq, axis=0) / dt) - 0.5 * (u[1:] + u[:-1])
     b = d - np.einsum("kij,kj->ki", e, d)  # (I - E_k) d_k
     e_all = np.concatenate([np.zeros((1, n, n)), e])
