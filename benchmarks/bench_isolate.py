@@ -8,7 +8,8 @@ Run: python benchmarks/bench_isolate.py [--seeds N] [--quick]
    a 40 ms 40 N half-sine impact), momentum observer K_O = 50, per link and per effect
    (ideal, each VII-B effect of the "realistic" preset alone, all of them). The event window
    is the ground-truth contact interval and the link the true one ("oracle"), so the
-   numbers are those of isolate alone; the "pipeline" table uses detect_events' i_c and window.
+   numbers are those of isolate alone; the "pipeline" table uses detect_events' i_c and window
+   with thresholds (eq. 54) from a contact-free run of the same motion and effects.
 4. real data (../shared/datasets/franka-tactile, skipped when absent): tau_ext = g(q) - tau_J.
 """
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +26,7 @@ import pinocchio as pin
 from rich.console import Console
 from rich.table import Table
 
-from collide.detect import Thresholds, auto_thresholds, detect_events
+from collide.detect import Thresholds, detect_events
 from collide.isolate import estimate_contact, estimate_event
 from collide.isolate.meshes import intersect_lines, intersect_lines_embree, link_surface
 from collide.monitors import MonitorSettings, get_monitor
@@ -170,12 +172,16 @@ def bench_simulated(console: Console, robot: RobotModel, seeds: int, quick: bool
     headers = ("effect", "profile", "link", "cases", "located", "point err med \\[mm]",
                "p90 \\[mm]", "force dir err med \\[deg]", "|F| err med \\[%]", "conf med", "peak |F| / true")
     oracle = Table(title=f"simulated logs, oracle event window and link, momentum observer K_O={K_O:g}")
-    pipe = Table(title="simulated logs, pipeline: detect_events (auto thresholds) -> i_c, window")
+    pipe = Table(title="simulated logs, pipeline: detect_events (thresholds eq. 54 from a contact-free run "
+                       "of the same motion: max|mu| + 0.2 Nm) -> i_c, window")
     for t in (oracle, pipe):
         for col in headers:
             t.add_column(col, justify="right")
     pipe.add_column("i_c correct", justify="right")
     for eff_name, eff in effect_sets:
+        free = simulate(replace(_scenario(7, eff, "push"), contacts=()), seed=100).recording
+        mu_free = monitor.run(free, robot, settings).residual
+        calibrated = Thresholds(values=np.abs(mu_free).max(axis=0) + 0.2, source="contact-free run")
         profiles = ("push", "impact") if eff_name in ("ideal", "realistic") else ("push",)
         for profile in profiles:
             for link in links:
@@ -191,7 +197,7 @@ def bench_simulated(console: Console, robot: RobotModel, seeds: int, quick: bool
                     i1 = int(round(gt.t_end_s / dt))
                     ev = estimate_event(robot, rec["q"], mu, rec.t_s, i0, i1, link, K_O)
                     o_errs.append(_score(ev, gt, rec.t_s))
-                    events = [e for e in detect_events(rec.t_s, mu, auto_thresholds(mu))
+                    events = [e for e in detect_events(rec.t_s, mu, calibrated)
                               if e.i_end >= i0 and e.i_detect <= i1 + int(0.1 / dt)]
                     if events and events[0].link_index >= 1:
                         e = events[0]
