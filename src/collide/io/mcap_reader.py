@@ -255,15 +255,26 @@ class McapSource:
     @staticmethod
     def _make_decoder(enc: str, ch: _Channel, schema: Any) -> Callable[[bytes], Any] | None:
         """mcap_ros2 / mcap_ros1 decoder for the channel (their parsers print on bad schemas: muted)."""
+        exact: Callable[[bytes], Any] | None = None
         if enc == "cdr" and ch.schema_encoding == "ros2msg":
             from mcap_ros2.decoder import DecoderFactory as Ros2Factory
 
-            return Ros2Factory().decoder_for(enc, schema)  # type: ignore[no-any-return]
-        if enc == "ros1" and ch.schema_encoding == "ros1msg":
+            exact = Ros2Factory().decoder_for(enc, schema)
+        elif enc == "ros1" and ch.schema_encoding == "ros1msg":
             from mcap_ros1.decoder import DecoderFactory as Ros1Factory
 
-            return Ros1Factory().decoder_for(enc, schema)  # type: ignore[no-any-return]
-        return None
+            exact = Ros1Factory().decoder_for(enc, schema)
+        fast = _rosbags_decoder(enc, ch)
+        if fast is None or exact is None:
+            return exact
+
+        def decode(data: bytes) -> Any:
+            try:
+                return fast(data)
+            except Exception:  # rosbags is stricter (e.g. a 0-length empty string): ask mcap's decoder
+                return exact(data)
+
+        return decode
 
     def _decoded(self, topic: str) -> list[tuple[int, Any]]:
         """(log_time_ns, decoded message) of one topic, in file order."""
@@ -380,6 +391,32 @@ class McapSource:
                 got = extract(self.path, topic, tpaths, restamp(self.path, topic, self._decoded(topic), time_source))
             out.update(zip(idx, got))
         return [out[i] for i in range(len(paths))]
+
+
+def _rosbags_decoder(enc: str, ch: _Channel) -> Callable[[bytes], Any] | None:
+    """rosbags' deserializer for the embedded definition (2-3x faster than mcap_ros2/ros1),
+    None when rosbags cannot parse the definition (mcap's decoders are tried then)."""
+    if (enc, ch.schema_encoding) not in (("cdr", "ros2msg"), ("ros1", "ros1msg")):
+        return None
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    parts = ch.schema_name.split("/")
+    if len(parts) == 2:
+        typename = f"{parts[0]}/msg/{parts[1]}"
+    elif len(parts) == 3:
+        typename = ch.schema_name
+    else:
+        return None
+    try:
+        ts = get_typestore(Stores.EMPTY)
+        ts.register(get_types_from_msg(ch.schema_data.decode("utf-8"), typename))
+        if typename not in ts.types:
+            return None
+    except Exception:  # rosbags refuses the text: let mcap's own parsers decide
+        return None
+    if enc == "cdr":
+        return lambda data: ts.deserialize_cdr(data, typename)
+    return lambda data: ts.deserialize_ros1(data, typename)
 
 
 def restamp(path: str, topic: str, msgs: list[tuple[int, Any]], time_source: str) -> list[tuple[int, Any]]:
