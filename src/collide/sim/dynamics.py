@@ -214,7 +214,8 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
         if spec.point is None:
             point, d = choose_point(nominal, surface, q_start, direction, rng_c)
         else:
-            point, k = surface.closest(np.asarray(spec.point, dtype=np.float64))
+            frame = nominal.model.frames[nominal.link_frame_id(joint)]  # the point is given in the link frame
+            point, k = surface.closest(frame.placement.act(np.asarray(spec.point, dtype=np.float64)))
             pin.forwardKinematics(nominal.model, nominal.data, q_start)
             normal_world = nominal.data.oMi[joint].rotation @ surface.normals[k]
             d = -normal_world if direction is None else direction / np.linalg.norm(direction)
@@ -240,7 +241,10 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
     def ripple(motor_pos: FloatArray) -> FloatArray:
         return ripple_a * np.sin(ripple_w * motor_pos + ripple_phase) if ripple_a else np.zeros(n)
 
-    q0, theta0 = _equilibrium(scenario, nominal, true, q_d0, kp, _gravity(nominal, q_d0), ripple)
+    if controlled:
+        q0, theta0 = _equilibrium(scenario, nominal, true, q_d0, kp, _gravity(nominal, q_d0), ripple)
+    else:  # no controller: released from q_d(0) with the springs relaxed
+        q0, theta0 = q_d0.copy(), q_d0.copy()
     if flexible:
         x = np.concatenate([q0, np.zeros(n), theta0, np.zeros(n)])
     else:
