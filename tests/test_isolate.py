@@ -398,3 +398,20 @@ def test_without_collision_meshes_the_force_remains(robot: RobotModel) -> None:
     assert est.line_point_world is not None
     assert any("no collision geometry" in n for n in est.notes)
     assert estimate_contact(bare, q, _point_jacobian(robot, q, 5, p_w).T @ f_w, 5).contact_point_world_m is None
+
+
+def test_nan_samples_do_not_break_the_event(robot: RobotModel) -> None:
+    link = 7
+    q0, p_w, f_w = _ideal_cases(robot, link, 1, seed=61)[0]
+    dt, k_o = 0.001, 50.0
+    t = np.arange(600) * dt
+    profile = np.clip((t - 0.2) / 0.05, 0, 1) * np.clip((0.5 - t) / 0.05, 0, 1)
+    mu = _filtered(np.outer(profile, _point_jacobian(robot, q0, link, p_w).T @ f_w), k_o, dt)
+    q = np.tile(q0, (t.size, 1))
+    q[330:335] = np.nan  # a gap in the log
+    mu[400] = np.nan
+    ev = estimate_event(robot, q, mu, t, 205, 550, link, k_o)
+    np.testing.assert_allclose(ev.settled.contact_point_world_m, p_w, atol=1e-6)
+    assert np.all(np.isnan(ev.contact_point_world_m[330 - 205 : 335 - 205]))
+    assert np.all(ev.confidence[330 - 205 : 335 - 205] == 0.0)
+    assert np.isfinite(ev.contact_point_world_m[300 - 205]).all()

@@ -243,6 +243,11 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
                     tcp_frame: str | None, settings: IsolationSettings,
                     search_surface: bool = True) -> _Batch:
     B, n = q.shape
+    # Samples with NaN (gaps in a log) give NaN results and confidence 0, not an SVD failure.
+    valid = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(mu), axis=1)
+    if not np.all(valid):
+        q = np.where(valid[:, None], q, 0.0)
+        mu = np.where(valid[:, None], mu, 0.0)
     fid = robot.link_frame_id(link_index)
     joint_id = int(robot.model.frames[fid].parentJoint)
     vs_name = settings.vs_frame or robot.link_frames[-1]
@@ -378,6 +383,12 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
         miss[ok] = 0.0
         fit[ok] = search.residual[ok]
         confidence[ok] = search.confidence[ok]
+    if not np.all(valid):
+        bad = ~valid
+        for arr in (wrench, line_point, line_dir, point_a, point_b, nearest, contact, force, moment, vs_wrench):
+            arr[bad] = np.nan
+        pitch[bad] = miss[bad] = fit[bad] = np.nan
+        confidence[bad] = 0.0
     return _Batch(
         rank=rank, sv=sv, u=U, wrench_lwa=wrench, origin=origin, rotation=rotation, pitch=pitch,
         line_point=line_point, line_dir=line_dir, point_a=point_a, point_b=point_b,

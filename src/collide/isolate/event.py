@@ -158,11 +158,12 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
     offset, note = _baseline(mu, i_detect, k_o, dt) if baseline == "pre-event" else (None, None)
     if offset is not None:
         mu = mu - offset
-    mu_norm = np.linalg.norm(mu, axis=1)
+    mu_norm = np.nan_to_num(np.linalg.norm(mu, axis=1), nan=0.0)
     method, first, last, i_peak = settling_window(mu_norm, i_detect, i_end, k_o, dt)
     sl = slice(first, last + 1)
-    q_set = q[sl].mean(axis=0, keepdims=True)
-    mu_set = mu[sl].mean(axis=0, keepdims=True)
+    with np.errstate(invalid="ignore"):
+        q_set = np.nanmean(q[sl], axis=0, keepdims=True)
+        mu_set = np.nanmean(mu[sl], axis=0, keepdims=True)
     b_set = _estimate_batch(robot, q_set, mu_set, link_index, tcp_frame, settings)
     settled = _contact_from_batch(robot, b_set, 0, mu_set[0], link_index, tcp_frame, settings)
     if method == "peak":
@@ -203,7 +204,10 @@ def _baseline(mu: FloatArray, i_detect: int, k_o: float, dt: float
     start = max(0, stop - length)
     if stop - start < 10:
         return None, "fewer than 10 samples before the event: mu used without baseline"
-    return np.median(mu[start:stop], axis=0), None
+    base = np.nanmedian(mu[start:stop], axis=0)
+    if not np.all(np.isfinite(base)):
+        return None, "no finite samples before the event: mu used without baseline"
+    return base, None
 
 
 def _with_note(est: ContactEstimate, note: str) -> ContactEstimate:
