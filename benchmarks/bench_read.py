@@ -6,6 +6,8 @@
 Columns:
   scan+decode  McapSource scan and the three (N, 7) arrays (what read_log pays before alignment)
   read_log     the whole read_log: decode, cleaning, uniform clock, interpolation
+"exact path" = mcap's StreamReader, rosbags' deserializer (mcap_ros2 / mcap_ros1 where rosbags
+refuses a message), one Python step per message; bags go through rosbags' AnyReader.
 Files are 7-joint sensor_msgs/JointState (356-byte CDR, as in practical.md), 1 kHz, written into
 a temporary folder with mcap's / rosbags' own writers (not timed).
 """
@@ -197,11 +199,11 @@ def main() -> None:
             a = _best(lambda: _scan_decode(p), 1)
             b = _best(lambda: read_log(p), 1)
             fastpath.ENABLED = True
-            rows.append(("ROS 2 MCAP, exact (mcap_ros2)", comp, args.n_slow, args.n_slow / a, args.n_slow / b))
+            rows.append(("ROS 2 MCAP, exact path", comp, args.n_slow, args.n_slow / a, args.n_slow / b))
         p = write_ros1_mcap(d / "ros1.mcap", args.n_slow)
         a = _best(lambda: _scan_decode(p), 1)
         b = _best(lambda: read_log(p), 1)
-        rows.append(("ROS 1 MCAP (mcap_ros1)", "zstd", args.n_slow, args.n_slow / a, args.n_slow / b))
+        rows.append(("ROS 1 MCAP, exact path", "zstd", args.n_slow, args.n_slow / a, args.n_slow / b))
         for kind, label in (("ros1", "ROS 1 .bag (rosbags)"), ("sqlite3", "rosbag2 sqlite3 (rosbags)")):
             p = write_bag(d / ("a.bag" if kind == "ros1" else "bag2"), args.n_slow, kind)
             b = _best(lambda: read_log(p), 1)
