@@ -242,6 +242,18 @@ def test_effects_switch_on_and_off():
     assert "torque_noise_nm" in Effects.realistic().active and Effects().active == ()
 
 
+def test_flexible_torque_effects_hit_tau_j_not_tau_m():
+    res = simulate(Scenario(flexible=True, duration_s=0.4, effects=Effects(torque_noise_nm=0.3, encoder_increments=1600)))
+    rec, true = res.recording, res.true_signals
+    e = rec["tau_J"] - true["tau_J"]
+    assert 0.25 < np.abs(e).max() <= 0.3
+    np.testing.assert_array_equal(rec["tau_m"], true["tau_m"])  # the commanded torque is exact
+    step = 2 * np.pi / (1600 * 100)
+    for name in ("q", "theta"):
+        np.testing.assert_allclose(rec[name] / step, np.round(rec[name] / step), atol=1e-6)
+    np.testing.assert_allclose(rec["dtheta"][1:], np.diff(rec["theta"], axis=0) / rec.dt_s)
+
+
 def test_friction_acts_in_the_dynamics_not_in_the_log(panda):
     """Link Coulomb friction is felt by the robot but not in tau_m: the model residual is -tau_F."""
     res = simulate(Scenario(duration_s=1.0, effects=Effects(link_friction_nm=0.5)))
