@@ -22,7 +22,7 @@ HOLD = Trajectory(kind="hold", q0=Q_READY)
 def _scenario(name: str, trajectory: Trajectory, direction=None, contact: bool = True,
               point=(0.0, -0.08, 0.0)) -> Scenario:  # fmt: skip
     contacts = (
-        (ContactSpec(link=4, peak_force_n=30.0, t_start_s=0.4, duration_s=0.4, direction_world=direction,
+        (ContactSpec(link=4, peak_force_n=50.0, t_start_s=0.4, duration_s=0.4, direction_world=direction,
                      point=point),)  # fmt: skip
         if contact
         else ()

@@ -28,7 +28,7 @@ import pinocchio as pin
 from collide.detect import (
     Score,
     Thresholds,
-    auto_thresholds,
+    auto_thresholds_for,
     detect_events,
     load_thresholds,
     score_events,
@@ -267,7 +267,9 @@ def classify_contact(robot: RobotModel, rec: Recording, contact: Contact) -> Con
 # ---- running ----
 
 
-def _thresholds(path: str | Path | None, name: str, result: MonitorResult) -> Thresholds:
+def _thresholds(
+    path: str | Path | None, name: str, result: MonitorResult, robot: RobotModel
+) -> Thresholds:
     mu = result.residual
     if path is not None:
         try:
@@ -276,7 +278,7 @@ def _thresholds(path: str | Path | None, name: str, result: MonitorResult) -> Th
             return load_thresholds(path, name, mu.shape[1])  # raises the ConfigError that says why
         if name in doc.get("monitors", {}) or "threshold" in doc:
             return load_thresholds(path, name, mu.shape[1])
-    return auto_thresholds(mu, floor=result.threshold_floor)
+    return auto_thresholds_for(mu, result.unit, result.threshold_floor, robot.effort_limit)
 
 
 @dataclass
@@ -384,7 +386,7 @@ def compare_monitors(
     A monitor that cannot run on a log (its `missing()`) is skipped there with the reason; a
     row whose monitor ran on no log carries only the reason. The robot's own estimate
     tau_ext_ref becomes a reference row where a log has it. Thresholds come from
-    thresholds_file for the monitors it lists, otherwise detect.auto_thresholds.
+    thresholds_file for the monitors it lists, otherwise detect.auto_thresholds_for.
 
     Raises:
         MonitorError: an unknown monitor name.
@@ -421,15 +423,15 @@ def compare_monitors(
             acc.unit = result.unit
             acc.isolates = result.isolates and result.per_joint
             acc.notes.extend(result.notes)
-            thr = _thresholds(thresholds_file, monitor.name, result)
+            thr = _thresholds(thresholds_file, monitor.name, result, robot)
             acc.thresholds.add(thr.source)
             events = detect_events(t_s, result.residual, thr, isolates=acc.isolates)
             acc.events += len(events)
             if rec.ground_truth is not None:
-                acc.add_score(score_events(events, rec.ground_truth), classes)
+                acc.add_score(score_events(events, rec.ground_truth, t_s=t_s, thresholds=thr), classes)
         if rec.has(REFERENCE_ROW):
             result = MonitorResult(REFERENCE_ROW, rec[REFERENCE_ROW], notes=("the robot's own estimate",))
-            thr = _thresholds(thresholds_file, REFERENCE_ROW, result)
+            thr = _thresholds(thresholds_file, REFERENCE_ROW, result, robot)
             ref_acc.logs += 1
             ref_acc.samples += rec.n_samples
             ref_acc.unit = "Nm"
@@ -439,7 +441,7 @@ def compare_monitors(
             events = detect_events(t_s, result.residual, thr, isolates=True)
             ref_acc.events += len(events)
             if rec.ground_truth is not None:
-                ref_acc.add_score(score_events(events, rec.ground_truth), classes)
+                ref_acc.add_score(score_events(events, rec.ground_truth, t_s=t_s, thresholds=thr), classes)
     rows = [_row(m.name, tuple(m.needs), m.summary, accs[m.name], ground_truth) for m in monitors]
     if ref_acc.logs:
         rows.append(_row(REFERENCE_ROW, (REFERENCE_ROW,), "the robot's built-in tau_ext estimate",
