@@ -185,3 +185,24 @@ def test_non_monotonic_header_stamps_sorted(tmp_path: Path) -> None:
     rec = read_log(p, time_source="header")
     assert any("out of order; sorted" in w for w in rec.warnings)
     assert np.all(np.diff(rec.t_ns) > 0)
+
+
+def test_bags_are_read_without_writing(tmp_path: Path) -> None:
+    ts = typestore(False)
+    items = [(i * 1_000_000 + 1, rosbags_js(ts, i * 1_000_000 + 1, PANDA_JOINTS, [0.1] * 7, [0.0] * 7, [0.0] * 7, False),
+              "sensor_msgs/msg/JointState") for i in range(50)]
+    bag = write_bag(tmp_path / "b2", {"/joint_states": items}, ts, "sqlite3")
+    before = {p.name: (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns) for p in bag.iterdir()}
+    for p in bag.iterdir():
+        os.chmod(p, stat.S_IRUSR)
+    # no journal file could be created (for a non-root user; root ignores the modes, and the
+    # hashes, mtimes and file list below are what the test checks)
+    os.chmod(bag, stat.S_IRUSR | stat.S_IXUSR)
+    try:
+        assert read_log(bag).n_samples == 50
+    finally:
+        os.chmod(bag, stat.S_IRWXU)
+        for p in bag.iterdir():
+            os.chmod(p, stat.S_IRUSR | stat.S_IWUSR)
+    after = {p.name: (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns) for p in bag.iterdir()}
+    assert after == before
