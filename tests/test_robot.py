@@ -49,3 +49,8 @@ def test_unknown_robot_and_missing_urdf_are_clear_errors(tmp_path):
         load_robot("kuka")
     with pytest.raises(ModelError, match="not found"):
         load_urdf(tmp_path / "nope.urdf")
+
+
+def test_a_batch_of_one_keeps_its_shape(panda):
+    q = np.zeros((1, 7))
+    assert panda.gravity(q).shape == (1, 7) and panda.beta(q, q).shape == (1, 7)

@@ -133,6 +133,7 @@ class CompareRow:
     missed: int | None = None
     false: int | None = None
     delays_s: tuple[float, ...] = ()
+    lags_s: tuple[float, ...] = ()
     events: int | None = None
     link_correct: int = 0
     link_total: int = 0
@@ -148,6 +149,10 @@ class CompareRow:
     @property
     def delay_ms_max(self) -> float | None:
         return float(np.max(self.delays_s) * 1e3) if self.delays_s else None
+
+    @property
+    def lag_ms_median(self) -> float | None:
+        return float(np.median(self.lags_s) * 1e3) if self.lags_s else None
 
     @property
     def link_accuracy(self) -> float | None:
@@ -175,6 +180,7 @@ class CompareRow:
             "events": self.events,
             "delay_ms_median": self.delay_ms_median,
             "delay_ms_max": self.delay_ms_max,
+            "lag_ms_median": self.lag_ms_median,
             "link_correct": self.link_correct if self.isolates else None,
             "link_total": self.link_total if self.isolates else None,
             "link_accuracy": self.link_accuracy,
@@ -335,6 +341,7 @@ def _row(name: str, needs: tuple[str, ...], summary: str, acc: _Acc, ground_trut
         false=sum(s.false for s in acc.scores) if scored else None,
         events=acc.events,
         delays_s=tuple(d for s in acc.scores for d in s.delays_s),
+        lags_s=tuple(d for s in acc.scores for d in s.lags_s),
         link_correct=sum(s.link_correct for s in acc.scores),
         link_total=sum(s.link_total for s in acc.scores),
         at_rest=tuple(acc.at_rest) if (scored and acc.at_rest[1]) else None,  # type: ignore[arg-type]

@@ -116,7 +116,8 @@ class RobotModel:
         out = pin.rneaInParallel(
             _THREADS, pool, np.asfortranarray(q.T), np.asfortranarray(v.T), np.asfortranarray(a.T)
         )
-        return np.ascontiguousarray(np.asarray(out).T)
+        # rneaInParallel squeezes a batch of one to (n,): keep (N, n) always
+        return np.ascontiguousarray(np.asarray(out).reshape(self.n, -1).T)
 
     def gravity(self, q: FloatArray) -> FloatArray:
         """g(q) = NE(q, 0, 0) [Nm], (N, n)."""
