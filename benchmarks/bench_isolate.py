@@ -120,11 +120,12 @@ def _scenario(link: int, effects: Effects, profile: str) -> Scenario:
     return Scenario(name=f"bench-l{link}", duration_s=1.0, contacts=(spec,), effects=effects)
 
 
-def _row(errs: list[tuple[float, float, float, float, float]]) -> list[str]:
+def _row(errs: list[tuple[float, ...]]) -> list[str]:
     if not errs:
-        return ["0", "-", "-", "-", "-", "-", "-", "-"]
+        return ["0", "-", "-", "-", "-", "-", "-", "-", "-"]
     arr = np.array(errs, dtype=np.float64)
     peak = arr[np.isfinite(arr[:, 4]), 4]
+    comp = arr[np.isfinite(arr[:, 5]), 5]
     located = np.isfinite(arr[:, 0])
     pt = arr[located, 0] * 1e3
     ang = arr[np.isfinite(arr[:, 1]), 1]
@@ -138,13 +139,14 @@ def _row(errs: list[tuple[float, float, float, float, float]]) -> list[str]:
         f"{np.median(mag):.1f}" if mag.size else "-",
         f"{np.median(arr[:, 3]):.2f}",
         f"{np.median(peak):.2f}" if peak.size else "-",
+        f"{np.median(comp):.2f}" if comp.size else "-",
     ]
 
 
-def _score(ev, gt, t_s: np.ndarray) -> tuple[float, float, float, float, float]:  # type: ignore[no-untyped-def]
+def _score(ev, gt, t_s: np.ndarray) -> tuple[float, ...]:  # type: ignore[no-untyped-def]
     """Point error in the link frame [m], force direction error [deg], |F| error [%] against
     the true force averaged over the same samples as the settled estimate, confidence, and the
-    event's peak |F| over the true peak."""
+    event's peak |F| (plain and lag-compensated) over the true peak."""
     est = ev.settled
     f_true = np.asarray(gt.force_world_n)
     spec = ContactSpec(t_start_s=gt.t_start_s, duration_s=gt.t_end_s - gt.t_start_s, profile=gt.profile)
@@ -157,7 +159,8 @@ def _score(ev, gt, t_s: np.ndarray) -> tuple[float, float, float, float, float]:
     else:
         ae = me = math.nan
     peak_ratio = ev.peak_force_n / float(np.linalg.norm(f_true))
-    return pe, ae, me, est.confidence, peak_ratio
+    comp_ratio = ev.peak_force_lag_compensated_n / float(np.linalg.norm(f_true))
+    return pe, ae, me, est.confidence, peak_ratio, comp_ratio
 
 
 def bench_simulated(console: Console, robot: RobotModel, seeds: int, quick: bool) -> None:
@@ -170,7 +173,7 @@ def bench_simulated(console: Console, robot: RobotModel, seeds: int, quick: bool
     settings = MonitorSettings(k_o=K_O)
     monitor = get_monitor("momentum")
     headers = ("effect", "profile", "link", "cases", "located", "point err med \\[mm]",
-               "p90 \\[mm]", "force dir err med \\[deg]", "|F| err med \\[%]", "conf med", "peak |F| / true")
+               "p90 \\[mm]", "force dir err med \\[deg]", "|F| err med \\[%]", "conf med", "peak |F| / true", "lag-comp. peak / true")
     oracle = Table(title=f"simulated logs, oracle event window and link, momentum observer K_O={K_O:g}")
     pipe = Table(title="simulated logs, pipeline: detect_events (thresholds eq. 54 from a contact-free run "
                        "of the same motion: max|mu| + 0.2 Nm) -> i_c, window")

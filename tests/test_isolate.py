@@ -415,3 +415,18 @@ def test_nan_samples_do_not_break_the_event(robot: RobotModel) -> None:
     assert np.all(np.isnan(ev.contact_point_world_m[330 - 205 : 335 - 205]))
     assert np.all(ev.confidence[330 - 205 : 335 - 205] == 0.0)
     assert np.isfinite(ev.contact_point_world_m[300 - 205]).all()
+
+
+def test_lag_compensation_recovers_a_short_impact(robot: RobotModel) -> None:
+    link = 7
+    q0, p_w, f_w = _ideal_cases(robot, link, 1, seed=71)[0]
+    dt, k_o = 0.001, 50.0
+    t = np.arange(400) * dt
+    u = (t - 0.2) / 0.04
+    profile = np.where((u > 0) & (u < 1), np.sin(np.pi * np.clip(u, 0, 1)), 0.0)  # 40 ms half-sine
+    mu = _filtered(np.outer(profile, _point_jacobian(robot, q0, link, p_w).T @ f_w), k_o, dt)
+    q = np.tile(q0, (t.size, 1))
+    ev = estimate_event(robot, q, mu, t, 205, 300, link, k_o)
+    true_peak = np.linalg.norm(f_w)
+    assert ev.peak_force_n < 0.75 * true_peak  # the observer's low-pass under-reads it
+    assert ev.peak_force_lag_compensated_n == pytest.approx(true_peak, rel=0.06)

@@ -183,6 +183,7 @@ class _Batch:
     force_range: FloatArray  # (B, 2)
     spread_points: FloatArray  # (B, K, 3) points over the consistent set (NaN padded)
     no_mesh: str | None  # why there is no surface, if so
+    jacobian: FloatArray  # (B, 6, n) J_i, LOCAL_WORLD_ALIGNED
 
 
 def _pinv_transpose(J: FloatArray, rank_tol: float) -> tuple[FloatArray, IntArray, FloatArray, FloatArray]:
@@ -395,7 +396,7 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
         nearest=nearest, miss=miss, contact=contact, force=force, moment=moment,
         fit_residual=fit, confidence=confidence, vs_wrench=vs_wrench, jc_rank=jc_rank,
         searched=search.searched, ambiguity=search.ambiguity, force_range=search.force_range,
-        spread_points=search.points, no_mesh=no_mesh,
+        spread_points=search.points, no_mesh=no_mesh, jacobian=J,
     )
 
 

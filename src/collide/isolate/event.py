@@ -28,6 +28,7 @@ import numpy.typing as npt
 from collide.errors import ConfigError, ModelError
 from collide.isolate.contact import (
     ContactEstimate,
+    _Batch,
     IsolationSettings,
     _check_inputs,
     _contact_from_batch,
@@ -40,6 +41,7 @@ FloatArray = npt.NDArray[np.float64]
 SETTLE_TIME_CONSTANTS = 3.0
 WINDOW_FRACTION = 0.5
 BASELINE_S = 0.1
+LAG_SMOOTHING_S = 0.01
 BASELINES = ("pre-event", "none")
 
 
@@ -60,6 +62,11 @@ class EventEstimate:
     mu_norm: (M,) |mu| [Nm].
     peak_force_n: largest |force_world_n| over the event [N] (NaN if never identified). The
         residual lags: for impacts shorter than ~3/K_O it under-reads the true peak.
+    peak_force_lag_compensated_n: the same peak from tau_ext = r + r'/K_O (eq. 47 solved for
+        tau_ext; r and r' over a 10 ms window) at the settled contact point held fixed on the
+        link; NaN without a settled point. Recovers short impacts (40 ms half-sine: 0.97 of the
+        true peak instead of 0.63) but amplifies noise (realistic effects: 1.1x on impacts,
+        1.5x on pushes, where peak_force_n is the better number).
     """
 
     settled: ContactEstimate
@@ -73,6 +80,7 @@ class EventEstimate:
     confidence: FloatArray
     mu_norm: FloatArray
     peak_force_n: float
+    peak_force_lag_compensated_n: float = math.nan
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready summary: the settled estimate, the window and the time series rows."""
@@ -82,6 +90,8 @@ class EventEstimate:
             "window": list(self.window),
             "i_peak": self.i_peak,
             "peak_force_n": self.peak_force_n if math.isfinite(self.peak_force_n) else None,
+            "peak_force_lag_compensated_n": (self.peak_force_lag_compensated_n
+                                             if math.isfinite(self.peak_force_lag_compensated_n) else None),
             "baseline_nm": None if self.baseline_nm is None else self.baseline_nm.tolist(),
             "series": self.rows(),
         }
@@ -175,6 +185,7 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
     # The surface search (rank-deficient J_i, ~20 ms per sample) runs for the settled
     # estimate only; the time series then holds NaN for links below 6.
     b = _estimate_batch(robot, q[ev], mu[ev], link_index, tcp_frame, settings, search_surface=False)
+    peak_comp = _lag_compensated_peak(b, settled, mu[ev], dt, k_o) if tcp_frame is None else math.nan
     return EventEstimate(
         settled=settled,
         method=method,
@@ -187,7 +198,32 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
         confidence=b.confidence,
         mu_norm=mu_norm[ev].copy(),
         peak_force_n=_peak(b.force),
+        peak_force_lag_compensated_n=peak_comp,
     )
+
+
+def _lag_compensated_peak(b: _Batch, settled: ContactEstimate, mu: FloatArray, dt: float,
+                          k_o: float) -> float:
+    """Peak |F| (eq. 65) from mu + mu'/K_O at the settled point fixed on the link."""
+    if settled.contact_point_link_m is None or mu.shape[0] < 3 or not (k_o > 0 and dt > 0):
+        return math.nan
+    # eq. 47: r' = K_O (tau_ext - r), so tau_ext = r + r'/K_O; r' and r over the same
+    # LAG_SMOOTHING_S window (a plain central difference amplified realistic noise 3-5x).
+    N = mu.shape[0]
+    h = max(1, int(round(LAG_SMOOTHING_S / dt / 2)))
+    idx = np.arange(N)
+    lo, hi = np.clip(idx - h, 0, N - 1), np.clip(idx + h, 0, N - 1)
+    csum = np.vstack([np.zeros((1, mu.shape[1])), np.cumsum(np.nan_to_num(mu), axis=0)])
+    mean = (csum[hi + 1] - csum[lo]) / (hi - lo + 1)[:, None]
+    slope = (mu[hi] - mu[lo]) / ((hi - lo) * dt)[:, None]
+    tau = mean + slope / k_o
+    x = b.origin + np.einsum("bij,j->bi", b.rotation, settled.contact_point_link_m)
+    r = x - b.origin
+    J = b.jacobian
+    Jc = J[:, :3] - np.cross(r[:, None, :], np.swapaxes(J[:, 3:], 1, 2)).swapaxes(1, 2)
+    f = np.einsum("bij,bj->bi", np.linalg.pinv(np.swapaxes(Jc, 1, 2)), tau)
+    norms = np.linalg.norm(f, axis=1)
+    return float(np.nanmax(norms)) if np.isfinite(norms).any() else math.nan
 
 
 def _peak(force: FloatArray) -> float:
