@@ -89,6 +89,9 @@ def _estimate_contacts(
     return out
 
 
+REFERENCE = "tau_ext_ref"  # the robot's own external-torque estimate, read from the log
+
+
 def run_analysis(
     rec: Recording,
     robot: RobotModel,
@@ -97,20 +100,32 @@ def run_analysis(
     thresholds_file: str | Path | None = None,
     tcp_frame: str | None = None,
     isolate_contacts: bool = True,
+    include_reference: bool = True,
 ) -> Analysis:
-    """Run each named monitor on rec, detect and isolate events, and score them when rec has ground truth."""
+    """Run each named monitor on rec, detect and isolate events, and score them when rec has ground truth.
+
+    With include_reference and a log that carries the robot's own estimate (tau_ext_ref, e.g.
+    Franka's tau_ext_hat_filtered), that signal is thresholded and scored the same way, as a
+    last report named "tau_ext_ref", so the built-in monitor sits beside ours.
+    """
     from collide.monitors.base import link_state
 
     reports = []
     t_s = rec.t_s
-    for name in monitor_names:
-        monitor = get_monitor(name)
-        reason = monitor.missing(rec, settings)
-        if reason is not None:
-            reports.append(MonitorReport(name, None, None, (), None, 0.0, skipped=reason))
-            continue
+    names = list(monitor_names)
+    if include_reference and rec.has(REFERENCE):
+        names.append(REFERENCE)
+    for name in names:
         start = time.perf_counter()
-        result = monitor.run(rec, robot, settings)
+        if name == REFERENCE:
+            result = MonitorResult(REFERENCE, rec[REFERENCE], notes=("the robot's own estimate",))
+        else:
+            monitor = get_monitor(name)
+            reason = monitor.missing(rec, settings)
+            if reason is not None:
+                reports.append(MonitorReport(name, None, None, (), None, 0.0, skipped=reason))
+                continue
+            result = monitor.run(rec, robot, settings)
         seconds = time.perf_counter() - start
         mu = result.residual
         if thresholds_file is not None:

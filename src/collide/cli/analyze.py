@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from collide.analysis import Analysis, run_analysis
-from collide.cli.app import app, console, handles_errors, warn
+from collide.cli.app import app, console, handles_errors
 from collide.cli.options import (
     BetaOpt,
     KoOpt,
@@ -24,6 +24,7 @@ from collide.cli.options import (
     build_robot,
     build_settings,
     parse_bindings,
+    read_recording,
 )
 from collide.monitors import MONITORS
 from collide.monitors.momentum import default_monitor
@@ -71,12 +72,9 @@ def analyze(
     model = build_robot(robot, urdf, package_dir)
     settings = build_settings(model, k_o, beta_method, variant, stiffness)
     bindings = parse_bindings(signal)
-    from collide.io import read_log  # imported here: io pulls in every reader
     analyses: list[Analysis] = []
     for path in logs:
-        rec = read_log(path, bindings=bindings or None, joint_names=model.joint_names, time_source=time)
-        for w in rec.warnings:
-            warn(f"{path}: {w}")
+        rec = read_recording(path, model, bindings, time)
         names = resolve_monitors(monitor, default_monitor(rec))
         analysis = run_analysis(rec, model, names, settings, thresholds, tcp_frame=tcp)
         analyses.append(analysis)

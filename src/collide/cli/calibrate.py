@@ -25,6 +25,7 @@ from collide.cli.options import (
     build_robot,
     build_settings,
     parse_bindings,
+    read_recording,
 )
 from collide.detect import calibrate_thresholds, contact_free_mask, format_thresholds_toml
 from collide.errors import ConfigError
@@ -58,14 +59,11 @@ def calibrate_threshold(
     model = build_robot(robot, urdf, package_dir)
     settings = build_settings(model, k_o, beta_method, variant, stiffness)
     bindings = parse_bindings(signal)
-    from collide.io import read_log  # imported here: io pulls in every reader
     mus: dict[str, list[np.ndarray]] = {}
     units: dict[str, str] = {}
     names: list[str] = []
     for path in logs:
-        rec = read_log(path, bindings=bindings or None, joint_names=model.joint_names, time_source=time)
-        for w in rec.warnings:
-            warn(f"{path}: {w}")
+        rec = read_recording(path, model, bindings, time)
         names = names or resolve_monitors(monitor, default_monitor(rec))
         keep = contact_free_mask(rec, settings.k_o)
         if not keep.all():

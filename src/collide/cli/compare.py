@@ -13,7 +13,7 @@ import typer
 from rich import box
 from rich.table import Table
 
-from collide.cli.app import app, console, handles_errors, warn
+from collide.cli.app import app, console, handles_errors
 from collide.cli.options import (
     BetaOpt,
     KoOpt,
@@ -29,6 +29,7 @@ from collide.cli.options import (
     build_robot,
     build_settings,
     parse_bindings,
+    read_recording,
 )
 from collide.compare import Comparison, CompareRow, compare_monitors, comparison_csv_rows
 from collide.errors import ConfigError
@@ -186,17 +187,11 @@ def compare(
     bindings = parse_bindings(signal)
     if option:
         settings = replace(settings, options=parse_options(option))
-    from collide.io import read_log  # imported here: io pulls in every reader
 
-    def read(path: Path):  # type: ignore[no-untyped-def]
-        rec = read_log(path, bindings=bindings or None, joint_names=model.joint_names, time_source=time)
-        for w in rec.warnings:
-            warn(f"{path}: {w}")
-        return rec
-
-    recordings = [read(p) for p in logs]
+    recordings = [read_recording(p, model, bindings, time) for p in logs]
     if reference:
-        settings = replace(settings, reference_runs=tuple(read(p) for p in reference))
+        runs = tuple(read_recording(p, model, bindings, time) for p in reference)
+        settings = replace(settings, reference_runs=runs)
     names = sorted(MONITORS) if (not monitor or "all" in monitor) else list(dict.fromkeys(monitor))
     result = compare_monitors(recordings, model, names, settings, thresholds)
     console.print(comparison_table(result, console.width))

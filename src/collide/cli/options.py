@@ -10,7 +10,8 @@ import typer
 from collide.errors import ConfigError
 from collide.monitors import MonitorSettings
 from collide.robot import RobotModel, load_robot, load_urdf
-from collide.signals import SIGNAL_NAMES
+from collide.signals import SIGNAL_NAMES, Recording
+from collide.cli.app import warn
 
 RobotOpt = Annotated[str, typer.Option("--robot", help="Built-in robot model.")]
 UrdfOpt = Annotated[
@@ -84,6 +85,24 @@ def build_robot(robot: str, urdf: Path | None, package_dir: list[Path] | None) -
     if urdf is not None:
         return load_urdf(urdf, package_dirs=package_dir or [urdf.parent])
     return load_robot(robot)
+
+
+def read_recording(
+    path: Path, model: RobotModel, bindings: dict[str, str], time: str
+) -> Recording:
+    """read_log with the model's joint order and limits (the degrees check), warnings printed."""
+    from collide.io import read_log  # imported here: io pulls in every reader
+
+    rec = read_log(
+        path,
+        bindings=bindings or None,
+        joint_names=model.joint_names,
+        time_source=time,
+        joint_limits=(model.lower_limit, model.upper_limit),
+    )
+    for w in rec.warnings:
+        warn(f"{path}: {w}")
+    return rec
 
 
 def build_settings(
