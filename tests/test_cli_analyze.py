@@ -102,3 +102,11 @@ def test_bad_input_is_one_error_line_and_exit_1(tmp_path, args, message):
     assert r.exception is None or isinstance(r.exception, SystemExit)
     assert message in r.output and "Traceback" not in r.output
     assert not out.exists() and not list(tmp_path.glob(".never.json.*"))
+
+
+def test_error_text_with_brackets_is_printed_verbatim(tmp_path):
+    th = tmp_path / "other.toml"
+    th.write_text('[monitors."energy"]\nthreshold = 1.0\n')
+    r = runner.invoke(app, ["analyze", str(SAMPLES / "hit-moving.mcap"), "--thresholds", str(th)])
+    assert r.exit_code == 1
+    assert "[monitors.momentum] threshold = [...]" in r.output

@@ -15,6 +15,7 @@ from collide.detect import (
     Thresholds,
     auto_thresholds_for,
     detect_events,
+    has_thresholds,
     load_thresholds,
     score_events,
 )
@@ -128,7 +129,7 @@ def run_analysis(
             result = monitor.run(rec, robot, settings)
         seconds = time.perf_counter() - start
         mu = result.residual
-        if thresholds_file is not None:
+        if thresholds_file is not None and not (name == REFERENCE and not has_thresholds(thresholds_file, name)):
             thresholds = load_thresholds(thresholds_file, name, mu.shape[1])
         else:
             thresholds = auto_thresholds_for(mu, result.unit, result.threshold_floor, robot.effort_limit)

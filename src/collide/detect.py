@@ -160,6 +160,22 @@ def calibrate_thresholds(mus: Sequence[FloatArray], epsilon_safe: float) -> tupl
     return mu_max, mu_max + epsilon_safe
 
 
+def _read_toml(path: Path) -> dict[str, object]:
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"thresholds file '{path}' not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"thresholds file '{path}' is not valid TOML: {err}") from err
+
+
+def has_thresholds(path: str | Path, monitor: str) -> bool:
+    """Whether the TOML file gives thresholds for this monitor (or for every monitor)."""
+    doc = _read_toml(Path(path))
+    monitors = doc.get("monitors", {})
+    return "threshold" in doc or (isinstance(monitors, dict) and monitor in monitors)
+
+
 def load_thresholds(path: str | Path, monitor: str, n_columns: int) -> Thresholds:
     """Read thresholds for one monitor from a TOML file.
 
@@ -170,13 +186,9 @@ def load_thresholds(path: str | Path, monitor: str, n_columns: int) -> Threshold
         ConfigError: unreadable file, or no / wrong-sized threshold for this monitor.
     """
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"thresholds file '{path}' not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"thresholds file '{path}' is not valid TOML: {err}") from err
-    section = doc.get("monitors", {}).get(monitor, {})
+    doc = _read_toml(path)
+    monitors = doc.get("monitors", {})
+    section = monitors.get(monitor, {}) if isinstance(monitors, dict) else {}
     raw = section.get("threshold", doc.get("threshold"))
     if raw is None:
         raise ConfigError(

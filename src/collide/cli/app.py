@@ -8,6 +8,7 @@ from typing import Any, Callable, TypeVar
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from collide.errors import CollideError
 
@@ -33,7 +34,7 @@ def handles_errors(fn: F) -> F:
         try:
             return fn(*args, **kwargs)
         except CollideError as err:
-            err_console.print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
+            err_console.print(f"[bold red]error:[/] {escape(str(err))}", highlight=False, soft_wrap=True)
             raise typer.Exit(1) from None
 
     return wrapper  # type: ignore[return-value]
@@ -41,7 +42,7 @@ def handles_errors(fn: F) -> F:
 
 def warn(message: str) -> None:
     """Print one warning line on stderr."""
-    err_console.print(f"[yellow]warning:[/] {message}", highlight=False, soft_wrap=True)
+    err_console.print(f"[yellow]warning:[/] {escape(message)}", highlight=False, soft_wrap=True)
 
 
 def main() -> None:

@@ -27,6 +27,7 @@ from collide.cli.options import (
     parse_bindings,
     read_recording,
 )
+from collide.analysis import REFERENCE
 from collide.detect import calibrate_thresholds, contact_free_mask, format_thresholds_toml
 from collide.errors import ConfigError
 from collide.monitors import get_monitor
@@ -71,6 +72,9 @@ def calibrate_threshold(
                 f"{path}: has {len(rec.ground_truth.contacts) if rec.ground_truth else 0} labelled "
                 f"contacts; calibrating on the {keep.mean():.0%} of samples outside them"
             )
+        if rec.has(REFERENCE):  # the robot's own estimate, thresholded alike for a fair comparison
+            mus.setdefault(REFERENCE, []).append(rec[REFERENCE][keep])
+            units[REFERENCE] = "Nm"
         for name in names:
             mon = get_monitor(name)
             reason = mon.missing(rec, settings)
