@@ -54,3 +54,17 @@ def test_unknown_robot_and_missing_urdf_are_clear_errors(tmp_path):
 def test_a_batch_of_one_keeps_its_shape(panda):
     q = np.zeros((1, 7))
     assert panda.gravity(q).shape == (1, 7) and panda.beta(q, q).shape == (1, 7)
+
+
+@pytest.mark.parametrize("name", ["ur5", "xarm7"])
+def test_other_builtin_arms_load_with_meshes_and_exact_batch_terms(name):
+    robot = load_robot(name)
+    assert robot.n in (6, 7) and len(robot.link_frames) == robot.n
+    assert robot.collision_model is not None and robot.collision_model.ngeoms > 0
+    rng = np.random.default_rng(2)
+    q, dq = rng.uniform(-1, 1, (5, robot.n)), rng.uniform(-1, 1, (5, robot.n))
+    beta = robot.beta(q, dq)
+    for k in range(5):
+        C = pin.computeCoriolisMatrix(robot.model, robot.data, q[k], dq[k])
+        g = pin.computeGeneralizedGravity(robot.model, robot.data, q[k])
+        assert np.allclose(beta[k], g - C.T @ dq[k], atol=1e-6)

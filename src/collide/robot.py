@@ -252,7 +252,19 @@ def _load_panda() -> RobotModel:
     return load_urdf(urdf, package_dirs=[share], locked_joints=PANDA_LOCKED_JOINTS, name="panda")
 
 
-_BUILTIN = {"panda": _load_panda}
+def _example_robot(folder: str, urdf: str, name: str, locked: tuple[str, ...] = ()) -> RobotModel:
+    share = example_robot_data_share()
+    path = share / "example-robot-data" / "robots" / folder / urdf
+    return load_urdf(path, package_dirs=[share], locked_joints=locked, name=name)
+
+
+_BUILTIN = {
+    "panda": _load_panda,
+    "ur3": lambda: _example_robot("ur_description", "urdf/ur3_robot.urdf", "ur3"),
+    "ur5": lambda: _example_robot("ur_description", "urdf/ur5_robot.urdf", "ur5"),
+    "ur10": lambda: _example_robot("ur_description", "urdf/ur10_robot.urdf", "ur10"),
+    "xarm7": lambda: _example_robot("xarm_description", "urdf/xarm7.urdf", "xarm7"),
+}
 ROBOT_NAMES: tuple[str, ...] = tuple(_BUILTIN)
 
 

@@ -9,11 +9,13 @@ import typer
 
 from collide.errors import ConfigError
 from collide.monitors import MonitorSettings
-from collide.robot import RobotModel, load_robot, load_urdf
+from collide.robot import ROBOT_NAMES, RobotModel, load_robot, load_urdf
 from collide.signals import SIGNAL_NAMES, Recording
 from collide.cli.app import warn
 
-RobotOpt = Annotated[str, typer.Option("--robot", help="Built-in robot model.")]
+RobotOpt = Annotated[
+    str, typer.Option("--robot", help=f"Built-in robot model: {', '.join(ROBOT_NAMES)}.")
+]
 UrdfOpt = Annotated[
     Optional[Path], typer.Option("--urdf", help="URDF of another arm (joints matched to the log by name).")
 ]
