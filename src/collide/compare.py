@@ -31,6 +31,8 @@ from collide.detect import (
     auto_thresholds_for,
     detect_events,
     load_thresholds,
+    max_ms,
+    median_ms,
     score_events,
 )
 from collide.errors import ConfigError, MonitorError
@@ -144,15 +146,15 @@ class CompareRow:
 
     @property
     def delay_ms_median(self) -> float | None:
-        return float(np.median(self.delays_s) * 1e3) if self.delays_s else None
+        return median_ms(self.delays_s)
 
     @property
     def delay_ms_max(self) -> float | None:
-        return float(np.max(self.delays_s) * 1e3) if self.delays_s else None
+        return max_ms(self.delays_s)
 
     @property
     def lag_ms_median(self) -> float | None:
-        return float(np.median(self.lags_s) * 1e3) if self.lags_s else None
+        return median_ms(self.lags_s)
 
     @property
     def link_accuracy(self) -> float | None:

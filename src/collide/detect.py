@@ -93,23 +93,33 @@ class Score:
 
     @property
     def lag_ms_median(self) -> float | None:
-        return float(np.median(self.lags_s) * 1e3) if self.lags_s else None
+        return median_ms(self.lags_s)
 
     @property
     def lag_ms_max(self) -> float | None:
-        return float(np.max(self.lags_s) * 1e3) if self.lags_s else None
+        return max_ms(self.lags_s)
 
     @property
     def delay_ms_median(self) -> float | None:
-        return float(np.median(self.delays_s) * 1e3) if self.delays_s else None
+        return median_ms(self.delays_s)
 
     @property
     def delay_ms_max(self) -> float | None:
-        return float(np.max(self.delays_s) * 1e3) if self.delays_s else None
+        return max_ms(self.delays_s)
 
     @property
     def link_accuracy(self) -> float | None:
         return self.link_correct / self.link_total if self.link_total else None
+
+
+def median_ms(seconds: Sequence[float]) -> float | None:
+    """Median of durations in seconds, in ms; None for none."""
+    return float(np.median(seconds) * 1e3) if len(seconds) else None
+
+
+def max_ms(seconds: Sequence[float]) -> float | None:
+    """Largest of durations in seconds, in ms; None for none."""
+    return float(np.max(seconds) * 1e3) if len(seconds) else None
 
 
 def auto_thresholds(
