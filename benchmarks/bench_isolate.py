@@ -155,7 +155,9 @@ def _score(ev, gt, t_s: np.ndarray) -> tuple[float, ...]:  # type: ignore[no-unt
           if est.contact_point_link_m is not None else math.nan)
     if est.force_world_n is not None:
         ae = angle_deg(est.force_world_n, f_true)
-        me = abs(np.linalg.norm(est.force_world_n) / (scale * np.linalg.norm(f_true)) - 1.0) * 100
+        # a window after the contact (the residual's decay) has no true force to compare with
+        me = (abs(np.linalg.norm(est.force_world_n) / (scale * np.linalg.norm(f_true)) - 1.0) * 100
+              if scale > 0.05 else math.nan)
     else:
         ae = me = math.nan
     peak_ratio = ev.peak_force_n / float(np.linalg.norm(f_true))
