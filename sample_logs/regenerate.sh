@@ -9,3 +9,4 @@ collide simulate orthogonal-force   --out orthogonal-force.mcap   --duration 2.5
 collide simulate free-motion        --out free-motion.mcap        --duration 2.5 --seed 0
 collide simulate flexible-realistic --out flexible-realistic.mcap --duration 2.5 --seed 0
 collide simulate flexible-free      --out flexible-free.mcap      --duration 2.5 --seed 0
+collide simulate link6-impact       --out hit-link6.mcap          --duration 2.5 --seed 0
