@@ -430,3 +430,24 @@ def test_lag_compensation_recovers_a_short_impact(robot: RobotModel) -> None:
     true_peak = np.linalg.norm(f_w)
     assert ev.peak_force_n < 0.75 * true_peak  # the observer's low-pass under-reads it
     assert ev.peak_force_lag_compensated_n == pytest.approx(true_peak, rel=0.06)
+
+
+def test_event_with_tcp_frame(robot: RobotModel) -> None:
+    q0 = Q_POSES[2]
+    tcp = "panda_hand_tcp"
+    Jt, p_tcp, _ = _frame_state(robot, q0, tcp)
+    F = np.array([-8.0, 15.0, -20.0, 0.3, 0.6, -0.4])
+    dt, k_o = 0.001, 50.0
+    t = np.arange(600) * dt
+    profile = np.clip((t - 0.2) / 0.05, 0, 1) * np.clip((0.5 - t) / 0.05, 0, 1)
+    mu = _filtered(np.outer(profile, Jt.T @ F), k_o, dt)
+    q = np.tile(q0, (t.size, 1))
+    ev = estimate_event(robot, q, mu, t, 205, 550, 7, k_o, tcp_frame=tcp)
+    s = ev.settled
+    assert s.method == "tcp" and s.tcp_frame == tcp
+    np.testing.assert_allclose(s.contact_point_world_m, p_tcp, atol=1e-12)
+    scale = np.linalg.norm(s.force_world_n) / np.linalg.norm(F[:3])
+    np.testing.assert_allclose(s.force_world_n, scale * F[:3], atol=1e-6)  # direction exact
+    np.testing.assert_allclose(s.moment_world_nm, scale * F[3:], atol=1e-6)
+    assert ev.peak_force_n == pytest.approx(np.linalg.norm(F[:3]), rel=0.02)
+    assert np.isnan(ev.peak_force_lag_compensated_n)  # defined for point contacts only
