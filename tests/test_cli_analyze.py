@@ -110,3 +110,34 @@ def test_error_text_with_brackets_is_printed_verbatim(tmp_path):
     r = runner.invoke(app, ["analyze", str(SAMPLES / "hit-moving.mcap"), "--thresholds", str(th)])
     assert r.exit_code == 1
     assert "[monitors.momentum] threshold = [...]" in r.output
+
+
+def test_hit_on_link6_gives_contact_point_and_force_direction(tmp_path):
+    """Sections IV-B/C end to end: point within 1 cm, force direction within 5 degrees (ideal log)."""
+    import numpy as np
+
+    from collide.io import read_log
+
+    log = SAMPLES / "hit-link6.mcap"
+    out, track = tmp_path / "a.json", tmp_path / "track.csv"
+    r = _run("analyze", str(log), "--json", str(out), "--track-csv", str(track))
+    assert r.exit_code == 0, r.output
+    (event,) = json.loads(out.read_text())["monitors"][0]["events"]
+    truth = read_log(log).ground_truth.contacts[0]
+    assert event["link_index"] == truth.link_index == 6
+    err = np.linalg.norm(np.subtract(event["contact_point_world_m"], truth.point_world_m))
+    f, f_true = np.array(event["force_world_n"]), np.array(truth.force_world_n)
+    angle = np.degrees(np.arccos(f @ f_true / np.linalg.norm(f) / np.linalg.norm(f_true)))
+    assert err < 0.01 and angle < 5.0, (err, angle)
+    assert event["isolation"]["settled"]["jacobian_rank"] == 6
+    rows = list(csv.DictReader(track.open()))
+    assert len(rows) == len(event["isolation"]["series"]) > 10
+    assert (out.stat().st_mode & 0o777) == 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -34,10 +34,17 @@ def write_atomic(path: str | Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w", newline="") as f:
             f.write(text)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _vec(x: Any) -> list[float] | None:
@@ -71,6 +78,7 @@ def event_dict(report: EventReport) -> dict[str, Any]:
         "force_world_n": force,
         "contact_point_world_m": point,
         "confidence": confidence,
+        "isolation": report.contact.as_dict() if report.contact is not None else None,
     }
 
 
@@ -204,29 +212,90 @@ def events_table(a: Analysis) -> Table:
     return table
 
 
+def _contact_note(est: Any) -> str:
+    """A few words on why a contact estimate is partial (rank, ambiguity, miss), or ''."""
+    note = _impact_note(est)
+    partial = _partial_note(est)
+    return "; ".join(n for n in (partial, note) if n)
+
+
+def _impact_note(est: Any) -> str:
+    """For a short impact the residual lags the force (eq. 48): give the lag-compensated peak."""
+    peak = getattr(est, "peak_force_lag_compensated_n", None)
+    if getattr(est, "method", "") != "peak" or peak is None or not np.isfinite(peak):
+        return ""
+    return f"impact: peak ≈ {peak:.0f} N lag-compensated"
+
+
+def _partial_note(est: Any) -> str:
+    s = getattr(est, "settled", est)
+    rank = getattr(s, "jacobian_rank", None)
+    if getattr(s, "contact_point_world_m", None) is None:
+        ambiguity = getattr(s, "ambiguity_m", None)
+        miss = getattr(s, "miss_distance_m", None)
+        if ambiguity is not None and np.isfinite(ambiguity):
+            return f"J rank {rank}/6: points spread {ambiguity * 100:.0f} cm"
+        if miss is not None and np.isfinite(miss) and miss > 0:
+            return f"line misses the mesh by {miss * 100:.0f} cm"
+        return f"J rank {rank}/6: wrench partly unobservable" if rank is not None and rank < 6 else ""
+    return "" if rank is None or rank >= 6 else f"J rank {rank}/6"
+
+
+def _force_cell(est: Any) -> str:
+    s = getattr(est, "settled", est)
+    force = getattr(s, "force_world_n", None)
+    if force is not None:
+        return f"{np.linalg.norm(force):.1f}"
+    bounds = getattr(s, "force_range_n", None)
+    if bounds is not None and np.isfinite(bounds[0]):
+        return f"≥ {bounds[0]:.0f}"
+    return "–"
+
+
 def contacts_table(a: Analysis) -> Table | None:
-    """Rich table of contact point and force per isolated event, or None when none was found."""
+    """Rich table of contact point and force per isolated event (Sections IV-B, IV-C), or None."""
     rows = []
     for m in a.monitors:
         for k, e in enumerate(m.events, start=1):
-            force, point, confidence = contact_fields(e.contact)
-            if force is None and point is None:
+            if e.contact is None:
                 continue
+            force, point, confidence = contact_fields(e.contact)
             rows.append((
-                f"{m.name} #{k}", f"{e.event.link_index}",
-                "–" if force is None else f"{np.linalg.norm(force):.1f}",
+                f"{m.name} #{k}", f"{e.event.link_index}", _force_cell(e.contact),
                 "–" if force is None else " ".join(f"{v:+.1f}" for v in force),
                 "–" if point is None else " ".join(f"{v:+.3f}" for v in point),
-                _fmt(confidence, ".2f"),
+                _fmt(confidence, ".2f"), _contact_note(e.contact),
             ))  # fmt: skip
     if not rows:
         return None
     table = Table(title="where and how hard (Sections IV-B, IV-C)", title_justify="left")
-    for col in ("event", "link", r"|F| \[N]", r"F world \[N]", r"point world \[m]", "conf."):
-        table.add_column(col, justify="left" if col == "event" else "right", no_wrap=True)
+    for col in ("event", "link", r"|F| \[N]", r"F world \[N]", r"point world \[m]", "conf.", "note"):
+        table.add_column(col, justify="left" if col in ("event", "note") else "right",
+                         no_wrap=col != "note")  # fmt: skip
     for row in rows:
         table.add_row(*row)
     return table
+
+
+TRACK_COLUMNS = ("log", "monitor", "event", "t_s", "fx_n", "fy_n", "fz_n", "x_m", "y_m", "z_m",
+                 "confidence", "mu_norm_nm")  # fmt: skip
+
+
+def tracks_csv(analyses: Iterable[Analysis]) -> str:
+    """CSV of the contact estimate over each event, one row per sample (empty cells: unknown)."""
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(TRACK_COLUMNS)
+    for a in analyses:
+        for m in a.monitors:
+            for k, e in enumerate(m.events, start=1):
+                if e.contact is None:
+                    continue
+                for row in e.contact.rows():
+                    w.writerow([a.recording.path, m.name, k] + [
+                        "" if row[c] is None else f"{row[c]:.6g}" for c in TRACK_COLUMNS[3:]
+                    ])  # fmt: skip
+    return buf.getvalue()
 
 
 def score_table(a: Analysis) -> Table | None:

@@ -34,6 +34,7 @@ from collide.report import (
     contacts_table,
     events_table,
     score_table,
+    tracks_csv,
     write_atomic,
 )
 
@@ -67,6 +68,10 @@ def analyze(
     time: TimeOpt = "log",
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the JSON report here.")] = None,
     csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write one CSV row per event here.")] = None,
+    track_csv: Annotated[
+        Optional[Path],
+        typer.Option("--track-csv", help="Write the contact point and force over each event, per sample."),
+    ] = None,
 ) -> None:
     """Detect, isolate and (with ground truth) score collisions in each log."""
     model = build_robot(robot, urdf, package_dir)
@@ -86,3 +91,5 @@ def analyze(
         write_atomic(json_out, analyses_json(analyses))
     if csv_out is not None:
         write_atomic(csv_out, analyses_csv(analyses))
+    if track_csv is not None:
+        write_atomic(track_csv, tracks_csv(analyses))
