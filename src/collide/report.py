@@ -224,7 +224,7 @@ def _impact_note(est: Any) -> str:
     peak = getattr(est, "peak_force_lag_compensated_n", None)
     if getattr(est, "method", "") != "peak" or peak is None or not np.isfinite(peak):
         return ""
-    return f"impact: peak ≈ {peak:.0f} N lag-compensated"
+    return f"impact, peak ≈ {peak:.0f} N"
 
 
 def _partial_note(est: Any) -> str:
@@ -234,7 +234,7 @@ def _partial_note(est: Any) -> str:
         ambiguity = getattr(s, "ambiguity_m", None)
         miss = getattr(s, "miss_distance_m", None)
         if ambiguity is not None and np.isfinite(ambiguity):
-            return f"J rank {rank}/6: points spread {ambiguity * 100:.0f} cm"
+            return f"rank {rank}/6, points {ambiguity * 100:.0f} cm apart"
         if miss is not None and np.isfinite(miss) and miss > 0:
             return f"line misses the mesh by {miss * 100:.0f} cm"
         return f"J rank {rank}/6: wrench partly unobservable" if rank is not None and rank < 6 else ""
@@ -262,7 +262,7 @@ def contacts_table(a: Analysis) -> Table | None:
             force, point, confidence = contact_fields(e.contact)
             rows.append((
                 f"{m.name} #{k}", f"{e.event.link_index}", _force_cell(e.contact),
-                "–" if force is None else " ".join(f"{v:+.1f}" for v in force),
+                "–" if force is None else " ".join(f"{v:+.0f}" for v in force),
                 "–" if point is None else " ".join(f"{v:+.3f}" for v in point),
                 _fmt(confidence, ".2f"), _contact_note(e.contact),
             ))  # fmt: skip
