@@ -103,7 +103,7 @@ def read_recording(
         joint_limits=(model.lower_limit, model.upper_limit),
     )
     for w in rec.warnings:
-        warn(f"{path}: {w}")
+        warn(w if w.startswith(str(path)) else f"{path}: {w}")
     return rec
 
 
