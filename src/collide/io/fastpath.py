@@ -36,12 +36,15 @@ OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 
 OP_METADATA, OP_DATA_END = 0x0C, 0x0F
 MSG_HEADER = 31  # opcode 1 + length 8 + channel 2 + sequence 4 + log_time 8 + publish_time 8
 MAX_TEMPLATES = 4
+MAX_PERIOD = 32  # longest record pattern looked for (records of interleaved channels per group)
+HEAD = 11  # opcode 1 + length 8 + channel 2: what fixes a record's place in the pattern
 JOINT_STATE = "sensor_msgs/msg/JointState"
 FIELDS = ("position", "velocity", "effort")
 
 ENABLED = True  # tests switch it off to compare with the exact path
 
 U8 = npt.NDArray[np.uint8]
+Run = tuple[int, int, int, int, int]  # (offset, step between records, count, record size, channel id)
 
 
 class Fallback(Exception):
@@ -90,9 +93,20 @@ class ChannelScan:
 
 
 @dataclass
+class ScanStats:
+    """How the message records of a scan were walked (structural, for tests and benchmarks)."""
+
+    periodic: int = 0  # records inside periodic runs (viewed by numpy at the group stride)
+    single: int = 0  # records stepped over one by one in Python
+    groups: int = 0  # periodic runs found (one per stretch of a repeating pattern)
+    max_period: int = 0  # the most records per group seen
+
+
+@dataclass
 class FastScan:
     channels: dict[int, ChannelScan]
     metadata: dict[str, dict[str, str]]
+    stats: ScanStats = field(default_factory=ScanStats)
 
 
 # ---- small parsers ----
@@ -238,6 +252,7 @@ class _Scanner:
         self.channels: dict[int, ChannelScan] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.region = 0
+        self.stats = ScanStats()
 
     # records other than messages
     def _record(self, op: int, buf: Any, p: int, end: int) -> bool:
@@ -289,13 +304,14 @@ class _Scanner:
             return False
         return True
 
-    def records(self, buf: bytes, start: int, end: int) -> bool:
-        """Scan a record sequence; messages are grouped by record length and handled by numpy."""
+    def records(self, buf: Any, start: int, end: int) -> bool:
+        """Scan a record sequence; messages are gathered into periodic runs and handled by numpy."""
         self.region += 1
         arr = np.frombuffer(buf, dtype=np.uint8)
-        runs: list[tuple[int, int, int]] = []  # (offset, stride, count)
+        runs: list[Run] = []
         p = start
-        skip = 0
+        skip = 0  # message records to step over one by one before looking for a pattern again
+        backoff = 0
         while p < end:
             if p + 9 > end:
                 raise Fallback("record header past end")
@@ -307,16 +323,20 @@ class _Scanner:
             if op == OP_MESSAGE:
                 if length < MSG_HEADER - 9:
                     raise Fallback("short message")
-                stride = 9 + length
-                k = 1
-                kmax = (end - p) // stride
-                if skip == 0 and kmax >= 4:
-                    k = _run_length(arr, p, stride, kmax)
-                    skip = 0 if k > 1 else 16
-                elif skip:
+                if skip == 0:
+                    q = self._periodic(arr, buf, p, end, runs)
+                    if q:
+                        p = q
+                        backoff = 0
+                        continue
+                    backoff = min(MAX_PERIOD, 2 * backoff or 1)
+                    skip = backoff
+                else:
                     skip -= 1
-                runs.append((p, stride, k))
-                p += k * stride
+                (cid,) = struct.unpack_from("<H", buf, p + 9)
+                runs.append((p, 0, 1, 9 + length, cid))
+                self.stats.single += 1
+                p = rec_end
                 continue
             if not self._record(op, buf, p + 9, rec_end):
                 self._messages(arr, runs)
@@ -325,64 +345,125 @@ class _Scanner:
         self._messages(arr, runs)
         return True
 
-    def _messages(self, arr: U8, runs: list[tuple[int, int, int]]) -> None:
-        by_stride: dict[int, list[tuple[int, int]]] = {}
-        for p, s, k in runs:
-            by_stride.setdefault(s, []).append((p, k))
-        for stride, items in by_stride.items():
-            if len(items) == 1:
-                p, k = items[0]
-                rows = arr[p : p + k * stride].reshape(k, stride)
-                offs = p + stride * np.arange(k, dtype=np.int64)
-            else:
-                offs = np.concatenate([p + stride * np.arange(k, dtype=np.int64) for p, k in items])
-                rows = arr[offs[:, None] + np.arange(stride)[None, :]]
+    def _periodic(self, arr: U8, buf: Any, p: int, end: int, runs: list[Run]) -> int:
+        """Find the period of the message records from p and append one run per record of a group.
+
+        The (length, channel id) sequence of the records from p is walked until its first 2P
+        entries are a pattern of period P repeated twice (P <= MAX_PERIOD, smallest first). The
+        group of P records then spans G bytes; group m is taken while every record j of it sits
+        at p + m G + off_j with the first group's opcode, length and channel id (11 header bytes,
+        compared by numpy for all m at once). Whatever fails that check is left to the caller.
+
+        Returns:
+            The offset after the last whole group, 0 when there is no pattern here.
+        """
+        sigs: list[tuple[int, int]] = []
+        offs: list[int] = []
+        q = p
+        period = 0
+        while len(sigs) < 2 * MAX_PERIOD:
+            if q + MSG_HEADER > end or buf[q] != OP_MESSAGE:
+                break
+            length, cid = struct.unpack_from("<QH", buf, q + 1)
+            if length < MSG_HEADER - 9:
+                break
+            offs.append(q - p)
+            sigs.append((length, cid))
+            q += 9 + length
+            if q > end:
+                break
+            n = len(sigs)
+            if n % 2 == 0 and sigs[: n // 2] == sigs[n // 2 :]:
+                period = n // 2
+                break
+        if not period:
+            return 0
+        group = offs[period]
+        kmax = (end - p) // group
+        heads = [(o, arr[p + o : p + o + HEAD]) for o in offs[:period]]
+        k = 0
+        window = 64
+        while k < kmax:
+            n = min(window, kmax - k)
+            base = p + k * group
+            ok = np.ones(n, dtype=bool)
+            for o, want in heads:
+                got = np.ndarray((n, HEAD), dtype=np.uint8, buffer=arr, offset=base + o, strides=(group, 1))
+                ok &= (got == want).all(axis=1)
+            if not ok.all():
+                k += int(np.argmin(ok))
+                break
+            k += n
+            window *= 8
+        # k >= 2: the walk above saw the first two groups whole
+        for o, (length, cid) in zip(offs, sigs[:period]):
+            runs.append((p + o, group, k, 9 + length, cid))
+        self.stats.periodic += k * period
+        self.stats.groups += 1
+        self.stats.max_period = max(self.stats.max_period, period)
+        return p + k * group
+
+    def _messages(self, arr: U8, runs: list[Run]) -> None:
+        """Hand the messages of one record sequence to their channels, per (channel, record size)."""
+        by_key: dict[tuple[int, int], list[Run]] = {}
+        for r in runs:
+            by_key.setdefault((r[4], r[3]), []).append(r)
+        for (c, size), items in by_key.items():
+            ch = self.channels.get(c)
+            if ch is None:
+                raise Fallback("message on unknown channel")
+            offs, pieces = _gather(arr, items, size)
             keys = (self.region << 40) + offs
-            cid = np.ascontiguousarray(rows[:, 9:11]).view("<u2")[:, 0]
-            lt = np.ascontiguousarray(rows[:, 15:23]).view("<u8")[:, 0]
-            if lt.size and int(lt.max()) >= 2**63:
+            ts = arr[offs[:, None] + np.arange(15, 23)].view("<u8")[:, 0]
+            if int(ts.max()) >= 2**63:
                 raise Fallback("log time beyond int64")
-            log_t = lt.astype(np.int64)
-            for c in np.unique(cid):
-                ch = self.channels.get(int(c))
-                if ch is None:
-                    raise Fallback("message on unknown channel")
-                sel = cid == c
-                allsel = bool(sel.all())
-                t_c = log_t if allsel else log_t[sel]
-                ch.count += int(t_c.size)
-                lo, hi = int(t_c.min()), int(t_c.max())
-                ch.first_ns = lo if ch.first_ns is None else min(ch.first_ns, lo)
-                ch.last_ns = hi if ch.last_ns is None else max(ch.last_ns, hi)
-                if ch.keep is None:
-                    ch.keep = self.keep(ch.topic, ch.schema_name, ch.encoding)
-                if not ch.keep:
-                    continue
-                r_c = rows if allsel else rows[sel]
-                k_c = keys if allsel else keys[sel]
-                if ch.is_joint_state_cdr:
-                    _match_joint_states(ch, r_c, k_c, t_c)
-                else:
-                    for i in range(r_c.shape[0]):
-                        ch.raw.append((int(k_c[i]), int(t_c[i]), bytes(r_c[i, MSG_HEADER:])))
+            log_t = ts.astype(np.int64)
+            ch.count += int(log_t.size)
+            lo, hi = int(log_t.min()), int(log_t.max())
+            ch.first_ns = lo if ch.first_ns is None else min(ch.first_ns, lo)
+            ch.last_ns = hi if ch.last_ns is None else max(ch.last_ns, hi)
+            if ch.keep is None:
+                ch.keep = self.keep(ch.topic, ch.schema_name, ch.encoding)
+            if not ch.keep:
+                continue
+            rows = np.concatenate(pieces) if len(pieces) > 1 else np.ascontiguousarray(pieces[0])
+            if offs.size > 1 and not bool((np.diff(offs) > 0).all()):
+                # one channel twice in a period: runs interleave, put the rows back in file order
+                order = np.argsort(offs, kind="stable")
+                rows, keys, log_t = rows[order], keys[order], log_t[order]
+            if ch.is_joint_state_cdr:
+                _match_joint_states(ch, rows, keys, log_t)
+            else:
+                for i in range(rows.shape[0]):
+                    ch.raw.append((int(keys[i]), int(log_t[i]), bytes(rows[i, MSG_HEADER:])))
 
 
-def _run_length(arr: U8, p: int, stride: int, kmax: int) -> int:
-    """How many consecutive records from p share the opcode and length of the one at p."""
-    length = int(np.ndarray((1,), dtype="<u8", buffer=arr, offset=p + 1)[0])
-    k = 0
-    window = 64
-    while k < kmax:
-        n = min(window, kmax - k)
-        base = p + k * stride
-        ops = np.ndarray((n,), dtype=np.uint8, buffer=arr, offset=base, strides=(stride,))
-        lens = np.ndarray((n,), dtype="<u8", buffer=arr, offset=base + 1, strides=(stride,))
-        ok = (ops == OP_MESSAGE) & (lens == length)
-        if not ok.all():
-            return k + int(np.argmin(ok))
-        k += n
-        window *= 8
-    return k
+def _gather(arr: U8, items: list[Run], size: int) -> tuple[npt.NDArray[np.int64], list[U8]]:
+    """Record offsets (k,) and row pieces (k_i, size) of runs of one record size, in run order.
+
+    A periodic run is a strided view (no copy yet); single records next to each other in the
+    list are gathered with one fancy index.
+    """
+    offs: list[npt.NDArray[np.int64]] = []
+    pieces: list[U8] = []
+    singles: list[int] = []
+
+    def flush() -> None:
+        if singles:
+            o = np.array(singles, dtype=np.int64)
+            offs.append(o)
+            pieces.append(arr[o[:, None] + np.arange(size)])
+            singles.clear()
+
+    for p, step, k, _, _ in items:
+        if k == 1:
+            singles.append(p)
+            continue
+        flush()
+        offs.append(p + step * np.arange(k, dtype=np.int64))
+        pieces.append(np.ndarray((k, size), dtype=np.uint8, buffer=arr, offset=p, strides=(step, 1)))
+    flush()
+    return (offs[0] if len(offs) == 1 else np.concatenate(offs)), pieces
 
 
 def scan(path: str, keep: Callable[[str, str, str], bool]) -> FastScan:
@@ -408,4 +489,4 @@ def scan(path: str, keep: Callable[[str, str, str], bool]) -> FastScan:
                     raise Fallback("no footer")
             finally:
                 buf.release()
-    return FastScan(sc.channels, sc.metadata)
+    return FastScan(sc.channels, sc.metadata, sc.stats)
