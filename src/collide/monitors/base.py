@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, ClassVar, Mapping, Protocol, Sequence, TypeVar
+from typing import ClassVar, Mapping, Protocol, Sequence, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -71,13 +71,13 @@ class Monitor(Protocol):
 
 
 MONITORS: dict[str, Monitor] = {}
-M = TypeVar("M")
+M = TypeVar("M", bound=Monitor)
 
 
-def register(cls: Callable[[], M]) -> Callable[[], M]:
+def register(cls: type[M]) -> type[M]:
     """Class decorator: instantiate the monitor and add it to MONITORS under its name."""
     instance = cls()
-    MONITORS[instance.name] = instance  # type: ignore[attr-defined]
+    MONITORS[instance.name] = instance
     return cls
 
 
