@@ -23,8 +23,8 @@ import numpy as np
 
 from collide.errors import LogReadError, SignalError
 from collide.io.messages import Series
-from collide.io.paths import parse_columns
-from collide.io.source import TopicInfo
+from collide.io.paths import MessagePath, parse_columns
+from collide.io.source import JointLimits, TopicInfo
 from collide.signals import SIGNAL_NAMES, Contact, GroundTruth, Recording
 
 TIME_COLUMNS_S = ("time", "t", "timestamp", "stamp", "time_s", "t_s")
@@ -124,6 +124,14 @@ class TableSource:
             first, last = int(np.nanmin(t)), int(np.nanmax(t))
         return {"table": TopicInfo("table", f"csv ({len(self.columns)} columns)", "csv", n, first, last)}
 
+    def read(self, paths: Sequence[MessagePath], time_source: str) -> list[Series]:
+        """A table has no message paths: its signals are read by columns (read_table)."""
+        given = ", ".join(p.text for p in paths) or "none"
+        raise LogReadError(
+            f"{self.path}: a CSV table has columns, not message paths ({given}); "
+            "bind columns instead, e.g. --signal q=q0..q6"
+        )
+
     def read_raw(self, topic: str) -> list[tuple[int, Any]]:
         return []
 
@@ -148,7 +156,7 @@ def read_table(
     joint_names: Sequence[str] | None,
     time_source: str,
     rate_hz: float | None,
-    joint_limits: tuple[Sequence[float], Sequence[float]] | None,
+    joint_limits: JointLimits | None,
 ) -> Recording:
     """A CSV table -> Recording; same cleaning and alignment as the message readers."""
     from collide.io.read import Binding, assemble
@@ -183,9 +191,9 @@ def read_table(
         )
     raw: dict[str, Series] = {}
     for s, b in chosen.items():
-        spec = parse_columns(b.path)
-        values = np.column_stack([source.column(c) for c in spec.columns])
-        if spec.negate:
+        cols = parse_columns(b.path)
+        values = np.column_stack([source.column(c) for c in cols.columns])
+        if cols.negate:
             values = -values
         raw[s] = Series(path=b.path, topic="table", t_ns=t_ns, values=values, names=None)
     warnings: list[str] = []
