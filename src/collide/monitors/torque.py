@@ -66,7 +66,7 @@ class TorqueChange:
         tau_dot = np.zeros_like(tau)
         if tau.shape[0] > 1:
             tau_dot[1:] = np.diff(tau, axis=0) / dt  # causal backward difference
-        cutoff = float(settings.options.get("torque_change_cutoff_hz", TORQUE_CHANGE_CUTOFF_HZ))
+        cutoff = _cutoff_hz(settings)
         notes = [note]
         if cutoff > 0:
             tau_dot = lowpass_first_order(tau_dot, dt, 2.0 * np.pi * cutoff)
@@ -74,6 +74,21 @@ class TorqueChange:
         else:
             notes.append("tau_dot: backward difference, unfiltered")
         return MonitorResult(self.name, tau_dot, unit="Nm/s", isolates=False, notes=tuple(notes))
+
+
+def _cutoff_hz(settings: MonitorSettings) -> float:
+    """settings.options["torque_change_cutoff_hz"] as a number [Hz], else the default.
+
+    Raises:
+        MonitorError: the option is not a number (e.g. --option torque_change_cutoff_hz=fast).
+    """
+    raw = settings.options.get("torque_change_cutoff_hz", TORQUE_CHANGE_CUTOFF_HZ)
+    if isinstance(raw, (int, float, str)):  # --option gives a float, or the text when not a number
+        try:
+            return float(raw)
+        except ValueError:
+            pass
+    raise MonitorError(f"option torque_change_cutoff_hz='{raw}' must be a number in Hz (0 disables the low-pass)")
 
 
 SAME_TRAJECTORY_RAD = 1e-3
