@@ -334,12 +334,9 @@ class McapSource:
                     rows = [np.asarray(getattr(m, f, []), dtype=np.float64) for f in FIELDS]
                     if names != sig[0] or tuple(len(x) for x in rows) != sig[1]:
                         return None
-                    if time_source == "log":
-                        s = t
-                    else:
-                        s = stamp_ns(m)
-                        if s is None:
-                            return None
+                    s = t if time_source == "log" else stamp_ns(m)
+                    if s is None:
+                        return None
                     keys.append(np.array([key], dtype=np.int64))
                     times.append(np.array([s], dtype=np.int64))
                     for f, x in zip(FIELDS, rows):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import TypeVar
 
 from collide.errors import ConfigError
 from collide.signals import SIGNAL_NAMES
@@ -26,6 +27,8 @@ from collide.signals import SIGNAL_NAMES
 _FIELD = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _INDEX = re.compile(r"^(?P<field>[A-Za-z_][A-Za-z0-9_]*)\[(?P<a>-?\d*)(?::(?P<b>-?\d*))?\]$")
 _RANGE = re.compile(r"^(?P<stem>[A-Za-z_][A-Za-z0-9_]*?)(?P<a>\d+)\.\.(?P=stem)?(?P<b>\d+)$")
+
+T = TypeVar("T")  # a leaf element: float values, or str joint names of a sibling ``name`` field
 
 
 @dataclass(frozen=True)
@@ -42,7 +45,7 @@ class MessagePath:
     index: int | tuple[int | None, int | None] | None = None
     negate: bool = False
 
-    def select(self, row: list[float]) -> list[float]:
+    def select(self, row: list[T]) -> list[T]:
         """Apply the index to one message's leaf values."""
         if self.index is None:
             return row

@@ -15,7 +15,7 @@ from collide.io import align
 from collide.io.franka import franka_bindings, iiwa_bindings
 from collide.io.messages import Series
 from collide.io.paths import MessagePath, parse_path
-from collide.io.source import LogSource, TopicInfo
+from collide.io.source import JointLimits, LogSource, TopicInfo
 from collide.signals import SIGNAL_NAMES, Contact, GroundTruth, Recording
 
 GT_TAU = "/collide/ground_truth/tau_ext"
@@ -131,11 +131,11 @@ def default_bindings(source: LogSource, topics: Mapping[str, TopicInfo]) -> list
         return found
     js = [t for t in topics.values() if t.is_joint_state and not t.name.startswith("/collide/")]
     if len(js) == 1:
-        t = js[0].name
+        name = js[0].name
         return [
-            Binding("q", f"{t}.position", "auto", "single JointState topic"),
-            Binding("dq", f"{t}.velocity", "auto", "single JointState topic"),
-            Binding("tau_m", f"{t}.effort", "auto", "single JointState topic"),
+            Binding("q", f"{name}.position", "auto", "single JointState topic"),
+            Binding("dq", f"{name}.velocity", "auto", "single JointState topic"),
+            Binding("tau_m", f"{name}.effort", "auto", "single JointState topic"),
         ]
     return []
 
@@ -310,7 +310,7 @@ def _vec3(v: Any) -> tuple[float, float, float]:
 
 
 def degrees_warnings(
-    rec_signals: Mapping[str, np.ndarray], limits: tuple[Sequence[float], Sequence[float]] | None
+    rec_signals: Mapping[str, np.ndarray], limits: JointLimits | None
 ) -> list[str]:
     """Warn when positions exceed the joint limits by far (0.5 rad), and say if they look like degrees."""
     if limits is None:
@@ -346,7 +346,7 @@ def read_log(
     joint_names: Sequence[str] | None = None,
     time_source: str = "log",
     rate_hz: float | None = None,
-    joint_limits: tuple[Sequence[float], Sequence[float]] | None = None,
+    joint_limits: JointLimits | None = None,
 ) -> Recording:
     """Read a log into a Recording on one uniform clock (see collide.io.align for the rule).
 
@@ -389,7 +389,7 @@ def read_source(
     joint_names: Sequence[str] | None = None,
     time_source: str = "log",
     rate_hz: float | None = None,
-    joint_limits: tuple[Sequence[float], Sequence[float]] | None = None,
+    joint_limits: JointLimits | None = None,
 ) -> Recording:
     """read_log on an opened source (see read_log)."""
     if time_source not in TIME_SOURCES:
@@ -420,7 +420,7 @@ def assemble(
     joint_names: Sequence[str] | None,
     time_source: str,
     rate_hz: float | None,
-    joint_limits: tuple[Sequence[float], Sequence[float]] | None,
+    joint_limits: JointLimits | None,
     warnings: list[str],
     gt: Any = None,
     meta: Mapping[str, Any] | None = None,

@@ -5,10 +5,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Protocol, Sequence
 
+import numpy as np
+import numpy.typing as npt
+
 from collide.io.messages import Series
 from collide.io.paths import MessagePath
 
 JOINT_STATE_TYPES = ("sensor_msgs/msg/JointState", "sensor_msgs/JointState")
+
+# (lower, upper) joint limits, each (n,) radians in model order (RobotModel.lower_limit/upper_limit)
+JointLimits = tuple[Sequence[float] | npt.NDArray[np.float64], Sequence[float] | npt.NDArray[np.float64]]
 
 
 @dataclass(frozen=True)
