@@ -542,7 +542,7 @@ def _describe_null(basis_link: FloatArray, link: str) -> str:
     parts = []
     for col in basis_link.T:
         fpart, mpart = col[:3], col[3:]
-        fn, mn = np.linalg.norm(fpart), np.linalg.norm(mpart)
+        fn, mn = float(np.linalg.norm(fpart)), float(np.linalg.norm(mpart))
         if mn < 1e-3 * max(fn, 1e-300):
             parts.append(f"force along ({fpart[0]/fn:+.2f}, {fpart[1]/fn:+.2f}, {fpart[2]/fn:+.2f})")
         elif fn < 1e-3 * max(mn, 1e-300):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -24,6 +25,9 @@ import pinocchio as pin
 
 from collide.errors import ModelError
 from collide.robot import RobotModel
+
+if TYPE_CHECKING:  # trimesh is imported lazily at run time (import cost)
+    import trimesh
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -97,7 +101,7 @@ class LineHits:
         return np.sum(np.isfinite(self.t), axis=1).astype(np.int64)
 
 
-def _geometry_mesh(geom: pin.GeometryObject):  # type: ignore[no-untyped-def]
+def _geometry_mesh(geom: pin.GeometryObject) -> trimesh.Trimesh | None:
     """Return a trimesh of one geometry object in its own frame, or None when unsupported."""
     import trimesh
 
@@ -105,7 +109,8 @@ def _geometry_mesh(geom: pin.GeometryObject):  # type: ignore[no-untyped-def]
     kind = type(shape).__name__
     path = str(geom.meshPath)
     if path and Path(path).is_file():
-        mesh = trimesh.load(path, force="mesh")
+        # force="mesh" makes load return a Trimesh; its annotation says only Geometry
+        mesh = cast(trimesh.Trimesh, trimesh.load(path, force="mesh"))
         mesh.apply_scale(np.asarray(geom.meshScale, dtype=np.float64))
         return mesh
     if kind == "Box":
@@ -137,7 +142,7 @@ def _build_surfaces(robot: RobotModel) -> dict[int, LinkSurface]:
     import trimesh
 
     assert robot.collision_model is not None
-    by_joint: dict[int, list[tuple[str, object]]] = {}
+    by_joint: dict[int, list[tuple[str, trimesh.Trimesh]]] = {}
     for g in robot.collision_model.geometryObjects:
         mesh = _geometry_mesh(g)
         if mesh is None:
@@ -146,7 +151,8 @@ def _build_surfaces(robot: RobotModel) -> dict[int, LinkSurface]:
         by_joint.setdefault(int(g.parentJoint), []).append((str(g.name), mesh))
     surfaces: dict[int, LinkSurface] = {}
     for joint_id, parts in by_joint.items():
-        merged = trimesh.util.concatenate([m for _, m in parts])
+        # concatenating Trimesh objects gives a Trimesh; the annotation says only Geometry
+        merged = cast(trimesh.Trimesh, trimesh.util.concatenate([m for _, m in parts]))
         vertices = np.asarray(merged.vertices, dtype=np.float64)
         faces = np.asarray(merged.faces, dtype=np.int64)
         edges_idx = np.asarray(merged.edges_unique, dtype=np.int64)
