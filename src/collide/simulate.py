@@ -4,12 +4,17 @@ The public API (the implementation lives in collide.sim):
     from collide.simulate import Scenario, ContactSpec, Effects, PRESETS, simulate, write_log
     res = simulate(PRESETS["link4-impact"], seed=0)
     write_log(res, "hit.mcap")
+Other arms (collide.robot.ROBOT_NAMES, or a RobotModel from load_urdf):
+    res = simulate(Scenario(robot="ur5", contacts=(ContactSpec(link="forearm_link"),)))
+    res = simulate(preset("link4-impact", "xarm7"))      # presets_for(robot) lists them
+    res = simulate(Scenario(), robot=load_urdf("arm.urdf", package_dirs=[...]))
 """
 
 from __future__ import annotations
 
 from collide.sim.dynamics import LOG_START_NS, SimulationResult, simulate
-from collide.sim.presets import PRESETS
+from collide.sim.presets import PRESETS, preset, presets_for, presets_with_reasons
+from collide.sim.robots import JointDefaults, RobotDefaults, RobotPoses, robot_defaults
 from collide.sim.scenario import (
     EFFECT_NAMES,
     EFFECT_PRESETS,
@@ -29,10 +34,17 @@ __all__ = [
     "Q_READY",
     "ContactSpec",
     "Effects",
+    "JointDefaults",
+    "RobotDefaults",
+    "RobotPoses",
     "Scenario",
     "SimulationResult",
     "Trajectory",
     "bindings",
+    "preset",
+    "presets_for",
+    "presets_with_reasons",
+    "robot_defaults",
     "simulate",
     "write_log",
 ]

@@ -1,4 +1,4 @@
-"""`collide simulate PRESET --out x.mcap`: write a ground-truth log; `--list` shows the presets."""
+"""`collide simulate PRESET [--robot NAME] --out x.mcap`: write a ground-truth log; `--list` shows the presets."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import typer
 from rich.table import Table
 
 from collide.cli.app import app, console, handles_errors
+from collide.cli.options import PackageDirOpt, RobotOpt, UrdfOpt, build_robot
 from collide.errors import ConfigError
 
 
@@ -41,28 +42,34 @@ def simulate(
         Optional[str], typer.Option(help="ideal | realistic | comma list of effect names (default: the preset's).")
     ] = None,
     list_presets: Annotated[bool, typer.Option("--list", help="List the presets and exit.")] = False,
+    robot: RobotOpt = "panda",
+    urdf: UrdfOpt = None,
+    package_dir: PackageDirOpt = None,
 ) -> None:
-    """Simulate a Panda run with known contacts and write it as a ROS 2 MCAP log."""
-    from collide.simulate import PRESETS
+    """Simulate a robot run (Panda by default) with known contacts and write it as a ROS 2 MCAP log."""
+    from collide.sim.presets import preset as preset_for
+    from collide.sim.presets import presets_with_reasons
     from collide.simulate import simulate as run
     from collide.simulate import write_log
 
+    model = build_robot(robot, urdf, package_dir)
     if list_presets:
-        table = Table(title="simulate presets")
+        presets, missing = presets_with_reasons(model)
+        table = Table(title=f"simulate presets for {model.name}")
         table.add_column("preset", no_wrap=True)
         table.add_column("model", no_wrap=True)
         table.add_column("\\[s]", justify="right")
         table.add_column("description")
-        for name, sc in PRESETS.items():
-            model = ("flexible" if sc.flexible else "rigid") + (", realistic" if sc.effects.active else "")
-            table.add_row(name, model, f"{sc.duration_s:g}", sc.description)
+        for name, sc in presets.items():
+            kind = ("flexible" if sc.flexible else "rigid") + (", realistic" if sc.effects.active else "")
+            table.add_row(name, kind, f"{sc.duration_s:g}", sc.description)
         console.print(table)
+        for name, why in missing.items():
+            console.print(f"not for {model.name}: {name} ({why})", highlight=False, soft_wrap=True)
         return
     if preset is None:
         raise ConfigError("give a preset name: collide simulate PRESET --out x.mcap (see collide simulate --list)")
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown preset '{preset}' (known: {', '.join(PRESETS)}); see collide simulate --list")
-    scenario = PRESETS[preset]
+    scenario = preset_for(preset, model)
     if rate is not None:
         scenario = replace(scenario, rate_hz=rate)
     if duration is not None:
@@ -74,7 +81,7 @@ def simulate(
         raise ConfigError(f"--out '{path}' must end in .mcap")
 
     start = time.perf_counter()
-    res = run(scenario, seed=seed)
+    res = run(scenario, seed=seed, robot=model)
     write_log(res, path)
     wall = time.perf_counter() - start
     rec = res.recording
@@ -88,7 +95,7 @@ def simulate(
     size_mb = path.stat().st_size / 1e6
     fx = ", ".join(sc.effects.active) or "ideal"
     console.print(
-        f"[bold green]wrote[/] {path}: [bold]{sc.name}[/], {'flexible' if sc.flexible else 'rigid'}, "
+        f"[bold green]wrote[/] {path}: [bold]{sc.name}[/] on {sc.robot}, {'flexible' if sc.flexible else 'rigid'}, "
         f"{rec.duration_s:.2f} s at {rec.rate_hz:.0f} Hz ({rec.n_samples} samples), {hits}, "
         f"effects: {fx}, seed {sc.seed}, {size_mb:.2f} MB in {wall:.1f} s "
         f"({rec.duration_s / wall:.1f}x real time)",

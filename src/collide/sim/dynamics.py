@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from collide.errors import ConfigError, ModelError
+from collide.errors import ConfigError
 from collide.robot import RobotModel, example_robot_data_share, load_robot
 from collide.signals import Contact, GroundTruth, Recording
 from collide.sim.effects import measure
@@ -88,14 +88,25 @@ def hand_inertia(robot: RobotModel) -> pin.Inertia:
     return total
 
 
+def end_effector_inertia(robot: RobotModel) -> pin.Inertia:
+    """The end effector whose mass Effects.ee_mass_factor scales, in the frame of joint n.
+
+    Panda: the hand and fingers (hand_inertia). Any other arm: the whole last body (link n and
+    every link fixed to it, e.g. a UR's ee_link), as the model lumps it into joint n.
+    """
+    if robot.name == "panda" and robot.n == 7:
+        return hand_inertia(robot)
+    return robot.model.inertias[robot.model.njoints - 1].copy()
+
+
 def true_robot(nominal: RobotModel, ee_mass_factor: float) -> RobotModel:
-    """The simulated robot: the nominal model, with the hand's inertia scaled by ee_mass_factor."""
+    """The simulated robot: the nominal model, with the end effector's inertia scaled by ee_mass_factor."""
     if ee_mass_factor == 1.0:
         return nominal
-    if nominal.name != "panda":
-        raise ModelError(f"end-effector mass error is defined for the panda only, not '{nominal.name}'")
+    if ee_mass_factor <= 0.0:
+        raise ConfigError(f"ee_mass_factor must be > 0, got {ee_mass_factor}")
     model = nominal.model.copy()
-    extra = hand_inertia(nominal)
+    extra = end_effector_inertia(nominal)
     scale = ee_mass_factor - 1.0
     scaled = pin.Inertia(extra.mass * scale, extra.lever, extra.inertia * scale)
     model.inertias[model.njoints - 1] = model.inertias[model.njoints - 1] + scaled
@@ -131,7 +142,7 @@ def _equilibrium(
     q = q_d.copy()
     theta = q_d.copy()
     if scenario.flexible:
-        K, _ = scenario.flexible_parameters()
+        K, _ = scenario.flexible_parameters(nominal)
         theta_d = q_d + g_nom_d / K
         for _ in range(200):
             load = _gravity(true, q) - ripple(theta)  # = K_J (theta - q) at rest, eq. 16
@@ -143,7 +154,9 @@ def _equilibrium(
     return q, theta
 
 
-def _steps_per_sample(scenario: Scenario, true: RobotModel, q0: FloatArray, kp: FloatArray, kd: FloatArray) -> tuple[int, float]:
+def _steps_per_sample(
+    scenario: Scenario, true: RobotModel, q0: FloatArray, kp: FloatArray, kd: FloatArray, K: FloatArray, B: FloatArray
+) -> tuple[int, float]:
     """Substeps per log period so that dt <= dt_internal_s and max(omega_max, damping rate) dt <= 0.5.
 
     At 0.5 RK4's growth factor matches exp(z) to 1e-4 on a decaying mode and its phase error on
@@ -153,7 +166,6 @@ def _steps_per_sample(scenario: Scenario, true: RobotModel, q0: FloatArray, kp: 
     M = np.triu(M) + np.triu(M, 1).T
     n = true.n
     if scenario.flexible:
-        K, B = scenario.flexible_parameters()
         Mbig = np.block([[M, np.zeros((n, n))], [np.zeros((n, n)), np.diag(B)]])
         Kbig = np.block([[np.diag(K), -np.diag(K)], [-np.diag(K), np.diag(K + kp)]])
         Dbig = np.block([[np.zeros((n, n)), np.zeros((n, n))], [np.zeros((n, n)), np.diag(kd)]])
@@ -174,7 +186,12 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
     Args:
         scenario: what to simulate (see Scenario); PRESETS holds ready ones.
         seed: overrides scenario.seed (contact points, noise, ripple phases).
-        robot: the nominal model (default: load_robot(scenario.robot)).
+        robot: the nominal model (default: load_robot(scenario.robot)); any fixed-base arm,
+            e.g. collide.robot.load_urdf(...). Its name replaces scenario.robot.
+
+    Returns:
+        SimulationResult whose scenario is the one run: robot name, trajectory poses, gains,
+        K_J and B filled in from the robot's defaults (collide.sim.robots) where they were None.
 
     Raises:
         ConfigError: inconsistent scenario (rate, contact interval, link, sizes).
@@ -185,17 +202,18 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
     nominal = robot if robot is not None else load_robot(scenario.robot)
     n = nominal.n
     scenario.validate(n)
+    scenario = scenario.resolved(nominal)
     effects = scenario.effects
     true = true_robot(nominal, effects.ee_mass_factor)
-    kp, kd = scenario.gains()
-    K, B = scenario.flexible_parameters()
+    kp, kd = scenario.gains(nominal)
+    K, B = scenario.flexible_parameters(nominal)
     flexible = scenario.flexible
 
     # ---- clocks ----
     n_log = int(math.floor(scenario.duration_s * scenario.rate_hz + 1e-9)) + 1
     log_dt = 1.0 / scenario.rate_hz
     q_d0 = scenario.trajectory.evaluate(np.zeros(1))[0][0]
-    sub, omega = _steps_per_sample(scenario, true, q_d0, kp, kd)
+    sub, omega = _steps_per_sample(scenario, true, q_d0, kp, kd, K, B)
     h = log_dt / sub
     n_steps = (n_log - 1) * sub
     t_half = np.arange(2 * n_steps + 1) * (0.5 * h)  # RK4 stage times: t, t + h/2, t + h

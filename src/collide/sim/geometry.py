@@ -113,11 +113,22 @@ def _base_triangles(robot: RobotModel) -> FloatArray:
     return np.concatenate(out, axis=0)
 
 
+_MAX_PAIRS = 2_000_000  # rays x triangles per dense batch (memory ~ 24 bytes x this per temporary)
+
+
 def ray_hits(origins: FloatArray, directions: FloatArray, triangles: FloatArray, reach: float) -> npt.NDArray[np.int64]:
     """Number of triangles (F, 3, 3) each ray (origins, unit directions (R, 3)) crosses within reach, (R,).
 
-    Moller-Trumbore, vectorized over rays x triangles.
+    Moller-Trumbore, vectorized over rays x triangles, in batches of rays of at most _MAX_PAIRS
+    ray-triangle pairs (the per-pair arithmetic is the same whatever the batch).
     """
+    if len(origins) == 0 or len(triangles) == 0:
+        return np.zeros(len(origins), dtype=np.int64)
+    step = max(1, _MAX_PAIRS // len(triangles))
+    if len(origins) > step:
+        return np.concatenate(
+            [ray_hits(origins[i : i + step], directions[i : i + step], triangles, reach) for i in range(0, len(origins), step)]
+        )
     a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
     e1, e2 = b - a, c - a  # (F, 3)
     pvec = np.cross(directions[:, None, :], e2[None, :, :])  # (R, F, 3)
@@ -133,12 +144,24 @@ def ray_hits(origins: FloatArray, directions: FloatArray, triangles: FloatArray,
     return np.asarray(hit.sum(axis=1))
 
 
+def _segment_hits(origins: FloatArray, directions: FloatArray, tris: FloatArray, lo: FloatArray, hi: FloatArray, reach: float) -> npt.NDArray[np.int64]:
+    """ray_hits for finite rays, testing only the rays whose segment box overlaps the mesh box [lo, hi]."""
+    ends = origins + reach * directions
+    near = np.all(np.minimum(origins, ends) <= hi + 1e-9, axis=1) & np.all(np.maximum(origins, ends) >= lo - 1e-9, axis=1)
+    out = np.zeros(len(origins), dtype=np.int64)
+    if near.any():
+        out[near] = ray_hits(origins[near], directions[near], tris, reach)
+    return out
+
+
 def reachable(points: FloatArray, approach: FloatArray, meshes: dict[int, FloatArray], own: int) -> npt.NDArray[np.bool_]:
     """Surface points (world (R, 3)) a pusher can reach coming along `approach` (unit, (R, 3)).
 
     False when the point lies inside another body's (closed) mesh (odd crossing count of a ray),
     when the approach ray hits any mesh within APPROACH_CLEARANCE_M, or when one of four rays
     offset sideways by PUSHER_RADIUS_M hits another body (the point sits in a crease).
+    Rays are tested only against meshes whose bounding box they can reach (exact: a ray outside
+    the box cannot cross the mesh), which keeps 5k-triangle meshes (xArm) fast.
     """
     start = points + 1e-4 * approach
     ok = np.ones(len(points), dtype=bool)
@@ -148,11 +171,17 @@ def reachable(points: FloatArray, approach: FloatArray, meshes: dict[int, FloatA
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(approach, e1)
     for body, tris in meshes.items():
-        ok &= ray_hits(start, approach, tris, APPROACH_CLEARANCE_M) == 0
+        flat = tris.reshape(-1, 3)
+        lo, hi = flat.min(axis=0), flat.max(axis=0)
+        ok &= _segment_hits(start, approach, tris, lo, hi, APPROACH_CLEARANCE_M) == 0
         if body != own:
-            ok &= ray_hits(points, probe, tris, np.inf) % 2 == 0
+            inside_box = np.all(points >= lo - 1e-9, axis=1) & np.all(points <= hi + 1e-9, axis=1)
+            if inside_box.any():  # a point outside the box is outside the mesh
+                crossings = np.zeros(len(points), dtype=np.int64)
+                crossings[inside_box] = ray_hits(points[inside_box], probe[inside_box], tris, np.inf)
+                ok &= crossings % 2 == 0
             for side in (e1, -e1, e2, -e2):
-                ok &= ray_hits(start + PUSHER_RADIUS_M * side, approach, tris, APPROACH_CLEARANCE_M) == 0
+                ok &= _segment_hits(start + PUSHER_RADIUS_M * side, approach, tris, lo, hi, APPROACH_CLEARANCE_M) == 0
     return ok
 
 

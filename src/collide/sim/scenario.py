@@ -1,7 +1,9 @@
 """What to simulate: trajectory, contacts, realistic effects, controller and model parameters.
 
 Everything here is a frozen dataclass so a scenario can be hashed, printed and stored in a log
-(`as_dict`). Defaults give a ready-to-run rigid Panda scenario; tests build one in a line:
+(`as_dict`). Defaults give a ready-to-run rigid scenario of the named robot (Panda unless
+`robot=` says otherwise: poses and gains left None come from collide.sim.robots); tests build
+one in a line:
     Scenario(duration_s=1.0, contacts=(ContactSpec(link=4, peak_force_n=30, t_start_s=0.4, duration_s=0.3),))
 """
 
@@ -15,13 +17,21 @@ import numpy as np
 import numpy.typing as npt
 
 from collide.errors import ConfigError
+from collide.robot import RobotModel, load_robot
+from collide.sim.robots import (  # noqa: F401  (the Panda's DEFAULT_* re-exported here)
+    DEFAULT_B,
+    DEFAULT_KD,
+    DEFAULT_KD_FLEX,
+    DEFAULT_KJ,
+    DEFAULT_KP,
+    DEFAULT_KP_FLEX,
+    Q_READY,
+    Q_STEP,
+    RobotDefaults,
+    robot_defaults,
+)
 
 FloatArray = npt.NDArray[np.float64]
-
-# A comfortable mid-workspace pose of the Panda (elbow up, wrist bent), rad.
-Q_READY: tuple[float, ...] = (0.0, -0.35, 0.0, -2.2, 0.0, 1.9, 0.785)
-
-Q_STEP: tuple[float, ...] = (0.5, 0.2, 0.2, 0.25, 0.2, 0.2, 0.3)  # default quintic move
 
 PROFILES = ("half-sine", "ramp-hold-release")
 TRAJECTORY_KINDS = ("quintic", "sine", "hold")
@@ -34,7 +44,8 @@ class Trajectory:
     kind: "quintic" (fifth-order rest-to-rest q0 -> q1 over T_s, starting at t0_s, then hold),
           "sine" (q0 + amplitude * sin(2 pi frequency_hz (t - t0_s)), started smoothly from rest
           over the first period by a quintic blend of the amplitude), "hold" (q0).
-    q0, q1: joint positions [rad]; q0 None = Q_READY, q1 None = Q_READY + Q_STEP.
+    q0, q1: joint positions [rad]; q0 None = the robot's ready pose, q1 None = ready + its default
+            step (Panda: Q_READY, Q_READY + Q_STEP; simulate() fills them in, see `resolved`).
     amplitude [rad] and frequency_hz [Hz]: one value for all joints or one per joint.
     """
 
@@ -57,6 +68,12 @@ class Trajectory:
                 raise ConfigError(f"trajectory {name} has {len(value)} values, expected {n}")
         if self.kind == "quintic" and self.T_s <= 0:
             raise ConfigError(f"quintic trajectory needs T_s > 0, got {self.T_s}")
+
+    def resolved(self, ready: tuple[float, ...], step: tuple[float, ...]) -> Trajectory:
+        """This trajectory with q0 None -> ready and q1 None -> ready + step (a robot's defaults)."""
+        q0 = self.q0 if self.q0 is not None else tuple(ready)
+        q1 = self.q1 if self.q1 is not None else tuple(a + b for a, b in zip(ready, step))
+        return replace(self, q0=q0, q1=q1)
 
     def start(self) -> FloatArray:
         return np.asarray(self.q0 if self.q0 is not None else Q_READY, dtype=np.float64)
@@ -234,16 +251,7 @@ class Effects:
 EFFECT_NAMES: tuple[str, ...] = tuple(f.name for f in fields(Effects) if f.name != "gear_ratio")
 EFFECT_PRESETS: dict[str, Effects] = {"ideal": Effects(), "realistic": Effects.realistic()}
 
-# Controller gains (joint space PD + gravity), Franka's joint impedance example values.
-DEFAULT_KP: tuple[float, ...] = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
-DEFAULT_KD: tuple[float, ...] = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
-# Flexible joints: link-side joint stiffness K_J [Nm/rad] and reflected motor inertia B [kg m^2]
-# of a harmonic-drive arm (LWR-like: K_J a few 1e3 to 1e4, B = J_motor * N^2 ~ 0.1-0.6).
-DEFAULT_KJ: tuple[float, ...] = (1.0e4, 1.0e4, 8.0e3, 8.0e3, 5.0e3, 4.0e3, 3.0e3)
-DEFAULT_B: tuple[float, ...] = (0.6, 0.6, 0.5, 0.5, 0.25, 0.2, 0.15)
-# Motor-side PD for the flexible robot (on theta, with gravity compensation at q_d).
-DEFAULT_KP_FLEX: tuple[float, ...] = (1500.0, 1500.0, 1200.0, 1200.0, 500.0, 400.0, 200.0)
-DEFAULT_KD_FLEX: tuple[float, ...] = (60.0, 60.0, 50.0, 50.0, 20.0, 15.0, 8.0)
+# The Panda's gains, K_J and B (DEFAULT_*) and poses (Q_READY, Q_STEP) live in collide.sim.robots.
 
 
 @dataclass(frozen=True)
@@ -252,9 +260,12 @@ class Scenario:
 
     rate_hz: log rate; the integration runs at an integer fraction of the log period, no longer
     than dt_internal_s (and short enough to resolve the flexible-joint eigenfrequency).
-    kp, kd: PD gains (on q for rigid, on theta for flexible); None = defaults above.
+    robot: a built-in robot name (collide.robot.ROBOT_NAMES), or the name of the RobotModel
+        passed to simulate().
+    kp, kd: PD gains (on q for rigid, on theta for flexible); None = the robot's defaults
+        (collide.sim.robots: the Panda's table, a rule from effort limits and M(q) otherwise).
     controller: "pd" (PD + nominal gravity compensation) or "none" (tau_m = 0, e.g. free fall).
-    joint_stiffness (K_J), motor_inertia (B): flexible model parameters; None = defaults above.
+    joint_stiffness (K_J), motor_inertia (B): flexible model parameters; None = the robot's defaults.
     """
 
     name: str = "custom"
@@ -294,16 +305,46 @@ class Scenario:
             if value is not None and (len(value) != n or min(value) <= 0):
                 raise ConfigError(f"{name} needs {n} positive values, got {value}")
 
-    def gains(self) -> tuple[FloatArray, FloatArray]:
-        kp = self.kp or (DEFAULT_KP_FLEX if self.flexible else DEFAULT_KP)
-        kd = self.kd or (DEFAULT_KD_FLEX if self.flexible else DEFAULT_KD)
+    def defaults(self, robot: RobotModel | None = None) -> RobotDefaults:
+        """Poses and joint parameters of the robot (default: load_robot(self.robot))."""
+        return robot_defaults(robot if robot is not None else load_robot(self.robot))
+
+    def gains(self, robot: RobotModel | None = None) -> tuple[FloatArray, FloatArray]:
+        """K_p, K_d (n,) each: the given ones, else the robot's defaults (on theta when flexible)."""
+        kp, kd = self.kp, self.kd
+        if kp is None or kd is None:
+            j = self.defaults(robot).joints
+            kp = kp or (j.kp_flex if self.flexible else j.kp)
+            kd = kd or (j.kd_flex if self.flexible else j.kd)
         return np.asarray(kp, dtype=np.float64), np.asarray(kd, dtype=np.float64)
 
-    def flexible_parameters(self) -> tuple[FloatArray, FloatArray]:
-        """K_J [Nm/rad] and B [kg m^2], (n,) each."""
-        return (
-            np.asarray(self.joint_stiffness or DEFAULT_KJ, dtype=np.float64),
-            np.asarray(self.motor_inertia or DEFAULT_B, dtype=np.float64),
+    def flexible_parameters(self, robot: RobotModel | None = None) -> tuple[FloatArray, FloatArray]:
+        """K_J [Nm/rad] and B [kg m^2], (n,) each: the given ones, else the robot's defaults."""
+        K, B = self.joint_stiffness, self.motor_inertia
+        if K is None or B is None:
+            j = self.defaults(robot).joints
+            K = K or j.joint_stiffness
+            B = B or j.motor_inertia
+        return np.asarray(K, dtype=np.float64), np.asarray(B, dtype=np.float64)
+
+    def resolved(self, robot: RobotModel) -> Scenario:
+        """This scenario for `robot` with every None default filled in (trajectory poses, gains,
+        K_J, B) and robot = robot.name: what simulate() runs and returns."""
+        d = robot_defaults(robot)
+        kp, kd = self.gains(robot)
+        K, B = self.flexible_parameters(robot)
+
+        def t(x: FloatArray) -> tuple[float, ...]:
+            return tuple(float(v) for v in x)
+
+        return replace(
+            self,
+            robot=robot.name,
+            trajectory=self.trajectory.resolved(d.poses.ready, d.poses.step),
+            kp=t(kp),
+            kd=t(kd),
+            joint_stiffness=t(K),
+            motor_inertia=t(B),
         )
 
     def as_dict(self) -> dict[str, Any]:
