@@ -346,8 +346,8 @@ def _row(name: str, needs: tuple[str, ...], summary: str, acc: _Acc, ground_trut
         lags_s=tuple(d for s in acc.scores for d in s.lags_s),
         link_correct=sum(s.link_correct for s in acc.scores),
         link_total=sum(s.link_total for s in acc.scores),
-        at_rest=tuple(acc.at_rest) if (scored and acc.at_rest[1]) else None,  # type: ignore[arg-type]
-        orthogonal=tuple(acc.orthogonal) if (scored and acc.orthogonal[1]) else None,  # type: ignore[arg-type]
+        at_rest=(acc.at_rest[0], acc.at_rest[1]) if (scored and acc.at_rest[1]) else None,
+        orthogonal=(acc.orthogonal[0], acc.orthogonal[1]) if (scored and acc.orthogonal[1]) else None,
         notes=tuple(notes),
         rated=rated,
     )

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -258,7 +258,7 @@ def _example_robot(folder: str, urdf: str, name: str, locked: tuple[str, ...] = 
     return load_urdf(path, package_dirs=[share], locked_joints=locked, name=name)
 
 
-_BUILTIN = {
+_BUILTIN: dict[str, Callable[[], RobotModel]] = {
     "panda": _load_panda,
     "ur3": lambda: _example_robot("ur_description", "urdf/ur3_robot.urdf", "ur3"),
     "ur5": lambda: _example_robot("ur_description", "urdf/ur5_robot.urdf", "ur5"),

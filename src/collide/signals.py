@@ -120,7 +120,8 @@ class Recording:
     @property
     def t_s(self) -> FloatArray:
         """(N,) seconds from the first sample."""
-        return (self.t_ns - self.t_ns[0]).astype(np.float64) * 1e-9
+        t: FloatArray = (self.t_ns - self.t_ns[0]).astype(np.float64) * 1e-9  # int64 difference first: exact
+        return t
 
     @property
     def dt_s(self) -> float:

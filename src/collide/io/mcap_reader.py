@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from collide.errors import LogReadError
 from collide.io.messages import Series, extract, stamp_ns
@@ -317,7 +318,9 @@ class McapSource:
         if not chans or not all(c.blocks for c in chans):
             return None
         sig = (chans[0].blocks[0].names, tuple(a.shape[1] for a in chans[0].blocks[0].arrays))
-        keys, times, cols = [], [], {f: [] for f in FIELDS}  # type: ignore[var-annotated]
+        keys: list[npt.NDArray[np.int64]] = []
+        times: list[npt.NDArray[np.int64]] = []
+        cols: dict[str, list[npt.NDArray[np.float64]]] = {f: [] for f in FIELDS}
         for c in chans:
             for b in c.blocks:
                 if (b.names, tuple(a.shape[1] for a in b.arrays)) != sig:

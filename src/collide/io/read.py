@@ -304,7 +304,7 @@ def _ground_truth(
 
 def _vec3(v: Any) -> tuple[float, float, float]:
     if v is None:
-        return (float("nan"),) * 3  # type: ignore[return-value]
+        return (float("nan"),) * 3
     a, b, c = (float(x) for x in v)
     return (a, b, c)
 

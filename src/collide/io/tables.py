@@ -220,7 +220,7 @@ def _label_contacts(t_ns: np.ndarray, label: np.ndarray, clock: np.ndarray) -> G
         t1 = (int(t[b]) - int(clock[0])) * 1e-9
         if t1 < 0 or t0 > (int(clock[-1]) - int(clock[0])) * 1e-9:
             continue
-        contacts.append(Contact(t0, t1, "", 0, nan3, nan3, nan3, profile="label"))  # type: ignore[arg-type]
+        contacts.append(Contact(t0, t1, "", 0, nan3, nan3, nan3, profile="label"))
     return GroundTruth(contacts=tuple(contacts), tau_ext=None, meta={"source": "label column"})
 
 

@@ -534,7 +534,8 @@ def _confidence(settings: IsolationSettings, J: FloatArray, pinv: FloatArray, ra
     c_pure = np.exp(-np.abs(np.nan_to_num(pitch, nan=np.inf)) / settings.pitch_scale_m)
     c_miss = np.exp(-np.nan_to_num(miss, nan=np.inf) / settings.miss_scale_m)
     c_point = np.all(np.isfinite(contact), axis=1).astype(np.float64)
-    return np.nan_to_num(c_rank * c_snr * c_pure * c_miss * c_point, nan=0.0)
+    conf: FloatArray = np.nan_to_num(c_rank * c_snr * c_pure * c_miss * c_point, nan=0.0)
+    return conf
 
 
 def _describe_null(basis_link: FloatArray, link: str) -> str:

@@ -98,7 +98,8 @@ class LineHits:
     @property
     def count(self) -> IntArray:
         """(B,) number of hits per line."""
-        return np.sum(np.isfinite(self.t), axis=1).astype(np.int64)
+        n: IntArray = np.sum(np.isfinite(self.t), axis=1).astype(np.int64)
+        return n
 
 
 def _geometry_mesh(geom: pin.GeometryObject) -> trimesh.Trimesh | None:
@@ -113,15 +114,16 @@ def _geometry_mesh(geom: pin.GeometryObject) -> trimesh.Trimesh | None:
         mesh = cast(trimesh.Trimesh, trimesh.load(path, force="mesh"))
         mesh.apply_scale(np.asarray(geom.meshScale, dtype=np.float64))
         return mesh
+    made: trimesh.Trimesh | None = None  # trimesh.creation's functions are partly unannotated
     if kind == "Box":
-        return trimesh.creation.box(extents=2.0 * np.asarray(shape.halfSide, dtype=np.float64))
-    if kind == "Sphere":
-        return trimesh.creation.icosphere(subdivisions=2, radius=float(shape.radius))
-    if kind == "Cylinder":
-        return trimesh.creation.cylinder(radius=float(shape.radius), height=2.0 * float(shape.halfLength))
-    if kind == "Capsule":
-        return trimesh.creation.capsule(height=2.0 * float(shape.halfLength), radius=float(shape.radius))
-    return None
+        made = trimesh.creation.box(extents=2.0 * np.asarray(shape.halfSide, dtype=np.float64))
+    elif kind == "Sphere":
+        made = trimesh.creation.icosphere(subdivisions=2, radius=float(shape.radius))
+    elif kind == "Cylinder":
+        made = trimesh.creation.cylinder(radius=float(shape.radius), height=2.0 * float(shape.halfLength))
+    elif kind == "Capsule":
+        made = trimesh.creation.capsule(height=2.0 * float(shape.halfLength), radius=float(shape.radius))
+    return made
 
 
 def _geometry_key(robot: RobotModel) -> tuple[object, ...]:

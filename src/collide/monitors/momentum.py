@@ -44,7 +44,8 @@ def _beta_ne_fd(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> 
         mdot[1:] = np.diff(mass, axis=0) / dt
         mdot[0] = mdot[1]
     ne = robot.inverse_dynamics(q, dq, np.zeros_like(q))  # C dq + g
-    return ne - np.einsum("kij,kj->ki", mdot, dq)
+    beta: FloatArray = ne - np.einsum("kij,kj->ki", mdot, dq)
+    return beta
 
 
 def _beta_coriolis(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> FloatArray:
