@@ -10,7 +10,7 @@ import pytest
 from collide.errors import CollideError
 from collide.io import fastpath, read_log
 from collide.io.mcap_reader import McapSource
-from test_io_helpers import PANDA_JOINTS, cdr_joint_state, write_raw_cdr_mcap
+from test_io_helpers import JOINT_STATE_DEF, PANDA_JOINTS, cdr_joint_state, write_raw_cdr_mcap
 
 FLOAT64_DEF = "float64 data\n"
 JS = {"q": "/joint_states.position", "dq": "/joint_states.velocity", "tau_m": "/joint_states.effort"}
@@ -159,3 +159,205 @@ def test_damaged_file_same_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(p.read_bytes()[: int(0.7 * len(data))])
     _assert_same(*_both(monkeypatch, cut))
+
+
+# ---- periodically interleaved channels (collide's simulator logs, recorders writing topics in turn) ----
+
+# topic: record layout; four lengths of record, like the simulator's /joint_states, /motor_states,
+# /collide/desired and /collide/ground_truth/tau_ext (effort only)
+TOPICS4 = ("/joint_states", "/tau_ext", "/motor_states", "/desired")
+BIND4 = {"q": "/joint_states.position", "dq": "/joint_states.velocity", "tau_J": "/tau_ext.effort",
+         "theta": "/motor_states.position", "q_d": "/desired.position"}
+BIND2 = {"q": "/joint_states.position", "dq": "/joint_states.velocity", "tau_J": "/tau_ext.effort"}
+
+
+def _layout_msg(topic: str, i: int, t: int, **kw: object) -> bytes:
+    """Sample i of topic; kw overrides cdr_joint_state's options (frame, big_endian, ...)."""
+    j = TOPICS4.index(topic) if topic in TOPICS4 else 4
+    n = int(kw.pop("n", 7))  # type: ignore[call-overload]
+    x = np.sin(0.01 * i + np.arange(n)) + j
+    names = PANDA_JOINTS[:n]
+    if topic == "/tau_ext":
+        return cdr_joint_state(t, names, [], [], 3 * x, **kw)  # type: ignore[arg-type]
+    if topic == "/motor_states":
+        kw.setdefault("frame", "motor_frame")
+    empty_vel = kw.pop("empty_velocity", False)
+    return cdr_joint_state(t, names, x, [] if empty_vel else 2 * x, 3 * x, **kw)  # type: ignore[arg-type]
+
+
+def _interleaved(n: int, topics: tuple[str, ...], odd: dict[tuple[int, str], object] | None = None) -> list[tuple]:
+    """Events of n samples, one message per topic per sample in turn; odd[(i, topic)]: None drops
+    the message, a dict passes options to _layout_msg, ("meta", name) puts a Metadata record first,
+    ("scalar",) puts a std_msgs/Float64 message first."""
+    ev: list[tuple] = []
+    for i in range(n):
+        t = 10**9 + i * 10**6
+        for topic in topics:
+            what = (odd or {}).get((i, topic), {})
+            if what is None:
+                continue
+            if isinstance(what, tuple) and what[0] == "meta":
+                ev.append(("meta", what[1], {"i": str(i)}))
+                what = {}
+            elif isinstance(what, tuple) and what[0] == "scalar":
+                ev.append(("msg", "/scalar", t, b"\x00\x01\x00\x00" + np.float64(i).tobytes()))
+                what = {}
+            ev.append(("msg", topic, t, _layout_msg(topic, i, t, **what)))  # type: ignore[arg-type]
+    return ev
+
+
+def _write(path: Path, events: list[tuple], compression: str = "zstd", chunk_size: int = 16 * 1024,
+           use_chunking: bool = True) -> Path:
+    """Events ("msg", topic, t, cdr) / ("meta", name, {k: v}) in file order, with mcap's Writer;
+    channels are registered when their first message comes (so a Channel record may sit mid-chunk)."""
+    from mcap.writer import CompressionType, Writer
+
+    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+    with open(path, "wb") as f:
+        w = Writer(f, compression=comp, chunk_size=chunk_size, use_chunking=use_chunking)
+        w.start(profile="ros2", library="collide-tests")
+        schemas: dict[str, int] = {}
+        chans: dict[str, int] = {}
+        for e in events:
+            if e[0] == "meta":
+                w.add_metadata(e[1], e[2])
+                continue
+            _, topic, t, data = e
+            if topic not in chans:
+                name, text = ("std_msgs/msg/Float64", FLOAT64_DEF) if topic == "/scalar" else (
+                    "sensor_msgs/msg/JointState", JOINT_STATE_DEF)
+                if name not in schemas:
+                    schemas[name] = w.register_schema(name, "ros2msg", text.encode())
+                chans[topic] = w.register_channel(topic, "cdr", schemas[name])
+            w.add_message(chans[topic], t, data, t)
+        w.finish()
+    return path
+
+
+def _stats(path: Path) -> fastpath.ScanStats:
+    return fastpath.scan(str(path), lambda *a: True).stats
+
+
+def _n_chunks(path: Path) -> int:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return len(make_reader(f).get_summary().chunk_indexes)  # type: ignore[union-attr]
+
+
+@pytest.mark.parametrize("compression", ["none", "lz4", "zstd"])
+@pytest.mark.parametrize("k", [2, 4])
+def test_interleaved_channels_go_fast_and_agree(tmp_path: Path, compression: str, k: int,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    topics = TOPICS4[:k]
+    n = 1500
+    p = _write(tmp_path / "i.mcap", _interleaved(n, topics), compression=compression, chunk_size=50_000)
+    st, chunks = _stats(p), _n_chunks(p)
+    # one periodic run per chunk (chunk_size is no multiple of the group: chunks start mid-group),
+    # only the incomplete group at a chunk's end stepped one by one
+    assert chunks >= 4 and st.groups == chunks and st.max_period == k
+    assert st.single < k * chunks and st.periodic + st.single == n * k
+    for topic in topics:
+        assert _count_fast(p, topic) == (n, 0)
+    a, b = _both(monkeypatch, p, bindings=BIND4 if k == 4 else BIND2)
+    assert not isinstance(a, str)
+    _assert_same(a, b)
+    np.testing.assert_allclose(a["tau_J"], 3 * (np.sin(0.01 * np.arange(n)[:, None] + np.arange(7)) + 1))  # type: ignore[index]
+    _assert_same(*_both(monkeypatch, p, bindings=BIND2, time_source="header"))
+    if compression == "lz4":
+        for topic in topics:
+            assert _decoded_same(p, topic, monkeypatch) == n
+
+
+def test_channel_twice_per_group(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A 2 kHz /joint_states beside a 1 kHz /tau_ext: the group is (js, js, tau); js rows come back in order."""
+    ev = []
+    for i in range(1200):
+        t = 10**9 + i * 5 * 10**5
+        ev.append(("msg", "/joint_states", t, _layout_msg("/joint_states", i, t)))
+        if i % 2:
+            ev.append(("msg", "/tau_ext", t, _layout_msg("/tau_ext", i, t)))
+    p = _write(tmp_path / "twice.mcap", ev, compression="lz4")
+    st = _stats(p)
+    assert st.max_period == 3 and st.single < 3 * _n_chunks(p) + 4
+    assert _count_fast(p, "/joint_states") == (1200, 0)
+    for c in fastpath.scan(str(p), lambda *a: True).channels.values():
+        for blk in c.blocks:
+            assert bool((np.diff(blk.keys) > 0).all())  # file order inside a block
+    _assert_same(*_both(monkeypatch, p, bindings=BIND2))
+    assert _decoded_same(p, "/joint_states", monkeypatch) == 1200
+
+
+IRREGULAR = {
+    "dropped message": {(400, "/motor_states"): None, (401, "/joint_states"): None},
+    "another frame_id, same length": {(300, "/joint_states"): {"frame": "a"}},  # names shift, padding absorbs
+    "another frame_id, longer": {(300, "/desired"): {"frame": "base_link"}, (301, "/joint_states"): {"frame": "x"}},
+    "frame_id length 0": {(200, "/joint_states"): {"empty_frame_len0": True}},
+    "array length changes": {(i, "/tau_ext"): {"n": 6} for i in range(250, 255)},  # 5 of 600 (< 1%)
+    "empty velocity": {(350, "/joint_states"): {"empty_velocity": True}},
+    "big-endian": {(450, "/joint_states"): {"big_endian": True}, (451, "/tau_ext"): {"big_endian": True}},
+    "non-JointState channel": {(i, "/desired"): ("scalar",) for i in range(0, 600, 7)},
+}
+
+
+@pytest.mark.parametrize("case", sorted(IRREGULAR))
+def test_interleaved_irregular_agrees(tmp_path: Path, case: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    n = 600
+    p = _write(tmp_path / "irr.mcap", _interleaved(n, TOPICS4, IRREGULAR[case]), chunk_size=20_000)
+    st = _stats(p)
+    assert st.periodic > 0.9 * (st.periodic + st.single)  # the pattern is found again after each break
+    assert st.max_period == (29 if case == "non-JointState channel" else 4)  # 4 x 7 JointState + 1 Float64
+    counts = {t: _count_fast(p, t) for t in TOPICS4}
+    if case == "big-endian":  # never matches a little-endian template: the exact decoder takes it
+        assert counts["/joint_states"] == counts["/tau_ext"] == (n - 1, 1)
+    elif case == "dropped message":
+        assert counts["/joint_states"] == counts["/motor_states"] == (n - 1, 0)
+    else:  # odd layouts get their own template
+        assert all(c == (n, 0) for c in counts.values())
+    a, b = _both(monkeypatch, p, bindings=BIND4)
+    _assert_same(a, b)
+    if case == "array length changes":  # 5 of 600 tau_ext messages of another length: dropped, warned
+        assert not isinstance(a, str) and any("length" in w for w in a.warnings)  # type: ignore[attr-defined]
+    for topic in TOPICS4:
+        _decoded_same(p, topic, monkeypatch)
+
+
+def test_unchunked_interleaved_with_metadata_and_late_channel(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """No chunks: Metadata records between groups, and a channel whose Channel record comes at sample 300."""
+    odd: dict[tuple[int, str], object] = {(i, "/desired"): None for i in range(300)}
+    odd.update({(i, "/joint_states"): ("meta", f"m{i}") for i in (100, 555)})
+    p = _write(tmp_path / "u.mcap", _interleaved(800, TOPICS4, odd), use_chunking=False)
+    st = _stats(p)
+    assert st.max_period == 4 and st.single < 40 and st.groups <= 6
+    assert _count_fast(p, "/desired") == (500, 0) and _count_fast(p, "/joint_states") == (800, 0)
+    a, b = _both(monkeypatch, p, bindings=BIND4)
+    _assert_same(a, b)
+    src_fast, src_exact = McapSource(str(p)), McapSource(str(p))
+    src_fast.topics()
+    monkeypatch.setattr(fastpath, "ENABLED", False)
+    src_exact.topics()
+    monkeypatch.setattr(fastpath, "ENABLED", True)
+    assert src_fast.metadata == src_exact.metadata == {"m100": {"i": "100"}, "m555": {"i": "555"}}
+    for topic in TOPICS4:
+        _decoded_same(p, topic, monkeypatch)
+
+
+def test_simulator_log_goes_fast_and_agrees(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """collide's own simulator log (interleaved JointState channels, ground truth) reads identically."""
+    import dataclasses
+
+    from collide.simulate import PRESETS, simulate, write_log
+
+    p = tmp_path / "sim.mcap"
+    write_log(simulate(dataclasses.replace(PRESETS["sine-free"], duration_s=1.5)), str(p))
+    st = _stats(p)
+    assert st.max_period >= 3 and st.periodic > 0.95 * (st.periodic + st.single)
+    topics = McapSource(str(p)).topics()
+    js = [t for t, i in topics.items() if i.type == "sensor_msgs/msg/JointState"]
+    assert len(js) >= 3
+    for topic in js:
+        assert _count_fast(p, topic) == (topics[topic].count, 0)
+    a, b = _both(monkeypatch, p)
+    assert not isinstance(a, str)
+    _assert_same(a, b)
+    assert np.array_equal(a.ground_truth.tau_ext, b.ground_truth.tau_ext)  # type: ignore[attr-defined]

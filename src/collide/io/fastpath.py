@@ -1,16 +1,23 @@
 """Numpy fast path for MCAP: fixed-layout sensor_msgs/msg/JointState CDR without per-message Python.
 
 Design (../shared/docs/practical.md, "A fast path exists"):
-* Walk the MCAP records by hand. Inside each (decompressed, CRC-checked) chunk, Message records
-  of one length usually repeat at a fixed stride: a run of k records at stride S is recognised
-  with one numpy comparison of opcodes and length fields, then viewed as a (k, S) uint8 array.
-  Records that break the stride are stepped over one by one (and still gathered for numpy).
-* Per (channel, record length) group, the first JointState message is parsed in Python into a
+* Walk the MCAP records by hand. Inside each (decompressed, CRC-checked) chunk, the message
+  records usually repeat a pattern: one channel at a fixed record length (period 1), or several
+  channels written in turn, one message each per sample (period P: /joint_states, /motor_states,
+  /collide/desired, ... in the same order every sample). From a message record, the (length,
+  channel id) sequence is walked until its first 2P entries are one pattern twice (smallest P
+  first, P <= MAX_PERIOD); the P records of a group span G bytes, and numpy checks for all groups
+  at once that record j of group m sits at p + m G + off_j with the first group's opcode, length
+  and channel id. That proves the record boundaries the sequential walk would find, so record j
+  of every group is one strided (k, size) view at stride G. Where the pattern breaks (a dropped
+  message, a length change, another record in between, a chunk's end), the walk goes on record
+  by record and looks for the pattern again (backing off while it keeps failing).
+* Per (channel, record length), the first JointState message is parsed in Python into a
   template: the offsets of position/velocity/effort and every other byte (encapsulation header,
   frame_id, names, sequence counts, padding). A message whose non-float bytes (all but the
   stamp and the three float64 arrays) equal the template's has exactly the template's layout,
   so its floats are a strided view. Messages that differ get their own template (up to
-  MAX_TEMPLATES per group), the rest go to the exact decoder (mcap_ros2).
+  MAX_TEMPLATES per group), the rest go to the exact decoder (rosbags / mcap_ros2).
 * CDR pitfalls handled: float64 alignment counts from the payload start (after the 4-byte
   encapsulation header); records start at odd offsets (copies before .view); frame_id length 0
   or 1; a different frame_id of equal length shifts the names (caught by the byte compare);
@@ -274,7 +281,7 @@ class _Scanner:
                     raise Fallback("channel before its schema")
                 self.channels[cid] = ChannelScan(cid, topic, enc, name, senc, sdata)
         elif op == OP_CHUNK:
-            start, end_t, usize, crc = struct.unpack_from("<QQQI", body, 0)
+            _start, _end_t, usize, crc = struct.unpack_from("<QQQI", body, 0)
             comp, q = _str(body, 28)
             (n,) = struct.unpack_from("<Q", body, q)
             q += 8
@@ -414,7 +421,8 @@ class _Scanner:
                 raise Fallback("message on unknown channel")
             offs, pieces = _gather(arr, items, size)
             keys = (self.region << 40) + offs
-            ts = arr[offs[:, None] + np.arange(15, 23)].view("<u8")[:, 0]
+            stamps = [pc[:, 15:23] for pc in pieces]  # log_time bytes, (k_i, 8) views
+            ts = (np.concatenate(stamps) if len(stamps) > 1 else np.ascontiguousarray(stamps[0])).view("<u8")[:, 0]
             if int(ts.max()) >= 2**63:
                 raise Fallback("log time beyond int64")
             log_t = ts.astype(np.int64)
@@ -480,6 +488,7 @@ def scan(path: str, keep: Callable[[str, str, str], bool]) -> FastScan:
             raise Fallback("too short")
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:  # read-only mapping
             buf = memoryview(mm)
+            failed = ""
             try:
                 if buf[:8] != MAGIC:
                     raise Fallback("no magic")
@@ -487,6 +496,9 @@ def scan(path: str, keep: Callable[[str, str, str], bool]) -> FastScan:
                 ended = not sc.records(buf, 8, size - 8)
                 if not ended and buf[size - 8 :] != MAGIC:
                     raise Fallback("no footer")
-            finally:
-                buf.release()
+            except Exception as err:  # noqa: BLE001 - also a decompressor's error: damaged input in general
+                failed = f"{type(err).__name__}: {err}"
+            buf.release()  # out of the handler: the traceback, whose frames hold views of the mapping, is gone
+    if failed:
+        raise Fallback(failed)
     return FastScan(sc.channels, sc.metadata, sc.stats)
