@@ -28,13 +28,21 @@ from collide.sim.robots import (
     PD_DEFLECTION_RAD,
     Q_READY,
 )
-from collide.simulate import ContactSpec, Scenario, Trajectory, presets_with_reasons, robot_defaults, simulate, write_log
+from collide.simulate import (
+    ContactSpec,
+    Scenario,
+    Trajectory,
+    presets_with_reasons,
+    robot_defaults,
+    simulate,
+    write_log,
+)
 
 runner = CliRunner()
 ROBOTS = ("ur5", "xarm7")
 MIDDLE = {"ur5": "forearm_link", "xarm7": 4}  # by name and by 1-based index
-PUSH = dict(peak_force_n=40.0, t_start_s=0.3, duration_s=0.3)  # ramp-hold-release, 0.3-0.6 s
-HIT = dict(peak_force_n=60.0, t_start_s=0.8, duration_s=0.05, profile="half-sine")
+PUSH = {"peak_force_n": 40.0, "t_start_s": 0.3, "duration_s": 0.3}  # ramp-hold-release, 0.3-0.6 s
+HIT = {"peak_force_n": 60.0, "t_start_s": 0.8, "duration_s": 0.05, "profile": "half-sine"}
 
 
 # The last links are bodies of revolution about their own joint (the UR's wrist 3 cylinder, the
@@ -84,7 +92,7 @@ def test_log_round_trips_with_the_robots_joint_names(run):
 
 def test_tau_ext_is_the_contact_jacobian_transpose_force(run):
     """tau_ext = J_c(q)^T f (eq. 6), J_c from the world-aligned frame Jacobian, for both contacts."""
-    name, robot, res, _ = run
+    _, robot, res, _ = run
     rec = res.recording
     m, d = robot.model, robot.data
     t = rec.t_s
@@ -132,7 +140,7 @@ def test_contact_points_lie_on_the_collision_mesh_and_push_in(run):
 
 def test_analyze_cli_finds_each_contact_on_its_link(run, tmp_path):
     """End to end: `collide analyze x.mcap --robot NAME --json` detects both contacts, right link, no false event."""
-    name, robot, res, path = run
+    name, _, res, path = run
     out = tmp_path / "a.json"
     r = runner.invoke(app, ["analyze", str(path), "--robot", name, "--json", str(out)])
     assert r.exit_code == 0, r.output
@@ -205,7 +213,7 @@ def test_flexible_xarm7_resolves_its_fastest_joint():
     res = simulate(Scenario(robot="xarm7", flexible=True, duration_s=0.2))
     omega = res.recording.meta["omega_max_rad_s"]
     assert omega > 2000.0 and omega * res.internal_dt_s <= 0.5 + 1e-12
-    K, B = res.scenario.flexible_parameters()
+    K, _ = res.scenario.flexible_parameters()
     rec = res.recording
     np.testing.assert_allclose(rec["tau_J"], K * (rec["theta"] - rec["q"]), atol=1e-9)
     assert rec.meta["joint_stiffness"] == tuple(K) and len(K) == 7

@@ -14,11 +14,16 @@ from __future__ import annotations
 
 from collide.sim.dynamics import LOG_START_NS, SimulationResult, simulate
 from collide.sim.presets import PRESETS, preset, presets_for, presets_with_reasons
-from collide.sim.robots import JointDefaults, RobotDefaults, RobotPoses, robot_defaults
+from collide.sim.robots import (
+    Q_READY,
+    JointDefaults,
+    RobotDefaults,
+    RobotPoses,
+    robot_defaults,
+)
 from collide.sim.scenario import (
     EFFECT_NAMES,
     EFFECT_PRESETS,
-    Q_READY,
     ContactSpec,
     Effects,
     Scenario,

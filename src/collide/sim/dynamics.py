@@ -14,8 +14,9 @@ from __future__ import annotations
 import math
 import time
 import xml.etree.ElementTree as ET
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -25,7 +26,12 @@ from collide.errors import ConfigError
 from collide.robot import RobotModel, example_robot_data_share, load_robot
 from collide.signals import Contact, GroundTruth, Recording
 from collide.sim.effects import measure
-from collide.sim.geometry import choose_point, joint_torque_of_force, link_surface, resolve_link
+from collide.sim.geometry import (
+    choose_point,
+    joint_torque_of_force,
+    link_surface,
+    resolve_link,
+)
 from collide.sim.scenario import Scenario
 
 FloatArray = npt.NDArray[np.float64]
@@ -72,7 +78,7 @@ def hand_inertia(robot: RobotModel) -> pin.Inertia:
         inertial = link.find("inertial")
         if name not in _HAND_LINKS or inertial is None:
             continue
-        mass = float(inertial.find("mass").get("value"))  # type: ignore[union-attr]
+        mass = float(inertial.find("mass").get("value"))  # type: ignore[union-attr, arg-type]
         origin = inertial.find("origin")
         com = np.fromstring(origin.get("xyz", "0 0 0"), sep=" ") if origin is not None else np.zeros(3)
         i = inertial.find("inertia").attrib  # type: ignore[union-attr]
@@ -216,7 +222,7 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
     sub, omega = _steps_per_sample(scenario, true, q_d0, kp, kd, K, B)
     h = log_dt / sub
     n_steps = (n_log - 1) * sub
-    t_half = np.arange(2 * n_steps + 1) * (0.5 * h)  # RK4 stage times: t, t + h/2, t + h
+    t_half: FloatArray = np.arange(2 * n_steps + 1, dtype=np.float64) * (0.5 * h)  # RK4 stage times: t, t + h/2, t + h
     qd_h, dqd_h, _ = scenario.trajectory.evaluate(t_half)
 
     # ---- contacts: points and directions at the desired configuration at contact start ----
@@ -274,7 +280,7 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
     for _ in range(tm.njoints):
         fext.append(pin.Force.Zero())
     zero_force = pin.Force.Zero()
-    active_any = profiles.any(axis=0) if resolved else np.zeros(t_half.shape[0], dtype=bool)
+    active_any = np.asarray(profiles.any(axis=0), dtype=bool) if resolved else np.zeros(t_half.shape[0], dtype=bool)
 
     # carries a force at the contact point to the joint origin: (f, p x f), both in the joint frame
     at_point = [pin.SE3(np.eye(3), c.point_joint) for c in resolved]
@@ -354,7 +360,7 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
 
     # ---- logged (true) signals at the log samples ----
     idx_h = np.arange(n_log) * 2 * sub  # half-grid index of each log sample
-    t_s = t_half[idx_h]
+    t_s: FloatArray = t_half[idx_h]
     q, dq = states[:, :n], states[:, n : 2 * n]
     q_d, dq_d, ddq_d = scenario.trajectory.evaluate(t_s)
     true_sig: dict[str, FloatArray] = {"q": q, "dq": dq, "q_d": q_d, "dq_d": dq_d, "ddq_d": ddq_d}
@@ -373,7 +379,8 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
     tau_ext = np.zeros((n_log, n))
     for c in resolved:
         prof = profiles[c.spec_index, idx_h]
-        for k in np.flatnonzero(prof):
+        for k_s in np.flatnonzero(prof):
+            k = int(k_s)
             tau_ext[k] += joint_torque_of_force(tm, td, q[k], c.joint, c.point_joint, prof[k] * c.force_peak_world)
         spec = scenario.contacts[c.spec_index]
         k_peak = int(np.clip(round(spec.t_peak_s * scenario.rate_hz), 0, n_log - 1))

@@ -7,7 +7,7 @@ simulated dynamics (dynamics.py); this module turns true signals into what senso
 from __future__ import annotations
 
 import math
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 import numpy.typing as npt

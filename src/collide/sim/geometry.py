@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -41,7 +42,7 @@ class LinkSurface:
 
 @lru_cache(maxsize=64)
 def _load_mesh(path: str) -> tuple[FloatArray, npt.NDArray[np.int64]]:
-    mesh = trimesh.load(path, force="mesh")
+    mesh: Any = trimesh.load(path, force="mesh")
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
 
 
@@ -90,7 +91,7 @@ def world_meshes(robot: RobotModel, q: FloatArray) -> dict[int, FloatArray]:
     """Mesh triangles of the base (0) and links 1..n in the world frame at q: body -> (F, 3, 3)."""
     pin.forwardKinematics(robot.model, robot.data, q)
     out: dict[int, FloatArray] = {}
-    for joint in range(0, robot.n + 1):
+    for joint in range(robot.n + 1):
         try:
             local = link_surface(robot, joint).triangles if joint else _base_triangles(robot)
         except ModelError:
@@ -198,7 +199,7 @@ def joint_torque_of_force(
     R = data.oMi[joint].rotation
     f_local = R.T @ force_world
     wrench = np.concatenate([f_local, np.cross(point_joint, f_local)])
-    return J.T @ wrench
+    return np.asarray(J.T @ wrench, dtype=np.float64)
 
 
 def choose_point(
@@ -251,7 +252,7 @@ def choose_point(
 
     def strong(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
         mask = mask & (own >= 0.5 * own[mask].max())
-        return mask & (total >= np.percentile(total[mask], 75.0))
+        return np.asarray(mask & (total >= np.percentile(total[mask], 75.0)), dtype=bool)
 
     def reach(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
         out = np.zeros_like(mask)

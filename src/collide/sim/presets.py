@@ -13,8 +13,14 @@ import pinocchio as pin
 
 from collide.errors import ConfigError
 from collide.robot import RobotModel, load_robot
-from collide.sim.robots import _TUNED_POSES, RobotPoses, is_panda, robot_defaults
-from collide.sim.scenario import Q_READY, ContactSpec, Effects, Scenario, Trajectory
+from collide.sim.robots import (
+    _TUNED_POSES,
+    Q_READY,
+    RobotPoses,
+    is_panda,
+    robot_defaults,
+)
+from collide.sim.scenario import ContactSpec, Effects, Scenario, Trajectory
 
 _PANDA = _TUNED_POSES["panda"]
 # A 2 s rest-to-rest move through the workspace: every joint moves, peak speed ~0.75 rad/s.

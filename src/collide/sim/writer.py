@@ -118,7 +118,7 @@ def write_log(res: SimulationResult, path: str | Path, chunk_size: int = 1 << 20
     def columns(*signals: str) -> list[list[list[float]]]:
         return [np.asarray(rec[s], dtype=np.float64).tolist() for s in signals]
 
-    streams: list[tuple[str, list[list[list[float]] | list[list[float]]]]] = []
+    streams: list[tuple[str, list[list[list[float]]]]] = []
     if flexible:
         streams.append((TOPIC_JOINTS, columns("q", "dq", "tau_J")))
         streams.append((TOPIC_MOTORS, columns("theta", "dtheta", "tau_m")))
@@ -147,7 +147,7 @@ def write_log(res: SimulationResult, path: str | Path, chunk_size: int = 1 << 20
             for k in range(rec.n_samples):
                 header = {"stamp": {"sec": sec[k], "nanosec": nsec[k]}, "frame_id": ""}
                 stamp = int(t_ns[k])
-                for topic, (pos, vel, eff) in streams:  # type: ignore[misc]
+                for topic, (pos, vel, eff) in streams:
                     writer.write_message(
                         topic,
                         schema,
