@@ -51,3 +51,12 @@ def test_errors_are_one_line_and_exit_1(tmp_path):
         assert r.exit_code == 1, r.output
         assert text in r.output
     assert not list(tmp_path.iterdir())
+
+
+def test_list_for_another_robot_names_what_it_cannot_run():
+    r = runner.invoke(app, ["simulate", "--list", "--robot", "ur5"])
+    assert r.exit_code == 0, r.output
+    assert "presets for ur5" in r.output and "link6-impact" in r.output
+    assert "not for ur5: link7-impact" in r.output and "6 links" in r.output
+    r = runner.invoke(app, ["simulate", "free-motion", "--robot", "kuka"])
+    assert r.exit_code == 1 and "unknown robot 'kuka'" in r.output

@@ -261,3 +261,26 @@ def test_end_effector_mass_error_on_a_ur5():
     res = simulate(Scenario(robot="ur5", duration_s=0.2, trajectory=Trajectory(kind="hold"), effects=replace(Scenario().effects, ee_mass_factor=2.0)))
     sag = res.recording["q"][0] - res.recording["q_d"][0]
     assert np.abs(sag).max() > 1e-4  # the heavier wrist sags the arm against the PD
+
+
+def test_mesh_scale_is_applied_and_an_unreadable_mesh_is_a_model_error():
+    """A URDF <mesh scale=...> (GeometryObject.meshScale) scales the contact surface; a .dae
+    collision mesh without its reader gives a ModelError naming it, not a traceback."""
+    from collide.errors import ModelError
+    from collide.sim.geometry import link_surface
+
+    ur5 = load_robot("ur5")
+    plain = link_surface(ur5, 2).triangles
+    geom = next(g for g in ur5.collision_model.geometryObjects if g.parentJoint == 2)
+    geom.meshScale = np.array([2.0, 2.0, 2.0])
+    np.testing.assert_allclose(link_surface(ur5, 2).triangles, 2.0 * plain)
+    share = example_robot_data_share()
+    dae = share / "example-robot-data" / "robots" / "ur_description" / "meshes" / "ur5" / "visual" / "forearm.dae"
+    geom.meshPath = str(dae)
+    try:
+        import collada  # noqa: F401
+    except ImportError:
+        with pytest.raises(ModelError, match="forearm.dae"):
+            link_surface(ur5, 2)
+    else:
+        assert len(link_surface(ur5, 2).triangles) > 100

@@ -42,7 +42,14 @@ class LinkSurface:
 
 @lru_cache(maxsize=64)
 def _load_mesh(path: str) -> tuple[FloatArray, npt.NDArray[np.int64]]:
-    mesh: Any = trimesh.load(path, force="mesh")
+    try:
+        mesh: Any = trimesh.load(path, force="mesh")
+    except ImportError as err:  # e.g. COLLADA (.dae) needs pycollada
+        raise ModelError(
+            f"cannot read collision mesh '{path}' ({err}); install the reader it names or use STL collision meshes"
+        ) from None
+    except (OSError, ValueError) as err:
+        raise ModelError(f"cannot read collision mesh '{path}': {err}; check the URDF's mesh path") from None
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
 
 
