@@ -288,6 +288,24 @@ def test_channel_twice_per_group(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     assert _decoded_same(p, "/joint_states", monkeypatch) == 1200
 
 
+def test_slow_channel_between_stretches(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """1 kHz /joint_states + /tau_ext and a ~30 Hz /motor_states (no whole period fits MAX_PERIOD):
+    each slow message sits in front of a stretch of (js, tau) groups and is the only record stepped."""
+    ev, n_slow = [], 0
+    for i in range(1500):
+        t = 10**9 + i * 10**6
+        ev.append(("msg", "/joint_states", t, _layout_msg("/joint_states", i, t)))
+        ev.append(("msg", "/tau_ext", t, _layout_msg("/tau_ext", i, t)))
+        if (i * 30) // 1000 != ((i - 1) * 30) // 1000:
+            ev.append(("msg", "/motor_states", t, _layout_msg("/motor_states", i, t)))
+            n_slow += 1
+    p = _write(tmp_path / "slow.mcap", ev, compression="none", chunk_size=64 * 1024)
+    st = _stats(p)
+    assert st.max_period == 2 and st.single <= n_slow + 2 * _n_chunks(p)
+    assert _count_fast(p, "/motor_states") == (n_slow, 0) and _count_fast(p, "/joint_states") == (1500, 0)
+    _assert_same(*_both(monkeypatch, p, bindings=BIND2 | {"theta": "/motor_states.position"}))
+
+
 IRREGULAR = {
     "dropped message": {(400, "/motor_states"): None, (401, "/joint_states"): None},
     "another frame_id, same length": {(300, "/joint_states"): {"frame": "a"}},  # names shift, padding absorbs
@@ -325,10 +343,12 @@ def test_interleaved_irregular_agrees(tmp_path: Path, case: str, monkeypatch: py
 def test_unchunked_interleaved_with_metadata_and_late_channel(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """No chunks: Metadata records between groups, and a channel whose Channel record comes at sample 300."""
     odd: dict[tuple[int, str], object] = {(i, "/desired"): None for i in range(300)}
-    odd.update({(i, "/joint_states"): ("meta", f"m{i}") for i in (100, 555)})
+    meta = (100, 555, *range(600, 700, 3))  # and in the end every 3 samples (short stretches)
+    odd.update({(i, "/joint_states"): ("meta", f"m{i}") for i in meta})
     p = _write(tmp_path / "u.mcap", _interleaved(800, TOPICS4, odd), use_chunking=False)
     st = _stats(p)
-    assert st.max_period == 4 and st.single < 40 and st.groups <= 6
+    # a stretch ending at a Metadata record is taken however short (12 records here)
+    assert st.max_period == 4 and st.single < 40 and st.groups <= 4 + 34
     assert _count_fast(p, "/desired") == (500, 0) and _count_fast(p, "/joint_states") == (800, 0)
     a, b = _both(monkeypatch, p, bindings=BIND4)
     _assert_same(a, b)
@@ -337,7 +357,7 @@ def test_unchunked_interleaved_with_metadata_and_late_channel(tmp_path: Path, mo
     monkeypatch.setattr(fastpath, "ENABLED", False)
     src_exact.topics()
     monkeypatch.setattr(fastpath, "ENABLED", True)
-    assert src_fast.metadata == src_exact.metadata == {"m100": {"i": "100"}, "m555": {"i": "555"}}
+    assert src_fast.metadata == src_exact.metadata == {f"m{i}": {"i": str(i)} for i in meta}
     for topic in TOPICS4:
         _decoded_same(p, topic, monkeypatch)
 

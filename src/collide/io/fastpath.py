@@ -44,6 +44,7 @@ OP_METADATA, OP_DATA_END = 0x0C, 0x0F
 MSG_HEADER = 31  # opcode 1 + length 8 + channel 2 + sequence 4 + log_time 8 + publish_time 8
 MAX_TEMPLATES = 4
 MAX_PERIOD = 32  # longest record pattern looked for (records of interleaved channels per group)
+MIN_RUN = 16  # records a pattern must cover to count as found (shorter ones happen by chance)
 HEAD = 11  # opcode 1 + length 8 + channel 2: what fixes a record's place in the pattern
 JOINT_STATE = "sensor_msgs/msg/JointState"
 FIELDS = ("position", "velocity", "effort")
@@ -331,13 +332,15 @@ class _Scanner:
                 if length < MSG_HEADER - 9:
                     raise Fallback("short message")
                 if skip == 0:
-                    q = self._periodic(arr, buf, p, end, runs)
+                    q, irregular = self._periodic(arr, buf, p, end, runs)
+                    if irregular:  # look less often
+                        backoff = min(MAX_PERIOD, 2 * backoff or 1)
+                        skip = backoff
+                    else:
+                        backoff = 0
                     if q:
                         p = q
-                        backoff = 0
                         continue
-                    backoff = min(MAX_PERIOD, 2 * backoff or 1)
-                    skip = backoff
                 else:
                     skip -= 1
                 (cid,) = struct.unpack_from("<H", buf, p + 9)
@@ -352,63 +355,69 @@ class _Scanner:
         self._messages(arr, runs)
         return True
 
-    def _periodic(self, arr: U8, buf: Any, p: int, end: int, runs: list[Run]) -> int:
-        """Find the period of the message records from p and append one run per record of a group.
+    def _periodic(self, arr: U8, buf: Any, p: int, end: int, runs: list[Run]) -> tuple[int, bool]:
+        """Find the period of the message records from p; append one run per record of a group.
 
-        The (length, channel id) sequence of the records from p is walked until its first 2P
-        entries are a pattern of period P repeated twice (P <= MAX_PERIOD, smallest first). The
-        group of P records then spans G bytes; group m is taken while every record j of it sits
-        at p + m G + off_j with the first group's opcode, length and channel id (11 header bytes,
-        compared by numpy for all m at once). Whatever fails that check is left to the caller.
+        The (length, channel id) sequence of the records from p is walked; after each record,
+        the candidate is the pattern of period P whose two repeats end there, starting at record
+        0 or 1 (one record in front, e.g. a slow channel's message between two stretches). The
+        group of P records spans G bytes; group m is taken while every record j of it sits at
+        start + m G + off_j with the first group's opcode, length and channel id (11 header bytes,
+        compared by numpy for all m at once). A candidate is taken when it covers MIN_RUN
+        records or ends at the end of the sequence or at a record other than a message; a shorter
+        one may be chance (irregular order, or a period with a repeat inside), so the walk goes
+        on for a longer period (up to MAX_PERIOD) and takes the short one only if none comes.
 
         Returns:
-            The offset after the last whole group, 0 when there is no pattern here.
+            The offset after the last whole group (0 when there is no pattern here), and whether
+            the order looks irregular (the walk found no pattern of MIN_RUN records before its
+            limit; not when it stopped at another record or the end of the sequence).
         """
         sigs: list[tuple[int, int]] = []
         offs: list[int] = []
+        short: tuple[int, int, int, int] | None = None  # (lead, period, group, k) of the first short one
         q = p
-        period = 0
-        while len(sigs) < 2 * MAX_PERIOD:
+        while len(sigs) < 2 * MAX_PERIOD + 1:
             if q + MSG_HEADER > end or buf[q] != OP_MESSAGE:
                 break
             length, cid = struct.unpack_from("<QH", buf, q + 1)
             if length < MSG_HEADER - 9:
                 break
-            offs.append(q - p)
+            offs.append(q)
             sigs.append((length, cid))
             q += 9 + length
             if q > end:
                 break
             n = len(sigs)
-            if n % 2 == 0 and sigs[: n // 2] == sigs[n // 2 :]:
-                period = n // 2
-                break
-        if not period:
-            return 0
-        group = offs[period]
-        kmax = (end - p) // group
-        heads = [(o, arr[p + o : p + o + HEAD]) for o in offs[:period]]
-        k = 0
-        window = 64
-        while k < kmax:
-            n = min(window, kmax - k)
-            base = p + k * group
-            ok = np.ones(n, dtype=bool)
-            for o, want in heads:
-                got = np.ndarray((n, HEAD), dtype=np.uint8, buffer=arr, offset=base + o, strides=(group, 1))
-                ok &= (got == want).all(axis=1)
-            if not ok.all():
-                k += int(np.argmin(ok))
-                break
-            k += n
-            window *= 8
-        # k >= 2: the walk above saw the first two groups whole
-        for o, (length, cid) in zip(offs, sigs[:period]):
-            runs.append((p + o, group, k, 9 + length, cid))
+            lead = n % 2  # the candidate whose two repeats end here starts at record 0 or 1
+            period = (n - lead) // 2
+            if not period or sigs[lead] != sigs[lead + period] or sigs[lead : lead + period] != sigs[lead + period :]:
+                continue
+            start = offs[lead]
+            group = offs[lead + period] - start
+            kmax = (end - start) // group
+            k = _groups(arr, start, group, [o - start for o in offs[lead : lead + period]], kmax)
+            if k * period >= MIN_RUN or k == kmax or buf[start + k * group] != OP_MESSAGE:
+                return self._take(runs, offs, sigs, lead, period, group, k), False
+            if short is None:
+                short = (lead, period, group, k)
+        irregular = len(sigs) > 2 * MAX_PERIOD  # the walk ran its full length, not into a boundary
+        if short is None:
+            return 0, irregular
+        return self._take(runs, offs, sigs, *short), irregular
+
+    def _take(self, runs: list[Run], offs: list[int], sigs: list[tuple[int, int]],
+              lead: int, period: int, group: int, k: int) -> int:
+        """Append the lead records and the period's runs of k groups; the offset after them."""
+        for i in range(lead):
+            runs.append((offs[i], 0, 1, 9 + sigs[i][0], sigs[i][1]))
+        for o, (length, cid) in zip(offs[lead : lead + period], sigs[lead : lead + period]):
+            runs.append((o, group, k, 9 + length, cid))
+        self.stats.single += lead
         self.stats.periodic += k * period
         self.stats.groups += 1
         self.stats.max_period = max(self.stats.max_period, period)
-        return p + k * group
+        return offs[lead] + k * group
 
     def _messages(self, arr: U8, runs: list[Run]) -> None:
         """Hand the messages of one record sequence to their channels, per (channel, record size)."""
@@ -444,6 +453,29 @@ class _Scanner:
             else:
                 for i in range(rows.shape[0]):
                     ch.raw.append((int(keys[i]), int(log_t[i]), bytes(rows[i, MSG_HEADER:])))
+
+
+def _groups(arr: U8, start: int, group: int, heads: list[int], kmax: int) -> int:
+    """How many groups of `group` bytes from start repeat the first one's record headers (<= kmax).
+
+    heads: offsets of the group's records from start; record headers (opcode, length, channel
+    id) are compared with numpy, a window of groups at a time (growing 8x).
+    """
+    want = [(o, arr[start + o : start + o + HEAD]) for o in heads]
+    k = 0
+    window = 64
+    while k < kmax:
+        n = min(window, kmax - k)
+        base = start + k * group
+        ok = np.ones(n, dtype=bool)
+        for o, w in want:
+            got = np.ndarray((n, HEAD), dtype=np.uint8, buffer=arr, offset=base + o, strides=(group, 1))
+            ok &= (got == w).all(axis=1)
+        if not ok.all():
+            return k + int(np.argmin(ok))
+        k += n
+        window *= 8
+    return k
 
 
 def _gather(arr: U8, items: list[Run], size: int) -> tuple[npt.NDArray[np.int64], list[U8]]:
