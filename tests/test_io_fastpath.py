@@ -177,11 +177,11 @@ def _layout_msg(topic: str, i: int, t: int, **kw: object) -> bytes:
     n = int(kw.pop("n", 7))  # type: ignore[call-overload]
     x = np.sin(0.01 * i + np.arange(n)) + j
     names = PANDA_JOINTS[:n]
+    empty_vel = kw.pop("empty_velocity", False)
     if topic == "/tau_ext":
         return cdr_joint_state(t, names, [], [], 3 * x, **kw)  # type: ignore[arg-type]
     if topic == "/motor_states":
         kw.setdefault("frame", "motor_frame")
-    empty_vel = kw.pop("empty_velocity", False)
     return cdr_joint_state(t, names, x, [] if empty_vel else 2 * x, 3 * x, **kw)  # type: ignore[arg-type]
 
 
@@ -381,3 +381,34 @@ def test_simulator_log_goes_fast_and_agrees(tmp_path: Path, monkeypatch: pytest.
     assert not isinstance(a, str)
     _assert_same(a, b)
     assert np.array_equal(a.ground_truth.tau_ext, b.ground_truth.tau_ext)  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_random_patterns_decode_the_same(tmp_path: Path, seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Stretches of periodic order (random period and phase) with random drops, extra messages,
+    odd layouts and chunk sizes: message by message, the fast scan equals the exact decoder."""
+    rng = np.random.default_rng(seed)
+    topics = TOPICS4[: int(rng.integers(2, 5))]
+    odd_kw = [{"frame": "a"}, {"frame": "base_link"}, {"big_endian": True}, {"empty_velocity": True}, {"n": 6}]
+    ev: list[tuple] = []
+    i = 0
+    while i < 500:
+        order = list(rng.permutation(topics))  # one stretch: a fixed order, some topics twice
+        order += list(rng.choice(topics, size=int(rng.integers(0, 2))))
+        for _ in range(int(rng.integers(1, 60))):
+            t = 10**9 + i * 10**6
+            for topic in order:
+                r = rng.random()
+                if r < 0.01:
+                    continue  # dropped
+                kw = odd_kw[int(rng.integers(len(odd_kw)))] if r > 0.99 else {}
+                ev.append(("msg", str(topic), t, _layout_msg(str(topic), i, t, **dict(kw))))
+            if rng.random() < 0.02:
+                ev.append(("msg", "/scalar", t, b"\x00\x01\x00\x00" + np.float64(i).tobytes()))
+            i += 1
+    p = _write(tmp_path / "rnd.mcap", ev, compression=str(rng.choice(["none", "lz4", "zstd"])),
+               chunk_size=int(rng.integers(3000, 40000)))
+    st = _stats(p)
+    assert st.periodic + st.single == len(ev) and st.periodic > 0.5 * len(ev)
+    for topic in topics:
+        _decoded_same(p, topic, monkeypatch)
