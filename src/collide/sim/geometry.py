@@ -152,13 +152,36 @@ def ray_hits(origins: FloatArray, directions: FloatArray, triangles: FloatArray,
     return np.asarray(hit.sum(axis=1))
 
 
+_CULL_PAIRS = 1_000_000  # above this many ray-triangle pairs, rays go in spatial groups (big meshes)
+_CULL_GROUP = 64
+
+
 def _segment_hits(origins: FloatArray, directions: FloatArray, tris: FloatArray, lo: FloatArray, hi: FloatArray, reach: float) -> npt.NDArray[np.int64]:
-    """ray_hits for finite rays, testing only the rays whose segment box overlaps the mesh box [lo, hi]."""
+    """ray_hits for finite rays, testing only the rays whose segment box overlaps the mesh box [lo, hi].
+
+    With many pairs (the xArm's 5k-triangle meshes), the rays are sorted along the longest axis
+    of their spread and tested in groups against the triangles whose box overlaps the group's
+    segment box: exact (a triangle outside that box cannot be crossed), same per-pair arithmetic.
+    """
     ends = origins + reach * directions
-    near = np.all(np.minimum(origins, ends) <= hi + 1e-9, axis=1) & np.all(np.maximum(origins, ends) >= lo - 1e-9, axis=1)
+    seg_lo, seg_hi = np.minimum(origins, ends), np.maximum(origins, ends)
+    near = np.all(seg_lo <= hi + 1e-9, axis=1) & np.all(seg_hi >= lo - 1e-9, axis=1)
     out = np.zeros(len(origins), dtype=np.int64)
-    if near.any():
-        out[near] = ray_hits(origins[near], directions[near], tris, reach)
+    idx = np.flatnonzero(near)
+    if len(idx) == 0:
+        return out
+    if len(idx) * len(tris) <= _CULL_PAIRS:
+        out[idx] = ray_hits(origins[idx], directions[idx], tris, reach)
+        return out
+    tri_lo, tri_hi = tris.min(axis=1), tris.max(axis=1)  # (F, 3)
+    axis = int(np.argmax(np.ptp(origins[idx], axis=0)))
+    idx = idx[np.argsort(origins[idx, axis], kind="stable")]
+    for start in range(0, len(idx), _CULL_GROUP):
+        group = idx[start : start + _CULL_GROUP]
+        g_lo, g_hi = seg_lo[group].min(axis=0), seg_hi[group].max(axis=0)
+        keep = np.all(tri_lo <= g_hi + 1e-9, axis=1) & np.all(tri_hi >= g_lo - 1e-9, axis=1)
+        if keep.any():
+            out[group] = ray_hits(origins[group], directions[group], tris[keep], reach)
     return out
 
 
