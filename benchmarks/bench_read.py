@@ -243,7 +243,7 @@ def main() -> None:
                     n = (args.n // k) * k
                     a = _best(lambda: _scan_decode(p, topics), args.repeat)
                     b = _best(lambda: read_log(p, bindings=_interleaved_bindings(topics)), args.repeat)
-                    rows.append((f"fast path, {k} channels interleaved", comp, n, n / a, n / b))
+                    rows.append((f"ROS 2 MCAP, {k} topics interleaved", comp, n, n / a, n / b))
         if args.only == "all":
             for comp in ("none", "zstd"):
                 p = write_ros2_mcap(d / f"slow-{comp}.mcap", args.n_slow, comp)
