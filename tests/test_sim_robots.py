@@ -284,3 +284,18 @@ def test_mesh_scale_is_applied_and_an_unreadable_mesh_is_a_model_error():
             link_surface(ur5, 2)
     else:
         assert len(link_surface(ur5, 2).triangles) > 100
+
+
+def test_xarm7_flexible_step_is_in_rk4s_asymptotic_range():
+    """At the default step (omega_max dt = 0.475, the link-7 mode at ~600 Hz) halving the step
+    cuts the error against a 5x finer run by > 10 (fourth order: 16): the mode is resolved."""
+    hit = ContactSpec(link=7, peak_force_n=20.0, t_start_s=0.05, duration_s=0.04, profile="half-sine")
+    sc = Scenario(robot="xarm7", flexible=True, duration_s=0.15, contacts=(hit,))
+    coarse, half, ref = (simulate(replace(sc, dt_internal_s=dt)) for dt in (2e-4, 6.25e-5, 2.5e-5))
+    assert coarse.internal_dt_s == pytest.approx(1.25e-4)
+    assert coarse.internal_dt_s * coarse.recording.meta["omega_max_rad_s"] <= 0.5
+    for name in ("q", "dq", "tau_J"):
+        e_coarse = np.abs(coarse.recording[name] - ref.recording[name]).max()
+        e_half = np.abs(half.recording[name] - ref.recording[name]).max()
+        assert e_coarse > 10.0 * e_half, (name, e_coarse, e_half)
+    assert np.abs(coarse.recording["tau_J"] - ref.recording["tau_J"]).max() < 0.01  # Nm, of ~12 Nm
