@@ -203,27 +203,33 @@ def parse_template(data: bytes) -> Template | None:
 
 
 def _segment_equal(rows: U8, off: int, want: bytes) -> npt.NDArray[np.bool_]:
-    """(k,) rows[:, off:off+len(want)] == want, compared 8 bytes at a time (rows C-contiguous)."""
+    """(k,) rows[:, off:off+len(want)] == want, compared 8 bytes at a time.
+
+    rows may be a strided view (a periodic run inside the chunk): its last axis is contiguous,
+    so an unaligned (k, n // 8) uint64 view of it exists (records start at odd offsets).
+    """
     n = len(want)
-    k, stride = rows.shape
     if n < 8:
         return (rows[:, off : off + n] == np.frombuffer(want, dtype=np.uint8)).all(axis=1)
     nw = n // 8
-    # unaligned (k, nw) uint64 view of the rows: records start at odd offsets, numpy copes
-    words = np.ndarray((k, nw), dtype="<u8", buffer=rows, offset=off, strides=(stride, 8))
+    words = rows[:, off : off + 8 * nw].view("<u8")
     ok = (words == np.frombuffer(want[: 8 * nw], dtype="<u8")).all(axis=1)
     if n % 8:
-        tail = np.ndarray((k,), dtype="<u8", buffer=rows, offset=off + n - 8, strides=(stride,))
+        tail = rows[:, off + n - 8 : off + n].view("<u8")[:, 0]
         ok &= tail == np.frombuffer(want[n - 8 :], dtype="<u8")[0]
     return ok
 
 
 def _f8(rows: U8, a: int, b: int) -> npt.NDArray[np.float64]:
-    return np.ascontiguousarray(rows[:, a:b]).view("<f8").astype(np.float64, copy=False)
+    """(k, (b - a) // 8) float64 copy of rows[:, a:b] (never a view into the chunk or the mapping)."""
+    return rows[:, a:b].copy().view("<f8").astype(np.float64, copy=False)
 
 
 def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], log_t: npt.NDArray[np.int64]) -> None:
-    """Split rows (k, S) of one JointState channel into template blocks and exact leftovers."""
+    """Split rows (k, S) of one JointState channel into template blocks and exact leftovers.
+
+    rows may be a view into the chunk (or the file's mapping): blocks and leftovers are copies.
+    """
     pending = np.arange(rows.shape[0])
     for _ in range(MAX_TEMPLATES):
         if pending.size == 0:
@@ -235,14 +241,13 @@ def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], 
             pending = pending[1:]
             continue
         sub = rows if pending.size == rows.shape[0] else rows[pending]
-        sub = np.ascontiguousarray(sub)
         ok = np.ones(sub.shape[0], dtype=bool)
         for a, b in tmpl.segments:
             ok &= _segment_equal(sub, MSG_HEADER + a, tmpl.data[a:b])
         m = sub if ok.all() else sub[ok]
         idx = pending[ok]
-        sec = np.ascontiguousarray(m[:, MSG_HEADER + 4 : MSG_HEADER + 8]).view("<i4")[:, 0].astype(np.int64)
-        nsec = np.ascontiguousarray(m[:, MSG_HEADER + 8 : MSG_HEADER + 12]).view("<u4")[:, 0].astype(np.int64)
+        sec = m[:, MSG_HEADER + 4 : MSG_HEADER + 8].view("<i4")[:, 0].astype(np.int64)
+        nsec = m[:, MSG_HEADER + 8 : MSG_HEADER + 12].view("<u4")[:, 0].astype(np.int64)
         arrays = tuple(
             _f8(m, MSG_HEADER + o, MSG_HEADER + o + 8 * c) if c else np.zeros((m.shape[0], 0))
             for o, c in tmpl.arrays
@@ -443,7 +448,7 @@ class _Scanner:
                 ch.keep = self.keep(ch.topic, ch.schema_name, ch.encoding)
             if not ch.keep:
                 continue
-            rows = np.concatenate(pieces) if len(pieces) > 1 else np.ascontiguousarray(pieces[0])
+            rows = np.concatenate(pieces) if len(pieces) > 1 else pieces[0]  # (k, size), may be a strided view
             if offs.size > 1 and not bool((np.diff(offs) > 0).all()):
                 # one channel twice in a period: runs interleave, put the rows back in file order
                 order = np.argsort(offs, kind="stable")
