@@ -163,8 +163,9 @@ def test_damaged_file_same_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 
 # ---- periodically interleaved channels (collide's simulator logs, recorders writing topics in turn) ----
 
-# topic: record layout; four lengths of record, like the simulator's /joint_states, /motor_states,
-# /collide/desired and /collide/ground_truth/tau_ext (effort only)
+# records of three lengths, like the simulator's /joint_states, /motor_states, /collide/desired and
+# /collide/ground_truth/tau_ext: full (/joint_states, /desired), effort only (/tau_ext), another
+# frame_id (/motor_states)
 TOPICS4 = ("/joint_states", "/tau_ext", "/motor_states", "/desired")
 BIND4 = {"q": "/joint_states.position", "dq": "/joint_states.velocity", "tau_J": "/tau_ext.effort",
          "theta": "/motor_states.position", "q_d": "/desired.position"}
@@ -257,6 +258,13 @@ def test_interleaved_channels_go_fast_and_agree(tmp_path: Path, compression: str
     # only the incomplete group at a chunk's end stepped one by one
     assert chunks >= 4 and st.groups == chunks and st.max_period == k
     assert st.single < k * chunks and st.periodic + st.single == n * k
+    first: dict[int, tuple[int, str]] = {}  # chunk -> (offset, topic) of its first message
+    for c in fastpath.scan(str(p), lambda *a: True).channels.values():
+        for blk in c.blocks:
+            for key in blk.keys.tolist():
+                region, off = key >> 40, key & ((1 << 40) - 1)
+                first[region] = min(first.get(region, (off, c.topic)), (off, c.topic))
+    assert {t for _, t in first.values()} != {topics[0]}  # some chunks start in the middle of a group
     for topic in topics:
         assert _count_fast(p, topic) == (n, 0)
     a, b = _both(monkeypatch, p, bindings=BIND4 if k == 4 else BIND2)
