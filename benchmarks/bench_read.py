@@ -22,8 +22,8 @@ import argparse
 import struct
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -232,8 +232,8 @@ def main() -> None:
         if args.only in ("all", "fast"):
             for comp in ("none", "lz4", "zstd"):
                 p = write_ros2_mcap(d / f"fast-{comp}.mcap", args.n, comp)
-                a = _best(lambda: _scan_decode(p), args.repeat)
-                b = _best(lambda: read_log(p), args.repeat)
+                a = _best(lambda p=p: _scan_decode(p), args.repeat)
+                b = _best(lambda p=p: read_log(p), args.repeat)
                 rows.append(("ROS 2 MCAP, numpy fast path", comp, args.n, args.n / a, args.n / b))
         if args.only in ("all", "interleaved"):
             for k in (2, 4):
@@ -241,31 +241,31 @@ def main() -> None:
                 for comp in ("none", "lz4", "zstd"):
                     p = write_ros2_mcap(d / f"inter{k}-{comp}.mcap", args.n, comp, topics)
                     n = (args.n // k) * k
-                    a = _best(lambda: _scan_decode(p, topics), args.repeat)
-                    b = _best(lambda: read_log(p, bindings=_interleaved_bindings(topics)), args.repeat)
+                    a = _best(lambda p=p, topics=topics: _scan_decode(p, topics), args.repeat)
+                    b = _best(lambda p=p, topics=topics: read_log(p, bindings=_interleaved_bindings(topics)), args.repeat)
                     rows.append((f"ROS 2 MCAP, {k} topics interleaved", comp, n, n / a, n / b))
         if args.only == "all":
             for comp in ("none", "zstd"):
                 p = write_ros2_mcap(d / f"slow-{comp}.mcap", args.n_slow, comp)
                 fastpath.ENABLED = False
-                a = _best(lambda: _scan_decode(p), 1)
-                b = _best(lambda: read_log(p), 1)
+                a = _best(lambda p=p: _scan_decode(p), 1)
+                b = _best(lambda p=p: read_log(p), 1)
                 fastpath.ENABLED = True
                 rows.append(("ROS 2 MCAP, exact path", comp, args.n_slow, args.n_slow / a, args.n_slow / b))
             p = write_ros1_mcap(d / "ros1.mcap", args.n_slow)
-            a = _best(lambda: _scan_decode(p), 1)
-            b = _best(lambda: read_log(p), 1)
+            a = _best(lambda p=p: _scan_decode(p), 1)
+            b = _best(lambda p=p: read_log(p), 1)
             rows.append(("ROS 1 MCAP, exact path", "zstd", args.n_slow, args.n_slow / a, args.n_slow / b))
             for kind, label in (("ros1", "ROS 1 .bag (rosbags)"), ("sqlite3", "rosbag2 sqlite3 (rosbags)")):
                 p = write_bag(d / ("a.bag" if kind == "ros1" else "bag2"), args.n_slow, kind)
-                b = _best(lambda: read_log(p), 1)
+                b = _best(lambda p=p: read_log(p), 1)
                 rows.append((label, "none", args.n_slow, float("nan"), args.n_slow / b))
             p = write_csv(d / "t.csv", args.n_slow)
-            b = _best(lambda: read_log(p), 1)
+            b = _best(lambda p=p: read_log(p), 1)
             rows.append(("CSV table (numpy loadtxt)", "none", args.n_slow, float("nan"), args.n_slow / b))
     print(f"{'format':32s} {'compr.':6s} {'messages':>9s} {'scan+decode msg/s':>18s} {'read_log msg/s':>15s}")
     for fmt, comp, n, a, b in rows:
-        sa = f"{a:,.0f}" if a == a else "-"
+        sa = "-" if np.isnan(a) else f"{a:,.0f}"
         print(f"{fmt:32s} {comp:6s} {n:>9,d} {sa:>18s} {b:>15,.0f}")
 
 
