@@ -258,9 +258,17 @@ def _example_robot(folder: str, urdf: str, name: str, locked: tuple[str, ...] = 
     return load_urdf(path, package_dirs=[share], locked_joints=locked, name=name)
 
 
+def _with_effort_limits(robot: RobotModel, limits: tuple[float, ...]) -> RobotModel:
+    robot.model.effortLimit[:] = np.asarray(limits)
+    return robot
+
+
 _BUILTIN: dict[str, Callable[[], RobotModel]] = {
     "panda": _load_panda,
-    "ur3": lambda: _example_robot("ur_description", "urdf/ur3_robot.urdf", "ur3"),
+    "ur3": lambda: _with_effort_limits(
+        _example_robot("ur_description", "urdf/ur3_robot.urdf", "ur3"),
+        (56.0, 56.0, 28.0, 12.0, 12.0, 12.0),  # UR3 datasheet; the URDF copies the UR10's 330 Nm
+    ),
     "ur5": lambda: _example_robot("ur_description", "urdf/ur5_robot.urdf", "ur5"),
     "ur10": lambda: _example_robot("ur_description", "urdf/ur10_robot.urdf", "ur10"),
     "xarm7": lambda: _example_robot("xarm_description", "urdf/xarm7.urdf", "xarm7"),

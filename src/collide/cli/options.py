@@ -104,6 +104,10 @@ def read_recording(
     )
     for w in rec.warnings:
         warn(w if w.startswith(str(path)) else f"{path}: {w}")
+    logged = rec.meta.get("robot")
+    if isinstance(logged, str) and logged != model.name:
+        warn(f"{path}: the log was recorded on '{logged}', analysed with the '{model.name}' model; "
+             f"pass --robot {logged} if that is not what you meant")  # fmt: skip
     return rec
 
 
