@@ -348,6 +348,22 @@ def test_interleaved_irregular_agrees(tmp_path: Path, case: str, monkeypatch: py
         _decoded_same(p, topic, monkeypatch)
 
 
+def test_name_without_nul_goes_exact(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A joint name whose terminating NUL is another byte (a buggy writer, or damage): the exact
+    decoder decides what that name is, on both paths."""
+    ev = _interleaved(300, TOPICS4[:2])
+    for j in (101, 400):  # a /tau_ext and a /joint_states message
+        data = bytearray(ev[j][3])
+        at = data.index(b"panda_joint3\x00") + len("panda_joint3")
+        data[at] = ord("X")
+        ev[j] = (*ev[j][:3], bytes(data))
+    p = _write(tmp_path / "nul.mcap", ev, compression="lz4")
+    assert _count_fast(p, "/joint_states") == (299, 1) and _count_fast(p, "/tau_ext") == (299, 1)
+    _assert_same(*_both(monkeypatch, p, bindings=BIND2))
+    for topic in TOPICS4[:2]:
+        assert _decoded_same(p, topic, monkeypatch) == 300
+
+
 def test_unchunked_interleaved_with_metadata_and_late_channel(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """No chunks: Metadata records between groups, and a channel whose Channel record comes at sample 300."""
     odd: dict[tuple[int, str], object] = {(i, "/desired"): None for i in range(300)}

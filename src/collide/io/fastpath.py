@@ -174,9 +174,9 @@ def parse_template(data: bytes) -> Template | None:
             (n,) = struct.unpack_from("<I", data, p)
             p += 4
             s = data[p : p + n]
-            if len(s) != n:
-                return None
-            names.append(s[:-1].decode("utf-8") if s.endswith(b"\x00") else s.decode("utf-8"))
+            if len(s) != n or not s.endswith(b"\x00"):
+                return None  # no NUL at the end (decoders differ on it): the exact decoder decides
+            names.append(s[:-1].decode("utf-8"))
             p += n
         arrays = []
         for _ in FIELDS:
