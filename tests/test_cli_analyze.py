@@ -141,3 +141,14 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def test_a_log_of_another_arm_names_the_robot_to_pass(tmp_path):
+    from collide.simulate import Scenario, simulate, write_log
+
+    log = write_log(simulate(Scenario(robot="ur5", duration_s=0.3)), tmp_path / "ur5.mcap")
+    r = runner.invoke(app, ["analyze", str(log)])
+    assert r.exit_code == 1 and "shoulder_pan_joint" in r.output and "--robot ur" in r.output
+    r = runner.invoke(app, ["analyze", str(log), "--robot", "ur5", "--json", str(tmp_path / "a.json")])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "a.json").read_text())["monitors"][0]["events"] == []

@@ -292,3 +292,17 @@ def load_robot(name: str = "panda") -> RobotModel:
         joint_names=tuple(model.names[1:]),
         link_frames=link_frames,
     )
+
+
+def robots_matching(joint_names: Sequence[str]) -> list[str]:
+    """Built-in robots whose joints are all among joint_names (for error messages)."""
+    names = set(joint_names)
+    found = []
+    for name in ROBOT_NAMES:
+        try:
+            model, _, _ = _load_builtin(name)
+        except ModelError:
+            continue
+        if set(model.names[1:]) <= names:
+            found.append(name)
+    return found

@@ -16,6 +16,7 @@ from collide.io.franka import franka_bindings, iiwa_bindings
 from collide.io.messages import Series
 from collide.io.paths import MessagePath, parse_path
 from collide.io.source import JointLimits, LogSource, TopicInfo
+from collide.robot import robots_matching
 from collide.signals import SIGNAL_NAMES, Contact, GroundTruth, Recording
 
 GT_TAU = "/collide/ground_truth/tau_ext"
@@ -239,9 +240,15 @@ def _order(
     if s.names is not None and target is not None:
         missing = [j for j in target if j not in s.names]
         if missing:
+            matching = robots_matching(s.names)
+            hint = (
+                f"these are the joints of {' / '.join(matching)}: pass --robot {matching[0]}"
+                if matching
+                else "pass the matching --robot/--urdf or fix the log"
+            )
             raise ModelError(
                 f"{file}: joints {missing} of the robot model are not in '{s.path}' "
-                f"(log joint names: {list(s.names)}); pass the matching --robot/--urdf or fix the log"
+                f"(log joint names: {list(s.names)}); {hint}"
             )
         idx = [s.names.index(j) for j in target]
         if idx == list(range(v.shape[1])):
