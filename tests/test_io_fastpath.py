@@ -348,20 +348,87 @@ def test_interleaved_irregular_agrees(tmp_path: Path, case: str, monkeypatch: py
         _decoded_same(p, topic, monkeypatch)
 
 
-def test_name_without_nul_goes_exact(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A joint name whose terminating NUL is another byte (a buggy writer, or damage): the exact
-    decoder decides what that name is, on both paths."""
-    ev = _interleaved(300, TOPICS4[:2])
-    for j in (101, 400):  # a /tau_ext and a /joint_states message
+@pytest.mark.parametrize("damage", ["name without NUL", "frame_id not UTF-8"])
+def test_odd_strings_go_exact(tmp_path: Path, damage: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A joint name whose terminating NUL is another byte (rosbags drops the last byte whatever
+    it is), a frame_id that is not UTF-8 (the exact decoders refuse the message): the exact
+    decoder decides, on both paths."""
+    ev = _interleaved(300, TOPICS4[:3])  # /joint_states, /tau_ext, /motor_states (frame "motor_frame")
+    if damage == "name without NUL":
+        topics, where, bind = ("/joint_states", "/tau_ext"), (151, 450), BIND2
+    else:
+        topics, where, bind = ("/motor_states",), (152, 302), {"q": "/motor_states.position"}
+    for j in where:
+        assert ev[j][1] in topics
         data = bytearray(ev[j][3])
-        at = data.index(b"panda_joint3\x00") + len("panda_joint3")
-        data[at] = ord("X")
+        if damage == "name without NUL":
+            data[data.index(b"panda_joint3\x00") + len("panda_joint3")] = ord("X")
+        else:
+            data[data.index(b"motor_frame") + 2] = 0xC3  # not UTF-8
         ev[j] = (*ev[j][:3], bytes(data))
-    p = _write(tmp_path / "nul.mcap", ev, compression="lz4")
-    assert _count_fast(p, "/joint_states") == (299, 1) and _count_fast(p, "/tau_ext") == (299, 1)
+    p = _write(tmp_path / "odd.mcap", ev, compression="lz4")
+    for topic in topics:
+        assert _count_fast(p, topic) == (300 - sum(ev[j][1] == topic for j in where), sum(ev[j][1] == topic for j in where))
+    a, b = _both(monkeypatch, p, bindings=bind)
+    if damage == "frame_id not UTF-8":  # both refuse the message; mcap_reader numbers it among the
+        # exactly decoded messages of the channel on the fast path (message 0), among all on the
+        # exact path (message 152 // 3 = 50): a known difference of mcap_reader, not of the scan
+        assert isinstance(a, str) and isinstance(b, str) and "does not decode" in a
+        assert a.replace("message 0 on", "message 50 on") == b
+    else:
+        _assert_same(a, b)
+        for topic in topics:
+            assert _decoded_same(p, topic, monkeypatch) == 300
+
+
+def _top_records(data: bytes) -> list[tuple[int, int, int]]:
+    """(opcode, offset, length) of the records outside chunks, file order."""
+    import struct
+
+    out, p = [], 8
+    while p < len(data) - 8:
+        op, (n,) = data[p], struct.unpack_from("<Q", data, p + 1)
+        out.append((op, p, n))
+        p += 9 + n
+    return out
+
+
+@pytest.mark.parametrize("damage", ["header", "summary channel", "message index, data CRC"])
+def test_damage_outside_chunks_same_as_exact(tmp_path: Path, damage: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Bytes the fast path does not need (header, summary section, message indexes) are still read
+    as the exact path reads them: a damage there gives the exact path's error, not a Recording."""
+    from mcap.writer import CompressionType, Writer
+
+    p = tmp_path / "ok.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f, compression=CompressionType.LZ4, chunk_size=20_000, enable_data_crcs=True)
+        w.start(profile="ros2", library="collide-tests")
+        sid = w.register_schema("sensor_msgs/msg/JointState", "ros2msg", JOINT_STATE_DEF.encode())
+        cids = [w.register_channel(t, "cdr", sid) for t in TOPICS4[:2]]
+        for i in range(400):
+            t = 10**9 + i * 10**6
+            for c, topic in zip(cids, TOPICS4[:2]):
+                w.add_message(c, t, _layout_msg(topic, i, t), t)
+        w.finish()
+    data = bytearray(p.read_bytes())
+    recs = _top_records(bytes(data))
+    ends = [i for i, r in enumerate(recs) if r[0] == 0x0F]
+    if damage == "header":
+        assert recs[0][0] == 0x01
+        data[data.index(b"ros2")] = 0xFF  # the profile string is no UTF-8 any more
+    elif damage == "summary channel":
+        _, at, _ = next(r for r in recs[ends[0]:] if r[0] == 0x04)
+        data[data.index(b"/tau_ext", at)] = 0xFF
+    else:
+        _, at, _ = next(r for r in recs if r[0] == 0x07)
+        data[at + 9 + 6 + 3] ^= 0x01  # a log time in the first message index
+    q = tmp_path / "bad.mcap"
+    q.write_bytes(bytes(data))
+    a, b = _both(monkeypatch, q, bindings=BIND2)
+    assert isinstance(b, str)  # the exact path refuses the file
+    _assert_same(a, b)
+    assert _count_fast(p, "/joint_states") == (400, 0)  # the undamaged one (data CRC set) goes fast
     _assert_same(*_both(monkeypatch, p, bindings=BIND2))
-    for topic in TOPICS4[:2]:
-        assert _decoded_same(p, topic, monkeypatch) == 300
 
 
 def test_unchunked_interleaved_with_metadata_and_late_channel(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -41,7 +41,9 @@ import numpy.typing as npt
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_METADATA, OP_DATA_END = 0x0C, 0x0F
+OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 0x07, 0x0C, 0x0F
+# header, chunk index, attachment, attachment index, statistics, metadata index, summary offset
+MCAP_PARSED = (0x01, 0x08, 0x09, 0x0A, 0x0B, 0x0D, 0x0E)
 MSG_HEADER = 31  # opcode 1 + length 8 + channel 2 + sequence 4 + log_time 8 + publish_time 8
 MAX_TEMPLATES = 4
 MAX_PERIOD = 32  # longest record pattern looked for (records of interleaved channels per group)
@@ -162,6 +164,10 @@ def parse_template(data: bytes) -> Template | None:
             return p + (-(p - 4)) % a
 
         (flen,) = struct.unpack_from("<I", data, p)
+        frame = data[p + 4 : p + 4 + flen]
+        if len(frame) != flen or (flen and not frame.endswith(b"\x00")):
+            return None
+        frame[:-1].decode("utf-8")  # not kept, but the exact decoder refuses a message where it fails
         p += 4 + flen
         p = align(p, 4)
         (count,) = struct.unpack_from("<I", data, p)
@@ -259,6 +265,26 @@ def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], 
         ch.raw.append((int(keys[i]), int(log_t[i]), bytes(rows[i, MSG_HEADER:])))
 
 
+def _mcap_parse(op: int, buf: Any, p: int, end: int) -> None:
+    """Parse the record body buf[p:end] with mcap's own record class, as the exact path will.
+
+    Raises:
+        Fallback: it does not parse, or reads past its record (the exact reader would then
+            go on at another place than the next record).
+    """
+    from io import BytesIO
+
+    from mcap import records as r
+    from mcap.data_stream import ReadDataStream
+
+    cls = {0x01: r.Header, 0x08: r.ChunkIndex, 0x09: r.Attachment, 0x0A: r.AttachmentIndex,
+           0x0B: r.Statistics, 0x0D: r.MetadataIndex, 0x0E: r.SummaryOffset}[op]
+    stream = ReadDataStream(BytesIO(bytes(buf[p : min(len(buf), end + 64)])))
+    cls.read(stream)  # type: ignore[attr-defined]
+    if stream.count > end - p:
+        raise Fallback("record read past its length")
+
+
 class _Scanner:
     def __init__(self, keep: Callable[[str, str, str], bool]) -> None:
         self.keep = keep
@@ -267,26 +293,37 @@ class _Scanner:
         self.metadata: dict[str, dict[str, str]] = {}
         self.region = 0
         self.stats = ScanStats()
+        self.stop = 0  # offset of the DataEnd / Footer record that ended the data section
 
     # records other than messages
-    def _record(self, op: int, buf: Any, p: int, end: int) -> bool:
-        """Handle one non-message record at content offset p; False at the end of the data section."""
+    def _record(self, op: int, buf: Any, p: int, end: int, in_chunk: bool) -> bool:
+        """Handle one non-message record at content offset p; False at the end of the data section.
+
+        Mirrors what mcap's StreamReader (the exact path) makes of the record, so that the fast
+        path only succeeds where the exact one would: inside a chunk only Schema, Channel and
+        Message records are read (and must fill their length exactly: the exact reader does not
+        skip padding there), anything else is skipped; outside, every record type mcap parses is
+        checked to parse within its length.
+        """
         body = memoryview(buf)[p:end]  # no copy: chunks are parsed in place
         if op == OP_SCHEMA:
             (sid,) = struct.unpack_from("<H", body, 0)
             name, q = _str(body, 2)
             enc, q = _str(body, q)
             data, q = _bytes(body, q)
-            self.schemas[sid] = (name, enc, data)
+            if in_chunk and q != len(body):
+                raise Fallback("schema record with padding inside a chunk")
+            self._schema(sid, name, enc, data)
         elif op == OP_CHANNEL:
             cid, sid = struct.unpack_from("<HH", body, 0)
             topic, q = _str(body, 4)
             enc, q = _str(body, q)
-            if cid not in self.channels:
-                name, senc, sdata = self.schemas.get(sid, ("", "", b""))
-                if sid != 0 and sid not in self.schemas:
-                    raise Fallback("channel before its schema")
-                self.channels[cid] = ChannelScan(cid, topic, enc, name, senc, sdata)
+            _, q = _map(body, q)
+            if in_chunk and q != len(body):
+                raise Fallback("channel record with padding inside a chunk")
+            self._channel(cid, sid, topic, enc)
+        elif in_chunk:
+            return True  # mcap's breakup_chunk skips every other record type
         elif op == OP_CHUNK:
             _start, _end_t, usize, crc = struct.unpack_from("<QQQI", body, 0)
             comp, q = _str(body, 28)
@@ -309,17 +346,64 @@ class _Scanner:
                 raise Fallback(f"compression {comp}")
             if len(data) != usize or (crc != 0 and zlib.crc32(data) != crc):
                 raise Fallback("chunk CRC or size")
-            self.records(data, 0, len(data))
+            self.records(data, 0, len(data), in_chunk=True)
         elif op == OP_METADATA:
             name, q = _str(body, 0)
             m, q = _map(body, q)
             self.metadata[name] = m
+        elif op == OP_MESSAGE_INDEX:
+            # channel id, then (log time, offset) pairs: the exact reader reads whole pairs
+            if len(body) < 6:
+                raise Fallback("short message index")
+            (n,) = struct.unpack_from("<I", body, 2)
+            if n % 16 or 6 + n > len(body):
+                raise Fallback("message index past its record")
         elif op in (OP_DATA_END, OP_FOOTER):
             return False
+        elif op in MCAP_PARSED:  # header, attachment, index records: rare here, mcap's own parser
+            _mcap_parse(op, buf, p, end)
         return True
 
-    def records(self, buf: Any, start: int, end: int) -> bool:
-        """Scan a record sequence; messages are gathered into periodic runs and handled by numpy."""
+    def _schema(self, sid: int, name: str, enc: str, data: bytes) -> None:
+        self.schemas[sid] = (name, enc, data)
+
+    def _channel(self, cid: int, sid: int, topic: str, enc: str) -> None:
+        if cid not in self.channels:
+            name, senc, sdata = self.schemas.get(sid, ("", "", b""))
+            if sid != 0 and sid not in self.schemas:
+                raise Fallback("channel before its schema")
+            self.channels[cid] = ChannelScan(cid, topic, enc, name, senc, sdata)
+
+    def summary(self, buf: Any, p: int, size: int) -> None:
+        """The records from the DataEnd (or Footer) at p to the end of the file, as the exact path
+        reads them: the data section CRC (when set), then mcap's StreamReader over the summary
+        section, its footer and magic; its Schema, Channel and Metadata records count as there."""
+        from io import BytesIO
+
+        from mcap.records import Channel, Message, Metadata, Schema
+        from mcap.stream_reader import StreamReader
+
+        if buf[p] == OP_DATA_END:
+            (crc,) = struct.unpack_from("<I", buf, p + 9)
+            if crc != 0 and zlib.crc32(buf[:p]) != crc:
+                raise Fallback("data section CRC")
+        reader = StreamReader(BytesIO(bytes(buf[p:size])), skip_magic=True, record_size_limit=size + 1)
+        for rec in reader.records:
+            if isinstance(rec, Schema):
+                self._schema(rec.id, rec.name, rec.encoding, bytes(rec.data))
+            elif isinstance(rec, Channel):
+                self._channel(rec.id, rec.schema_id, rec.topic, rec.message_encoding)
+            elif isinstance(rec, Metadata):
+                self.metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Message):  # a chunk or message after the data section
+                raise Fallback("messages after the data section")
+
+    def records(self, buf: Any, start: int, end: int, in_chunk: bool = False) -> bool:
+        """Scan a record sequence; messages are gathered into periodic runs and handled by numpy.
+
+        Returns:
+            False when a DataEnd or Footer record ended it (its offset is self.stop).
+        """
         self.region += 1
         arr = np.frombuffer(buf, dtype=np.uint8)
         runs: list[Run] = []
@@ -354,8 +438,9 @@ class _Scanner:
                 self.stats.single += 1
                 p = rec_end
                 continue
-            if not self._record(op, buf, p + 9, rec_end):
+            if not self._record(op, buf, p + 9, rec_end, in_chunk):
                 self._messages(arr, runs)
+                self.stop = p
                 return False
             p = rec_end
         self._messages(arr, runs)
@@ -531,9 +616,9 @@ def scan(path: str, keep: Callable[[str, str, str], bool]) -> FastScan:
                 if buf[:8] != MAGIC:
                     raise Fallback("no magic")
                 sc = _Scanner(keep)
-                ended = not sc.records(buf, 8, size - 8)
-                if not ended and buf[size - 8 :] != MAGIC:
-                    raise Fallback("no footer")
+                if sc.records(buf, 8, size - 8):
+                    raise Fallback("no DataEnd or Footer record")
+                sc.summary(buf, sc.stop, size)
             except Exception as err:  # noqa: BLE001 - also a decompressor's error: damaged input in general
                 failed = f"{type(err).__name__}: {err}"
             buf.release()  # out of the handler: the traceback, whose frames hold views of the mapping, is gone
