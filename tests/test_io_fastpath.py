@@ -208,7 +208,7 @@ def _interleaved(n: int, topics: tuple[str, ...], odd: dict[tuple[int, str], obj
 
 
 def _write(path: Path, events: list[tuple], compression: str = "zstd", chunk_size: int = 16 * 1024,
-           use_chunking: bool = True) -> Path:
+           use_chunking: bool = True, js_def: str = JOINT_STATE_DEF) -> Path:
     """Events ("msg", topic, t, cdr) / ("meta", name, {k: v}) in file order, with mcap's Writer;
     channels are registered when their first message comes (so a Channel record may sit mid-chunk)."""
     from mcap.writer import CompressionType, Writer
@@ -226,7 +226,7 @@ def _write(path: Path, events: list[tuple], compression: str = "zstd", chunk_siz
             _, topic, t, data = e
             if topic not in chans:
                 name, text = ("std_msgs/msg/Float64", FLOAT64_DEF) if topic == "/scalar" else (
-                    "sensor_msgs/msg/JointState", JOINT_STATE_DEF)
+                    "sensor_msgs/msg/JointState", js_def)
                 if name not in schemas:
                     schemas[name] = w.register_schema(name, "ros2msg", text.encode())
                 chans[topic] = w.register_channel(topic, "cdr", schemas[name])
@@ -379,6 +379,32 @@ def test_odd_strings_go_exact(tmp_path: Path, damage: str, monkeypatch: pytest.M
         _assert_same(a, b)
         for topic in topics:
             assert _decoded_same(p, topic, monkeypatch) == 300
+
+
+ROS2_JS_DEF = JOINT_STATE_DEF.replace("string[] name", "# joint names\nstring[] name  # one per joint").replace(
+    "MSG: std_msgs/Header", "MSG: std_msgs/msg/Header\n# Standard metadata")  # as rosbag2 embeds it, comments and all
+
+
+@pytest.mark.parametrize("definition", ["with comments", "fields swapped", "damaged"])
+def test_embedded_definition_decides(tmp_path: Path, definition: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fast path reads JointState by the standard layout only where the embedded definition is
+    the standard one or the exact decoder, built from it, reads a template's message the same way."""
+    js_def = {
+        "with comments": ROS2_JS_DEF,
+        "fields swapped": JOINT_STATE_DEF.replace("float64[] position\nfloat64[] velocity",
+                                                  "float64[] velocity\nfloat64[] position"),
+        "damaged": JOINT_STATE_DEF.replace("float64[] velocity", "float6#[] velocity"),
+    }[definition]
+    p = _write(tmp_path / "def.mcap", _interleaved(300, TOPICS4[:2]), compression="lz4", js_def=js_def)
+    fast, raw = _count_fast(p, "/joint_states")
+    assert (fast, raw) == ((300, 0) if definition == "with comments" else (0, 300))
+    a, b = _both(monkeypatch, p, bindings=BIND2)
+    _assert_same(a, b)
+    if definition == "fields swapped":  # the definition says the first array is velocity
+        x = np.sin(0.01 * np.arange(300)[:, None] + np.arange(7))
+        np.testing.assert_array_equal(a["dq"], x)  # type: ignore[index]
+    if definition == "damaged":
+        assert isinstance(a, str) and "cannot be parsed" in a
 
 
 def _top_records(data: bytes) -> list[tuple[int, int, int]]:

@@ -97,6 +97,8 @@ class ChannelScan:
     blocks: list[Block] = field(default_factory=list)
     raw: list[tuple[int, int, bytes]] = field(default_factory=list)  # (key, log_time, data)
     keep: bool | None = None
+    standard: bool | None = None  # the standard JointState definition (see _agrees)
+    agreed: set[tuple[Any, bytes]] = field(default_factory=set)  # layouts the exact decoder confirmed
 
     @property
     def is_joint_state_cdr(self) -> bool:
@@ -232,6 +234,94 @@ def _f8(rows: U8, a: int, b: int) -> npt.NDArray[np.float64]:
     return rows[:, a:b].copy().view("<f8").astype(np.float64, copy=False)
 
 
+_DECODERS: dict[tuple[str, str, str, bytes], Callable[[bytes], Any] | None] = {}
+
+
+def _exact_decoder(ch: ChannelScan) -> Callable[[bytes], Any] | None:
+    """The exact path's decoder of the channel (collide.io.mcap_reader: rosbags, mcap_ros2 where
+    rosbags refuses), None when it cannot be built (the exact path then raises its error)."""
+    key = (ch.encoding, ch.schema_name, ch.schema_encoding, ch.schema_data)
+    if key not in _DECODERS:
+        import contextlib
+        import io
+
+        from mcap.records import Schema
+
+        from collide.io.mcap_reader import McapSource
+
+        dec = None
+        if ch.schema_data:
+            schema = Schema(id=1, name=ch.schema_name, encoding=ch.schema_encoding, data=ch.schema_data)
+            try:
+                with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                    dec = McapSource._make_decoder(ch.encoding.lower(), ch, schema)  # type: ignore[arg-type]
+            except Exception:  # noqa: BLE001 - a definition the exact path cannot parse either
+                dec = None
+        _DECODERS[key] = dec
+    return _DECODERS[key]
+
+
+_STANDARD = (
+    ("", ("std_msgs/Header header", "string[] name", "float64[] position", "float64[] velocity", "float64[] effort")),
+    ("std_msgs/Header", ("builtin_interfaces/Time stamp", "string frame_id")),
+    ("builtin_interfaces/Time", ("int32 sec", "uint32 nanosec")),
+)
+
+
+def _is_standard_definition(text: bytes) -> bool:
+    """Is this the standard sensor_msgs/msg/JointState definition (comments and blank lines
+    aside, 'pkg/msg/Type' spelt 'pkg/Type')? Then template offsets are the decoders' layout."""
+    try:
+        lines = text.decode("utf-8").splitlines()
+    except UnicodeDecodeError:
+        return False
+    sections: list[tuple[str, list[str]]] = [("", [])]
+    for line in lines:
+        line = " ".join(line.split("#", 1)[0].split()).replace("/msg/", "/")
+        if not line:
+            continue
+        if set(line) == {"="}:
+            sections.append(("?", []))
+        elif line.startswith("MSG: ") and sections[-1] == ("?", []):
+            sections[-1] = (line[5:], [])
+        else:
+            sections[-1][1].append(line.replace("Header header", "std_msgs/Header header")
+                                   if line == "Header header" else line)
+    return sorted((n, tuple(f)) for n, f in sections) == sorted(_STANDARD)
+
+
+def _agrees(ch: ChannelScan, tmpl: Template) -> bool:
+    """Does the exact decoder read the template's own message as the template does?
+
+    Every message matching the template has the same bytes outside the stamp and the floats,
+    so the same layout for any decoder: one agreeing decode proves the template's offsets for
+    the embedded definition (a damaged one, or another type under the JointState name, fails).
+    """
+    if ch.standard is None:
+        ch.standard = ch.encoding == "cdr" and ch.schema_encoding == "ros2msg" and _is_standard_definition(ch.schema_data)
+    if ch.standard:
+        return True
+    seen = (tmpl.arrays, b"".join(tmpl.data[a:b] for a, b in tmpl.segments))
+    if seen in ch.agreed:
+        return True
+    dec = _exact_decoder(ch)
+    if dec is None:
+        return False
+    try:
+        m = dec(tmpl.data)
+        sec, nsec = struct.unpack_from("<iI", tmpl.data, 4)
+        if (m.header.stamp.sec, m.header.stamp.nanosec) != (sec, nsec) or list(m.name) != list(tmpl.names):
+            return False
+        for f, (o, c) in zip(FIELDS, tmpl.arrays):
+            got = np.asarray(getattr(m, f), dtype=np.float64)
+            if got.shape != (c,) or got.tobytes() != np.frombuffer(tmpl.data, "<f8", c, o).astype(np.float64).tobytes():
+                return False
+    except Exception:  # noqa: BLE001 - the exact decoder refuses it: leave the messages to it
+        return False
+    ch.agreed.add(seen)
+    return True
+
+
 def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], log_t: npt.NDArray[np.int64]) -> None:
     """Split rows (k, S) of one JointState channel into template blocks and exact leftovers.
 
@@ -253,6 +343,11 @@ def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], 
             ok &= _segment_equal(sub, MSG_HEADER + a, tmpl.data[a:b])
         m = sub if ok.all() else sub[ok]
         idx = pending[ok]
+        if not _agrees(ch, tmpl):
+            for i in idx:
+                ch.raw.append((int(keys[i]), int(log_t[i]), bytes(rows[i, MSG_HEADER:])))
+            pending = pending[~ok]
+            continue
         sec = m[:, MSG_HEADER + 4 : MSG_HEADER + 8].view("<i4")[:, 0].astype(np.int64)
         nsec = m[:, MSG_HEADER + 8 : MSG_HEADER + 12].view("<u4")[:, 0].astype(np.int64)
         arrays = tuple(
