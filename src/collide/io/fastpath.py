@@ -23,6 +23,14 @@ Design (../shared/docs/practical.md, "A fast path exists"):
   or 1; a different frame_id of equal length shifts the names (caught by the byte compare);
   empty sequences have no alignment padding; other channels interleave (grouped by id);
   a 00 00 encapsulation header (big-endian) never matches a little-endian template.
+* The template's layout is used only for the standard JointState definition, or where the
+  exact decoder built from the embedded definition reads the template's own message the same
+  way (a damaged definition, or another type under that name, leaves the messages to it).
+* Exactness also outside the messages: the scan succeeds only where mcap's StreamReader (the
+  exact path) would: records are parsed as it parses them (the header, channel metadata,
+  message indexes; inside chunks only schemas, channels and messages, without padding), the
+  summary section and footer are read by StreamReader itself, the data section CRC is checked
+  when set.
 Anything unexpected (truncation, CRC mismatch, odd records) raises Fallback, and the caller
 uses the exact reader, which also produces the precise error message.
 """
