@@ -293,8 +293,7 @@ def _is_standard_definition(text: bytes) -> bool:
         elif line.startswith("MSG: ") and sections[-1] == ("?", []):
             sections[-1] = (line[5:], [])
         else:
-            sections[-1][1].append(line.replace("Header header", "std_msgs/Header header")
-                                   if line == "Header header" else line)
+            sections[-1][1].append("std_msgs/Header header" if line == "Header header" else line)
     return sorted((n, tuple(f)) for n, f in sections) == sorted(_STANDARD)
 
 
