@@ -133,7 +133,7 @@ class FastScan:
 # ---- small parsers ----
 
 
-def _str(buf: bytes, p: int) -> tuple[str, int]:
+def _str(buf: bytes | memoryview, p: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", buf, p)
     p += 4
     if p + n > len(buf):
@@ -141,7 +141,7 @@ def _str(buf: bytes, p: int) -> tuple[str, int]:
     return bytes(buf[p : p + n]).decode("utf-8"), p + n
 
 
-def _bytes(buf: bytes, p: int) -> tuple[bytes, int]:
+def _bytes(buf: bytes | memoryview, p: int) -> tuple[bytes, int]:
     (n,) = struct.unpack_from("<I", buf, p)
     p += 4
     if p + n > len(buf):
@@ -149,7 +149,7 @@ def _bytes(buf: bytes, p: int) -> tuple[bytes, int]:
     return bytes(buf[p : p + n]), p + n
 
 
-def _map(buf: bytes, p: int) -> tuple[dict[str, str], int]:
+def _map(buf: bytes | memoryview, p: int) -> tuple[dict[str, str], int]:
     (n,) = struct.unpack_from("<I", buf, p)
     p += 4
     end = p + n
@@ -227,10 +227,13 @@ def _segment_equal(rows: U8, off: int, want: bytes) -> npt.NDArray[np.bool_]:
     """
     n = len(want)
     if n < 8:
-        return (rows[:, off : off + n] == np.frombuffer(want, dtype=np.uint8)).all(axis=1)
+        same: npt.NDArray[np.bool_] = (
+            rows[:, off : off + n] == np.frombuffer(want, dtype=np.uint8)
+        ).all(axis=1)
+        return same
     nw = n // 8
     words = rows[:, off : off + 8 * nw].view("<u8")
-    ok = (words == np.frombuffer(want[: 8 * nw], dtype="<u8")).all(axis=1)
+    ok: npt.NDArray[np.bool_] = (words == np.frombuffer(want[: 8 * nw], dtype="<u8")).all(axis=1)
     if n % 8:
         tail = rows[:, off + n - 8 : off + n].view("<u8")[:, 0]
         ok &= tail == np.frombuffer(want[n - 8 :], dtype="<u8")[0]
@@ -433,22 +436,22 @@ class _Scanner:
             q += 8
             if q + n > len(body):
                 raise Fallback("chunk past end")
-            data = body[q : q + n]
+            packed: bytes | memoryview = body[q : q + n]
             if usize > 64 * n + (1 << 20):  # no real chunk compresses 64:1; a damaged size field
                 raise Fallback("implausible uncompressed size")
             if comp == "zstd":
                 import zstandard
 
-                data = zstandard.decompress(data, usize)
+                packed = zstandard.decompress(packed, usize)
             elif comp == "lz4":
                 import lz4.frame
 
-                data = lz4.frame.decompress(data)
+                packed = lz4.frame.decompress(packed)
             elif comp != "":
                 raise Fallback(f"compression {comp}")
-            if len(data) != usize or (crc != 0 and zlib.crc32(data) != crc):
+            if len(packed) != usize or (crc != 0 and zlib.crc32(packed) != crc):
                 raise Fallback("chunk CRC or size")
-            self.records(data, 0, len(data), in_chunk=True)
+            self.records(packed, 0, len(packed), in_chunk=True)
         elif op == OP_METADATA:
             name, q = _str(body, 0)
             m, q = _map(body, q)
