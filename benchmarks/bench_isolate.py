@@ -58,7 +58,7 @@ def bench_rays(console: Console, robot: RobotModel) -> None:
         for fn in (intersect_lines, intersect_lines_embree):
             t0 = time.perf_counter()
             for _ in range(20):
-                out = fn(surface, p, d)
+                fn(surface, p, d)
             times.append((time.perf_counter() - t0) / 20 * 1e3)
         a, e = intersect_lines(surface, p, d), intersect_lines_embree(surface, p, d)
         same = bool(np.array_equal(a.count, e.count))

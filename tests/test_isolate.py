@@ -209,7 +209,7 @@ def test_line_missing_the_mesh(robot: RobotModel) -> None:
     assert any("misses" in n for n in est.notes)
     # the nearest point really is the nearest: no surface sample is closer to the line
     pts, _ = surface.sample(20000, seed=1)
-    pm, dm = robot.data.oMi[7], None
+    pm = robot.data.oMi[7]
     pts_w = (pm.rotation @ pts.T).T + pm.translation
     u = f_w / np.linalg.norm(f_w)
     rel = pts_w - p_w

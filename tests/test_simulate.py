@@ -177,7 +177,7 @@ def test_mcap_has_the_simulator_layout(flexible_push, tmp_path):
         for schema, channel, message, msg in reader.iter_decoded_messages(topics=cdr):
             assert schema.name == "sensor_msgs/msg/JointState"
             decoded.setdefault(channel.topic, []).append((message, msg))
-        for schema, channel, message in reader.iter_messages(topics=["/collide/ground_truth/contacts"]):
+        for _schema, channel, message in reader.iter_messages(topics=["/collide/ground_truth/contacts"]):
             assert channel.message_encoding == "json"
             decoded.setdefault(channel.topic, []).append((message, None))
         compression = {c.compression for c in summary.chunk_indexes}

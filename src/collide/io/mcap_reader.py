@@ -428,7 +428,7 @@ def restamp(path: str, topic: str, msgs: list[tuple[int, Any]], time_source: str
     if time_source == "log":
         return msgs
     out = []
-    for t, m in msgs:
+    for _, m in msgs:
         s = stamp_ns(m)
         if s is None:
             raise LogReadError(
