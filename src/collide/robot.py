@@ -5,7 +5,8 @@ Offline, the dynamics terms of all samples are independent of each other (method
 parallel RNEA and the identities
     g = NE(q, 0, 0),  M qd = NE_0(q, 0, qd),  C qd = NE(q, qd, 0) - g,
     Mdot qd = d/de [M(q + e qd) qd]  (a directional derivative in q, exact to O(h^2)),
-    C^T qd = Mdot qd - C qd          (from Mdot = C + C^T, eq. 2).
+    C^T qd = Mdot qd - C qd          (from Mdot = C + C^T, eq. 2),
+    so beta = g - C^T qd = NE(q, qd, 0) - Mdot qd (eq. 43) in three calls.
 """
 
 from __future__ import annotations
@@ -147,24 +148,31 @@ class RobotModel:
         return self.mass_matrix_dot_times(q, dq) - self.coriolis(q, dq)
 
     def beta(self, q: FloatArray, dq: FloatArray) -> FloatArray:
-        """beta = g(q) - C^T(q, dq) dq (eq. 43), (N, n)."""
-        return self.gravity(q) - self.coriolis_transpose(q, dq)
+        """beta = g(q) - C^T(q, dq) dq (eq. 43), (N, n).
 
-    def momentum_and_beta(self, q: FloatArray, dq: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(p, beta) of the momentum observer in five batched RNEA calls, each (N, n)."""
-        return self.momentum(q, dq), self.beta(q, dq)
+        As NE(q, dq, 0) - Mdot dq = (g + C dq) - (C dq + C^T dq): three batched RNEA calls.
+        """
+        return self._rnea(q, dq, np.zeros_like(q)) - self.mass_matrix_dot_times(q, dq)
 
     def inverse_dynamics(self, q: FloatArray, dq: FloatArray, ddq: FloatArray) -> FloatArray:
         """M(q) ddq + C(q, dq) dq + g(q) [Nm], (N, n)."""
         return self._rnea(q, dq, ddq)
 
-    def mass_matrices(self, q: FloatArray) -> FloatArray:
-        """M(q) for every sample, (N, n, n). Pinocchio has no parallel CRBA: a C++ call per sample."""
-        out = np.empty((q.shape[0], self.n, self.n))
-        model, data = self.model, self.data
-        for k in range(q.shape[0]):
-            M = pin.crba(model, data, q[k])
-            out[k] = np.triu(M) + np.triu(M, 1).T
+    def mass_matrices(self, q: FloatArray, chunk: int = 20_000) -> FloatArray:
+        """M(q) for every sample, (N, n, n): column j = NE_0(q, 0, e_j), one batched RNEA per chunk.
+
+        Pinocchio has no parallel CRBA; these columns equal a CRBA per sample to ~1e-15 and are
+        about 2.5x faster (Panda: 4 vs 10.5 us/sample). Chunked: n x chunk states in memory at once.
+        """
+        n_samples, n = q.shape
+        out = np.empty((n_samples, n, n))
+        eye = np.eye(n)
+        for start in range(0, n_samples, chunk):
+            block = q[start : start + chunk]
+            k = block.shape[0]
+            cols = self.momentum(np.repeat(block, n, axis=0), np.tile(eye, (k, 1)))  # (k n, n): M e_j
+            m = cols.reshape(k, n, n).transpose(0, 2, 1)
+            out[start : start + k] = 0.5 * (m + m.transpose(0, 2, 1))  # exactly symmetric
         return out
 
     # ---- kinematics ----

@@ -159,21 +159,8 @@ def apply_variant(
 
 
 def mass_matrices(robot: RobotModel, q: FloatArray, chunk: int = 20_000) -> FloatArray:
-    """M(q) for every sample, (N, n, n), column j = NE_0(q, 0, e_j) in one batched RNEA per chunk.
-
-    Same values as robot.mass_matrices (a CRBA per sample) to ~1e-15, about twice as fast
-    through Pinocchio's parallel RNEA; chunked so n x chunk states are in memory at once.
-    """
-    n_samples, n = q.shape
-    out = np.empty((n_samples, n, n))
-    eye = np.eye(n)
-    for start in range(0, n_samples, chunk):
-        block = q[start : start + chunk]
-        k = block.shape[0]
-        cols = robot.momentum(np.repeat(block, n, axis=0), np.tile(eye, (k, 1)))  # (k n, n): M e_j
-        m = cols.reshape(k, n, n).transpose(0, 2, 1)
-        out[start : start + k] = 0.5 * (m + m.transpose(0, 2, 1))  # exactly symmetric
-    return out
+    """M(q) for every sample, (N, n, n): robot.mass_matrices (batched RNEA columns)."""
+    return robot.mass_matrices(q, chunk)
 
 
 def lowpass_first_order(x: FloatArray, dt: float, k: float) -> FloatArray:

@@ -21,7 +21,7 @@ from collide.monitors.base import (
     missing_signals,
     register,
 )
-from collide.monitors.common import apply_variant, mass_matrices, missing_variant
+from collide.monitors.common import apply_variant, missing_variant
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -35,10 +35,10 @@ def _beta_ne_fd(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> 
     """Section III-F method 1: beta = NE(q, dq, 0) - (M_k - M_{k-1}) / T_s dq.
 
     Mdot by a backward time difference of M along the log (forward at the first sample; M by
-    batched NE_0 columns, common.mass_matrices);
+    batched NE_0 columns, RobotModel.mass_matrices);
     NE(q, dq, 0) = C dq + g. Accurate to O(T_s): differs from the exact beta where M changes fast.
     """
-    mass = mass_matrices(robot, q)  # (N, n, n)
+    mass = robot.mass_matrices(q)  # (N, n, n)
     mdot = np.zeros_like(mass)
     if q.shape[0] > 1:
         mdot[1:] = np.diff(mass, axis=0) / dt
@@ -69,6 +69,19 @@ BETA_METHODS: dict[str, Callable[[RobotModel, FloatArray, FloatArray, float], Fl
 }
 
 
+def beta_terms(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float, method: str) -> FloatArray:
+    """beta = g - C^T dq (eq. 43) by the Section III-F method named `method`, (N, n).
+
+    Raises:
+        MonitorError: `method` is not one of BETA_METHODS.
+    """
+    try:
+        beta_fn = BETA_METHODS[method]
+    except KeyError:
+        raise MonitorError(f"unknown beta method '{method}' (known: {', '.join(BETA_METHODS)})") from None
+    return beta_fn(robot, q, dq, dt)
+
+
 def momentum_residual(
     robot: RobotModel,
     q: FloatArray,
@@ -78,14 +91,8 @@ def momentum_residual(
     settings: MonitorSettings,
 ) -> FloatArray:
     """r of eq. 46 (tau = tau_m) or eq. 67 (tau = tau_J), (N, n)."""
-    try:
-        beta_fn = BETA_METHODS[settings.beta_method]
-    except KeyError:
-        raise MonitorError(
-            f"unknown beta method '{settings.beta_method}' (known: {', '.join(BETA_METHODS)})"
-        ) from None
+    beta = beta_terms(robot, q, dq, dt, settings.beta_method)  # eq. 43
     p = robot.momentum(q, dq)  # p = M(q) dq, eq. 9
-    beta = beta_fn(robot, q, dq, dt)  # eq. 43
     return first_order_observer(p, tau - beta, dt, settings.k_o)
 
 
@@ -152,4 +159,4 @@ def default_monitor(rec: Recording) -> str:
     )
 
 
-__all__ = ["BETA_METHODS", "default_monitor", "momentum_residual"]
+__all__ = ["BETA_METHODS", "beta_terms", "default_monitor", "momentum_residual"]

@@ -30,7 +30,6 @@ from collide.monitors.base import (
 )
 from collide.monitors.common import (
     apply_variant,
-    mass_matrices,
     missing_link_state,
     missing_torque,
     missing_variant,
@@ -74,7 +73,7 @@ def velocity_residual(
     n_samples, n = q.shape
     if n_samples < 2:
         return np.zeros_like(q)
-    mass = mass_matrices(robot, q)  # (N, n, n)
+    mass = robot.mass_matrices(q)  # (N, n, n)
     u = tau - robot.inverse_dynamics(q, dq, np.zeros_like(q))  # tau - n(q, dq)
     m_mid = 0.5 * (mass[1:] + mass[:-1])  # interval mean M_k, k = 1..N-1
     lam, vec = np.linalg.eigh(m_mid)  # M_k = V diag(lam) V^T, lam > 0
