@@ -94,13 +94,17 @@ def _cutoff_hz(settings: MonitorSettings) -> float:
 SAME_TRAJECTORY_RAD = 1e-3
 
 
+def _on_clock(t: FloatArray, run: Recording, signal: str) -> FloatArray:
+    """run[signal] (M, m) linearly interpolated onto the times t [s] (held past its ends), (N, m)."""
+    x, ts = run[signal], run.t_s
+    return np.column_stack([np.interp(t, ts, x[:, j]) for j in range(x.shape[1])])
+
+
 def trajectory_gap(rec: Recording, run: Recording) -> float | None:
     """max |q_d - q_d,run| [rad] with run's q_d interpolated onto rec's clock; None without q_d."""
     if not (rec.has("q_d") and run.has("q_d")) or run["q_d"].shape[1] != rec["q_d"].shape[1]:
         return None
-    t, ts, qd = rec.t_s, run.t_s, run["q_d"]
-    ref = np.column_stack([np.interp(t, ts, qd[:, j]) for j in range(qd.shape[1])])
-    return float(np.abs(ref - rec["q_d"]).max())
+    return float(np.abs(_on_clock(rec.t_s, run, "q_d") - rec["q_d"]).max())
 
 
 def tube_reference(
@@ -134,8 +138,7 @@ def tube_reference(
                 f"reference {run.path or k + 1} is shorter ({run.duration_s:.3f} s) than the log "
                 f"({rec.duration_s:.3f} s): held at its last value"
             )
-        ts = run.t_s
-        aligned.append(np.column_stack([np.interp(t, ts, x[:, j]) for j in range(n)]))
+        aligned.append(_on_clock(t, run, signal))
 
     stack = np.stack(aligned)  # (R, N, n)
     ref = stack.mean(axis=0)
