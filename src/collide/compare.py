@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -62,15 +62,7 @@ class Rated:
     measurements_flexible: str | None  # Table II
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "method": self.method,
-            "complexity": self.complexity,
-            "memory": self.memory,
-            "dual_use": self.dual_use,
-            "overall": self.overall,
-            "measurements_rigid": self.measurements_rigid,
-            "measurements_flexible": self.measurements_flexible,
-        }
+        return asdict(self)
 
 
 _QH = "q or q_hat = theta - K_J^-1 tau_J"
@@ -306,6 +298,20 @@ class _Acc:
     skipped: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
+    def add_result(self, rec: Recording, result: MonitorResult, thr: Thresholds,
+                   classes: Sequence[ContactClass]) -> None:  # fmt: skip
+        """Count one log's run: its samples, thresholds, events, and their score against ground truth."""
+        self.logs += 1
+        self.samples += rec.n_samples
+        self.unit = result.unit
+        self.isolates = result.isolates and result.per_joint
+        self.notes.extend(result.notes)
+        self.thresholds.add(thr.source)
+        events = detect_events(rec.t_s, result.residual, thr, isolates=self.isolates)
+        self.events += len(events)
+        if rec.ground_truth is not None:
+            self.add_score(score_events(events, rec.ground_truth, t_s=rec.t_s, thresholds=thr), classes)
+
     def add_score(self, score: Score, classes: Sequence[ContactClass]) -> None:
         self.scores.append(score)
         for cs, cls in zip(score.contacts, classes):
@@ -409,7 +415,6 @@ def compare_monitors(
     _warm_up(recordings, robot, monitors, settings)
     sources: set[str] = set()
     for rec in recordings:
-        t_s = rec.t_s
         classes: list[ContactClass] = []
         if rec.ground_truth is not None:
             classes = [classify_contact(robot, rec, c) for c in rec.ground_truth.contacts]
@@ -427,30 +432,11 @@ def compare_monitors(
                 acc.skipped.append(str(err))
                 continue
             acc.seconds += time.perf_counter() - start
-            acc.samples += rec.n_samples
-            acc.logs += 1
-            acc.unit = result.unit
-            acc.isolates = result.isolates and result.per_joint
-            acc.notes.extend(result.notes)
-            thr = _thresholds(thresholds_file, monitor.name, result, robot)
-            acc.thresholds.add(thr.source)
-            events = detect_events(t_s, result.residual, thr, isolates=acc.isolates)
-            acc.events += len(events)
-            if rec.ground_truth is not None:
-                acc.add_score(score_events(events, rec.ground_truth, t_s=t_s, thresholds=thr), classes)
+            acc.add_result(rec, result, _thresholds(thresholds_file, monitor.name, result, robot), classes)
         if rec.has(REFERENCE_ROW):
-            result = MonitorResult(REFERENCE_ROW, rec[REFERENCE_ROW], notes=("the robot's own estimate",))
-            thr = _thresholds(thresholds_file, REFERENCE_ROW, result, robot)
-            ref_acc.logs += 1
-            ref_acc.samples += rec.n_samples
-            ref_acc.unit = "Nm"
-            ref_acc.isolates = True
-            ref_acc.thresholds.add(thr.source)
-            ref_acc.notes.append(f"from {rec.sources.get(REFERENCE_ROW, 'the log')}")
-            events = detect_events(t_s, result.residual, thr, isolates=True)
-            ref_acc.events += len(events)
-            if rec.ground_truth is not None:
-                ref_acc.add_score(score_events(events, rec.ground_truth, t_s=t_s, thresholds=thr), classes)
+            note = f"from {rec.sources.get(REFERENCE_ROW, 'the log')}"
+            result = MonitorResult(REFERENCE_ROW, rec[REFERENCE_ROW], notes=(note,))
+            ref_acc.add_result(rec, result, _thresholds(thresholds_file, REFERENCE_ROW, result, robot), classes)
     rows = [_row(m.name, tuple(m.needs), m.summary, accs[m.name], ground_truth) for m in monitors]
     if ref_acc.logs:
         rows.append(_row(REFERENCE_ROW, (REFERENCE_ROW,), "the robot's built-in tau_ext estimate",
