@@ -309,7 +309,7 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
         if fric_link:
             tau -= fric_link * np.tanh(v / FRICTION_VELOCITY)
         if ripple_a:
-            tau += ripple_a * np.sin(ripple_w * motor_pos + ripple_phase)
+            tau += ripple(motor_pos)
         return tau
 
     if flexible:
