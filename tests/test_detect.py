@@ -116,6 +116,28 @@ def test_bad_threshold_files_are_config_errors(tmp_path):
         load_thresholds(tmp_path / "missing.toml", "momentum", 7)
 
 
+@pytest.mark.parametrize(
+    ("text", "pattern"),
+    [
+        ('threshold = "abc"', r"expected 7 positive values, got 'abc'"),
+        ("threshold = [[1, 2], [3]]", "expected 7 positive values"),
+        ("threshold = [1, 2]", r"expected 7 positive values, got \[1.0, 2.0\]"),
+        ("[monitors]\nmomentum = 5", "'monitors.momentum' is not a table"),
+        ("monitors = 3", "'monitors' must be a table"),
+    ],
+)
+def test_malformed_threshold_values_are_config_errors(tmp_path, text, pattern):
+    path = tmp_path / "th.toml"
+    path.write_text(text + "\n")
+    with pytest.raises(ConfigError, match=pattern):
+        load_thresholds(path, "momentum", 7)
+
+
+def test_threshold_path_that_is_a_folder_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="cannot be read"):
+        load_thresholds(tmp_path, "momentum", 7)
+
+
 def test_overlapping_contacts_share_one_event_and_the_highest_link():
     """A second contact starting during a running event is detected (delay 0); link = max (eq. 58)."""
     t = np.arange(3000) * DT

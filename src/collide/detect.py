@@ -175,15 +175,28 @@ def _read_toml(path: Path) -> dict[str, object]:
         return tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"thresholds file '{path}' not found") from None
+    except OSError as err:
+        raise ConfigError(f"thresholds file '{path}' cannot be read ({err.strerror}); pass a TOML file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"thresholds file '{path}' is not valid TOML: {err}") from err
 
 
+def _monitor_tables(path: Path, doc: dict[str, object]) -> dict[str, object]:
+    """The ``[monitors]`` table of a thresholds file ({} when absent)."""
+    monitors = doc.get("monitors", {})
+    if not isinstance(monitors, dict):
+        raise ConfigError(
+            f"thresholds file '{path}': 'monitors' must be a table of [monitors.<name>] sections; "
+            "write it as collide calibrate-threshold does"
+        )
+    return monitors
+
+
 def has_thresholds(path: str | Path, monitor: str) -> bool:
     """Whether the TOML file gives thresholds for this monitor (or for every monitor)."""
-    doc = _read_toml(Path(path))
-    monitors = doc.get("monitors", {})
-    return "threshold" in doc or (isinstance(monitors, dict) and monitor in monitors)
+    path = Path(path)
+    doc = _read_toml(path)
+    return "threshold" in doc or monitor in _monitor_tables(path, doc)
 
 
 def load_thresholds(path: str | Path, monitor: str, n_columns: int) -> Thresholds:
@@ -197,22 +210,27 @@ def load_thresholds(path: str | Path, monitor: str, n_columns: int) -> Threshold
     """
     path = Path(path)
     doc = _read_toml(path)
-    monitors = doc.get("monitors", {})
-    section = monitors.get(monitor, {}) if isinstance(monitors, dict) else {}
+    section = _monitor_tables(path, doc).get(monitor, {})
+    if not isinstance(section, dict):
+        raise ConfigError(
+            f"thresholds file '{path}': 'monitors.{monitor}' is not a table; "
+            f"write [monitors.{monitor}] threshold = [...]"
+        )
     raw = section.get("threshold", doc.get("threshold"))
     if raw is None:
         raise ConfigError(
             f"thresholds file '{path}' has no threshold for monitor '{monitor}'; add "
             f"[monitors.{monitor}] threshold = [...] (collide calibrate-threshold writes one)"
         )
-    values = np.atleast_1d(np.asarray(raw, dtype=np.float64))
+    expected = f"expected {n_columns} positive values"
+    try:
+        values = np.atleast_1d(np.asarray(raw, dtype=np.float64))
+    except (TypeError, ValueError):
+        raise ConfigError(f"thresholds file '{path}', monitor '{monitor}': {expected}, got {raw!r}") from None
     if values.size == 1:
-        values = np.full(n_columns, float(values[0]))
+        values = np.full(n_columns, float(values.flat[0]))
     if values.shape != (n_columns,) or not np.all(values > 0):
-        raise ConfigError(
-            f"thresholds file '{path}', monitor '{monitor}': expected {n_columns} positive "
-            f"values, got {list(values)}"
-        )
+        raise ConfigError(f"thresholds file '{path}', monitor '{monitor}': {expected}, got {values.tolist()}")
     return Thresholds(values=values, source=f"file: {path}")
 
 
