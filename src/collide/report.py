@@ -21,7 +21,7 @@ def write_atomic(path: str | Path, text: str) -> None:
     """Write text to path through a temporary file in the same folder and a rename.
 
     Raises:
-        ConfigError: the folder does not exist or is not writable.
+        ConfigError: the folder does not exist or is not writable, or path is a folder.
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
@@ -36,9 +36,10 @@ def write_atomic(path: str | Path, text: str) -> None:
             f.write(text)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    except OSError as err:  # e.g. path is a folder, or the disk is full
+        raise ConfigError(f"cannot write '{path}': {err.strerror}; pass a file path in a writable folder") from err
+    finally:
+        Path(tmp).unlink(missing_ok=True)  # gone already after the rename
 
 
 def _umask() -> int:
