@@ -93,6 +93,10 @@ def test_calibrated_thresholds_detect_the_hit_and_stay_quiet_on_free_motion(tmp_
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--signal", "torque=/x.y"], "unknown signal 'torque'"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--k-o", "-1"], "must be > 0"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--robot", "kuka"], "unknown robot 'kuka'"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--k-o", "nan"], "must be > 0"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--variant", "nope"], "--variant 'nope' unknown"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--stiffness", "nan"], "finite and > 0"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--thresholds", str(SAMPLES)], "cannot be read"),
     ],
 )
 def test_bad_input_is_one_error_line_and_exit_1(tmp_path, args, message):
@@ -102,6 +106,19 @@ def test_bad_input_is_one_error_line_and_exit_1(tmp_path, args, message):
     assert r.exception is None or isinstance(r.exception, SystemExit)
     assert message in r.output and "Traceback" not in r.output
     assert not out.exists() and not list(tmp_path.glob(".never.json.*"))
+
+
+def test_calibrate_margin_must_be_a_finite_number(tmp_path):
+    out = tmp_path / "th.toml"
+    r = runner.invoke(app, ["calibrate-threshold", str(SAMPLES / "free-motion.mcap"), "--margin", "nan", "-o", str(out)])
+    assert r.exit_code == 1 and "finite number >= 0" in r.output and not out.exists(), r.output
+
+
+def test_report_path_that_is_a_folder_is_one_error_line(tmp_path):
+    r = runner.invoke(app, ["analyze", str(SAMPLES / "hit-moving.mcap"), "--json", str(tmp_path)])
+    assert r.exit_code == 1, r.output
+    assert "cannot write" in r.output and "Traceback" not in r.output
+    assert list(tmp_path.iterdir()) == []  # no temporary file left behind
 
 
 def test_error_text_with_brackets_is_printed_verbatim(tmp_path):

@@ -25,8 +25,8 @@ from collide.cli.options import (
     build_settings,
     parse_bindings,
     read_recording,
+    resolve_monitors,
 )
-from collide.monitors import MONITORS
 from collide.monitors.momentum import default_monitor
 from collide.report import (
     analyses_csv,
@@ -37,15 +37,6 @@ from collide.report import (
     tracks_csv,
     write_atomic,
 )
-
-
-def resolve_monitors(names: list[str] | None, default: str) -> list[str]:
-    """--monitor values ('all' expands to the registry) or the default monitor."""
-    if not names:
-        return [default]
-    if "all" in names:
-        return sorted(MONITORS)
-    return list(dict.fromkeys(names))
 
 
 @app.command()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -9,7 +10,6 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from collide.cli.analyze import resolve_monitors
 from collide.cli.app import app, console, handles_errors, warn
 from collide.cli.options import (
     BetaOpt,
@@ -26,6 +26,7 @@ from collide.cli.options import (
     build_settings,
     parse_bindings,
     read_recording,
+    resolve_monitors,
 )
 from collide.analysis import REFERENCE
 from collide.detect import calibrate_thresholds, contact_free_mask, format_thresholds_toml
@@ -55,8 +56,8 @@ def calibrate_threshold(
     time: TimeOpt = "log",
 ) -> None:
     """Write thresholds = max |mu| over the logs + margin, per monitor and joint (eq. 54)."""
-    if margin < 0:
-        raise ConfigError(f"--margin {margin}: must be >= 0")
+    if not 0 <= margin < math.inf:
+        raise ConfigError(f"--margin {margin}: must be a finite number >= 0")
     model = build_robot(robot, urdf, package_dir)
     settings = build_settings(model, k_o, beta_method, variant, stiffness)
     bindings = parse_bindings(signal)

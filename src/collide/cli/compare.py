@@ -30,10 +30,10 @@ from collide.cli.options import (
     build_settings,
     parse_bindings,
     read_recording,
+    resolve_monitors,
 )
 from collide.compare import Comparison, CompareRow, compare_monitors, comparison_csv_rows
 from collide.errors import ConfigError
-from collide.monitors import MONITORS
 from collide.report import write_atomic
 
 
@@ -192,7 +192,7 @@ def compare(
     if reference:
         runs = tuple(read_recording(p, model, bindings, time) for p in reference)
         settings = replace(settings, reference_runs=runs)
-    names = sorted(MONITORS) if (not monitor or "all" in monitor) else list(dict.fromkeys(monitor))
+    names = resolve_monitors(monitor, "all")
     result = compare_monitors(recordings, model, names, settings, thresholds)
     console.print(comparison_table(result, console.width))
     if json_out is not None:

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
 from collide.errors import ConfigError
-from collide.monitors import MonitorSettings
+from collide.monitors import MONITORS, MonitorSettings
+from collide.monitors.common import VARIANTS
+from collide.monitors.momentum import BETA_METHODS
 from collide.robot import ROBOT_NAMES, RobotModel, load_robot, load_urdf
 from collide.signals import SIGNAL_NAMES, Recording
 from collide.cli.app import warn
@@ -52,33 +55,34 @@ TimeOpt = Annotated[str, typer.Option("--time", help="Time stamps: log (receive)
 
 
 def parse_bindings(signals: list[str] | None) -> dict[str, str]:
-    """Turn ['tau_J=/joint_states.effort', ...] into {'tau_J': '/joint_states.effort'}.
+    """--signal items as {signal: message path} (collide.io.parse_bindings).
 
     Raises:
         ConfigError: malformed item or unknown signal name.
     """
-    out: dict[str, str] = {}
-    for item in signals or []:
-        name, sep, path = item.partition("=")
-        name, path = name.strip(), path.strip()
-        if not sep or not name or not path:
-            raise ConfigError(f"--signal '{item}': expected NAME=/topic.field, e.g. tau_J=/joint_states.effort")
-        if name not in SIGNAL_NAMES:
-            raise ConfigError(f"--signal '{item}': unknown signal '{name}' (known: {', '.join(SIGNAL_NAMES)})")
-        out[name] = path
-    return out
+    from collide.io import parse_bindings as parse  # imported here: io pulls in every reader
+
+    return parse(signals or [])
+
+
+def resolve_monitors(names: list[str] | None, default: str) -> list[str]:
+    """--monitor values, or the default; 'all' expands to the registry."""
+    names = names or [default]
+    if "all" in names:
+        return sorted(MONITORS)
+    return list(dict.fromkeys(names))
 
 
 def parse_floats(text: str | None, option: str) -> tuple[float, ...] | None:
-    """'5000' or '5000,5000,...' -> tuple of floats."""
+    """'5000' or '5000,5000,...' -> tuple of finite positive floats."""
     if text is None:
         return None
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
         raise ConfigError(f"{option} '{text}': expected numbers separated by commas") from None
-    if not values or any(v <= 0 for v in values):
-        raise ConfigError(f"{option} '{text}': values must be > 0")
+    if not all(0 < v < math.inf for v in values):
+        raise ConfigError(f"{option} '{text}': values must be finite and > 0")
     return values
 
 
@@ -114,9 +118,18 @@ def read_recording(
 def build_settings(
     robot: RobotModel, k_o: float, beta_method: str, variant: str, stiffness: str | None
 ) -> MonitorSettings:
-    """MonitorSettings from CLI options; a single stiffness value applies to every joint."""
-    if k_o <= 0:
-        raise ConfigError(f"--k-o {k_o}: the observer gain must be > 0 s^-1")
+    """MonitorSettings from CLI options; a single stiffness value applies to every joint.
+
+    Raises:
+        ConfigError: a gain that is not a positive number, an unknown beta method or variant,
+        or a stiffness of the wrong length.
+    """
+    if not 0 < k_o < math.inf:
+        raise ConfigError(f"--k-o {k_o}: the observer gain must be > 0 s^-1 and finite")
+    if beta_method not in BETA_METHODS:
+        raise ConfigError(f"--beta-method '{beta_method}' unknown (known: {', '.join(BETA_METHODS)})")
+    if variant not in VARIANTS:
+        raise ConfigError(f"--variant '{variant}' unknown (known: {', '.join(VARIANTS)})")
     k_j = parse_floats(stiffness, "--stiffness")
     if k_j is not None:
         if len(k_j) == 1:

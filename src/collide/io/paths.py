@@ -130,12 +130,10 @@ def parse_bindings(items: list[str] | tuple[str, ...]) -> dict[str, str]:
     out: dict[str, str] = {}
     for item in items:
         name, sep, path = item.partition("=")
-        name = name.strip()
-        if not sep or not path.strip():
-            raise ConfigError(f"--signal '{item}' is not NAME=PATH, e.g. --signal tau_J=/joint_states.effort")
+        name, path = name.strip(), path.strip()
+        if not sep or not name or not path:
+            raise ConfigError(f"--signal '{item}': expected NAME=/topic.field, e.g. tau_J=/joint_states.effort")
         if name not in SIGNAL_NAMES:
-            raise ConfigError(
-                f"--signal '{item}': unknown signal '{name}' (known: {', '.join(SIGNAL_NAMES)})"
-            )
-        out[name] = path.strip()
+            raise ConfigError(f"--signal '{item}': unknown signal '{name}' (known: {', '.join(SIGNAL_NAMES)})")
+        out[name] = path
     return out
