@@ -202,17 +202,15 @@ def _pinv_transpose(J: FloatArray, rank_tol: float) -> tuple[FloatArray, IntArra
     return pinv, keep.sum(axis=1).astype(np.int64), s, U
 
 
-def _skew(v: FloatArray) -> FloatArray:
-    """S(v) for a batch (B, 3) -> (B, 3, 3), S(a) b = a x b."""
-    z = np.zeros(v.shape[0])
-    return np.stack(
-        [
-            np.stack([z, -v[:, 2], v[:, 1]], axis=1),
-            np.stack([v[:, 2], z, -v[:, 0]], axis=1),
-            np.stack([-v[:, 1], v[:, 0], z], axis=1),
-        ],
-        axis=1,
-    )
+def contact_jacobian(J: FloatArray, r: FloatArray) -> FloatArray:
+    """J_c = J_v - S(r) J_omega (eq. 60) of the point x = o_i + r, from J_i = [J_v; J_omega].
+
+    J: (..., 6, n) LOCAL_WORLD_ALIGNED; r: (..., 3) world axes; the leading dimensions
+    broadcast. Returns (..., 3, n). S(r) J_omega is taken column by column: r x J_omega[:, k].
+    """
+    r_x_jw = np.cross(r[..., None, :], np.swapaxes(J[..., 3:, :], -1, -2))  # (..., n, 3)
+    jc: FloatArray = J[..., :3, :] - np.swapaxes(r_x_jw, -1, -2)
+    return jc
 
 
 def _frame_id(robot: RobotModel, name: str, what: str) -> int:
@@ -324,7 +322,7 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
             close = dist <= settings.max_miss_m
             contact[idx[jm[close]]] = sp_world[close]
 
-    # eq. 65 at the contact point: J_c = J_v - S(x_c - o_i) J_omega (3 x n, world axes).
+    # eq. 65 at the contact point, with J_c = J_v - S(x_c - o_i) J_omega (eq. 60; 3 x n, world axes).
     force, moment = nan3.copy(), nan3.copy()
     fit = np.full(B, np.nan)
     jc_rank = np.zeros(B, dtype=np.int64)
@@ -340,7 +338,7 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
         ok = np.all(np.isfinite(contact), axis=1)
         if np.any(ok):
             r = contact[ok] - origin[ok]
-            Jc = J[ok, :3] - np.einsum("bij,bjk->bik", _skew(r), J[ok, 3:])
+            Jc = contact_jacobian(J[ok], r)
             pinv_c, rk, _, _ = _pinv_transpose(Jc, settings.rank_tol)
             fc = np.einsum("bij,bj->bi", pinv_c, mu[ok])
             force[ok] = fc
@@ -371,12 +369,13 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
     n_cols = int(np.sum(np.linalg.norm(J[0], axis=0) > 1e-12)) if B else 0
     search = _SearchResult.empty(B)
     todo = np.flatnonzero(~full & (np.linalg.norm(mu, axis=1) > 0))
-    if search_surface and tcp_id is None and n_cols > 3 and todo.size:
+    wants_search = search_surface and tcp_id is None and n_cols > 3 and todo.size > 0
+    if wants_search and surface is None and no_mesh is None:
         try:
             surface = link_surface(robot, link_index)
         except ModelError as err:
-            no_mesh, surface = str(err), None
-    if surface is not None and search_surface and tcp_id is None and n_cols > 3 and todo.size:
+            no_mesh = str(err)
+    if wants_search and surface is not None:
         search = _surface_search(surface, J, origin, joint_pose, mu, todo, n_cols, settings)
         ok = search.searched & (search.ambiguity <= settings.max_ambiguity_m)
         contact[ok] = search.best[ok]
@@ -448,10 +447,7 @@ def _surface_search(surface: LinkSurface, J: FloatArray, origin: FloatArray,
         xw = np.einsum("bij,pj->bpi", R, pts) + t[:, None, :]  # (b, P, 3)
         nw = np.einsum("bij,pj->bpi", R, nrm)
         r = xw - origin[sel][:, None, :]
-        Jv, Jw = J[sel, :3], J[sel, 3:]  # (b, 3, n)
-        # S(r) J_omega, column by column: r x J_omega[:, k]
-        SJw = np.cross(r[:, :, None, :], np.swapaxes(Jw, 1, 2)[:, None, :, :])  # (b, P, n, 3)
-        Jc = Jv[:, None] - np.swapaxes(SJw, 2, 3)  # (b, P, 3, n)
+        Jc = contact_jacobian(J[sel][:, None], r)  # (b, P, 3, n)
         G = Jc @ np.swapaxes(Jc, 2, 3) + 1e-12 * np.eye(3)
         rhs = np.einsum("bpin,bn->bpi", Jc, mu[sel])
         f = np.linalg.solve(G, rhs[..., None])[..., 0]  # (b, P, 3)

@@ -20,7 +20,7 @@ skipped with a note when fewer than 10 samples precede the event.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -33,6 +33,7 @@ from collide.isolate.contact import (
     _check_inputs,
     _contact_from_batch,
     _estimate_batch,
+    contact_jacobian,
 )
 from collide.robot import RobotModel
 
@@ -122,7 +123,7 @@ def settling_window(mu_norm: FloatArray, i_detect: int, i_end: int, k_o: float, 
     """
     seg = mu_norm[i_detect : i_end + 1]
     i_peak = i_detect + int(np.argmax(seg))
-    settle = int(math.ceil(SETTLE_TIME_CONSTANTS / (k_o * dt_s))) if k_o > 0 and dt_s > 0 else 0
+    settle = _settle_samples(k_o, dt_s)
     idx = np.arange(i_detect, i_end + 1)
     ok = (idx >= i_detect + settle) & (seg >= WINDOW_FRACTION * seg.max())
     if ok.sum() < 2:
@@ -217,13 +218,15 @@ def _lag_compensated_peak(b: _Batch, settled: ContactEstimate, mu: FloatArray, d
     mean = (csum[hi + 1] - csum[lo]) / (hi - lo + 1)[:, None]
     slope = (mu[hi] - mu[lo]) / ((hi - lo) * dt)[:, None]
     tau = mean + slope / k_o
-    x = b.origin + np.einsum("bij,j->bi", b.rotation, settled.contact_point_link_m)
-    r = x - b.origin
-    J = b.jacobian
-    Jc = J[:, :3] - np.cross(r[:, None, :], np.swapaxes(J[:, 3:], 1, 2)).swapaxes(1, 2)
-    f = np.einsum("bij,bj->bi", np.linalg.pinv(np.swapaxes(Jc, 1, 2)), tau)
-    norms = np.linalg.norm(f, axis=1)
-    return float(np.nanmax(norms)) if np.isfinite(norms).any() else math.nan
+    r = np.einsum("bij,j->bi", b.rotation, settled.contact_point_link_m)  # x_c - o_i, world axes
+    Jc = contact_jacobian(b.jacobian, r)  # eq. 60
+    f = np.einsum("bij,bj->bi", np.linalg.pinv(np.swapaxes(Jc, 1, 2)), tau)  # eq. 65
+    return _peak(f)
+
+
+def _settle_samples(k_o: float, dt: float) -> int:
+    """Samples the residual needs to settle after a step: ceil(3 / (K_O dt)) (eq. 47), 0 if unknown."""
+    return int(math.ceil(SETTLE_TIME_CONSTANTS / (k_o * dt))) if k_o > 0 and dt > 0 else 0
 
 
 def _peak(force: FloatArray) -> float:
@@ -234,7 +237,7 @@ def _peak(force: FloatArray) -> float:
 def _baseline(mu: FloatArray, i_detect: int, k_o: float, dt: float
               ) -> tuple[FloatArray | None, str | None]:
     """Median of mu before the event's rise, (n,), or None with the reason."""
-    gap = int(math.ceil(SETTLE_TIME_CONSTANTS / (k_o * dt))) if k_o > 0 and dt > 0 else 0
+    gap = _settle_samples(k_o, dt)
     length = int(round(BASELINE_S / dt)) if dt > 0 else 0
     stop = i_detect - gap
     start = max(0, stop - length)
@@ -247,6 +250,4 @@ def _baseline(mu: FloatArray, i_detect: int, k_o: float, dt: float
 
 
 def _with_note(est: ContactEstimate, note: str) -> ContactEstimate:
-    from dataclasses import replace
-
     return replace(est, notes=est.notes + (note,))
