@@ -13,7 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from collide.cli import app
-from collide.errors import CollideError, LogReadError
+from collide.errors import CollideError, LogReadError, SignalError
 from collide.io import read_log
 from test_io_helpers import JOINT_STATE_DEF, PANDA_JOINTS, js_msg, rosbags_js, typestore, uniform_js, write_bag, write_ros2_mcap
 
@@ -142,6 +142,15 @@ def test_rosbag2_folder_without_metadata(tmp_path: Path) -> None:
         read_log(d)
 
 
+def test_rosbag2_folder_with_broken_metadata_is_one_readable_line(tmp_path: Path) -> None:
+    """The YAML parser's multi-line message becomes one line with spaces, not '?' for each break."""
+    d = tmp_path / "broken"
+    d.mkdir()
+    (d / "metadata.yaml").write_text("rosbag2_bagfile_information: [\n")
+    out = _one_line_cli(d)
+    assert "cannot open the rosbag2 folder" in out and "?" not in out
+
+
 def test_unknown_joint_names_cli_line(tmp_path: Path) -> None:
     msgs = uniform_js("/joint_states", 50, 1000.0, names=[f"j{i}" for i in range(7)])
     p = write_ros2_mcap(tmp_path / "u.mcap", {"/joint_states": msgs})
@@ -206,3 +215,14 @@ def test_bags_are_read_without_writing(tmp_path: Path) -> None:
             os.chmod(p, stat.S_IRUSR | stat.S_IWUSR)
     after = {p.name: (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns) for p in bag.iterdir()}
     assert after == before
+
+
+def test_table_time_beyond_int64_ns(tmp_path: Path) -> None:
+    """Times of 1e300 s: `info` still lists the table, reading names the column and the range."""
+    p = tmp_path / "huge.csv"
+    p.write_text("time,q0\n" + "".join(f"{k * 1e300},0\n" for k in range(5)))
+    with pytest.raises(SignalError, match="time column 'time' holds 4e\\+300 s, beyond the int64 ns range"):
+        read_log(p)
+    r = CliRunner().invoke(app, ["info", str(p)])
+    assert r.exit_code == 0 and r.exception is None, r.output
+    assert "beyond the int64 ns range" in r.output

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Mapping
 
 from collide.errors import CollideError
-from collide.io.read import SLOW_RATE_HZ, one_line_errors, open_source, read_source, resolve_bindings
+from collide.io.read import SLOW_RATE_HZ, one_line, one_line_errors, open_source, read_source, resolve_bindings
 from collide.io.source import TopicInfo
 
 
@@ -92,7 +92,7 @@ def _inspect(path: str | Path, bindings: Mapping[str, str] | None, time_source: 
         n_contacts = len(rec.ground_truth.contacts) if rec.ground_truth is not None else None
         warnings.extend(rec.warnings)
     except CollideError as err:
-        error = "".join(c if c.isprintable() else "?" for c in str(err))
+        error = one_line(str(err))
     bound_topics = {p.lstrip("-").split(".", 1)[0] for p in (s.path for s in signals)}
     for t in topics.values():
         if t.name in bound_topics and 0 < t.rate_hz < SLOW_RATE_HZ:

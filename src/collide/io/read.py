@@ -377,14 +377,22 @@ def read_log(
         return read_source(open_source(path), bindings, joint_names, time_source, rate_hz, joint_limits)
 
 
+def one_line(text: str) -> str:
+    """text as one printable line: line breaks and blank runs become one space, other control bytes '?'."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else "?" for c in " ".join(text.split()))
+
+
 @contextlib.contextmanager
 def one_line_errors() -> Iterator[None]:
-    """Keep error messages one printable line even when they quote bytes of a damaged file."""
+    """Keep error messages one printable line even when they quote bytes of a damaged file
+    or a library's multi-line message (e.g. a YAML parser's)."""
     try:
         yield
     except CollideError as err:
         text = str(err)
-        clean = "".join(c if c.isprintable() else "?" for c in text)
+        clean = one_line(text)
         if clean == text:
             raise
         raise type(err)(clean) from None

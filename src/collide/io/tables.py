@@ -31,6 +31,7 @@ TIME_COLUMNS_S = ("time", "t", "timestamp", "stamp", "time_s", "t_s")
 TIME_COLUMNS_NS = ("time_ns", "stamp_ns", "t_ns", "timestamp_ns")
 FRANKA_TAU_EXT = "tau_ext"
 LABEL = "label"
+MAX_NS = 2.0**63  # stamps are int64 ns
 
 
 class TableSource:
@@ -120,8 +121,10 @@ class TableSource:
         first = last = None
         n = self.data().shape[0]
         if tc is not None:
-            t = self.column(tc[0]) * tc[1]
-            first, last = int(np.nanmin(t)), int(np.nanmax(t))
+            t = self.column(tc[0])
+            t = t[np.abs(t) < MAX_NS / tc[1]] * tc[1]  # NaN and stamps beyond int64 ns: read_table's errors
+            if t.size:
+                first, last = int(t.min()), int(t.max())
         return {"table": TopicInfo("table", f"csv ({len(self.columns)} columns)", "csv", n, first, last)}
 
     def read(self, paths: Sequence[MessagePath], time_source: str) -> list[Series]:
@@ -174,6 +177,11 @@ def read_table(
     t_col = source.column(tc[0])
     if not np.isfinite(t_col).all():
         raise SignalError(f"{source.path}: time column '{tc[0]}' has NaN or inf; expected finite times")
+    if not (np.abs(t_col) < MAX_NS / tc[1]).all():
+        raise SignalError(
+            f"{source.path}: time column '{tc[0]}' holds {np.abs(t_col).max():.3g} {'ns' if tc[1] == 1 else 's'}, "
+            "beyond the int64 ns range (year 2262); expected seconds, or ns in a column named time_ns"
+        )
     t_ns = np.round(t_col * tc[1]).astype(np.int64)
     chosen: dict[str, Binding] = {}
     for s, spec in (bindings or {}).items():
