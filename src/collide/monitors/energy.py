@@ -27,7 +27,7 @@ from collide.monitors.base import (
     link_state,
     register,
 )
-from collide.monitors.common import missing_link_state, missing_torque, torque_signal
+from collide.monitors.common import missing_link_state, missing_torque, missing_variant, torque_signal
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -78,9 +78,11 @@ class EnergyObserver:
     summary: ClassVar[str] = "energy observer, eq. 26: r = k_O/(s+k_O) dq^T tau_ext, blind at rest"
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        if settings.variant == "difference":
-            return "variant 'difference' (eq. 56) applies to per-joint observers, not the scalar energy"
-        return missing_torque(rec, settings) or missing_link_state(rec, settings)
+        return (
+            missing_variant(rec, settings, self.name, supports_difference=False)
+            or missing_torque(rec, settings)
+            or missing_link_state(rec, settings)
+        )
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
         form = str(settings.options.get("energy_form", "total"))

@@ -21,7 +21,7 @@ from collide.monitors.base import (
     missing_signals,
     register,
 )
-from collide.monitors.common import apply_variant, missing_variant
+from collide.monitors.common import apply_variant, missing_link_state, missing_variant
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -96,6 +96,17 @@ def momentum_residual(
     return first_order_observer(p, tau - beta, dt, settings.k_o)
 
 
+def _observe(
+    name: str, torque: str, rec: Recording, robot: RobotModel, settings: MonitorSettings
+) -> tuple[FloatArray, dict[str, FloatArray], tuple[str, ...]]:
+    """(mu, extras, notes) of the momentum observer driven by rec[torque] (eq. 46 or 67)."""
+    q, dq, how = link_state(rec, settings)
+    tau = rec[torque]
+    r = momentum_residual(robot, q, dq, tau, rec.dt_s, settings)
+    mu, extras, notes = apply_variant(name, r, rec, robot, settings, tau)
+    return mu, extras, (how, f"beta: {settings.beta_method} (Section III-F)", *notes)
+
+
 @register
 class MomentumObserver:
     """Generalized momentum observer for rigid robots with motor torque (eq. 46)."""
@@ -108,18 +119,14 @@ class MomentumObserver:
         return missing_signals(rec, ("tau_m", "q")) or missing_variant(rec, settings, self.name)
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        q, dq, how = link_state(rec, settings)
-        tau = rec["tau_m"]
-        r = momentum_residual(robot, q, dq, tau, rec.dt_s, settings)
-        mu, extras, notes = apply_variant(self.name, r, rec, robot, settings, tau)
-        beta = f"beta: {settings.beta_method} (Section III-F)"
+        mu, extras, notes = _observe(self.name, "tau_m", rec, robot, settings)
         if rec.has("tau_J") or rec.has("theta"):
             notes = (
                 *notes,
                 "flexible-joint log: the rigid observer on tau_m ignores B ddtheta (eq. 17); "
                 "link-momentum (eq. 67) or total-momentum (eq. 70) fit it",
             )
-        return MonitorResult(self.name, mu, notes=(how, beta, *notes), extras=extras)
+        return MonitorResult(self.name, mu, notes=notes, extras=extras)
 
 
 @register
@@ -131,21 +138,15 @@ class LinkMomentumObserver:
     summary: ClassVar[str] = "link momentum observer, eq. 67: independent of motor friction"
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        if not rec.has("tau_J"):
-            return missing_signals(rec, ("tau_J",))
-        if rec.has("q") or (
-            rec.has("theta") and (settings.joint_stiffness or rec.meta.get("joint_stiffness"))
-        ):
-            return missing_variant(rec, settings, self.name)
-        return "needs q, or theta with a joint stiffness (--stiffness) for q_hat (eq. 25)"
+        return (
+            missing_signals(rec, ("tau_J",))
+            or missing_link_state(rec, settings)
+            or missing_variant(rec, settings, self.name)
+        )
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        q, dq, how = link_state(rec, settings)
-        tau = rec["tau_J"]
-        r = momentum_residual(robot, q, dq, tau, rec.dt_s, settings)
-        mu, extras, notes = apply_variant(self.name, r, rec, robot, settings, tau)
-        beta = f"beta: {settings.beta_method} (Section III-F)"
-        return MonitorResult(self.name, mu, notes=(how, beta, *notes), extras=extras)
+        mu, extras, notes = _observe(self.name, "tau_J", rec, robot, settings)
+        return MonitorResult(self.name, mu, notes=notes, extras=extras)
 
 
 def default_monitor(rec: Recording) -> str:
