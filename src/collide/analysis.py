@@ -5,9 +5,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
-
-import numpy as np
+from typing import TYPE_CHECKING, Sequence
 
 from collide.detect import (
     Event,
@@ -23,6 +21,9 @@ from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.robot import RobotModel
 from collide.signals import Recording
 
+if TYPE_CHECKING:
+    from collide.isolate import EventEstimate
+
 
 @dataclass(frozen=True)
 class EventReport:
@@ -30,7 +31,7 @@ class EventReport:
 
     event: Event
     link: str
-    contact: Any | None = None  # collide.isolate.EventEstimate
+    contact: EventEstimate | None = None
 
 
 @dataclass(frozen=True)
@@ -53,41 +54,6 @@ class Analysis:
     recording: Recording
     robot: str
     monitors: tuple[MonitorReport, ...]
-
-
-def _estimate_contacts(
-    robot: RobotModel,
-    rec: Recording,
-    q: np.ndarray,
-    result: MonitorResult,
-    events: Sequence[Event],
-    settings: MonitorSettings,
-    tcp_frame: str | None,
-) -> list[Any | None]:
-    """Contact point and force for each isolated event (Sections IV-B, IV-C), when available."""
-    try:
-        from collide.isolate import estimate_event
-    except ImportError:  # isolation module not installed in this build
-        return [None] * len(events)
-    out: list[Any | None] = []
-    for ev in events:
-        if not (result.per_joint and result.isolates and ev.link_index > 0):
-            out.append(None)
-            continue
-        out.append(
-            estimate_event(
-                robot,
-                q,
-                result.residual,
-                rec.t_s,
-                ev.i_detect,
-                ev.i_end,
-                ev.link_index,
-                settings.k_o,
-                tcp_frame=tcp_frame,
-            )
-        )
-    return out
 
 
 REFERENCE = "tau_ext_ref"  # the robot's own external-torque estimate, read from the log
@@ -129,15 +95,25 @@ def run_analysis(
             result = monitor.run(rec, robot, settings)
         seconds = time.perf_counter() - start
         mu = result.residual
-        if thresholds_file is not None and not (name == REFERENCE and not has_thresholds(thresholds_file, name)):
+        # the robot's own estimate takes the file's thresholds only where the file gives some
+        if thresholds_file is not None and (name != REFERENCE or has_thresholds(thresholds_file, name)):
             thresholds = load_thresholds(thresholds_file, name, mu.shape[1])
         else:
             thresholds = auto_thresholds_for(mu, result.unit, result.threshold_floor, robot.effort_limit)
-        events = detect_events(t_s, mu, thresholds, isolates=result.isolates and result.per_joint)
-        contacts: list[Any | None] = [None] * len(events)
-        if isolate_contacts and events and result.per_joint and result.isolates:
+        isolates = result.isolates and result.per_joint
+        events = detect_events(t_s, mu, thresholds, isolates=isolates)
+        contacts: list[EventEstimate | None] = [None] * len(events)
+        if isolate_contacts and isolates and events:
+            # contact point and force of each isolated event (Sections IV-B, IV-C)
+            from collide.isolate import estimate_event
+
             q, _, _ = link_state(rec, settings)
-            contacts = _estimate_contacts(robot, rec, q, result, events, settings, tcp_frame)
+            contacts = [
+                estimate_event(robot, q, mu, t_s, ev.i_detect, ev.i_end, ev.link_index, settings.k_o,
+                               tcp_frame=tcp_frame)
+                if ev.link_index > 0 else None
+                for ev in events
+            ]  # fmt: skip
         event_reports = tuple(
             EventReport(
                 ev,

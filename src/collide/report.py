@@ -8,13 +8,16 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Iterable
+from typing import TYPE_CHECKING, Any, Iterable
 
 import numpy as np
 from rich.table import Table
 
 from collide.analysis import Analysis, EventReport, MonitorReport
 from collide.errors import ConfigError
+
+if TYPE_CHECKING:
+    from collide.isolate import EventEstimate
 
 
 def write_atomic(path: str | Path, text: str) -> None:
@@ -54,15 +57,12 @@ def _vec(x: Any) -> list[float] | None:
     return [float(v) for v in np.asarray(x, dtype=np.float64).ravel()]
 
 
-def contact_fields(est: Any | None) -> tuple[list[float] | None, list[float] | None, float | None]:
-    """(force_world_n, contact_point_world_m, confidence) of an isolation estimate, or Nones."""
+def contact_fields(est: EventEstimate | None) -> tuple[list[float] | None, list[float] | None, float | None]:
+    """(force_world_n, contact_point_world_m, confidence) of an event's settled estimate, or Nones."""
     if est is None:
         return None, None, None
-    settled = getattr(est, "settled", est)
-    force = _vec(getattr(settled, "force_world_n", None))
-    point = _vec(getattr(settled, "contact_point_world_m", None))
-    confidence = getattr(settled, "confidence", None)
-    return force, point, (float(confidence) if confidence is not None else None)
+    s = est.settled
+    return _vec(s.force_world_n), _vec(s.contact_point_world_m), float(s.confidence)
 
 
 def event_dict(report: EventReport) -> dict[str, Any]:
@@ -213,41 +213,39 @@ def events_table(a: Analysis) -> Table:
     return table
 
 
-def _contact_note(est: Any) -> str:
+def _contact_note(est: EventEstimate) -> str:
     """A few words on why a contact estimate is partial (rank, ambiguity, miss), or ''."""
     note = _impact_note(est)
     partial = _partial_note(est)
     return "; ".join(n for n in (partial, note) if n)
 
 
-def _impact_note(est: Any) -> str:
+def _impact_note(est: EventEstimate) -> str:
     """For a short impact the residual lags the force (eq. 48): give the lag-compensated peak."""
-    peak = getattr(est, "peak_force_lag_compensated_n", None)
-    if getattr(est, "method", "") != "peak" or peak is None or not np.isfinite(peak):
+    peak = est.peak_force_lag_compensated_n
+    if est.method != "peak" or not np.isfinite(peak):
         return ""
     return f"impact, peak ≈ {peak:.0f} N"
 
 
-def _partial_note(est: Any) -> str:
-    s = getattr(est, "settled", est)
-    rank = getattr(s, "jacobian_rank", None)
-    if getattr(s, "contact_point_world_m", None) is None:
-        ambiguity = getattr(s, "ambiguity_m", None)
-        miss = getattr(s, "miss_distance_m", None)
+def _partial_note(est: EventEstimate) -> str:
+    s = est.settled
+    rank = s.jacobian_rank
+    if s.contact_point_world_m is None:
+        ambiguity, miss = s.ambiguity_m, s.miss_distance_m
         if ambiguity is not None and np.isfinite(ambiguity):
             return f"rank {rank}/6, points {ambiguity * 100:.0f} cm apart"
         if miss is not None and np.isfinite(miss) and miss > 0:
             return f"line misses the mesh by {miss * 100:.0f} cm"
-        return f"J rank {rank}/6: wrench partly unobservable" if rank is not None and rank < 6 else ""
-    return "" if rank is None or rank >= 6 else f"J rank {rank}/6"
+        return f"J rank {rank}/6: wrench partly unobservable" if rank < 6 else ""
+    return "" if rank >= 6 else f"J rank {rank}/6"
 
 
-def _force_cell(est: Any) -> str:
-    s = getattr(est, "settled", est)
-    force = getattr(s, "force_world_n", None)
-    if force is not None:
-        return f"{np.linalg.norm(force):.1f}"
-    bounds = getattr(s, "force_range_n", None)
+def _force_cell(est: EventEstimate) -> str:
+    s = est.settled
+    if s.force_world_n is not None:
+        return f"{np.linalg.norm(s.force_world_n):.1f}"
+    bounds = s.force_range_n
     if bounds is not None and np.isfinite(bounds[0]):
         return f"≥ {bounds[0]:.0f}"
     return "–"
