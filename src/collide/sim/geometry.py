@@ -61,14 +61,7 @@ def link_surface(robot: RobotModel, link_index: int) -> LinkSurface:
     """
     if robot.collision_model is None:
         raise ModelError(f"robot '{robot.name}' has no collision model; contacts need link meshes")
-    tris: list[FloatArray] = []
-    for geom in robot.collision_model.geometryObjects:
-        if geom.parentJoint != link_index or not str(geom.meshPath).lower().endswith(_MESH_SUFFIXES):
-            continue
-        vertices, faces = _load_mesh(str(geom.meshPath))
-        v = vertices * np.asarray(geom.meshScale)[None, :]
-        v = v @ geom.placement.rotation.T + geom.placement.translation[None, :]
-        tris.append(v[faces])
+    tris = _mesh_triangles(robot, link_index)
     if not tris:
         raise ModelError(f"link {link_index} of robot '{robot.name}' has no collision mesh")
     triangles = np.concatenate(tris, axis=0)
@@ -108,14 +101,21 @@ def world_meshes(robot: RobotModel, q: FloatArray) -> dict[int, FloatArray]:
     return out
 
 
-def _base_triangles(robot: RobotModel) -> FloatArray:
+def _mesh_triangles(robot: RobotModel, joint: int) -> list[FloatArray]:
+    """Triangles (F, 3, 3) of each mesh file that joint `joint` (0: the base) carries, in its frame."""
     assert robot.collision_model is not None
-    out = []
+    out: list[FloatArray] = []
     for geom in robot.collision_model.geometryObjects:
-        if geom.parentJoint == 0 and str(geom.meshPath).lower().endswith(_MESH_SUFFIXES):
-            vertices, faces = _load_mesh(str(geom.meshPath))
-            v = vertices * np.asarray(geom.meshScale)[None, :]
-            out.append((v @ geom.placement.rotation.T + geom.placement.translation)[faces])
+        if geom.parentJoint != joint or not str(geom.meshPath).lower().endswith(_MESH_SUFFIXES):
+            continue
+        vertices, faces = _load_mesh(str(geom.meshPath))
+        v = vertices * np.asarray(geom.meshScale)[None, :]
+        out.append((v @ geom.placement.rotation.T + geom.placement.translation[None, :])[faces])
+    return out
+
+
+def _base_triangles(robot: RobotModel) -> FloatArray:
+    out = _mesh_triangles(robot, 0)
     if not out:
         raise ModelError("no base mesh")
     return np.concatenate(out, axis=0)

@@ -142,6 +142,11 @@ _TUNED_POSES: dict[str, RobotPoses] = {
 }
 
 
+def floats(x: FloatArray) -> tuple[float, ...]:
+    """An (n,) array as a tuple of Python floats (the frozen dataclasses' field type)."""
+    return tuple(float(v) for v in x)
+
+
 def is_panda(robot: RobotModel) -> bool:
     """The built-in Panda (its table and presets apply), by name and joint names."""
     return robot.name == "panda" and robot.joint_names == PANDA_JOINTS
@@ -180,11 +185,8 @@ def derived_joint_defaults(robot: RobotModel, q_ready: FloatArray) -> JointDefau
     kp_flex = B * MOTOR_BANDWIDTH**2
     kd_flex = 2.0 * B * MOTOR_BANDWIDTH
 
-    def t(x: FloatArray) -> tuple[float, ...]:
-        return tuple(float(v) for v in x)
-
     return JointDefaults(
-        t(kp), t(kd), t(kp_flex), t(kd_flex), t(K_J), t(B),
+        floats(kp), floats(kd), floats(kp_flex), floats(kd_flex), floats(K_J), floats(B),
         rule="derived: K_p = tau_max/0.15 rad, K_d = 2 sqrt(K_p M_ii), K_J = tau_max/0.01 rad, "
         "B = tau_max/(150 rad/s^2), motor PD 50 rad/s critical on B",
     )
@@ -240,17 +242,14 @@ def _searched_poses(robot: RobotModel) -> RobotPoses:
             turn = 0.0  # joint 1 cannot turn: the orthogonal-force preset is left out
             reach[0] = ready[0]
 
-    def t(x: FloatArray) -> tuple[float, ...]:
-        return tuple(float(v) for v in x)
-
     return RobotPoses(
-        ready=t(ready),
-        target=t(target),
-        step=t(0.5 * step),
-        reach=t(reach),
+        ready=floats(ready),
+        target=floats(target),
+        step=floats(0.5 * step),
+        reach=floats(reach),
         turn_rad=turn,
         sine_amplitude=(0.25,) * n,
-        sine_frequency_hz=t(np.linspace(0.12, 0.25, n)),
+        sine_frequency_hz=floats(np.linspace(0.12, 0.25, n)),
         source="searched",
     )
 

@@ -28,6 +28,7 @@ from collide.sim.robots import (  # noqa: F401  (the Panda's DEFAULT_* re-export
     Q_READY,
     Q_STEP,
     RobotDefaults,
+    floats,
     robot_defaults,
 )
 
@@ -224,18 +225,13 @@ class Effects:
 
     def only(self, *names: str) -> Effects:
         """Keep only the named effects of this set (others off), e.g. realistic().only("torque_noise_nm")."""
-        base = Effects()
-        unknown = [n for n in names if n not in EFFECT_NAMES]
-        if unknown:
-            raise ConfigError(f"unknown effects {unknown}; known: {', '.join(EFFECT_NAMES)}")
-        return replace(base, gear_ratio=self.gear_ratio, **{n: getattr(self, n) for n in names})
+        _check_effect_names(names)
+        return replace(Effects(), gear_ratio=self.gear_ratio, **{n: getattr(self, n) for n in names})
 
     def without(self, *names: str) -> Effects:
         """Switch the named effects off."""
+        _check_effect_names(names)
         base = Effects()
-        unknown = [n for n in names if n not in EFFECT_NAMES]
-        if unknown:
-            raise ConfigError(f"unknown effects {unknown}; known: {', '.join(EFFECT_NAMES)}")
         return replace(self, **{n: getattr(base, n) for n in names})
 
     @property
@@ -249,6 +245,12 @@ class Effects:
 
 
 EFFECT_NAMES: tuple[str, ...] = tuple(f.name for f in fields(Effects) if f.name != "gear_ratio")
+
+
+def _check_effect_names(names: tuple[str, ...]) -> None:
+    unknown = [n for n in names if n not in EFFECT_NAMES]
+    if unknown:
+        raise ConfigError(f"unknown effects {unknown}; known: {', '.join(EFFECT_NAMES)}")
 EFFECT_PRESETS: dict[str, Effects] = {"ideal": Effects(), "realistic": Effects.realistic()}
 
 # The Panda's gains, K_J and B (DEFAULT_*) and poses (Q_READY, Q_STEP) live in collide.sim.robots.
@@ -334,17 +336,14 @@ class Scenario:
         kp, kd = self.gains(robot)
         K, B = self.flexible_parameters(robot)
 
-        def t(x: FloatArray) -> tuple[float, ...]:
-            return tuple(float(v) for v in x)
-
         return replace(
             self,
             robot=robot.name,
             trajectory=self.trajectory.resolved(d.poses.ready, d.poses.step),
-            kp=t(kp),
-            kd=t(kd),
-            joint_stiffness=t(K),
-            motor_inertia=t(B),
+            kp=floats(kp),
+            kd=floats(kd),
+            joint_stiffness=floats(K),
+            motor_inertia=floats(B),
         )
 
     def as_dict(self) -> dict[str, Any]:
