@@ -265,7 +265,7 @@ def _exact_decoder(ch: ChannelScan) -> Callable[[bytes], Any] | None:
             schema = Schema(id=1, name=ch.schema_name, encoding=ch.schema_encoding, data=ch.schema_data)
             try:
                 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-                    dec = McapSource._make_decoder(ch.encoding.lower(), ch, schema)  # type: ignore[arg-type]
+                    dec = McapSource._make_decoder(ch.encoding.lower(), ch, schema)
             except Exception:  # noqa: BLE001 - a definition the exact path cannot parse either
                 dec = None
         _DECODERS[key] = dec

@@ -14,13 +14,14 @@ import contextlib
 import io
 import json
 import os
-from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
 
 from collide.errors import LogReadError
+from collide.io import fastpath
+from collide.io.fastpath import FIELDS, ChannelScan
 from collide.io.messages import Series, extract, stamp_ns
 from collide.io.paths import MessagePath
 from collide.io.franka import FRANKA_ROS1, FRANKA_ROS2, IIWA
@@ -32,8 +33,6 @@ KEEP_TYPES = JOINT_STATE_TYPES + FRANKA_ROS1 + FRANKA_ROS2 + tuple(IIWA)
 
 def _block_messages(b: Any) -> list[tuple[int, int, dict[str, Any]]]:
     """Fast-path rows as JointState-like dicts (key, log time, message), for the exact extractor."""
-    from collide.io.fastpath import FIELDS
-
     out = []
     names = list(b.names)
     lists = [a.tolist() for a in b.arrays]
@@ -46,22 +45,6 @@ def _block_messages(b: Any) -> list[tuple[int, int, dict[str, Any]]]:
     return out
 
 
-@dataclass
-class _Channel:
-    id: int
-    topic: str
-    encoding: str
-    schema_name: str
-    schema_encoding: str
-    schema_data: bytes
-    count: int = 0
-    first_ns: int | None = None
-    last_ns: int | None = None
-    raw: list[tuple[int, int, bytes]] = field(default_factory=list)  # (file-order key, log time, data)
-    blocks: list[Any] = field(default_factory=list)  # fastpath.Block: JointState messages as arrays
-    kept: bool = False
-
-
 class McapSource:
     """A log in one MCAP file, opened read-only."""
 
@@ -71,7 +54,7 @@ class McapSource:
         self.path = path
         self.metadata: dict[str, dict[str, str]] = {}
         self.warnings: list[str] = []
-        self._channels: dict[int, _Channel] | None = None
+        self._channels: dict[int, ChannelScan] | None = None
         self._loaded: set[str] = set()
         self._cache: dict[str, list[tuple[int, Any]]] = {}
         self._size = os.path.getsize(path)
@@ -79,7 +62,6 @@ class McapSource:
             raise LogReadError(f"{path}: empty file (0 bytes), expected an MCAP log; re-record or re-copy it")
         with open(path, "rb") as f:
             head = f.read(8)
-        with open(path, "rb") as f:
             f.seek(max(0, self._size - 8))
             self._ends_with_magic = f.read(8) == MCAP_MAGIC
         if head != MCAP_MAGIC:
@@ -95,10 +77,8 @@ class McapSource:
 
         return keep
 
-    def _scan(self, want: set[str]) -> dict[int, _Channel]:
+    def _scan(self, want: set[str]) -> dict[int, ChannelScan]:
         """Read every record once (fast scanner, else the exact one)."""
-        from collide.io import fastpath
-
         keep = self._keep(want)
         if fastpath.ENABLED:
             try:
@@ -107,23 +87,18 @@ class McapSource:
                 pass
             else:
                 self.metadata = fs.metadata
-                out: dict[int, _Channel] = {}
                 for c in fs.channels.values():
-                    out[c.id] = _Channel(
-                        c.id, c.topic, c.encoding, c.schema_name, c.schema_encoding, c.schema_data,
-                        c.count, c.first_ns, c.last_ns, raw=c.raw, blocks=c.blocks,
-                        kept=keep(c.topic, c.schema_name, c.encoding),
-                    )
-                return out
+                    c.keep = keep(c.topic, c.schema_name, c.encoding)  # also where no message came
+                return fs.channels
         return self._scan_exact(keep)
 
-    def _scan_exact(self, keep: Callable[[str, str, str], bool]) -> dict[int, _Channel]:
+    def _scan_exact(self, keep: Callable[[str, str, str], bool]) -> dict[int, ChannelScan]:
         """Read every record once with mcap's StreamReader (CRCs validated)."""
         from mcap.records import Channel, Message, Metadata, Schema
         from mcap.stream_reader import StreamReader
 
         schemas: dict[int, Any] = {}
-        channels: dict[int, _Channel] = {}
+        channels: dict[int, ChannelScan] = {}
         metadata: dict[str, dict[str, str]] = {}
         n_msgs = 0
         try:
@@ -144,12 +119,12 @@ class McapSource:
                             ch.first_ns = t
                         if ch.last_ns is None or t > ch.last_ns:
                             ch.last_ns = t
-                        if ch.kept:
+                        if ch.keep:
                             ch.raw.append((n_msgs, t, rec.data))
                     elif isinstance(rec, Channel):
                         if rec.id not in channels:
                             sch = schemas.get(rec.schema_id)
-                            channels[rec.id] = _Channel(
+                            channels[rec.id] = ChannelScan(
                                 id=rec.id,
                                 topic=rec.topic,
                                 encoding=rec.message_encoding,
@@ -158,7 +133,7 @@ class McapSource:
                                 schema_data=bytes(sch.data) if sch is not None else b"",
                             )
                             c = channels[rec.id]
-                            c.kept = keep(c.topic, c.schema_name, c.encoding)
+                            c.keep = keep(c.topic, c.schema_name, c.encoding)
                     elif isinstance(rec, Schema):
                         schemas[rec.id] = rec
                     elif isinstance(rec, Metadata):
@@ -197,10 +172,10 @@ class McapSource:
         self.metadata = metadata
         return channels
 
-    def _ensure(self, topics: set[str]) -> dict[int, _Channel]:
+    def _ensure(self, topics: set[str]) -> dict[int, ChannelScan]:
         """Scan once; scan again only for a topic whose messages were not kept."""
         if self._channels is not None:
-            missing = {c.topic for c in self._channels.values() if c.topic in topics and not c.kept}
+            missing = {c.topic for c in self._channels.values() if c.topic in topics and not c.keep}
             if not missing:
                 return self._channels
         self.warnings.clear()
@@ -226,7 +201,7 @@ class McapSource:
 
     # ---- decoding ----
 
-    def _decoder(self, ch: _Channel) -> Callable[[bytes], Any]:
+    def _decoder(self, ch: ChannelScan) -> Callable[[bytes], Any]:
         enc = ch.encoding.lower()
         if enc == "json":
             return lambda data: json.loads(data)
@@ -254,7 +229,7 @@ class McapSource:
         return dec
 
     @staticmethod
-    def _make_decoder(enc: str, ch: _Channel, schema: Any) -> Callable[[bytes], Any] | None:
+    def _make_decoder(enc: str, ch: ChannelScan, schema: Any) -> Callable[[bytes], Any] | None:
         """mcap_ros2 / mcap_ros1 decoder for the channel (their parsers print on bad schemas: muted)."""
         exact: Callable[[bytes], Any] | None = None
         if enc == "cdr" and ch.schema_encoding == "ros2msg":
@@ -299,7 +274,7 @@ class McapSource:
         self._cache[topic] = out
         return out
 
-    def _decode_one(self, dec: Callable[[bytes], Any], data: bytes, topic: str, ch: _Channel, i: int) -> Any:
+    def _decode_one(self, dec: Callable[[bytes], Any], data: bytes, topic: str, ch: ChannelScan, i: int) -> Any:
         try:
             return dec(data)
         except Exception as err:
@@ -310,8 +285,6 @@ class McapSource:
 
     def _fast_series(self, topic: str, paths: Sequence[MessagePath], time_source: str) -> list[Series] | None:
         """Series straight from fast-path arrays; None when the layout varies (use the exact path)."""
-        from collide.io.fastpath import FIELDS
-
         if not all(len(p.fields) == 1 and p.fields[0] in FIELDS for p in paths):
             return None
         chans = [c for c in self._ensure({topic}).values() if c.topic == topic]
@@ -393,7 +366,7 @@ class McapSource:
         return [out[i] for i in range(len(paths))]
 
 
-def _rosbags_decoder(enc: str, ch: _Channel) -> Callable[[bytes], Any] | None:
+def _rosbags_decoder(enc: str, ch: ChannelScan) -> Callable[[bytes], Any] | None:
     """rosbags' deserializer for the embedded definition (2-3x faster than mcap_ros2/ros1),
     None when rosbags cannot parse the definition (mcap's decoders are tried then)."""
     if (enc, ch.schema_encoding) not in (("cdr", "ros2msg"), ("ros1", "ros1msg")):
