@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from collide.errors import LogReadError, SignalError
+from collide.errors import LogReadError, ModelError, SignalError
 from collide.io import read_log
 from test_io_helpers import (
     FRANKA_STATE_ROS1,
@@ -250,6 +250,11 @@ def test_csv_column_map_and_auto(tmp_path: Path) -> None:
         read_log(p, bindings={"q": "qq0..qq6"})
     with pytest.raises(SignalError, match="--time log"):
         read_log(p, time_source="header")
+    with pytest.raises(SignalError, match="unknown signal 'qq'"):
+        read_log(p, bindings={"qq": "pos_0..pos_6"})
+    # too few columns for the model: the hint is a column range, not a message-path slice
+    with pytest.raises(ModelError, match=r"has 3 values per row .* bind 7 columns, e.g. --signal q=q0..q6 or"):
+        read_log(p, bindings={"q": "pos_0..pos_2"}, joint_names=[f"j{k}" for k in range(7)])
 
 
 FRANKA_TACTILE = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "franka-tactile"

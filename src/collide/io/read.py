@@ -120,16 +120,10 @@ def default_bindings(source: LogSource, topics: Mapping[str, TopicInfo]) -> list
     meta = _collide_meta(source)
     if meta.get("bindings"):
         return [Binding(s, p, "metadata", "collide simulator log") for s, p in meta["bindings"].items()]
-    found: list[Binding] = []
-    for t in topics.values():
-        for s, p in franka_bindings(t).items():
-            found.append(Binding(s, p, "auto", t.type))
-    if not found:
-        for t in topics.values():
-            for s, p in iiwa_bindings(t).items():
-                found.append(Binding(s, p, "auto", t.type))
-    if found:
-        return found
+    for robot_bindings in (franka_bindings, iiwa_bindings):
+        found = [Binding(s, p, "auto", t.type) for t in topics.values() for s, p in robot_bindings(t).items()]
+        if found:
+            return found
     js = [t for t in topics.values() if t.is_joint_state and not t.name.startswith("/collide/")]
     if len(js) == 1:
         name = js[0].name
@@ -141,16 +135,25 @@ def default_bindings(source: LogSource, topics: Mapping[str, TopicInfo]) -> list
     return []
 
 
+def user_bindings(bindings: Mapping[str, str] | None) -> list[Binding]:
+    """The caller's bindings (signal -> path or columns).
+
+    Raises:
+        SignalError: a signal name not in SIGNAL_NAMES.
+    """
+    for name in bindings or {}:
+        if name not in SIGNAL_NAMES:
+            raise SignalError(f"unknown signal '{name}' (known: {', '.join(SIGNAL_NAMES)}); fix --signal")
+    return [Binding(s, p, "--signal") for s, p in (bindings or {}).items()]
+
+
 def resolve_bindings(
     source: LogSource, topics: Mapping[str, TopicInfo], bindings: Mapping[str, str] | None
 ) -> list[Binding]:
     """The caller's bindings, completed by the defaults for signals (and fields) not yet bound."""
-    user = dict(bindings or {})
-    for name in user:
-        if name not in SIGNAL_NAMES:
-            raise SignalError(f"unknown signal '{name}' (known: {', '.join(SIGNAL_NAMES)}); fix --signal")
-    out = [Binding(s, p, "--signal") for s, p in user.items()]
-    used_paths = {p.lstrip("-").strip() for p in user.values()}
+    out = user_bindings(bindings)
+    user = {b.signal for b in out}
+    used_paths = {b.path.lstrip("-").strip() for b in out}
     for b in default_bindings(source, topics):
         if b.signal in user or b.path.lstrip("-") in used_paths:
             continue
@@ -256,9 +259,13 @@ def _order(
         return v[:, idx]
     if n is not None and v.shape[1] != n:
         names = f" {list(target)}" if target else ""
+        if s.topic == "table":  # a table binding names columns (paths.parse_columns), not a message path
+            per, fix = "row", f"bind {n} columns, e.g. --signal {signal}={signal}0..{signal}{n - 1}"
+        else:
+            per, fix = "message", f"bind a slice such as {s.path}[0:{n}]"
         raise ModelError(
-            f"{file}: '{s.path}' ({signal}) has {v.shape[1]} values per message but the robot has "
-            f"{n} joints{names}; bind a slice such as {s.path}[0:{n}] or pass the matching --robot"
+            f"{file}: '{s.path}' ({signal}) has {v.shape[1]} values per {per} but the robot has "
+            f"{n} joints{names}; {fix} or pass the matching --robot"
         )
     return v
 

@@ -162,7 +162,7 @@ def read_table(
     joint_limits: JointLimits | None,
 ) -> Recording:
     """A CSV table -> Recording; same cleaning and alignment as the message readers."""
-    from collide.io.read import Binding, assemble
+    from collide.io.read import Binding, assemble, user_bindings
 
     if time_source != "log":
         raise SignalError(
@@ -183,11 +183,7 @@ def read_table(
             "beyond the int64 ns range (year 2262); expected seconds, or ns in a column named time_ns"
         )
     t_ns = np.round(t_col * tc[1]).astype(np.int64)
-    chosen: dict[str, Binding] = {}
-    for s, spec in (bindings or {}).items():
-        if s not in SIGNAL_NAMES:
-            raise SignalError(f"unknown signal '{s}' (known: {', '.join(SIGNAL_NAMES)}); fix --signal")
-        chosen[s] = Binding(s, spec, "--signal")
+    chosen = {b.signal: b for b in user_bindings(bindings)}
     used = {c for b in chosen.values() for c in parse_columns(b.path).columns}
     for s, spec in default_columns(source).items():
         if s not in chosen and not (set(parse_columns(spec).columns) & used):
