@@ -169,6 +169,15 @@ def derivative(x: FloatArray, dt: float) -> FloatArray:
     return np.gradient(x, dt, axis=0)
 
 
+def backward_derivative(x: FloatArray, dt: float) -> FloatArray:
+    """Causal time derivative (x_k - x_{k-1}) / dt along axis 0, the first sample taking the second's."""
+    out = np.zeros_like(x)
+    if x.shape[0] > 1:
+        out[1:] = np.diff(x, axis=0) / dt
+        out[0] = out[1]
+    return out
+
+
 def link_state(rec: Recording, settings: MonitorSettings) -> tuple[FloatArray, FloatArray, str]:
     """Link position and velocity: measured (q, dq), or q_hat = theta - K_J^-1 tau_J (eq. 25).
 

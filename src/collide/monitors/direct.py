@@ -22,6 +22,7 @@ from collide.monitors.base import (
     FloatArray,
     MonitorResult,
     MonitorSettings,
+    backward_derivative,
     derivative,
     link_state,
     register,
@@ -43,11 +44,7 @@ def acceleration(dq: FloatArray, dt: float, method: str = "central") -> FloatArr
     if method == "central":
         return derivative(dq, dt)
     if method == "backward":
-        out = np.zeros_like(dq)
-        if dq.shape[0] > 1:
-            out[1:] = np.diff(dq, axis=0) / dt
-            out[0] = out[1]
-        return out
+        return backward_derivative(dq, dt)
     raise MonitorError(f"unknown ddq method '{method}' (known: central, backward)")
 
 

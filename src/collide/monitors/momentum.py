@@ -16,6 +16,7 @@ from collide.monitors.base import (
     FloatArray,
     MonitorResult,
     MonitorSettings,
+    backward_derivative,
     first_order_observer,
     link_state,
     missing_signals,
@@ -38,11 +39,7 @@ def _beta_ne_fd(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> 
     batched NE_0 columns, RobotModel.mass_matrices);
     NE(q, dq, 0) = C dq + g. Accurate to O(T_s): differs from the exact beta where M changes fast.
     """
-    mass = robot.mass_matrices(q)  # (N, n, n)
-    mdot = np.zeros_like(mass)
-    if q.shape[0] > 1:
-        mdot[1:] = np.diff(mass, axis=0) / dt
-        mdot[0] = mdot[1]
+    mdot = backward_derivative(robot.mass_matrices(q), dt)  # (N, n, n)
     ne = robot.inverse_dynamics(q, dq, np.zeros_like(q))  # C dq + g
     beta: FloatArray = ne - np.einsum("kij,kj->ki", mdot, dq)
     return beta

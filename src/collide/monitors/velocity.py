@@ -56,12 +56,10 @@ def linear_recursion(e: FloatArray, b: FloatArray) -> FloatArray:
     shift = 1
     while shift < n_samples:
         # element k absorbs element k - shift: r_k = P_k (P_{k-s} r + c_{k-s}) + c_k
-        c_new = c.copy()
-        c_new[shift:] = c[shift:] + np.einsum("kij,kj->ki", p[shift:], c[:-shift])
-        p_new = p.copy()
-        p_new[shift:] = np.matmul(p[shift:], p[:-shift])
-        p_new[:shift] = 0.0
-        p, c = p_new, c_new
+        # (each right-hand side is evaluated in full before it is stored, so in place is safe)
+        c[shift:] = c[shift:] + np.einsum("kij,kj->ki", p[shift:], c[:-shift])
+        p[shift:] = np.matmul(p[shift:], p[:-shift])
+        p[:shift] = 0.0
         shift *= 2
     return c
 
