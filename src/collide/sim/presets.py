@@ -15,7 +15,6 @@ from collide.errors import ConfigError
 from collide.robot import RobotModel, load_robot
 from collide.sim.robots import (
     _TUNED_POSES,
-    Q_READY,
     RobotPoses,
     is_panda,
     robot_defaults,
@@ -23,23 +22,6 @@ from collide.sim.robots import (
 from collide.sim.scenario import ContactSpec, Effects, Scenario, Trajectory
 
 _PANDA = _TUNED_POSES["panda"]
-# A 2 s rest-to-rest move through the workspace: every joint moves, peak speed ~0.75 rad/s.
-Q_TARGET: tuple[float, ...] = _PANDA.target
-MOVE = Trajectory(kind="quintic", q0=Q_READY, q1=Q_TARGET, t0_s=0.3, T_s=2.0)
-HOLD = Trajectory(kind="hold", q0=Q_READY)
-# Only joint 1 turns: every point of the arm moves horizontally, so a vertical force is orthogonal
-# to its velocity (and has no moment about the vertical joint-1 axis): eq. 30.
-# The arm reaches out (elbow ~0.5 m from the axis) so the pushed point moves fast (~0.5 m/s).
-Q_REACH: tuple[float, ...] = _PANDA.reach
-TURN_J1 = Trajectory(kind="quintic", q0=Q_REACH, q1=(0.6,) + Q_REACH[1:], t0_s=0.3, T_s=2.2)
-# Sinusoids around the ready pose, 0.12-0.25 Hz (0.75-1.6 rad/s as in the survey's Fig. 7).
-SINE = Trajectory(
-    kind="sine",
-    q0=Q_READY,
-    amplitude=_PANDA.sine_amplitude,
-    frequency_hz=_PANDA.sine_frequency_hz,
-    t0_s=0.0,
-)
 SWEEP = ((3, 50.0), (4, 40.0), (5, 30.0), (6, 25.0), (7, 20.0))  # link-sweep: link, force [N]
 SINGLE = ((3, 50.0), (5, 30.0), (6, 25.0), (7, 20.0))  # link<i>-impact besides link 4
 
@@ -51,15 +33,18 @@ def _impact(link: int, force: float, t: float = 1.2, duration: float = 0.04) -> 
 def _build(robot: str, n: int, poses: RobotPoses, vertical_joint1: bool) -> tuple[dict[str, Scenario], dict[str, str]]:
     """The presets for one robot, and the reason each left-out preset is missing."""
     ready = poses.ready
+    # A 2 s rest-to-rest move through the workspace: every joint moves (Panda: peak ~0.75 rad/s).
     move = Trajectory(kind="quintic", q0=ready, q1=poses.target, t0_s=0.3, T_s=2.0)
     hold = Trajectory(kind="hold", q0=ready)
+    # Only joint 1 turns: every point of the arm moves horizontally, so a vertical force is
+    # orthogonal to its velocity (and has no moment about the vertical joint-1 axis): eq. 30.
+    # The arm reaches out (Panda: elbow ~0.5 m from the axis), so the pushed point moves fast.
     reach = poses.reach
     turn = Trajectory(kind="quintic", q0=reach, q1=(reach[0] + poses.turn_rad,) + reach[1:], t0_s=0.3, T_s=2.2)
+    # Sinusoids around the ready pose (Panda: 0.12-0.25 Hz, 0.75-1.6 rad/s as in the survey's Fig. 7).
     sine = Trajectory(
         kind="sine", q0=ready, amplitude=poses.sine_amplitude, frequency_hz=poses.sine_frequency_hz, t0_s=0.0
     )
-    if robot == "panda":  # the module-level objects themselves (same values)
-        move, hold, turn, sine = MOVE, HOLD, TURN_J1, SINE
 
     def moving_impact(link: int, force: float) -> Scenario:
         return Scenario(
