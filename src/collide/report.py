@@ -8,7 +8,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable
+from typing import TYPE_CHECKING, Any, Iterable, Iterator
 
 import numpy as np
 from rich.table import Table
@@ -156,33 +156,39 @@ CSV_COLUMNS = (
 )  # fmt: skip
 
 
+def _events(analyses: Iterable[Analysis]) -> Iterator[tuple[Analysis, MonitorReport, int, EventReport]]:
+    """Every event of every monitor, numbered from 1 per monitor as in the tables."""
+    for a in analyses:
+        for m in a.monitors:
+            for k, e in enumerate(m.events, start=1):
+                yield a, m, k, e
+
+
 def analyses_csv(analyses: Iterable[Analysis]) -> str:
     """CSV text, one row per event (vectors as space-separated numbers)."""
 
-    def join(x: list[float] | None) -> str:
+    def join(x: Iterable[float] | None) -> str:
         return "" if x is None else " ".join(f"{v:.6g}" for v in x)
 
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(CSV_COLUMNS)
-    for a in analyses:
-        for m in a.monitors:
-            for k, e in enumerate(m.events, start=1):
-                d = event_dict(e)
-                force = d["force_world_n"]
-                w.writerow([
-                    a.recording.path, m.name, k, f"{d['t_detect_s']:.6f}",
-                    "" if d["t_end_s"] is None else f"{d['t_end_s']:.6f}",
-                    " ".join(map(str, d["joints"])), d["link"], d["link_index"],
-                    f"{max(d['peak_residual_nm']):.6g}", join(d["peak_residual_nm"]), join(force),
-                    "" if force is None else f"{np.linalg.norm(force):.6g}",
-                    join(d["contact_point_world_m"]),
-                    "" if d["confidence"] is None else f"{d['confidence']:.3f}",
-                ])  # fmt: skip
+    for a, m, k, e in _events(analyses):
+        ev = e.event
+        force, point, confidence = contact_fields(e.contact)
+        w.writerow([
+            a.recording.path, m.name, k, f"{ev.t_detect_s:.6f}",
+            "" if ev.t_end_s is None else f"{ev.t_end_s:.6f}",
+            " ".join(map(str, ev.joints)), e.link, ev.link_index,
+            f"{max(ev.peak_residual):.6g}", join(ev.peak_residual), join(force),
+            "" if force is None else f"{np.linalg.norm(force):.6g}",
+            join(point), "" if confidence is None else f"{confidence:.3f}",
+        ])  # fmt: skip
     return buf.getvalue()
 
 
-def _fmt(x: float | None, spec: str = ".3f") -> str:
+def cell(x: float | None, spec: str = ".3f") -> str:
+    """A table cell: x formatted, or '–' for an unknown value."""
     return "–" if x is None else format(x, spec)
 
 
@@ -205,7 +211,7 @@ def events_table(a: Analysis) -> Table:
             table.add_row(m.name, "", "[dim]no event[/]")
         for k, e in enumerate(m.events, start=1):
             table.add_row(
-                m.name, str(k), f"{e.event.t_detect_s:.3f}", _fmt(e.event.t_end_s),
+                m.name, str(k), f"{e.event.t_detect_s:.3f}", cell(e.event.t_end_s),
                 ",".join(map(str, e.event.joints)),
                 f"{e.event.link_index} {e.link}" if e.event.link_index else "–",
                 f"{max(e.event.peak_residual):.1f} {unit}",
@@ -254,17 +260,16 @@ def _force_cell(est: EventEstimate) -> str:
 def contacts_table(a: Analysis) -> Table | None:
     """Rich table of contact point and force per isolated event (Sections IV-B, IV-C), or None."""
     rows = []
-    for m in a.monitors:
-        for k, e in enumerate(m.events, start=1):
-            if e.contact is None:
-                continue
-            force, point, confidence = contact_fields(e.contact)
-            rows.append((
-                f"{m.name} #{k}", f"{e.event.link_index}", _force_cell(e.contact),
-                "–" if force is None else " ".join(f"{v:+.0f}" for v in force),
-                "–" if point is None else " ".join(f"{v:+.3f}" for v in point),
-                _fmt(confidence, ".2f"), _contact_note(e.contact),
-            ))  # fmt: skip
+    for _, m, k, e in _events([a]):
+        if e.contact is None:
+            continue
+        force, point, confidence = contact_fields(e.contact)
+        rows.append((
+            f"{m.name} #{k}", f"{e.event.link_index}", _force_cell(e.contact),
+            "–" if force is None else " ".join(f"{v:+.0f}" for v in force),
+            "–" if point is None else " ".join(f"{v:+.3f}" for v in point),
+            cell(confidence, ".2f"), _contact_note(e.contact),
+        ))  # fmt: skip
     if not rows:
         return None
     table = Table(title="where and how hard (Sections IV-B, IV-C)", title_justify="left")
@@ -285,15 +290,13 @@ def tracks_csv(analyses: Iterable[Analysis]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(TRACK_COLUMNS)
-    for a in analyses:
-        for m in a.monitors:
-            for k, e in enumerate(m.events, start=1):
-                if e.contact is None:
-                    continue
-                for row in e.contact.rows():
-                    w.writerow([a.recording.path, m.name, k] + [
-                        "" if row[c] is None else f"{row[c]:.6g}" for c in TRACK_COLUMNS[3:]
-                    ])  # fmt: skip
+    for a, m, k, e in _events(analyses):
+        if e.contact is None:
+            continue
+        for row in e.contact.rows():
+            w.writerow([a.recording.path, m.name, k] + [
+                "" if row[c] is None else f"{row[c]:.6g}" for c in TRACK_COLUMNS[3:]
+            ])  # fmt: skip
     return buf.getvalue()
 
 
@@ -311,8 +314,8 @@ def score_table(a: Analysis) -> Table | None:
             continue
         table.add_row(
             m.name, str(len(s.contacts)), str(s.detected), str(s.missed), str(s.false),
-            f"{_fmt(s.delay_ms_median, '.1f')} / {_fmt(s.delay_ms_max, '.1f')}",
-            _fmt(s.lag_ms_median, ".1f"),
+            f"{cell(s.delay_ms_median, '.1f')} / {cell(s.delay_ms_max, '.1f')}",
+            cell(s.lag_ms_median, ".1f"),
             f"{s.link_correct}/{s.link_total}" if s.link_total else "–",
         )  # fmt: skip
     return table

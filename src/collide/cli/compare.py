@@ -34,11 +34,7 @@ from collide.cli.options import (
 )
 from collide.compare import Comparison, CompareRow, compare_monitors, comparison_csv_rows
 from collide.errors import ConfigError
-from collide.report import write_atomic
-
-
-def _fmt(x: float | None, spec: str) -> str:
-    return "–" if x is None else format(x, spec)
+from collide.report import cell, write_atomic
 
 
 def _frac(x: tuple[int, int] | None) -> str:
@@ -110,13 +106,13 @@ def _cells(r: CompareRow, wide: bool = False) -> list[str]:
     if r.skipped is not None:
         return [name, "[dim]skip[/]", "", "", "", "", "", paper]
     scored = r.detected is not None
-    link = ("none" if not r.isolates else _fmt(r.link_accuracy, ".0%")) if scored else "–"
+    link = ("none" if not r.isolates else cell(r.link_accuracy, ".0%")) if scored else "–"
     counts = f"{r.detected}/{r.missed}/{r.false}" if scored else f"{r.events} ev."
     delays = (
-        f"{_fmt(r.delay_ms_median, '.0f')}/{_fmt(r.delay_ms_max, '.0f')}" if r.delays_s else "–"
+        f"{cell(r.delay_ms_median, '.0f')}/{cell(r.delay_ms_max, '.0f')}" if r.delays_s else "–"
     )
     return [
-        name, _fmt(r.us_per_sample, ".2f"), counts, delays, link,
+        name, cell(r.us_per_sample, ".2f"), counts, delays, link,
         _frac(r.at_rest), _frac(r.orthogonal), paper,
     ]  # fmt: skip
 
