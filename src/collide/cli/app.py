@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import sys
 from typing import Callable, ParamSpec, TypeVar
 
 import typer
@@ -47,6 +46,5 @@ def warn(message: str) -> None:
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point (Typer exits with the command's code)."""
     app(prog_name="collide")
-    sys.exit(0)

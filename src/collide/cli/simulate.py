@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 from rich.table import Table
@@ -14,8 +14,11 @@ from collide.cli.app import app, console, handles_errors
 from collide.cli.options import PackageDirOpt, RobotOpt, UrdfOpt, build_robot
 from collide.errors import ConfigError
 
+if TYPE_CHECKING:
+    from collide.simulate import Effects
 
-def _effects(spec: str):  # type: ignore[no-untyped-def]
+
+def _effects(spec: str) -> Effects:
     """'ideal', 'realistic', or comma-separated effect names (switched on at their realistic values)."""
     from collide.simulate import EFFECT_NAMES, EFFECT_PRESETS, Effects
 

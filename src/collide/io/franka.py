@@ -64,7 +64,3 @@ def iiwa_bindings(topic: TopicInfo) -> dict[str, str]:
         return {}
     signal, fld = hit
     return {signal: f"{topic.name}.{fld}"}
-
-
-def is_franka(topic: TopicInfo) -> bool:
-    return topic.type in FRANKA_ROS1 or topic.type in FRANKA_ROS2
