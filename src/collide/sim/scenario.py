@@ -18,13 +18,7 @@ import numpy.typing as npt
 
 from collide.errors import ConfigError
 from collide.robot import RobotModel, load_robot
-from collide.sim.robots import (  # noqa: F401  (the Panda's DEFAULT_* re-exported here)
-    DEFAULT_B,
-    DEFAULT_KD,
-    DEFAULT_KD_FLEX,
-    DEFAULT_KJ,
-    DEFAULT_KP,
-    DEFAULT_KP_FLEX,
+from collide.sim.robots import (
     Q_READY,
     Q_STEP,
     RobotDefaults,
