@@ -626,7 +626,7 @@ def _contact_from_batch(robot: RobotModel, b: _Batch, k: int, mu: FloatArray, li
                     f"line of action misses {link}'s mesh by {miss * 1e3:.1f} mm: "
                     "contact point is the nearest surface point"
                 )
-        if b.pitch[k] is not None and np.isfinite(b.pitch[k]) and abs(b.pitch[k]) > settings.pitch_scale_m:
+        if np.isfinite(b.pitch[k]) and abs(b.pitch[k]) > settings.pitch_scale_m:
             notes.append(
                 f"wrench is not a pure force (pitch {b.pitch[k] * 1e3:.0f} mm): "
                 "contact moments or a second contact"
