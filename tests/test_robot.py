@@ -36,6 +36,19 @@ def test_batch_terms_match_exact_per_sample(panda):
     assert np.allclose(panda.mass_matrices(q[:3])[1], np.triu(pin.crba(m, d, q[1])) + np.triu(pin.crba(m, d, q[1]), 1).T)
 
 
+def test_batched_mass_matrices_equal_crba_on_every_sample_and_chunk(panda):
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-1.5, 1.5, (7, 7))
+    m, d = panda.model, panda.data
+    exact = np.stack([np.triu(M) + np.triu(M, 1).T for M in (pin.crba(m, d, qk).copy() for qk in q)])
+    for chunk in (1, 3, 7, 20_000):  # chunk boundaries inside, at and past the batch end
+        M = panda.mass_matrices(q, chunk=chunk)
+        assert M.shape == (7, 7, 7)
+        assert np.abs(M - exact).max() < 1e-12
+        assert np.array_equal(M, M.transpose(0, 2, 1))  # exactly symmetric
+    assert panda.mass_matrices(q[:0]).shape == (0, 7, 7)
+
+
 def test_joint_order_reorders_and_rejects_unknown(panda):
     names = list(reversed(panda.joint_names))
     idx = panda.joint_order(names)
