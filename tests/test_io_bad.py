@@ -226,3 +226,27 @@ def test_table_time_beyond_int64_ns(tmp_path: Path) -> None:
     r = CliRunner().invoke(app, ["info", str(p)])
     assert r.exit_code == 0 and r.exception is None, r.output
     assert "beyond the int64 ns range" in r.output
+
+
+@pytest.mark.parametrize(
+    ("contacts", "pattern"),
+    [
+        ([{"t_start_s": 0.1}], "a contact in /collide/ground_truth/contacts lacks the key 't_end_s'"),
+        ([{"t_start_s": "x", "t_end_s": 0.2, "link": "l", "link_index": 2}], "is malformed .*'x'"),
+        (5, "is malformed"),
+    ],
+)
+def test_malformed_ground_truth_contacts(tmp_path: Path, contacts: object, pattern: str) -> None:
+    js = uniform_js("/joint_states", 50, 1000.0)
+    p = write_ros2_mcap(tmp_path / "gt.mcap", {"/joint_states": js},
+                        json_channels={"/collide/ground_truth/contacts": [(js[0][0], {"contacts": contacts})]})
+    with pytest.raises(LogReadError, match=pattern):
+        read_log(p)
+
+
+def test_metadata_binding_that_is_not_a_message_path(tmp_path: Path) -> None:
+    """A damaged 'collide' metadata record names the file and the fix, not just the bad path."""
+    p = write_ros2_mcap(tmp_path / "m.mcap", {"/joint_states": uniform_js("/joint_states", 50, 1000.0)},
+                        metadata={"collide": {"bindings": '{"q": "nopath"}'}})
+    with pytest.raises(LogReadError, match=r"m.mcap: the 'collide' metadata record has invalid 'bindings'.*--signal"):
+        read_log(p)

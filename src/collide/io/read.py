@@ -10,7 +10,7 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from collide.errors import CollideError, LogReadError, ModelError, SignalError
+from collide.errors import CollideError, ConfigError, LogReadError, ModelError, SignalError
 from collide.io import align
 from collide.io.franka import franka_bindings, iiwa_bindings
 from collide.io.messages import Series
@@ -106,13 +106,21 @@ def _collide_meta(source: LogSource) -> dict[str, Any]:
             b = json.loads(raw["bindings"])
         except (ValueError, TypeError):
             b = None
-        if not isinstance(b, dict) or not all(isinstance(v, str) for v in b.values()):
+        if not isinstance(b, dict) or not all(isinstance(v, str) and _is_path(v) for v in b.values()):
             raise LogReadError(
-                f"{source.path}: the 'collide' metadata record has invalid 'bindings' JSON; "
-                "pass the signals with --signal NAME=/topic.field"
+                f"{source.path}: the 'collide' metadata record has invalid 'bindings' JSON "
+                "(expected an object of signal -> /topic.field); pass the signals with --signal NAME=/topic.field"
             )
         out["bindings"] = {k: v for k, v in b.items() if k in SIGNAL_NAMES}
     return out
+
+
+def _is_path(text: str) -> bool:
+    try:
+        parse_path(text)
+    except ConfigError:
+        return False
+    return True
 
 
 def default_bindings(source: LogSource, topics: Mapping[str, TopicInfo]) -> list[Binding]:
@@ -306,9 +314,10 @@ def _ground_truth(
                         )
                     )
             except (KeyError, TypeError, ValueError) as err:
+                what = f"lacks the key {err}" if isinstance(err, KeyError) else f"is malformed ({err})"
                 raise LogReadError(
-                    f"{source.path}: a contact in {GT_CONTACTS} lacks or mangles {err}; expected the layout of "
-                    "docs/architecture.md"
+                    f"{source.path}: a contact in {GT_CONTACTS} {what}; expected the layout of "
+                    "docs/architecture.md (t_start_s, t_end_s, link, link_index, 3-vectors)"
                 ) from None
             for k in ("scenario", "seed", "robot", "flexible", "effects", "joint_stiffness", "motor_inertia"):
                 if k in msg:
