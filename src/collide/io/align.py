@@ -29,11 +29,13 @@ GAP_PERIODS = 10.0
 
 
 def clean(
-    file: str, signal: str, source: str, t_ns: IntArray, values: FloatArray, warnings: list[str]
+    file: str, signal: str, source: str, t_ns: IntArray, values: FloatArray, notes: list[tuple[str, str]]
 ) -> tuple[IntArray, FloatArray]:
-    """Drop non-finite rows, sort, drop duplicate stamps. Appends warnings; returns (t, values).
+    """Drop non-finite rows, sort, drop duplicate stamps. Returns (t, values).
 
     t_ns: (M,) int64; values: (M, k). Returns (M', ) and (M', k) with strictly increasing t.
+    notes: gets (kind, what was done) per repair, kind "values" (this signal's) or "stamps"
+    (its topic's, the same for every signal of the topic).
 
     Raises:
         SignalError: more than 1% non-finite rows, or fewer than 2 samples left.
@@ -47,9 +49,8 @@ def clean(
                 f"{file}: signal '{signal}' ({source}) has {bad} of {m} samples with NaN or inf; "
                 "expected finite numbers: fix the recorder or bind another field with --signal"
             )
-        warnings.append(
-            f"signal '{signal}' ({source}): dropped {bad} of {m} samples with NaN or inf "
-            "(values there are interpolated from their neighbours)"
+        notes.append(
+            ("values", f"dropped {bad} of {m} samples with NaN or inf (values there are interpolated from their neighbours)")
         )
         t_ns, values = t_ns[finite], values[finite]
     d = np.diff(t_ns)
@@ -57,19 +58,14 @@ def clean(
     if n_back:
         order = np.argsort(t_ns, kind="stable")
         t_ns, values = t_ns[order], values[order]
-        warnings.append(
-            f"signal '{signal}' ({source}): {n_back} stamps out of order; sorted by time"
-        )
+        notes.append(("stamps", f"{n_back} stamps out of order; sorted by time"))
         d = np.diff(t_ns)
     dup = d == 0
     n_dup = int(dup.sum())
     if n_dup:
         keep = np.concatenate(([True], ~dup))
         t_ns, values = t_ns[keep], values[keep]
-        warnings.append(
-            f"signal '{signal}' ({source}): dropped {n_dup} samples with a duplicate stamp "
-            "(kept the first of each)"
-        )
+        notes.append(("stamps", f"dropped {n_dup} samples with a duplicate stamp (kept the first of each)"))
     if t_ns.shape[0] < 2:
         raise SignalError(
             f"{file}: signal '{signal}' ({source}) has {t_ns.shape[0]} usable samples; "

@@ -197,11 +197,11 @@ def read_series(
     explicit = [b for b in bindings if b.how == "--signal"]
     _check_topics(source, topics, [parsed[b.signal] for b in explicit])
     out: dict[str, Series] = {}
-    # Read all paths of a topic together (one decode per topic).
-    todo = [b for b in bindings if parsed[b.signal].topic in topics or b.how == "--signal"]
-    for b in bindings:
-        if b not in todo:
-            warnings.append(f"default binding {b.signal}={b.path} skipped: topic not in the log")
+    # Read all paths of a topic together (one decode per topic); the caller's topics were checked.
+    todo = [b for b in bindings if parsed[b.signal].topic in topics]
+    warnings.extend(
+        f"default binding {b.signal}={b.path} skipped: topic not in the log" for b in bindings if b not in todo
+    )
     try:
         series = source.read([parsed[b.signal] for b in todo], time_source)
         results: list[Series | LogReadError] = list(series)
@@ -289,7 +289,9 @@ def _ground_truth(
     if GT_TAU in topics:
         (s,) = source.read([parse_path(f"{GT_TAU}.effort")], time_source)
         if s.values.shape[0] >= 2 and s.values.shape[1] > 0:
-            tt, vv = align.clean(source.path, "ground_truth.tau_ext", s.path, s.t_ns, s.values, warnings)
+            notes: list[tuple[str, str]] = []
+            tt, vv = align.clean(source.path, "ground_truth.tau_ext", s.path, s.t_ns, s.values, notes)
+            warnings.extend(f"signal 'ground_truth.tau_ext' ({s.path}): {note}" for _, note in notes)
             vv = _order(source.path, "ground_truth.tau_ext", Series(s.path, s.topic, tt, vv, s.names), target, len(target))
             if tt[0] > t_ns[0] or tt[-1] < t_ns[-1]:
                 warnings.append("ground-truth tau_ext does not cover the whole clock; held at its ends")
@@ -460,22 +462,20 @@ def assemble(
     order = [s for s in SIGNAL_NAMES if s in raw]
     primary = "q" if "q" in raw else order[0]
     cleaned: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    grouped: dict[tuple[str, str], list[str]] = {}
+    grouped: dict[tuple[str, str, str], list[str]] = {}  # (kind, topic or signal, note) -> signals
     for s in order:
         r = raw[s]
-        mine: list[str] = []
-        cleaned[s] = align.clean(file, s, r.path, r.t_ns, r.values, mine)
-        for w in mine:
-            rest = w.split("): ", 1)[1] if "): " in w else w
+        notes: list[tuple[str, str]] = []
+        cleaned[s] = align.clean(file, s, r.path, r.t_ns, r.values, notes)
+        for kind, note in notes:
             # stamp problems are per topic: say them once for all its signals
-            key = (r.topic, rest) if "stamp" in rest else (f"{s}:{r.path}", rest)
-            grouped.setdefault(key, []).append(s)
-    for (where, rest), sigs in grouped.items():
-        if "stamp" in rest:
+            grouped.setdefault((kind, r.topic if kind == "stamps" else s, note), []).append(s)
+    for (kind, where, note), sigs in grouped.items():
+        if kind == "stamps":
             label = "table rows" if where == "table" else f"topic {where}"
-            warnings.append(f"{label} ({', '.join(sigs)}): {rest}")
+            warnings.append(f"{label} ({', '.join(sigs)}): {note}")
         else:
-            warnings.append(f"signal '{sigs[0]}' ({raw[sigs[0]].path}): {rest}")
+            warnings.append(f"signal '{where}' ({raw[where].path}): {note}")
     # Joint order: the model's, else the primary's names, else the first named signal's.
     target: tuple[str, ...] | None = tuple(joint_names) if joint_names else None
     if target is None:
