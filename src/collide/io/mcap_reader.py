@@ -22,7 +22,7 @@ import numpy.typing as npt
 from collide.errors import LogReadError
 from collide.io import fastpath
 from collide.io.fastpath import FIELDS, ChannelScan
-from collide.io.messages import Series, extract, stamp_ns
+from collide.io.messages import Series, extract, select_columns, stamp_ns
 from collide.io.paths import MessagePath
 from collide.io.franka import FRANKA_ROS1, FRANKA_ROS2, IIWA
 from collide.io.source import JOINT_STATE_TYPES, TopicInfo
@@ -329,22 +329,10 @@ class McapSource:
             v = np.concatenate(cols[p.fields[0]])
             if order is not None:
                 v = v[order]
-            k = v.shape[1]
-            if names is not None and len(names) != k:
-                nm = None
-            else:
-                nm = names
-            if p.index is not None:
-                if isinstance(p.index, int):
-                    if not -k <= p.index < k:
-                        return None  # the exact path words the error
-                    v = v[:, [p.index]]
-                    nm = (nm[p.index],) if nm is not None else None
-                else:
-                    v = v[:, p.index[0] : p.index[1]]
-                    nm = nm[p.index[0] : p.index[1]] if nm is not None else None
-            if p.negate:
-                v = -v
+            try:
+                v, nm = select_columns(p, v, names)
+            except IndexError:
+                return None  # the exact path words the error
             out.append(Series(p.text, topic, t_all, np.ascontiguousarray(v), nm))
         return out
 

@@ -134,13 +134,28 @@ def names_for(msg: Any, path: MessagePath) -> tuple[str, ...] | None:
     return None
 
 
-def _select_names(path: MessagePath, names: tuple[str, ...] | None) -> tuple[str, ...] | None:
-    if names is None:
-        return None
-    try:
-        return tuple(path.select(list(names)))
-    except IndexError:
-        return None
+def select_columns(
+    path: MessagePath, values: FloatArray, names: tuple[str, ...] | None
+) -> tuple[FloatArray, tuple[str, ...] | None]:
+    """Apply the path's index and sign to (M, k) values and their k joint names.
+
+    Returns (M, k') values and k' names (None when the names do not fit the columns).
+
+    Raises:
+        IndexError: an int index outside the k columns.
+    """
+    k = values.shape[1]
+    if names is not None and len(names) != k:
+        names = None
+    if isinstance(path.index, int):
+        if not -k <= path.index < k:
+            raise IndexError(path.index)
+        values = values[:, [path.index]]
+    elif path.index is not None:
+        values = values[:, path.index[0] : path.index[1]]
+    if names is not None:
+        names = tuple(path.select(list(names)))
+    return (-values if path.negate else values), names
 
 
 def extract(
@@ -221,19 +236,12 @@ def extract(
                     rows[i] = [rows[i][pos[n]] for n in ref_names]
             values = np.asarray(rows, dtype=np.float64).reshape(len(rows), k)
             try:
-                if path.index is not None:
-                    values = values[:, path.index] if isinstance(path.index, int) else values[:, path.index[0]:path.index[1]]
-                    values = values.reshape(len(rows), -1)
+                values, ref_names = select_columns(path, values, ref_names)
             except IndexError:
                 raise LogReadError(
                     f"{file}: index {path.index} out of range for '{path.text}' "
                     f"({k} values per message); fix the index"
                 ) from None
-            if path.negate:
-                values = -values
-            ref_names = _select_names(path, ref_names) if ref_names is not None else None
-            if ref_names is not None and len(ref_names) != values.shape[1]:
-                ref_names = None
         t_arr = _stamps(file, topic, t)
         out.append(
             Series(
