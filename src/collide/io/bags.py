@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from collide.errors import LogReadError
-from collide.io.messages import Series, extract
+from collide.io.messages import Series, extract, read_per_topic, restamp
 from collide.io.paths import MessagePath
 from collide.io.source import TopicInfo
 
@@ -111,10 +111,7 @@ class BagSource:
         return out
 
     def read(self, paths: Sequence[MessagePath], time_source: str) -> list[Series]:
-        from collide.io.mcap_reader import restamp
+        def read_topic(topic: str, tpaths: list[MessagePath]) -> list[Series]:
+            return extract(self.path, topic, tpaths, restamp(self.path, topic, self.read_raw(topic), time_source))
 
-        out: list[Series] = []
-        for p in paths:
-            msgs = restamp(self.path, p.topic, self.read_raw(p.topic), time_source)
-            out.extend(extract(self.path, p.topic, [p], msgs))
-        return out
+        return read_per_topic(paths, read_topic)

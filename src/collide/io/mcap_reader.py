@@ -22,7 +22,7 @@ import numpy.typing as npt
 from collide.errors import LogReadError
 from collide.io import fastpath
 from collide.io.fastpath import FIELDS, ChannelScan
-from collide.io.messages import Series, extract, select_columns, stamp_ns
+from collide.io.messages import Series, extract, read_per_topic, restamp, select_columns, stamp_ns
 from collide.io.paths import MessagePath
 from collide.io.franka import FRANKA_ROS1, FRANKA_ROS2, IIWA
 from collide.io.source import JOINT_STATE_TYPES, TopicInfo
@@ -341,17 +341,14 @@ class McapSource:
 
     def read(self, paths: Sequence[MessagePath], time_source: str) -> list[Series]:
         """Series of each path (in the order given), stamped by log time or header stamp."""
-        by_topic: dict[str, list[int]] = {}
-        for i, p in enumerate(paths):
-            by_topic.setdefault(p.topic, []).append(i)
-        out: dict[int, Series] = {}
-        for topic, idx in by_topic.items():
-            tpaths = [paths[i] for i in idx]
+
+        def read_topic(topic: str, tpaths: list[MessagePath]) -> list[Series]:
             got = self._fast_series(topic, tpaths, time_source)
             if got is None:
                 got = extract(self.path, topic, tpaths, restamp(self.path, topic, self._decoded(topic), time_source))
-            out.update(zip(idx, got))
-        return [out[i] for i in range(len(paths))]
+            return got
+
+        return read_per_topic(paths, read_topic)
 
 
 def _rosbags_decoder(enc: str, ch: ChannelScan) -> Callable[[bytes], Any] | None:
@@ -380,23 +377,4 @@ def _rosbags_decoder(enc: str, ch: ChannelScan) -> Callable[[bytes], Any] | None
     return lambda data: ts.deserialize_ros1(data, typename)
 
 
-def restamp(path: str, topic: str, msgs: list[tuple[int, Any]], time_source: str) -> list[tuple[int, Any]]:
-    """Swap log times for header stamps when asked.
-
-    Raises:
-        LogReadError: header time asked for a topic without header.
-    """
-    if time_source == "log":
-        return msgs
-    out = []
-    for _, m in msgs:
-        s = stamp_ns(m)
-        if s is None:
-            raise LogReadError(
-                f"{path}: topic '{topic}' has no header stamp; use --time log (log receive times)"
-            )
-        out.append((s, m))
-    return out
-
-
-__all__ = ["McapSource", "restamp"]
+__all__ = ["McapSource"]

@@ -7,7 +7,7 @@ fixed-layout JointState CDR lives in fastpath.py and must agree with this one.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -253,6 +253,38 @@ def extract(
                 notes=tuple(notes),
             )
         )
+    return out
+
+
+def read_per_topic(
+    paths: Sequence[MessagePath], read_topic: Callable[[str, list[MessagePath]], list[Series]]
+) -> list[Series]:
+    """Series of each path, in the order given; read_topic(topic, its paths) reads a topic once."""
+    by_topic: dict[str, list[int]] = {}
+    for i, p in enumerate(paths):
+        by_topic.setdefault(p.topic, []).append(i)
+    out: dict[int, Series] = {}
+    for topic, idx in by_topic.items():
+        out.update(zip(idx, read_topic(topic, [paths[i] for i in idx])))
+    return [out[i] for i in range(len(paths))]
+
+
+def restamp(path: str, topic: str, msgs: list[tuple[int, Any]], time_source: str) -> list[tuple[int, Any]]:
+    """Swap log times for header stamps when asked.
+
+    Raises:
+        LogReadError: header time asked for a topic without header.
+    """
+    if time_source == "log":
+        return msgs
+    out = []
+    for _, m in msgs:
+        s = stamp_ns(m)
+        if s is None:
+            raise LogReadError(
+                f"{path}: topic '{topic}' has no header stamp; use --time log (log receive times)"
+            )
+        out.append((s, m))
     return out
 
 
