@@ -209,30 +209,10 @@ def _interleaved(n: int, topics: tuple[str, ...], odd: dict[tuple[int, str], obj
 
 def _write(path: Path, events: list[tuple], compression: str = "zstd", chunk_size: int = 16 * 1024,
            use_chunking: bool = True, js_def: str = JOINT_STATE_DEF) -> Path:
-    """Events ("msg", topic, t, cdr) / ("meta", name, {k: v}) in file order, with mcap's Writer;
-    channels are registered when their first message comes (so a Channel record may sit mid-chunk)."""
-    from mcap.writer import CompressionType, Writer
-
-    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
-    with open(path, "wb") as f:
-        w = Writer(f, compression=comp, chunk_size=chunk_size, use_chunking=use_chunking)
-        w.start(profile="ros2", library="collide-tests")
-        schemas: dict[str, int] = {}
-        chans: dict[str, int] = {}
-        for e in events:
-            if e[0] == "meta":
-                w.add_metadata(e[1], e[2])
-                continue
-            _, topic, t, data = e
-            if topic not in chans:
-                name, text = ("std_msgs/msg/Float64", FLOAT64_DEF) if topic == "/scalar" else (
-                    "sensor_msgs/msg/JointState", js_def)
-                if name not in schemas:
-                    schemas[name] = w.register_schema(name, "ros2msg", text.encode())
-                chans[topic] = w.register_channel(topic, "cdr", schemas[name])
-            w.add_message(chans[topic], t, data, t)
-        w.finish()
-    return path
+    """Events ("msg", topic, t, cdr) / ("meta", name, {k: v}) in file order (write_raw_cdr_mcap)."""
+    raw = [e[1:] for e in events]  # (topic, t, cdr) or (name, {k: v})
+    return write_raw_cdr_mcap(path, raw, compression, chunk_size, use_chunking,
+                              other_types={"/scalar": ("std_msgs/msg/Float64", FLOAT64_DEF)}, js_def=js_def)
 
 
 def _stats(path: Path) -> fastpath.ScanStats:

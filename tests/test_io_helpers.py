@@ -257,10 +257,13 @@ def cdr_joint_state(
 
 
 def write_raw_cdr_mcap(
-    path: Path, events: Sequence[tuple[str, int, bytes]], compression: str = "zstd", chunk_size: int = 4096,
-    use_chunking: bool = True, other_types: Mapping[str, tuple[str, str]] | None = None,
+    path: Path, events: Sequence[tuple[str, int, bytes] | tuple[str, dict[str, str]]], compression: str = "zstd",
+    chunk_size: int = 4096, use_chunking: bool = True, other_types: Mapping[str, tuple[str, str]] | None = None,
+    js_def: str = JOINT_STATE_DEF,
 ) -> Path:
-    """events: (topic, log_time_ns, CDR bytes) in file order; JointState unless other_types[topic]."""
+    """events in file order: (topic, log_time_ns, CDR bytes), or (name, {key: value}) for a Metadata
+    record at that place. JointState (definition js_def) unless other_types[topic]; channels are
+    registered when their first message comes (so a Channel record may sit mid-chunk)."""
     from mcap.writer import CompressionType, Writer
 
     comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
@@ -269,9 +272,13 @@ def write_raw_cdr_mcap(
         w.start(profile="ros2", library="collide-tests")
         schemas: dict[str, int] = {}
         chans: dict[str, int] = {}
-        for topic, t, data in events:
+        for e in events:
+            if len(e) == 2:
+                w.add_metadata(*e)
+                continue
+            topic, t, data = e
             if topic not in chans:
-                name, text = (other_types or {}).get(topic, ("sensor_msgs/msg/JointState", JOINT_STATE_DEF))
+                name, text = (other_types or {}).get(topic, ("sensor_msgs/msg/JointState", js_def))
                 if name not in schemas:
                     schemas[name] = w.register_schema(name, "ros2msg", text.encode())
                 chans[topic] = w.register_channel(topic, "cdr", schemas[name])
