@@ -7,18 +7,18 @@ from pathlib import Path
 from typing import Mapping
 
 from collide.errors import CollideError
-from collide.io.read import SLOW_RATE_HZ, one_line, one_line_errors, open_source, read_source, resolve_bindings
+from collide.io.read import (
+    SLOW_RATE_HZ,
+    Binding,
+    one_line,
+    one_line_errors,
+    open_source,
+    read_source,
+    resolve_bindings,
+)
 from collide.io.source import TopicInfo
 
-
-@dataclass(frozen=True)
-class SignalInfo:
-    """One signal collide found: where from and how it was chosen ("auto", "metadata", "--signal")."""
-
-    signal: str
-    path: str
-    how: str
-    detail: str = ""
+SignalInfo = Binding  # one signal collide found: where from and how it was chosen ("auto", "metadata", "--signal")
 
 
 @dataclass(frozen=True)
