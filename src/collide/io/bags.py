@@ -44,9 +44,10 @@ class BagSource:
             reader = AnyReader([Path(self.path)], default_typestore=get_typestore(Stores.LATEST))
             reader.open()
         except Exception as err:
+            fix = "re-copy it (rosbag reindex may repair a ROS 1 bag)" if self.is_ros1 else "re-copy the folder"
             raise LogReadError(
                 f"{self.path}: cannot open the {'ROS 1 bag' if self.is_ros1 else 'rosbag2 folder'} "
-                f"({type(err).__name__}: {err}); the file is damaged, or re-record it"
+                f"({type(err).__name__}: {err}); it is damaged or incomplete: {fix}"
             ) from None
         return reader
 
