@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,3 +155,11 @@ def test_real_touches_at_rest_energy_blind_link_momentum_sees(panda):
     assert rows["link-momentum"].detected >= 0.6 * n_touch and rows["link-momentum"].false == 0
     ref = rows["tau_ext_ref"]  # Franka's own estimate, as a reference row
     assert ref.reference and ref.detected is not None
+
+
+def test_compare_with_a_malformed_thresholds_file_is_one_error_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("monitors = 3\n")
+    log = Path(__file__).resolve().parents[1] / "sample_logs" / "hit-moving.mcap"
+    r = CliRunner().invoke(app, ["compare", str(log), "--thresholds", str(bad), "--monitor", "momentum"])
+    assert r.exit_code == 1 and "must be a table" in r.output and "Traceback" not in r.output

@@ -17,7 +17,6 @@ commanded joint speed is below REST_JOINT_SPEED_RAD_S, and never classed orthogo
 from __future__ import annotations
 
 import time
-import tomllib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Sequence
@@ -30,6 +29,7 @@ from collide.detect import (
     Thresholds,
     auto_thresholds_for,
     detect_events,
+    has_thresholds,
     load_thresholds,
     max_ms,
     median_ms,
@@ -270,14 +270,10 @@ def classify_contact(robot: RobotModel, rec: Recording, contact: Contact) -> Con
 def _thresholds(
     path: str | Path | None, name: str, result: MonitorResult, robot: RobotModel
 ) -> Thresholds:
+    """The file's thresholds for this monitor when it lists them, else the automatic rule."""
     mu = result.residual
-    if path is not None:
-        try:
-            doc = tomllib.loads(Path(path).read_text())
-        except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
-            return load_thresholds(path, name, mu.shape[1])  # raises the ConfigError that says why
-        if name in doc.get("monitors", {}) or "threshold" in doc:
-            return load_thresholds(path, name, mu.shape[1])
+    if path is not None and has_thresholds(path, name):
+        return load_thresholds(path, name, mu.shape[1])
     return auto_thresholds_for(mu, result.unit, result.threshold_floor, robot.effort_limit)
 
 
