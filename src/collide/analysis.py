@@ -11,11 +11,9 @@ from collide.detect import (
     Event,
     Score,
     Thresholds,
-    auto_thresholds_for,
     detect_events,
-    has_thresholds,
-    load_thresholds,
     score_events,
+    thresholds_for,
 )
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.robot import RobotModel
@@ -96,10 +94,10 @@ def run_analysis(
         seconds = time.perf_counter() - start
         mu = result.residual
         # the robot's own estimate takes the file's thresholds only where the file gives some
-        if thresholds_file is not None and (name != REFERENCE or has_thresholds(thresholds_file, name)):
-            thresholds = load_thresholds(thresholds_file, name, mu.shape[1])
-        else:
-            thresholds = auto_thresholds_for(mu, result.unit, result.threshold_floor, robot.effort_limit)
+        thresholds = thresholds_for(
+            name, mu, result.unit, result.threshold_floor, robot.effort_limit,
+            path=thresholds_file, required=name != REFERENCE,
+        )  # fmt: skip
         isolates = result.isolates and result.per_joint
         events = detect_events(t_s, mu, thresholds, isolates=isolates)
         contacts: list[EventEstimate | None] = [None] * len(events)

@@ -27,13 +27,11 @@ import pinocchio as pin
 from collide.detect import (
     Score,
     Thresholds,
-    auto_thresholds_for,
     detect_events,
-    has_thresholds,
-    load_thresholds,
     max_ms,
     median_ms,
     score_events,
+    thresholds_for,
 )
 from collide.errors import ConfigError, MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
@@ -271,10 +269,8 @@ def _thresholds(
     path: str | Path | None, name: str, result: MonitorResult, robot: RobotModel
 ) -> Thresholds:
     """The file's thresholds for this monitor when it lists them, else the automatic rule."""
-    mu = result.residual
-    if path is not None and has_thresholds(path, name):
-        return load_thresholds(path, name, mu.shape[1])
-    return auto_thresholds_for(mu, result.unit, result.threshold_floor, robot.effort_limit)
+    return thresholds_for(name, result.residual, result.unit, result.threshold_floor,
+                          robot.effort_limit, path=path, required=False)  # fmt: skip
 
 
 @dataclass

@@ -161,6 +161,25 @@ def auto_thresholds_for(
     return auto_thresholds(mu, floor=floors)
 
 
+def thresholds_for(
+    name: str,
+    mu: FloatArray,
+    unit: str,
+    floor: float,
+    effort_limit: FloatArray | None = None,
+    path: str | Path | None = None,
+    required: bool = True,
+) -> Thresholds:
+    """The thresholds for monitor `name`: from the TOML file at path, else the automatic rule.
+
+    required: a file that does not list this monitor is a ConfigError (what analyze asks
+    for); otherwise the automatic rule fills in (compare, and the robot's own estimate).
+    """
+    if path is not None and (required or has_thresholds(path, name)):
+        return load_thresholds(path, name, mu.shape[1])
+    return auto_thresholds_for(mu, unit, floor, effort_limit)
+
+
 def calibrate_thresholds(mus: Sequence[FloatArray], epsilon_safe: float) -> tuple[FloatArray, FloatArray]:
     """eq. 54 on collision-free runs: mu_max = max |mu| per column, epsilon = mu_max + epsilon_safe.
 
