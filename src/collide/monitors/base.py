@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar, Mapping, Protocol, Sequence, TypeVar
+from typing import TYPE_CHECKING, ClassVar, Mapping, Protocol, Sequence, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -11,6 +11,9 @@ import numpy.typing as npt
 from collide.errors import MonitorError
 from collide.robot import RobotModel
 from collide.signals import Recording
+
+if TYPE_CHECKING:  # collide.friction imports the monitors: no runtime import here
+    from collide.friction import FrictionModel
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -25,6 +28,8 @@ class MonitorSettings:
     joint_stiffness: K_J estimate [Nm/rad] per joint, for q_hat = theta - K_J^-1 tau_J (eq. 25).
     motor_inertia: B [kg m^2] per joint, reflected through the gear (total momentum, eq. 69).
     reference_runs: earlier runs of the same trajectory (torque tube).
+    friction: tau_F_hat(dq) to subtract from the input torque of the monitors (collide.friction,
+        via common.torque_signal / friction_compensated); None = no compensation.
     """
 
     k_o: float = 50.0
@@ -34,6 +39,7 @@ class MonitorSettings:
     motor_inertia: tuple[float, ...] | None = None
     reference_runs: tuple[Recording, ...] = ()
     options: Mapping[str, object] = field(default_factory=dict)
+    friction: FrictionModel | None = None
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,11 @@ Flexible joints (Section VI, Table II): every method of Section III applies with
 by the joint torque tau_J and q by the link position q (or q_hat, eq. 25). The torque-based
 monitors here therefore read `torque_signal`: tau_J when the log has it, else tau_m (or the one
 named by settings.options["torque"]), and say which in their result notes.
+
+Friction (collide.friction): with settings.friction set, torque_signal returns tau - tau_F_hat(dq)
+(dq the link velocity of base.link_state), eq. 1's dissipative term moved to the input, so every
+method it feeds is relieved of the friction the survey says bounds them all but the torque tube
+(Section V). The tube compares against raw reference runs, so it must ask compensate=False.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from collide.monitors.base import (
     MonitorSettings,
     derivative,
     high_pass,
+    link_state,
     missing_signals,
 )
 from collide.robot import RobotModel
@@ -42,8 +48,33 @@ def torque_name(rec: Recording, settings: MonitorSettings) -> str | None:
     return None
 
 
-def torque_signal(rec: Recording, settings: MonitorSettings) -> tuple[FloatArray, str]:
+def friction_compensated(
+    tau: FloatArray, dq: FloatArray, settings: MonitorSettings
+) -> tuple[FloatArray, str | None]:
+    """(tau - tau_F_hat(dq), note) with settings.friction, else (tau, None); tau, dq (N, n).
+
+    The note says "friction compensated", for result notes.
+
+    Raises:
+        MonitorError: the friction model has another number of joints than tau.
+    """
+    model = settings.friction
+    if model is None:
+        return tau, None
+    if model.n != tau.shape[1]:
+        raise MonitorError(
+            f"friction model has {model.n} joints, the torque {tau.shape[1]}; identify it for this robot"
+        )
+    return tau - model.torque(dq), "friction compensated: tau - tau_F_hat(dq) (eq. 1, collide.friction)"
+
+
+def torque_signal(
+    rec: Recording, settings: MonitorSettings, compensate: bool = True
+) -> tuple[FloatArray, str]:
     """(tau, note): the input torque (N, n) and a note naming it, for result notes.
+
+    With settings.friction and compensate, tau - tau_F_hat(dq) (friction_compensated), dq from
+    base.link_state; a log without the link state keeps tau and says so in the note.
 
     Raises:
         MonitorError: the log has neither tau_J nor tau_m.
@@ -54,8 +85,17 @@ def torque_signal(rec: Recording, settings: MonitorSettings) -> tuple[FloatArray
             f"{rec.path or 'log'} has neither tau_J nor tau_m; bind one with --signal tau_m=/topic.field"
         )
     if name == "tau_J":
-        return rec["tau_J"], "torque: tau_J (Table II: tau_m replaced by tau_J, Section VI)"
-    return rec["tau_m"], "torque: tau_m"
+        tau, note = rec["tau_J"], "torque: tau_J (Table II: tau_m replaced by tau_J, Section VI)"
+    else:
+        tau, note = rec["tau_m"], "torque: tau_m"
+    if not compensate or settings.friction is None:
+        return tau, note
+    try:
+        _, dq, _ = link_state(rec, settings)
+    except MonitorError:
+        return tau, f"{note}; friction not compensated (no link velocity dq)"
+    tau, fnote = friction_compensated(tau, dq, settings)
+    return tau, f"{note}; {fnote}"
 
 
 def missing_torque(rec: Recording, settings: MonitorSettings) -> str | None:
@@ -186,6 +226,7 @@ __all__ = [
     "VARIANTS",
     "apply_variant",
     "desired_trajectory",
+    "friction_compensated",
     "inverse_dynamics_estimate",
     "lowpass_first_order",
     "mass_matrices",
