@@ -24,7 +24,9 @@ from typing import Any, Sequence
 import numpy as np
 import pinocchio as pin
 
+from collide.analysis import Analysis, EventReport, MonitorReport
 from collide.detect import (
+    Event,
     Score,
     Thresholds,
     detect_events,
@@ -195,6 +197,9 @@ class Comparison:
     ground_truth: bool
     contact_classes: str
     notes: tuple[str, ...] = field(default=())
+    # per log, every monitor's residual, thresholds, events and score (compare_monitors(keep_analyses=True),
+    # for plots); events carry the isolated link but no contact estimate. Not in as_dict.
+    analyses: tuple[Analysis, ...] = field(default=(), repr=False)
 
     def as_dict(self) -> dict[str, Any]:
         """The compare --json document: {"logs", "robot", ..., "monitors": [row, ...]}."""
@@ -291,8 +296,10 @@ class _Acc:
     notes: list[str] = field(default_factory=list)
 
     def add_result(self, rec: Recording, result: MonitorResult, thr: Thresholds,
-                   classes: Sequence[ContactClass]) -> None:  # fmt: skip
-        """Count one log's run: its samples, thresholds, events, and their score against ground truth."""
+                   classes: Sequence[ContactClass]) -> tuple[list[Event], Score | None]:  # fmt: skip
+        """Count one log's run: its samples, thresholds, events, and their score against ground truth.
+
+        Returns the events and the score (None without ground truth)."""
         self.logs += 1
         self.samples += rec.n_samples
         self.unit = result.unit
@@ -301,8 +308,11 @@ class _Acc:
         self.thresholds.add(thr.source)
         events = detect_events(rec.t_s, result.residual, thr, isolates=self.isolates)
         self.events += len(events)
+        score = None
         if rec.ground_truth is not None:
-            self.add_score(score_events(events, rec.ground_truth, t_s=rec.t_s, thresholds=thr), classes)
+            score = score_events(events, rec.ground_truth, t_s=rec.t_s, thresholds=thr)
+            self.add_score(score, classes)
+        return events, score
 
     def add_score(self, score: Score, classes: Sequence[ContactClass]) -> None:
         self.scores.append(score)
@@ -387,6 +397,7 @@ def compare_monitors(
     names: Sequence[str],
     settings: MonitorSettings,
     thresholds_file: str | Path | None = None,
+    keep_analyses: bool = False,
 ) -> Comparison:
     """Run each named monitor on every recording and build one comparison row per monitor.
 
@@ -394,6 +405,7 @@ def compare_monitors(
     row whose monitor ran on no log carries only the reason. The robot's own estimate
     tau_ext_ref becomes a reference row where a log has it. Thresholds come from
     thresholds_file for the monitors it lists, otherwise detect.auto_thresholds_for.
+    keep_analyses: also keep each log's per-monitor results in Comparison.analyses (plots).
 
     Raises:
         MonitorError: an unknown monitor name.
@@ -406,7 +418,9 @@ def compare_monitors(
     ground_truth = any(r.ground_truth is not None for r in recordings)
     _warm_up(recordings, robot, monitors, settings)
     sources: set[str] = set()
+    analyses: list[Analysis] = []
     for rec in recordings:
+        reports: list[MonitorReport] = []
         classes: list[ContactClass] = []
         if rec.ground_truth is not None:
             classes = [classify_contact(robot, rec, c) for c in rec.ground_truth.contacts]
@@ -414,21 +428,29 @@ def compare_monitors(
         for monitor in monitors:
             acc = accs[monitor.name]
             reason = monitor.missing(rec, settings)
+            if reason is None:
+                start = time.perf_counter()
+                try:
+                    result = monitor.run(rec, robot, settings)
+                except MonitorError as err:
+                    reason = str(err)
             if reason is not None:
                 acc.skipped.append(reason)
+                reports.append(MonitorReport(monitor.name, None, None, (), None, 0.0, skipped=reason))
                 continue
-            start = time.perf_counter()
-            try:
-                result = monitor.run(rec, robot, settings)
-            except MonitorError as err:
-                acc.skipped.append(str(err))
-                continue
-            acc.seconds += time.perf_counter() - start
-            acc.add_result(rec, result, _thresholds(thresholds_file, monitor.name, result, robot), classes)
+            seconds = time.perf_counter() - start
+            acc.seconds += seconds
+            thr = _thresholds(thresholds_file, monitor.name, result, robot)
+            events, score = acc.add_result(rec, result, thr, classes)
+            reports.append(_report(monitor.name, result, thr, events, score, seconds, robot))
         if rec.has(REFERENCE_ROW):
             note = f"from {rec.sources.get(REFERENCE_ROW, 'the log')}"
             result = MonitorResult(REFERENCE_ROW, rec[REFERENCE_ROW], notes=(note,))
-            ref_acc.add_result(rec, result, _thresholds(thresholds_file, REFERENCE_ROW, result, robot), classes)
+            thr = _thresholds(thresholds_file, REFERENCE_ROW, result, robot)
+            events, score = ref_acc.add_result(rec, result, thr, classes)
+            reports.append(_report(REFERENCE_ROW, result, thr, events, score, 0.0, robot))
+        if keep_analyses:
+            analyses.append(Analysis(recording=rec, robot=robot.name, monitors=tuple(reports)))
     rows = [_row(m.name, tuple(m.needs), m.summary, accs[m.name], ground_truth) for m in monitors]
     if ref_acc.logs:
         rows.append(_row(REFERENCE_ROW, (REFERENCE_ROW,), "the robot's built-in tau_ext estimate",
@@ -450,7 +472,15 @@ def compare_monitors(
         ground_truth=ground_truth,
         contact_classes=how,
         notes=notes,
+        analyses=tuple(analyses),
     )
+
+
+def _report(name: str, result: MonitorResult, thr: Thresholds, events: Sequence[Event],
+            score: Score | None, seconds: float, robot: RobotModel) -> MonitorReport:  # fmt: skip
+    """One monitor's run on one log as analysis.MonitorReport (isolated link, no contact estimate)."""
+    reports = tuple(EventReport(ev, robot.link_frames[ev.link_index - 1] if ev.link_index > 0 else "") for ev in events)
+    return MonitorReport(name, result, thr, reports, score, seconds)
 
 
 CSV_COLUMNS = (
