@@ -8,9 +8,10 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Iterator
+from typing import TYPE_CHECKING, Any, Iterable, Iterator, Sequence
 
 import numpy as np
+from rich import box
 from rich.table import Table
 
 from collide.analysis import Analysis, EventReport, MonitorReport
@@ -143,10 +144,22 @@ def analysis_dict(a: Analysis) -> dict[str, Any]:
     }
 
 
-def analyses_json(analyses: Iterable[Analysis]) -> str:
-    """JSON text: one analysis object, or a list of them for several logs."""
+def analyses_json(
+    analyses: Iterable[Analysis], failed: Sequence[tuple[str, str]] = (), several: bool | None = None
+) -> str:
+    """JSON text: the analysis_dict of one log, or {"logs": [analysis_dict, ...]} for several.
+
+    failed: (log, error) of the logs of a batch that could not be analysed; the several-log
+    layout lists them as "failed": [{"log", "error"}]. several: force the layout (default: more
+    than one log, failed ones included, so a batch keeps its layout when all but one fail).
+    """
     docs = [analysis_dict(a) for a in analyses]
-    return json.dumps(docs[0] if len(docs) == 1 else docs, indent=2) + "\n"
+    if several is None:
+        several = len(docs) + len(failed) != 1
+    if not several:
+        return json.dumps(docs[0], indent=2) + "\n"
+    doc = {"logs": docs, "failed": [{"log": log, "error": error} for log, error in failed]}
+    return json.dumps(doc, indent=2) + "\n"
 
 
 CSV_COLUMNS = (
@@ -318,4 +331,63 @@ def score_table(a: Analysis) -> Table | None:
             cell(s.lag_ms_median, ".1f"),
             f"{s.link_correct}/{s.link_total}" if s.link_total else "–",
         )  # fmt: skip
+    return table
+
+
+def short_names(paths: Sequence[str]) -> list[str]:
+    """Log paths relative to the folder they share (their file names when they share one folder)."""
+    if not paths:
+        return []
+    parents = [os.path.dirname(os.path.abspath(p)) for p in paths]
+    try:
+        root = os.path.commonpath(parents)
+    except ValueError:  # different drives
+        return list(paths)
+    return [os.path.relpath(os.path.abspath(p), root) for p in paths]
+
+
+def summary_table(analyses: Sequence[Analysis], failed: Sequence[tuple[str, str]] = ()) -> Table:
+    """Rich table of a batch: one row per log and monitor (events, first detection, links, score).
+
+    The detected / missed / false columns appear when some log carries ground truth; failed
+    (log, error) pairs come last, one row each.
+    """
+    scored = any(a.recording.ground_truth is not None for a in analyses)
+    names = short_names([a.recording.path for a in analyses] + [log for log, _ in failed])
+    n_events = sum(len(m.events) for a in analyses for m in a.monitors)
+    table = Table(
+        title=f"{len(analyses) + len(failed)} logs: {n_events} events"
+        + (f", {len(failed)} failed" if failed else ""),
+        title_justify="left",
+        caption="d/m/f: contacts detected / missed, false events" if scored else None,
+        caption_justify="left",
+        box=box.SIMPLE_HEAD,
+        pad_edge=False,
+        collapse_padding=True,
+        show_edge=False,
+    )
+    columns = ["log", r"dur \[s]", "monitor", "events", r"first \[s]", "links"]
+    if scored:
+        columns.append("d/m/f")
+    for col in columns:
+        table.add_column(col, justify="left" if col in ("log", "monitor", "links") else "right",
+                         no_wrap=col != "log", overflow="fold")  # fmt: skip
+    for a, name in zip(analyses, names):
+        rec = a.recording
+        for k, m in enumerate(a.monitors):
+            head = [name if k == 0 else "", f"{rec.duration_s:.2f}" if k == 0 else ""]
+            if m.skipped:
+                table.add_row(*head, m.name, "[dim]skipped[/]")
+                continue
+            links = sorted({e.event.link_index for e in m.events if e.event.link_index > 0})
+            row = [
+                m.name, str(len(m.events)), cell(m.events[0].event.t_detect_s if m.events else None),
+                ",".join(map(str, links)) or "–",
+            ]  # fmt: skip
+            if scored:
+                s = m.score
+                row.append("–" if s is None else f"{s.detected}/{s.missed}/{s.false}")
+            table.add_row(*head, *row)
+    for name in names[len(analyses):]:
+        table.add_row(name, "", "", "[red]failed[/]")
     return table

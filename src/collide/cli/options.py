@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from collide.batch import recording_warnings
 from collide.errors import ConfigError
 from collide.monitors import MONITORS, MonitorSettings
 from collide.monitors.common import VARIANTS
@@ -106,12 +107,8 @@ def read_recording(
         time_source=time,
         joint_limits=(model.lower_limit, model.upper_limit),
     )
-    for w in rec.warnings:
-        warn(w if w.startswith(str(path)) else f"{path}: {w}")
-    logged = rec.meta.get("robot")
-    if isinstance(logged, str) and logged != model.name:
-        warn(f"{path}: the log was recorded on '{logged}', analysed with the '{model.name}' model; "
-             f"pass --robot {logged} if that is not what you meant")  # fmt: skip
+    for w in recording_warnings(path, rec, model.name):
+        warn(w)
     return rec
 
 

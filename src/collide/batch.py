@@ -1,0 +1,332 @@
+"""Many logs at once: expand files, globs and folders into logs, and analyse them in worker processes.
+
+No printing: the CLI passes a callback to show progress, errors and warnings.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import glob
+import multiprocessing
+import os
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Iterator, Sequence
+
+from collide.errors import CollideError, ConfigError, LogReadError
+from collide.monitors import MONITORS, MonitorSettings, get_monitor
+
+if TYPE_CHECKING:
+    from collide.analysis import Analysis
+    from collide.robot import RobotModel
+    from collide.signals import Recording
+
+LOG_SUFFIXES = (".mcap", ".bag", ".csv")  # what a folder or a glob yields, besides rosbag2 folders
+ROSBAG2_MARKER = "metadata.yaml"
+_GLOB_CHARS = frozenset("*?[")
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_SEARCHED = f"{', '.join(LOG_SUFFIXES)} files and rosbag2 folders (with {ROSBAG2_MARKER})"
+
+
+# ---- expansion: arguments -> logs ----
+
+
+def is_rosbag2(path: Path) -> bool:
+    """True for a rosbag2 folder: a folder holding metadata.yaml (one log, never searched inside)."""
+    return path.is_dir() and (path / ROSBAG2_MARKER).is_file()
+
+
+def _is_log_file(path: Path) -> bool:
+    return path.suffix.lower() in LOG_SUFFIXES and path.is_file()
+
+
+def _as_log(path: Path) -> Path | None:
+    """A found path as a log: a log file, or the rosbag2 folder a storage file sits in; else None."""
+    if is_rosbag2(path):
+        return path
+    if path.is_file() and is_rosbag2(path.parent):
+        return path.parent  # a bag's .mcap / .db3 storage file stands for its folder
+    return path if _is_log_file(path) else None
+
+
+def _walk(folder: Path) -> Iterator[Path]:
+    """Logs under folder, recursively; rosbag2 folders whole; hidden files and folders skipped."""
+    for root, dirs, files in os.walk(folder, followlinks=False):
+        here = Path(root)
+        kept = []
+        for d in sorted(dirs):
+            if d.startswith("."):
+                continue
+            if is_rosbag2(here / d):
+                yield here / d  # one log: do not descend into it
+            else:
+                kept.append(d)
+        dirs[:] = kept
+        for f in files:
+            if not f.startswith(".") and _is_log_file(here / f):
+                yield here / f
+
+
+def _expand_one(arg: Path) -> list[Path]:
+    """One argument as logs: a log file or rosbag2 folder as is, a folder searched, a glob matched."""
+    text = str(arg)
+    if arg.is_dir() and not is_rosbag2(arg):
+        found = sorted(set(_walk(arg)))
+        if not found:
+            raise LogReadError(f"folder '{arg}' holds no logs (searched it recursively for {_SEARCHED})")
+        return found
+    if arg.exists() or not _GLOB_CHARS.intersection(text):
+        return [arg]  # a file, a rosbag2 folder, or a missing path that read_log reports
+    matches = (Path(m) for m in glob.glob(os.path.expanduser(text), recursive=True))
+    logs: set[Path] = set()
+    for m in matches:
+        if m.is_dir() and not is_rosbag2(m):
+            logs.update(_walk(m))
+        elif (log := _as_log(m)) is not None:
+            logs.add(log)
+    if not logs:
+        raise LogReadError(
+            f"no logs match '{text}' (searched for {_SEARCHED}); check the pattern and quote it "
+            "so that the shell passes it to collide"
+        )
+    return sorted(logs)
+
+
+def expand_logs(args: Sequence[str | Path]) -> list[Path]:
+    """Logs named by files, globs ('logs/*.mcap', 'logs/**/*.bag') and folders, de-duplicated.
+
+    A folder is searched recursively for .mcap, .bag and .csv files and rosbag2 folders; a rosbag2
+    folder (one holding metadata.yaml) is one log and is not searched inside. Each glob's or
+    folder's logs are sorted; the arguments keep their order; a log named twice comes once, at
+    its first place. A path that exists, or has no glob character, is passed on as given (a missing
+    file is reported when it is read).
+
+    Raises:
+        LogReadError: a glob or folder matches no log (the message names what was searched for).
+    """
+    logs: dict[Path, Path] = {}
+    for arg in args:
+        for log in _expand_one(Path(arg)):
+            logs.setdefault(log.resolve(), log)
+    return list(logs.values())
+
+
+# ---- analysing one log ----
+
+
+@dataclass(frozen=True)
+class AnalysisJob:
+    """What analysing one log needs besides the log, picklable to send to worker processes.
+
+    robot / urdf / package_dirs: the model (--urdf wins over --robot).
+    monitors: monitor names, or None for each log's default (momentum.default_monitor).
+    bindings: signal -> message path (--signal).
+    """
+
+    robot: str = "panda"
+    urdf: Path | None = None
+    package_dirs: tuple[Path, ...] = ()
+    monitors: tuple[str, ...] | None = None
+    settings: MonitorSettings = field(default_factory=MonitorSettings)
+    bindings: dict[str, str] = field(default_factory=dict)
+    time_source: str = "log"
+    thresholds: Path | None = None
+    tcp_frame: str | None = None
+
+    def check(self) -> None:
+        """Raise the error every log would give, once: unknown monitor, unreadable thresholds file.
+
+        Raises:
+            MonitorError: an unknown monitor name.
+            ConfigError: the thresholds file cannot be read or parsed.
+        """
+        for name in self.monitors or ():
+            if name != "all":
+                get_monitor(name)
+        if self.thresholds is not None:
+            from collide.detect import has_thresholds
+
+            has_thresholds(self.thresholds, (self.monitors or ("momentum",))[0])
+
+
+def load_model(job: AnalysisJob) -> RobotModel:
+    """The robot model the job names: its URDF (meshes from package_dirs, or the URDF's folder), or a built-in."""
+    from collide.robot import load_robot, load_urdf
+
+    if job.urdf is not None:
+        return load_urdf(job.urdf, package_dirs=list(job.package_dirs) or [job.urdf.parent])
+    return load_robot(job.robot)
+
+
+def recording_warnings(path: Path, rec: Recording, model_name: str) -> list[str]:
+    """The reader's warnings, each naming the log, and one if the log was recorded on another robot."""
+    out = [w if w.startswith(str(path)) else f"{path}: {w}" for w in rec.warnings]
+    logged = rec.meta.get("robot")
+    if isinstance(logged, str) and logged != model_name:
+        out.append(f"{path}: the log was recorded on '{logged}', analysed with the '{model_name}' model; "
+                   f"pass --robot {logged} if that is not what you meant")  # fmt: skip
+    return out
+
+
+def read_for(path: Path, model: RobotModel, job: AnalysisJob) -> Recording:
+    """read_log with the model's joint order and limits (the degrees check) and the job's bindings."""
+    from collide.io import read_log  # imported here: io pulls in every reader
+
+    return read_log(
+        path,
+        bindings=job.bindings or None,
+        joint_names=model.joint_names,
+        time_source=job.time_source,
+        joint_limits=(model.lower_limit, model.upper_limit),
+    )
+
+
+@dataclass(frozen=True)
+class LogOutcome:
+    """One log of a batch: its analysis, or the one-line error that stopped it; warnings name the log."""
+
+    path: Path
+    analysis: Analysis | None
+    warnings: tuple[str, ...] = ()
+    error: str | None = None
+    seconds: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def analyze_recording(rec: Recording, model: RobotModel, job: AnalysisJob) -> Analysis:
+    """run_analysis with the job's monitors (None: the log's default; 'all': every one), thresholds, TCP."""
+    from collide.analysis import run_analysis
+    from collide.monitors.momentum import default_monitor
+
+    names = list(job.monitors) if job.monitors else [default_monitor(rec)]
+    names = sorted(MONITORS) if "all" in names else list(dict.fromkeys(names))
+    return run_analysis(rec, model, names, job.settings, job.thresholds, tcp_frame=job.tcp_frame)
+
+
+def analyze_log(path: Path, model: RobotModel | CollideError, job: AnalysisJob) -> LogOutcome:
+    """Read and analyse one log; a CollideError becomes the outcome's error line, naming the log.
+
+    model: the robot model, or the error that building it raised (every log then fails with it).
+    """
+    start = time.perf_counter()
+    warnings: tuple[str, ...] = ()
+    try:
+        if isinstance(model, CollideError):
+            raise model
+        rec = read_for(path, model, job)
+        warnings = tuple(recording_warnings(path, rec, model.name))
+        analysis = analyze_recording(rec, model, job)
+    except CollideError as err:
+        text = str(err)
+        text = text if text.startswith(str(path)) else f"{path}: {text}"
+        return LogOutcome(path, None, warnings, text, time.perf_counter() - start)
+    return LogOutcome(path, analysis, warnings, None, time.perf_counter() - start)
+
+
+# ---- worker processes ----
+
+_JOB: AnalysisJob | None = None  # per worker process: the job and its robot model (or the error building it)
+_MODEL: RobotModel | CollideError | None = None
+
+
+def _init_worker(job: AnalysisJob, pin_threads: bool) -> None:
+    """Build the worker's robot model once (pinocchio objects are not shared across processes)."""
+    global _JOB, _MODEL
+    if pin_threads:
+        import collide.robot
+
+        # one RNEA thread per worker: robot.py asks for min(2, cpu_count) threads explicitly,
+        # which OMP_NUM_THREADS does not limit
+        if hasattr(collide.robot, "_THREADS"):
+            collide.robot._THREADS = 1
+    _JOB = job
+    try:
+        _MODEL = load_model(job)
+    except CollideError as err:
+        _MODEL = err
+
+
+def _work(path: Path) -> LogOutcome:
+    """One log in a worker process (after _init_worker)."""
+    if _JOB is None or _MODEL is None:
+        raise RuntimeError("collide.batch worker used without _init_worker")
+    return analyze_log(path, _MODEL, _JOB)
+
+
+@contextlib.contextmanager
+def _pinned_threads() -> Iterator[None]:
+    """One BLAS / OpenMP thread in processes started inside (read when they load the libraries)."""
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    os.environ.update({k: "1" for k in _THREAD_VARS})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def worker_count(jobs: int, n_logs: int) -> int:
+    """Worker processes for --jobs (0: one per CPU), never more than the logs.
+
+    Raises:
+        ConfigError: a negative count.
+    """
+    if jobs < 0:
+        raise ConfigError(f"--jobs {jobs}: expected 0 (one per CPU) or a positive number of processes")
+    wanted = jobs or (os.cpu_count() or 1)
+    return max(1, min(wanted, n_logs))
+
+
+def analyze_logs(
+    paths: Sequence[Path],
+    job: AnalysisJob,
+    jobs: int = 1,
+    model: RobotModel | None = None,
+    on_result: Callable[[int, LogOutcome], None] | None = None,
+) -> list[LogOutcome]:
+    """Analyse every log, in `jobs` worker processes (1: in this process), results in input order.
+
+    A log that raises a CollideError becomes an outcome with `error` set; the others go on.
+    Workers are started with 'spawn' (pinocchio objects do not survive a fork safely), each builds
+    its own robot model once, and runs with one BLAS / OpenMP / RNEA thread so that they do not
+    oversubscribe the CPUs. on_result(i, outcome) is called in input order as results arrive.
+
+    Args:
+        model: the robot model for jobs=1 (built from the job when None).
+
+    Raises:
+        ConfigError: a negative jobs.
+    """
+    n_workers = worker_count(jobs, len(paths))
+    out: list[LogOutcome] = []
+    if n_workers == 1:
+        local: RobotModel | CollideError
+        try:
+            local = model if model is not None else load_model(job)
+        except CollideError as err:
+            local = err
+        for i, p in enumerate(paths):
+            out.append(analyze_log(p, local, job))
+            if on_result is not None:
+                on_result(i, out[-1])
+        return out
+    ctx = multiprocessing.get_context("spawn")
+    with _pinned_threads():
+        pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=(job, True))
+        try:
+            futures: list[Future[LogOutcome]] = [pool.submit(_work, p) for p in paths]
+            for i, f in enumerate(futures):
+                out.append(f.result())
+                if on_result is not None:
+                    on_result(i, out[-1])
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+    return out
