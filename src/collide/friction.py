@@ -31,7 +31,7 @@ and it minimizes exactly the signal whose collision-free maximum sets the thresh
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -64,14 +64,15 @@ class FrictionModel:
 
     viscous: (n,) F_v [Nm s/rad]; coulomb: (n,) F_c [Nm]; velocity: (n,) v_s > 0 [rad/s].
     source: how it was obtained, for reports. fit_rms: (n,) rms of the compensated momentum
-    residual on the identification samples [Nm] (empty when not identified).
+    residual on the identification samples [Nm] (empty when not identified). Equality compares
+    the parameters only.
     """
 
     viscous: tuple[float, ...]
     coulomb: tuple[float, ...]
     velocity: tuple[float, ...]
-    source: str = ""
-    fit_rms: tuple[float, ...] = ()
+    source: str = field(default="", compare=False)
+    fit_rms: tuple[float, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
         n = len(self.viscous)
