@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import time as clock
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.table import Table
 
-from collide.cli.app import app, console, handles_errors, warn
+from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity, warn
 from collide.cli.options import SignalOpt, TimeOpt, parse_bindings
 
 
@@ -24,11 +25,18 @@ def info(
     log: Annotated[Path, typer.Argument(help="Log file (MCAP, .bag, rosbag2 folder, CSV).")],
     signal: SignalOpt = None,
     time: TimeOpt = "log",
+    quiet: QuietOpt = False,
+    verbose: VerboseOpt = False,
 ) -> None:
     """Show what a log holds and which signals collide reads from it."""
     from collide.io import inspect_log
 
+    set_verbosity(quiet, verbose)
+    start = clock.perf_counter()
     li = inspect_log(log, bindings=parse_bindings(signal) or None, time_source=time)
+    detail(f"inspected {li.path} in {clock.perf_counter() - start:.3f} s")
+    for name, record in (li.metadata or {}).items():
+        detail(f"metadata '{name}': " + ", ".join(f"{k}={v}" for k, v in record.items()))
     console.print(f"[bold]{li.path}[/]  ({li.format}, {li.duration_s:.3f} s)", highlight=False)
     t0 = li.start_ns
     table = Table(title="topics")

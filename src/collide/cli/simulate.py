@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Optional
 import typer
 from rich.table import Table
 
-from collide.cli.app import app, console, handles_errors
+from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity
 from collide.cli.options import PackageDirOpt, RobotOpt, UrdfOpt, build_robot
 from collide.errors import ConfigError
 
@@ -33,6 +33,10 @@ def _effects(spec: str) -> Effects:
     return Effects.realistic().only(*names)
 
 
+def _xyz(v: tuple[float, ...]) -> str:
+    return "(" + ", ".join(f"{x:+.3f}" for x in v) + ")"
+
+
 @app.command()
 @handles_errors
 def simulate(
@@ -48,8 +52,11 @@ def simulate(
     robot: RobotOpt = "panda",
     urdf: UrdfOpt = None,
     package_dir: PackageDirOpt = None,
+    quiet: QuietOpt = False,
+    verbose: VerboseOpt = False,
 ) -> None:
     """Simulate a robot run (Panda by default) with known contacts and write it as a ROS 2 MCAP log."""
+    set_verbosity(quiet, verbose)
     from collide.sim.presets import preset as preset_for
     from collide.sim.presets import presets_with_reasons
     from collide.simulate import simulate as run
@@ -85,11 +92,20 @@ def simulate(
 
     start = time.perf_counter()
     res = run(scenario, seed=seed, robot=model)
+    simulated = time.perf_counter()
     write_log(res, path)
     wall = time.perf_counter() - start
+    detail(f"simulated in {simulated - start:.2f} s (internal step {res.internal_dt_s * 1e3:g} ms), "
+           f"wrote in {wall - (simulated - start):.2f} s")  # fmt: skip
     rec = res.recording
     sc = res.scenario
     contacts = rec.ground_truth.contacts if rec.ground_truth is not None else ()
+    for c in contacts:
+        detail(f"contact on {c.link} (link {c.link_index}), {c.profile} {c.t_start_s:.3f}-{c.t_end_s:.3f} s: "
+               f"peak force {_xyz(c.force_world_n)} N at {_xyz(c.point_world_m)} m (world), "
+               f"{_xyz(c.point_link_m)} m (link)")  # fmt: skip
+    for name in sc.effects.active:
+        detail(f"effect {name}: {getattr(sc.effects, name)}")
     hits = "; ".join(
         f"link {c.link_index} {sum(f * f for f in c.force_world_n) ** 0.5:.0f} N {c.profile} "
         f"{c.t_start_s:.2f}-{c.t_end_s:.2f} s"

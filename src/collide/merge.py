@@ -1,0 +1,406 @@
+"""Merge analyze results (the --json files) across many logs into one table per monitor. No printing.
+
+As evo_res does for trajectory results: each file holds what one `collide analyze --json` run
+wrote (one log's object, a list of them, or the {"logs": [...]} layout of several logs); the
+merge sums the counts over logs and pools the per-contact numbers, per monitor:
+
+- events: detected events over every log (also without ground truth), and per log;
+- detected / missed / false: summed over the logs with ground truth (None if none has any);
+- delay / lag median and max: over the pooled per-contact delays (score.contacts[].delay_ms of
+  every log), not a median of medians;
+- link accuracy: summed link_correct / summed link_total (eq. 58 against the ground truth);
+- compute: summed compute_s over summed samples (us per sample).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from collide.errors import ConfigError
+
+RESULT_SUFFIX = ".json"
+_HOW = "write one with: collide analyze LOG --json OUT.json"
+
+
+@dataclass(frozen=True)
+class LogResult:
+    """One monitor on one log, as read from an analyze result.
+
+    detected / missed / false are None when the log has no ground truth; delays_ms / lags_ms
+    hold one value per detected contact.
+    """
+
+    source: str
+    log: str
+    robot: str
+    monitor: str
+    n_samples: int
+    skipped: str | None = None
+    events: int = 0
+    compute_s: float = 0.0
+    threshold_source: str | None = None
+    detected: int | None = None
+    missed: int | None = None
+    false: int | None = None
+    delays_ms: tuple[float, ...] = ()
+    lags_ms: tuple[float, ...] = ()
+    link_correct: int = 0
+    link_total: int = 0
+
+
+def _median(x: Sequence[float]) -> float | None:
+    return float(np.median(x)) if len(x) else None
+
+
+def _max(x: Sequence[float]) -> float | None:
+    return float(np.max(x)) if len(x) else None
+
+
+@dataclass(frozen=True)
+class MergedRow:
+    """One monitor over every log merged; events_per_log follows MergedResults.logs (None: not run)."""
+
+    monitor: str
+    logs_run: int
+    logs_skipped: int
+    logs_scored: int
+    samples: int
+    compute_s: float
+    events: int
+    events_per_log: tuple[int | None, ...]
+    detected: int | None
+    missed: int | None
+    false: int | None
+    delays_ms: tuple[float, ...]
+    lags_ms: tuple[float, ...]
+    link_correct: int
+    link_total: int
+    threshold_sources: tuple[str, ...] = ()
+
+    @property
+    def delay_ms_median(self) -> float | None:
+        return _median(self.delays_ms)
+
+    @property
+    def delay_ms_max(self) -> float | None:
+        return _max(self.delays_ms)
+
+    @property
+    def lag_ms_median(self) -> float | None:
+        return _median(self.lags_ms)
+
+    @property
+    def lag_ms_max(self) -> float | None:
+        return _max(self.lags_ms)
+
+    @property
+    def link_accuracy(self) -> float | None:
+        return self.link_correct / self.link_total if self.link_total else None
+
+    @property
+    def us_per_sample(self) -> float | None:
+        return self.compute_s / self.samples * 1e6 if self.samples else None
+
+    def as_dict(self) -> dict[str, Any]:
+        """The row in the merged --json layout."""
+        return {
+            "monitor": self.monitor,
+            "logs_run": self.logs_run,
+            "logs_skipped": self.logs_skipped,
+            "logs_scored": self.logs_scored,
+            "samples": self.samples,
+            "us_per_sample": self.us_per_sample,
+            "events": self.events,
+            "events_per_log": list(self.events_per_log),
+            "detected": self.detected,
+            "missed": self.missed,
+            "false": self.false,
+            "delay_ms_median": self.delay_ms_median,
+            "delay_ms_max": self.delay_ms_max,
+            "lag_ms_median": self.lag_ms_median,
+            "lag_ms_max": self.lag_ms_max,
+            "link_correct": self.link_correct,
+            "link_total": self.link_total,
+            "link_accuracy": self.link_accuracy,
+            "threshold_sources": list(self.threshold_sources),
+        }
+
+
+@dataclass(frozen=True)
+class MergedResults:
+    """Every monitor merged over the logs of the result files (in order of first appearance)."""
+
+    sources: tuple[str, ...]
+    logs: tuple[str, ...]
+    robots: tuple[str, ...]
+    rows: tuple[MergedRow, ...]
+    per_log: tuple[LogResult, ...]
+    notes: tuple[str, ...] = field(default=())
+
+    def as_dict(self) -> dict[str, Any]:
+        """The merged --json document."""
+        return {
+            "kind": "merged-results",
+            "sources": list(self.sources),
+            "logs": list(self.logs),
+            "robots": list(self.robots),
+            "notes": list(self.notes),
+            "monitors": [r.as_dict() for r in self.rows],
+            "per_log": [
+                {"log": p.log, "source": p.source, "monitor": p.monitor, "skipped": p.skipped,
+                 "events": p.events, "detected": p.detected, "missed": p.missed, "false": p.false,
+                 "delays_ms": list(p.delays_ms), "link_correct": p.link_correct, "link_total": p.link_total}
+                for p in self.per_log
+            ],  # fmt: skip
+        }
+
+
+# ---- reading ----
+
+
+def _fail(path: str, what: str) -> ConfigError:
+    return ConfigError(f"'{path}' is not an analyze result ({what}); {_HOW}")
+
+
+def _log_docs(doc: Any, path: str) -> list[Mapping[str, Any]]:
+    """The per-log objects of one result document: an object, a list, or {"logs": [...]}."""
+    if isinstance(doc, Mapping) and "logs" in doc and "monitors" not in doc:
+        doc = doc["logs"]
+        if not isinstance(doc, list):
+            raise _fail(path, '"logs" is not a list')
+    items = doc if isinstance(doc, list) else [doc]
+    if not items:
+        raise _fail(path, "no log in it")
+    for i, item in enumerate(items):
+        where = f"log {i + 1}" if isinstance(doc, list) else "top level"
+        if not isinstance(item, Mapping):
+            raise _fail(path, f"{where} is a {type(item).__name__}, expected an object")
+        if not isinstance(item.get("log"), str) or not isinstance(item.get("monitors"), list):
+            raise _fail(path, f'{where} lacks "log" or a "monitors" list')
+    return items
+
+
+def _num(x: Any, path: str, key: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise _fail(path, f'"{key}" is {x!r}, expected a number')
+    return float(x)
+
+
+def _count(x: Any, path: str, key: str) -> int:
+    if isinstance(x, bool) or not isinstance(x, int) or x < 0:
+        raise _fail(path, f'"{key}" is {x!r}, expected a count')
+    return x
+
+
+def _monitor_result(source: str, log: Mapping[str, Any], m: Any) -> LogResult:
+    if not isinstance(m, Mapping) or not isinstance(m.get("name"), str):
+        raise _fail(source, f"a monitor of {log['log']} has no name")
+    name = m["name"]
+    events = m.get("events") or []
+    if not isinstance(events, list):
+        raise _fail(source, f'"events" of {name} is not a list')
+    base = LogResult(
+        source=source,
+        log=str(log["log"]),
+        robot=str(log.get("robot", "")),
+        monitor=name,
+        n_samples=_count(log.get("n_samples", 0), source, "n_samples"),
+        skipped=m.get("skipped") if isinstance(m.get("skipped"), str) else None,
+        events=len(events),
+        compute_s=_num(m.get("compute_s", 0.0) or 0.0, source, "compute_s"),
+        threshold_source=m.get("threshold_source") if isinstance(m.get("threshold_source"), str) else None,
+    )
+    score = m.get("score")
+    if score is None:
+        return base
+    if not isinstance(score, Mapping):
+        raise _fail(source, f'"score" of {name} is not an object')
+    contacts = score.get("contacts") or []
+    if not isinstance(contacts, list) or not all(isinstance(c, Mapping) for c in contacts):
+        raise _fail(source, f'"score.contacts" of {name} is not a list of objects')
+
+    def pooled(key: str) -> tuple[float, ...]:
+        return tuple(_num(c[key], source, key) for c in contacts if c.get("detected") and c.get(key) is not None)
+
+    return replace(
+        base,
+        detected=_count(score.get("detected"), source, "detected"),
+        missed=_count(score.get("missed"), source, "missed"),
+        false=_count(score.get("false"), source, "false"),
+        delays_ms=pooled("delay_ms"),
+        lags_ms=pooled("lag_ms"),
+        link_correct=_count(score.get("link_correct") or 0, source, "link_correct"),
+        link_total=_count(score.get("link_total") or 0, source, "link_total"),
+    )
+
+
+def read_results(path: str | Path) -> list[LogResult]:
+    """Every (log, monitor) of one analyze result file.
+
+    Raises:
+        ConfigError: the file is missing, not JSON, or not in an analyze --json layout.
+    """
+    source = str(path)
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"result file '{source}' not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"result file '{source}' cannot be read ({err}); pass an analyze --json file") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"'{source}' is not JSON ({err.msg}, line {err.lineno}); {_HOW}") from None
+    return [_monitor_result(source, log, m) for log in _log_docs(doc, source) for m in log["monitors"]]
+
+
+def is_result_file(path: str | Path) -> bool:
+    """True for a path that names an analyze result (a .json file); logs are never .json."""
+    return Path(path).suffix.lower() == RESULT_SUFFIX
+
+
+# ---- merging ----
+
+
+def merge(results: Iterable[LogResult], monitors: Sequence[str] | None = None) -> MergedResults:
+    """Merge per-log results into one row per monitor (module docstring); monitors filters them."""
+    items = [r for r in results if monitors is None or r.monitor in monitors]
+    sources = tuple(dict.fromkeys(r.source for r in items))
+    logs = tuple(dict.fromkeys(r.log for r in items))
+    robots = tuple(dict.fromkeys(r.robot for r in items if r.robot))
+    notes = []
+    if len(robots) > 1:
+        notes.append(f"results of several robot models merged: {', '.join(robots)}")
+    seen: dict[tuple[str, str], set[str]] = {}
+    for r in items:
+        seen.setdefault((r.log, r.monitor), set()).add(r.source)
+    twice = sorted({log for (log, _), s in seen.items() if len(s) > 1})
+    if twice:
+        notes.append(f"logs in more than one result file, counted each time: {', '.join(twice)}")
+    rows = []
+    for name in dict.fromkeys(r.monitor for r in items):
+        mine = [r for r in items if r.monitor == name]
+        ran = [r for r in mine if r.skipped is None]
+        scored = [r for r in ran if r.detected is not None]
+        per_log: list[int | None] = []
+        for log in logs:
+            counts = [r.events for r in ran if r.log == log]
+            per_log.append(sum(counts) if counts else None)
+        rows.append(MergedRow(
+            monitor=name,
+            logs_run=len(ran),
+            logs_skipped=len(mine) - len(ran),
+            logs_scored=len(scored),
+            samples=sum(r.n_samples for r in ran),
+            compute_s=sum(r.compute_s for r in ran),
+            events=sum(r.events for r in ran),
+            events_per_log=tuple(per_log),
+            detected=sum(r.detected or 0 for r in scored) if scored else None,
+            missed=sum(r.missed or 0 for r in scored) if scored else None,
+            false=sum(r.false or 0 for r in scored) if scored else None,
+            delays_ms=tuple(d for r in scored for d in r.delays_ms),
+            lags_ms=tuple(d for r in scored for d in r.lags_ms),
+            link_correct=sum(r.link_correct for r in scored),
+            link_total=sum(r.link_total for r in scored),
+            threshold_sources=tuple(dict.fromkeys(r.threshold_source for r in ran if r.threshold_source)),
+        ))  # fmt: skip
+    return MergedResults(sources, logs, robots, tuple(rows), tuple(items), tuple(notes))
+
+
+def merge_files(paths: Sequence[str | Path], monitors: Sequence[str] | None = None) -> MergedResults:
+    """read_results on every path, then merge.
+
+    Raises:
+        ConfigError: a file that is not an analyze result; a monitor filter that matches nothing.
+    """
+    results = [r for p in paths for r in read_results(p)]
+    merged = merge(results, monitors)
+    if monitors is not None and not merged.rows:
+        found = ", ".join(dict.fromkeys(r.monitor for r in results)) or "none"
+        raise ConfigError(f"--monitor {', '.join(monitors)}: not in the result files (monitors: {found})")
+    return merged
+
+
+# ---- tables ----
+
+COLUMNS = (
+    "monitor", "logs_run", "logs_skipped", "events", "events_per_log", "detected", "missed", "false",
+    "delay_ms_median", "delay_ms_max", "lag_ms_median", "link_accuracy", "link_correct", "link_total",
+    "us_per_sample",
+)  # fmt: skip
+
+
+def _text(x: Any) -> str:
+    if x is None:
+        return ""
+    if isinstance(x, float):
+        return f"{x:.6g}"
+    if isinstance(x, (list, tuple)):
+        return " ".join("-" if v is None else str(v) for v in x)
+    return str(x)
+
+
+def table_rows(m: MergedResults) -> list[list[str]]:
+    """The merged table as strings, header first (CSV and Markdown); '' for unknown values."""
+    out = [list(COLUMNS)]
+    for r in m.rows:
+        d = r.as_dict()
+        out.append([_text(d[c]) for c in COLUMNS])
+    return out
+
+
+def merged_csv(m: MergedResults) -> str:
+    """CSV text: one row per monitor; events_per_log space-separated in the order of m.logs."""
+    buf = io.StringIO()
+    csv.writer(buf).writerows(table_rows(m))
+    return buf.getvalue()
+
+
+def merged_json(m: MergedResults) -> str:
+    return json.dumps(m.as_dict(), indent=2) + "\n"
+
+
+def _md_cell(text: str) -> str:
+    return text.replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ") or "–"
+
+
+def markdown_table(rows: Sequence[Sequence[str]], numeric_from: int = 1) -> str:
+    """A GitHub Markdown table of rows (header first); columns from numeric_from right-aligned."""
+    head, body = rows[0], rows[1:]
+    align = ["---" if i < numeric_from else "---:" for i in range(len(head))]
+    lines = ["| " + " | ".join(_md_cell(h) for h in head) + " |", "| " + " | ".join(align) + " |"]
+    lines += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in body]
+    return "\n".join(lines) + "\n"
+
+
+def merged_markdown(m: MergedResults) -> str:
+    """Markdown: the per-monitor table, then the logs in the order of events_per_log."""
+    parts = [f"## collide results: {len(m.logs)} logs, robot {', '.join(m.robots) or '?'}\n",
+             markdown_table(table_rows(m)), "\nLogs (order of events_per_log):\n"]  # fmt: skip
+    parts += [f"{i}. `{log}`\n" for i, log in enumerate(m.logs, start=1)]
+    if m.notes:
+        parts.append("\n" + "".join(f"- {n}\n" for n in m.notes))
+    return "".join(parts)
+
+
+__all__ = [
+    "LogResult",
+    "MergedResults",
+    "MergedRow",
+    "is_result_file",
+    "markdown_table",
+    "merge",
+    "merge_files",
+    "merged_csv",
+    "merged_json",
+    "merged_markdown",
+    "read_results",
+    "table_rows",
+]
