@@ -34,6 +34,7 @@ from collide.cli.options import (
 )
 from collide.compare import Comparison, CompareRow, compare_monitors, comparison_csv_rows
 from collide.errors import ConfigError
+from collide.plot import plot_paths, write_comparison_plot
 from collide.report import cell, write_atomic
 
 
@@ -176,8 +177,24 @@ def compare(
     time: TimeOpt = "log",
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the comparison as JSON here.")] = None,
     csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write one CSV row per monitor here.")] = None,
+    plot: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--plot",
+            help="Write a PNG: the monitors side by side around one event, each μ divided by its threshold "
+            "(first ground-truth contact, else the first monitor's first detection; see --plot-event).",
+        ),
+    ] = None,
+    plot_event: Annotated[
+        int,
+        typer.Option("--plot-event", help="With --plot: the K-th event (1-based, counted over the logs in order)."),
+    ] = 1,
 ) -> None:
     """Run every monitor (or those named) on the logs: cost, delays, misses, isolation, vs Tables I/II."""
+    if plot is not None:
+        plot_paths(plot, [])  # a bad --plot path fails before the work
+    elif plot_event != 1:
+        raise ConfigError("--plot-event needs --plot OUT.png")
     model = build_robot(robot, urdf, package_dir)
     settings = build_settings(model, k_o, beta_method, variant, stiffness)
     bindings = parse_bindings(signal)
@@ -189,9 +206,11 @@ def compare(
         runs = tuple(read_recording(p, model, bindings, time) for p in reference)
         settings = replace(settings, reference_runs=runs)
     names = resolve_monitors(monitor, "all")
-    result = compare_monitors(recordings, model, names, settings, thresholds)
+    result = compare_monitors(recordings, model, names, settings, thresholds, keep_analyses=plot is not None)
     console.print(comparison_table(result, console.width))
     if json_out is not None:
         write_atomic(json_out, comparison_json(result))
     if csv_out is not None:
         write_atomic(csv_out, comparison_csv(result))
+    if plot is not None:
+        write_comparison_plot(result.analyses, plot, event=plot_event)
