@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -11,7 +12,19 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from collide.analysis import Analysis
 from collide.batch import AnalysisJob, LogOutcome, analyze_logs, analyze_recording, expand_logs
-from collide.cli.app import app, console, err_console, handles_errors, warn
+from collide.cli.app import (
+    EXIT_COLLISION,
+    QuietOpt,
+    VerboseOpt,
+    app,
+    console,
+    detail,
+    err_console,
+    handles_errors,
+    is_quiet,
+    set_verbosity,
+    warn,
+)
 from collide.cli.options import (
     BetaOpt,
     KoOpt,
@@ -79,9 +92,34 @@ def analyze(
     details: Annotated[
         bool, typer.Option("--details", help="With several logs, print each log's tables after the summary.")
     ] = False,
+    out_mcap: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--out-mcap",
+            help="Write residuals, thresholds, collision flags, force and contact point as ROS 2 MCAP "
+            "channels on the log's clock (Foxglove, PlotJuggler); several logs: an existing folder, "
+            "one LOG.collide.mcap per log.",
+        ),
+    ] = None,
+    fail_on_collision: Annotated[
+        bool,
+        typer.Option(
+            "--fail-on-collision",
+            help=f"Exit with code {EXIT_COLLISION} when a monitor detected a collision (the robot's own "
+            "estimate tau_ext_ref does not count), after writing the outputs; for CI.",
+        ),
+    ] = False,
+    quiet: QuietOpt = False,
+    verbose: VerboseOpt = False,
 ) -> None:
-    """Detect, isolate and (with ground truth) score collisions in each log."""
+    """Detect, isolate and (with ground truth) score collisions in each log.
+
+    Exit codes: 0 ok, 1 error (or a log of several that failed), 2 usage, 3 a collision with
+    --fail-on-collision.
+    """
+    set_verbosity(quiet, verbose)
     paths = expand_logs(logs)
+    mcap_paths = mcap_outputs(out_mcap, paths) if out_mcap is not None else None
     model = build_robot(robot, urdf, package_dir)
     job = AnalysisJob(
         robot=robot, urdf=urdf, package_dirs=tuple(package_dir or ()),
@@ -100,9 +138,8 @@ def analyze(
         analyses = [o.analysis for o in outcomes if o.analysis is not None]
         failed = [(str(o.path), o.error) for o in outcomes if o.error is not None]
         console.print(summary_table(analyses, failed))
-        if details:
-            for a in analyses:
-                print_details(a)
+        for a in analyses:
+            print_details(a) if details else verbose_details(a)
     several = len(paths) > 1
     if json_out is not None:
         write_atomic(json_out, analyses_json(analyses, failed, several=several))
@@ -110,12 +147,62 @@ def analyze(
         write_atomic(csv_out, analyses_csv(analyses))
     if track_csv is not None:
         write_atomic(track_csv, tracks_csv(analyses))
+    if mcap_paths is not None:
+        from collide.export_mcap import write_analysis_mcap
+
+        for a in analyses:
+            detail(f"wrote {write_analysis_mcap(mcap_paths[a.recording.path], a, model, job.settings)}")
     if failed:
         raise typer.Exit(1)
+    if fail_on_collision and collided(analyses):
+        raise typer.Exit(EXIT_COLLISION)
+
+
+def collided(analyses: list[Analysis]) -> bool:
+    """True when a monitor of ours (not the robot's own estimate) detected an event in some log."""
+    from collide.analysis import REFERENCE
+
+    return any(m.events for a in analyses for m in a.monitors if m.name != REFERENCE)
+
+
+def mcap_outputs(out: Path, paths: list[Path]) -> dict[str, Path]:
+    """--out-mcap per log path: the file itself for one log; for several, DIR/<name>.collide.mcap.
+
+    Raises:
+        ConfigError: several logs and out is not an existing folder; one log and out not .mcap.
+    """
+    from collide.errors import ConfigError
+
+    if len(paths) == 1 and not out.is_dir():
+        if out.suffix != ".mcap":
+            raise ConfigError(f"--out-mcap '{out}' must end in .mcap")
+        return {str(paths[0]): out}
+    if not out.is_dir():
+        raise ConfigError(f"--out-mcap '{out}': with {len(paths)} logs, pass an existing folder "
+                          "(one LOG.collide.mcap per log is written there)")  # fmt: skip
+    names = short_names([str(p) for p in paths])
+    return {str(p): out / (Path(n.replace(os.sep, "_")).stem + ".collide.mcap") for p, n in zip(paths, names)}
+
+
+def verbose_details(a: Analysis) -> None:
+    """--verbose: where each signal came from, and per monitor its thresholds and compute time."""
+    rec = a.recording
+    detail(f"{rec.path}: {rec.n_samples} samples at {rec.rate_hz:.1f} Hz, {rec.time_source} time")
+    for name, source in rec.sources.items():
+        detail(f"  {name} <- {source}")
+    for m in a.monitors:
+        if m.skipped is not None:
+            detail(f"  {m.name}: skipped ({m.skipped})")
+            continue
+        per_sample = m.seconds / rec.n_samples * 1e6 if rec.n_samples else 0.0
+        source = m.thresholds.source if m.thresholds is not None else "none"
+        detail(f"  {m.name}: {m.seconds * 1e3:.1f} ms ({per_sample:.2f} us/sample), {len(m.events)} events, "
+               f"thresholds {source}")  # fmt: skip
 
 
 def print_details(a: Analysis) -> None:
     """One log's tables: events, contact point and force, score against ground truth."""
+    verbose_details(a)
     console.print(events_table(a))
     for extra in (contacts_table(a), score_table(a)):
         if extra is not None:
@@ -126,7 +213,7 @@ def run_batch(paths: list[Path], job: AnalysisJob, jobs: int, model: RobotModel)
     """analyze_logs with a transient progress bar on a terminal's stderr; warnings and errors as they come."""
     names = short_names([str(p) for p in paths])
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=err_console, transient=True, disable=not err_console.is_terminal) as bar:
+    with Progress(*columns, console=err_console, transient=True, disable=is_quiet() or not err_console.is_terminal) as bar:
         task = bar.add_task(f"analysing {len(paths)} logs", total=len(paths))
 
         def on_result(i: int, outcome: LogOutcome) -> None:
