@@ -37,13 +37,17 @@ class Thresholds:
     """Per-column detection thresholds epsilon_mu (eq. 54), in the residual's units.
 
     values: (m,) epsilon; a sample is over threshold when |mu_i - center_i| > epsilon_i.
-    center: (m,) the collision-free offset the thresholds sit around, or None for 0 (eq. 54
-    as written; calibrated files). source: how they were obtained, for reports.
+    center: (m,) the collision-free offset the thresholds sit around (the automatic rule's
+    median, or a calibrated static bias), or None for 0 (eq. 54 as written). source: how they
+    were obtained, for reports. settle_s: samples before this time (seconds from the first
+    sample) are not tested: an observer starts at r(0) = 0 (eq. 46) and needs a few 1/k_O to
+    reach the offset, and a calibration that left that start-up out says nothing about it.
     """
 
     values: FloatArray
     source: str
     center: FloatArray | None = None
+    settle_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,21 @@ class Score:
     link_total: int
     contacts: tuple[ContactScore, ...] = field(default=())
     lags_s: tuple[float, ...] = ()
+    free_s: float | None = None  # time outside every contact's window, where an event is false
+
+    @property
+    def false_per_min(self) -> float | None:
+        """False events per minute of contact-free time; None when that time is unknown or 0."""
+        return self.false / (self.free_s / 60.0) if self.free_s else None
+
+    @property
+    def detection_rate(self) -> float | None:
+        total = self.detected + self.missed
+        return self.detected / total if total else None
+
+    @property
+    def delay_ms_p90(self) -> float | None:
+        return p90_ms(self.delays_s)
 
     @property
     def lag_ms_median(self) -> float | None:
@@ -120,6 +139,11 @@ def median_ms(seconds: Sequence[float]) -> float | None:
 def max_ms(seconds: Sequence[float]) -> float | None:
     """Largest of durations in seconds, in ms; None for none."""
     return float(np.max(seconds) * 1e3) if len(seconds) else None
+
+
+def p90_ms(seconds: Sequence[float]) -> float | None:
+    """90th percentile of durations in seconds (linear interpolation), in ms; None for none."""
+    return float(np.percentile(seconds, 90.0) * 1e3) if len(seconds) else None
 
 
 def auto_thresholds(
@@ -250,7 +274,29 @@ def load_thresholds(path: str | Path, monitor: str, n_columns: int) -> Threshold
         values = np.full(n_columns, float(values.flat[0]))
     if values.shape != (n_columns,) or not np.all(values > 0):
         raise ConfigError(f"thresholds file '{path}', monitor '{monitor}': {expected}, got {values.tolist()}")
-    return Thresholds(values=values, source=f"file: {path}")
+    center = _center(path, monitor, section.get("center"), n_columns)
+    settle = section.get("settle_s", 0.0)
+    if isinstance(settle, bool) or not isinstance(settle, (int, float)) or not 0 <= settle < np.inf:
+        raise ConfigError(
+            f"thresholds file '{path}', monitor '{monitor}': settle_s must be a number of seconds >= 0, got {settle!r}"
+        )
+    return Thresholds(values=values, source=f"file: {path}", center=center, settle_s=float(settle))
+
+
+def _center(path: Path, monitor: str, raw: object, n_columns: int) -> FloatArray | None:
+    """The optional ``center = [...]`` (static bias) of a monitor's section, (m,) or None."""
+    if raw is None:
+        return None
+    expected = f"center must be {n_columns} finite values"
+    try:
+        center = np.atleast_1d(np.asarray(raw, dtype=np.float64))
+    except (TypeError, ValueError):
+        raise ConfigError(f"thresholds file '{path}', monitor '{monitor}': {expected}, got {raw!r}") from None
+    if center.size == 1:
+        center = np.full(n_columns, float(center.flat[0]))
+    if center.shape != (n_columns,) or not np.all(np.isfinite(center)):
+        raise ConfigError(f"thresholds file '{path}', monitor '{monitor}': {expected}, got {center.tolist()}")
+    return center
 
 
 def format_thresholds_toml(
@@ -295,6 +341,8 @@ def detect_events(
     eps = thresholds.values
     offset = thresholds.center if thresholds.center is not None else 0.0
     over = np.abs(np.nan_to_num(mu) - offset) > eps  # (N, m), eq. 54
+    if thresholds.settle_s > 0:
+        over[t_s < thresholds.settle_s] = False  # the observer's start-up (eq. 46) is not tested
     hit = over.any(axis=1)
     if not hit.any():
         return []
@@ -386,6 +434,15 @@ def score_events(
         scores.append(ContactScore(c, True, delay, ev.link_index, link_ok, lag, seen))
     detected = [s for s in scores if s.detected]
     linked = [s for s in detected if s.link_correct is not None]
+    free_s = None
+    if t_s is not None and len(t_s) > 1:
+        busy = np.zeros(len(t_s), dtype=bool)
+        for c in contacts:
+            lo, hi = window(c)
+            busy |= (t_s >= lo) & (t_s <= hi)
+        if thresholds is not None and thresholds.settle_s > 0:
+            busy |= t_s < thresholds.settle_s  # not tested, so no false event can start there
+        free_s = float(np.count_nonzero(~busy)) * float(t_s[-1] - t_s[0]) / (len(t_s) - 1)
     return Score(
         detected=len(detected),
         missed=len(scores) - len(detected),
@@ -395,6 +452,7 @@ def score_events(
         link_total=len(linked),
         contacts=tuple(scores),
         lags_s=tuple(s.lag_s for s in detected if s.lag_s is not None),
+        free_s=free_s,
     )
 
 

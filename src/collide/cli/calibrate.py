@@ -1,15 +1,34 @@
-"""`collide calibrate-threshold`: per-joint thresholds from collision-free motion (eq. 54)."""
+"""`collide calibrate-threshold`: per-joint thresholds from collision-free motion (eq. 54), validated.
+
+The work is collide.calibration's; this module reads the logs, runs the monitors, prints the
+provenance, leave-one-log-out and ROC tables, and writes the TOML.
+"""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Sequence
 
 import numpy as np
 import typer
 from rich.table import Table
 
+from collide.analysis import REFERENCE
+from collide.calibration import (
+    BIAS_MODES,
+    DEFAULT_MARGIN,
+    ROC_MARGINS,
+    Calibration,
+    HeldOut,
+    RocRow,
+    Run,
+    calibrate,
+    holdout,
+    make_run,
+    roc,
+    thresholds_toml,
+)
 from collide.cli.app import app, console, handles_errors, warn
 from collide.cli.options import (
     BetaOpt,
@@ -28,22 +47,42 @@ from collide.cli.options import (
     read_recording,
     resolve_monitors,
 )
-from collide.analysis import REFERENCE
-from collide.detect import calibrate_thresholds, contact_free_mask, format_thresholds_toml
 from collide.errors import ConfigError
-from collide.monitors import get_monitor
+from collide.monitors import MonitorSettings, get_monitor
 from collide.monitors.momentum import default_monitor
-from collide.report import write_atomic
+from collide.report import cell, write_atomic
+from collide.robot import RobotModel
+from collide.signals import Recording
 
 
 @app.command("calibrate-threshold")
 @handles_errors
 def calibrate_threshold(
-    logs: Annotated[list[Path], typer.Argument(help="Collision-free logs of representative motion.")],
+    logs: Annotated[
+        list[Path], typer.Argument(help="Collision-free logs, or labelled ones (their label==0 / contact-free part calibrates).")
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="TOML file to write.")] = Path("thresholds.toml"),
     margin: Annotated[
-        float, typer.Option("--margin", help="epsilon_safe added to mu_max, in the residual's units.")
-    ] = 0.5,
+        float,
+        typer.Option("--margin", help="Absolute epsilon_safe added to mu_max, in the residual's units (Nm)."),
+    ] = DEFAULT_MARGIN,
+    margin_rel: Annotated[
+        float, typer.Option("--margin-rel", help="Relative epsilon_safe: this fraction of mu_max is added too.")
+    ] = 0.0,
+    bias: Annotated[
+        str,
+        typer.Option(
+            "--bias",
+            help="Static offset removed before eq. 54 and stored as the threshold centre: none, median "
+            "(of the collision-free samples) or rest (of those at rest).",
+        ),
+    ] = "median",
+    roc_margins: Annotated[
+        str, typer.Option("--roc-margins", help="Margins of the ROC table, comma-separated, in the residual's units.")
+    ] = ",".join(f"{m:g}" for m in ROC_MARGINS),
+    validate: Annotated[
+        bool, typer.Option("--validate/--no-validate", help="Leave-one-log-out false positives and the ROC table.")
+    ] = True,
     monitor: MonitorOpt = None,
     signal: SignalOpt = None,
     robot: RobotOpt = "panda",
@@ -55,27 +94,59 @@ def calibrate_threshold(
     stiffness: StiffnessOpt = None,
     time: TimeOpt = "log",
 ) -> None:
-    """Write thresholds = max |mu| over the logs + margin, per monitor and joint (eq. 54)."""
-    if not 0 <= margin < math.inf:
-        raise ConfigError(f"--margin {margin}: must be a finite number >= 0")
+    """Write thresholds = max |mu - centre| over collision-free samples + margin (eq. 54), and validate them."""
+    for value, option in ((margin, "--margin"), (margin_rel, "--margin-rel")):
+        if not 0 <= value < math.inf:
+            raise ConfigError(f"{option} {value}: must be a finite number >= 0")
+    if bias not in BIAS_MODES:
+        raise ConfigError(f"--bias '{bias}' unknown (known: {', '.join(BIAS_MODES)})")
+    margins = _margins(roc_margins, margin)
     model = build_robot(robot, urdf, package_dir)
     settings = build_settings(model, k_o, beta_method, variant, stiffness)
     bindings = parse_bindings(signal)
-    mus: dict[str, list[np.ndarray]] = {}
+    recs = [read_recording(path, model, bindings, time) for path in logs]
+    names = resolve_monitors(monitor, default_monitor(recs[0]))
+    runs, units = _runs(recs, logs, model, settings, names)
+    if not runs:
+        raise ConfigError("no monitor could run on these logs; check --signal and --monitor")
+    cals = [calibrate(name, units[name], rs, margin, margin_rel, bias) for name, rs in runs.items()]
+    record = {"k_o": settings.k_o, "beta_method": settings.beta_method, "variant": settings.variant}
+    write_atomic(out, thresholds_toml(model.name, cals, record))
+    console.print(_thresholds_table(cals))
+    console.print(_samples_table(cals))
+    console.print(f"wrote {out}")
+    if not validate:
+        return
+    held = [h for name, rs in runs.items() for h in holdout(name, units[name], rs, margins, margin_rel, bias)]
+    if len(logs) >= 2:
+        console.print(_holdout_table([h for h in held if h.margin == margin], margin))
+    else:
+        warn("one log: no leave-one-log-out; the ROC table below scores the log with its own calibration")
+    console.print(_roc_table(roc(held), margin))
+
+
+def _margins(text: str, margin: float) -> list[float]:
+    """The ROC margins, sorted; the chosen --margin is always among them.
+
+    Raises:
+        ConfigError: an item that is not a finite number >= 0.
+    """
+    try:
+        values = {float(v) for v in text.split(",") if v.strip()}
+    except ValueError:
+        raise ConfigError(f"--roc-margins '{text}': expected numbers separated by commas") from None
+    if not all(0 <= v < math.inf for v in values):
+        raise ConfigError(f"--roc-margins '{text}': margins must be finite and >= 0")
+    return sorted(values | {margin})
+
+
+def _runs(
+    recs: Sequence[Recording], logs: Sequence[Path], model: RobotModel, settings: MonitorSettings, names: list[str]
+) -> tuple[dict[str, list[Run]], dict[str, str]]:
+    """Each monitor's residual on each log (and the robot's own estimate where logged), as Runs."""
+    runs: dict[str, list[Run]] = {}
     units: dict[str, str] = {}
-    names: list[str] = []
-    for path in logs:
-        rec = read_recording(path, model, bindings, time)
-        names = names or resolve_monitors(monitor, default_monitor(rec))
-        keep = contact_free_mask(rec, settings.k_o)
-        if not keep.all():
-            warn(
-                f"{path}: has {len(rec.ground_truth.contacts) if rec.ground_truth else 0} labelled "
-                f"contacts; calibrating on the {keep.mean():.0%} of samples outside them"
-            )
-        if rec.has(REFERENCE):  # the robot's own estimate, thresholded alike for a fair comparison
-            mus.setdefault(REFERENCE, []).append(rec[REFERENCE][keep])
-            units[REFERENCE] = "Nm"
+    for path, rec in zip(logs, recs):
         for name in names:
             mon = get_monitor(name)
             reason = mon.missing(rec, settings)
@@ -83,18 +154,84 @@ def calibrate_threshold(
                 warn(f"{path}: monitor '{name}' skipped: {reason}")
                 continue
             result = mon.run(rec, model, settings)
-            mus.setdefault(name, []).append(result.residual[keep])
+            runs.setdefault(name, []).append(make_run(rec, result.residual, settings.k_o, path.name))
             units[name] = result.unit
-    if not mus:
-        raise ConfigError("no monitor could run on these logs; check --signal and --monitor")
-    entries = {}
-    table = Table(title=f"thresholds (eq. 54), margin {margin:g}", title_justify="left")
-    table.add_column("monitor")
-    table.add_column("threshold per joint")
-    for name, arrays in mus.items():
-        mu_max, eps = calibrate_thresholds(arrays, margin)
-        entries[name] = (mu_max, eps, margin, units[name])
-        table.add_row(name, "  ".join(f"{v:.2f}" for v in eps) + f" {units[name]}")
-    write_atomic(out, format_thresholds_toml(model.name, entries, [str(p) for p in logs]))
-    console.print(table)
-    console.print(f"wrote {out}")
+        if rec.has(REFERENCE):  # the robot's own estimate, thresholded by the same rule on the same samples
+            runs.setdefault(REFERENCE, []).append(make_run(rec, rec[REFERENCE], settings.k_o, path.name))
+            units[REFERENCE] = "Nm"
+    return runs, units
+
+
+def _thresholds_table(cals: Sequence[Calibration]) -> Table:
+    first = cals[0]
+    rel = f" + {first.margin_rel:g} mu_max" if first.margin_rel else ""
+    table = Table(
+        title=f"thresholds (eq. 54): |mu - centre| > mu_max + epsilon_safe, epsilon_safe = {first.margin:g}{rel}, "
+        f"bias {first.bias}",
+        title_justify="left",
+    )
+    for col in ("monitor", "joint", "centre", "mu_max", "threshold", "mu_max set by (log, sample, t)"):
+        table.add_column(col, justify="left" if col in ("monitor", "mu_max set by (log, sample, t)") else "right")
+    for cal in cals:
+        center = cal.center if cal.center is not None else np.zeros_like(cal.mu_max)
+        for j, p in enumerate(cal.peaks):
+            table.add_row(
+                cal.monitor if j == 0 else "",
+                str(j + 1),
+                f"{center[j]:+.3f}",
+                f"{cal.mu_max[j]:.3f}",
+                f"{cal.threshold[j]:.3f} {cal.unit}",
+                f"{p.log}  #{p.index}  t = {p.t_s:.3f} s",
+            )
+    return table
+
+
+def _samples_table(cals: Sequence[Calibration]) -> Table:
+    table = Table(title="calibration samples (collision-free, past the observer start-up)", title_justify="left")
+    for col in ("log", "samples", "used", "of", "share"):
+        table.add_column(col, justify="left" if col in ("log", "samples") else "right")
+    seen = dict.fromkeys(s for c in cals for s in c.samples)
+    for s in seen:
+        table.add_row(s.log, s.what, str(s.used), str(s.total), f"{s.fraction:.0%}")
+    first = cals[0]
+    table.caption = f"start-up left out: first {first.settle_s:g} s of each log (5 / k_O)"
+    return table
+
+
+def _holdout_table(held: Sequence[HeldOut], margin: float) -> Table:
+    table = Table(
+        title=f"leave-one-log-out at margin {margin:g}: each log with thresholds from the others", title_justify="left"
+    )
+    for col in ("monitor", "held-out log", "events", "false", "free min", "false/min", "found", "delay med [ms]"):
+        table.add_column(col, justify="left" if col in ("monitor", "held-out log") else "right", no_wrap=True)
+    for h in held:
+        s = h.score
+        table.add_row(
+            h.monitor, h.log, str(h.events), str(h.false), f"{h.minutes:.2f}", cell(h.false_per_min, ".2f"),
+            f"{s.detected}/{s.detected + s.missed}" if s is not None else "–",
+            cell(s.delay_ms_median if s is not None else None, ".0f"),
+        )  # fmt: skip
+    return table
+
+
+def _roc_table(rows: Sequence[RocRow], margin: float) -> Table:
+    in_sample = any(r.in_sample for r in rows)
+    how = "in-sample (one log)" if in_sample else "leave-one-log-out"
+    table = Table(title=f"detection vs false positives across margins ({how}); * the chosen margin", title_justify="left")
+    for col in ("monitor", "margin", "found", "rate", "false", "false/min", "delay med [ms]", "delay p90 [ms]"):
+        table.add_column(col, justify="left" if col == "monitor" else "right", no_wrap=True)
+    last = ""
+    for r in rows:
+        table.add_row(
+            r.monitor if r.monitor != last else "",
+            f"{r.margin:g}" + ("*" if r.margin == margin else ""),
+            f"{r.detected}/{r.contacts}" if r.contacts else "–",
+            cell(r.detection_rate, ".0%"),
+            str(r.false),
+            cell(r.false_per_min, ".2f"),
+            cell(r.delay_ms_median, ".0f"),
+            cell(r.delay_ms_p90, ".0f"),
+        )
+        last = r.monitor
+    return table
+

@@ -1,0 +1,517 @@
+"""Threshold calibration from logs (eq. 54), with provenance, static bias and validation. No printing.
+
+eq. 54: a sample is a collision when |mu_i - c_i| > epsilon_i, with epsilon_i = mu_max,i +
+epsilon_safe,i and mu_max,i = max |mu_i - c_i| over collision-free motion. Here
+
+- the collision-free samples are those outside known contacts (ground truth or a `label`
+  column, each contact extended by its observer decay, see detect.contact_free_mask) and past
+  the observer's start-up (SETTLE_TIME_CONSTANTS / k_O: r(0) = 0, eq. 46);
+- epsilon_safe,i = margin + margin_rel * mu_max,i (absolute, in the residual's units, plus
+  relative);
+- c is the static bias (BIAS_MODES): 0 as eq. 54 is written, or the median of the residual
+  over the collision-free samples (all of them, or only those at rest), which removes the
+  offset a model error leaves, e.g. tau_J - g(q) on the real Panda (eqs. 52-53);
+- every mu_max,i keeps where it came from (log, sample, time), so a hidden contact can be found.
+
+Validation: leave-one-log-out false positives, and a small ROC table across margins scored
+against the ground truth or labels of the held-out logs (a log never scores its own calibration).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from collide.detect import (
+    Score,
+    Thresholds,
+    contact_free_mask,
+    detect_events,
+    median_ms,
+    p90_ms,
+    score_events,
+)
+from collide.errors import ConfigError
+from collide.signals import GroundTruth, Recording
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+BIAS_MODES = ("none", "median", "rest")
+DEFAULT_MARGIN = 0.3  # Nm: the survey's tau_J noise amplitude (VII-B), epsilon_safe of eq. 54
+ROC_MARGINS = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
+# The observer starts at r(0) = 0 (eq. 46) and reaches its offset with time constant 1/k_O;
+# after 5 time constants 99.3 % of it is there. Samples before are left out of calibration and
+# are not tested by the thresholds calibrated here (Thresholds.settle_s).
+SETTLE_TIME_CONSTANTS = 5.0
+# A sample is at rest (bias "rest") when every joint moves slower than this.
+REST_SPEED_RAD_S = 0.05
+MIN_BIAS_SAMPLES = 10
+
+
+@dataclass(frozen=True)
+class Run:
+    """One monitor's residual on one log, and which of its samples may calibrate.
+
+    t_s: (N,) seconds from the log's first sample; mu: (N, m) the residual.
+    free: (N,) True where the log is collision-free and past the start-up (calibrates).
+    rest: (N,) True where the robot is at rest, or None when the log has no dq.
+    truth: the log's contacts (ground truth or labels), None for a collision-free log.
+    what: which samples `free` holds, for reports, e.g. "label==0".
+    """
+
+    log: str
+    t_s: FloatArray
+    mu: FloatArray
+    free: BoolArray
+    rest: BoolArray | None
+    truth: GroundTruth | None = None
+    what: str = "all samples"
+    settle_s: float = 0.0
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.t_s.shape[0])
+
+    @property
+    def minutes(self) -> float:
+        """Tested time of this log (past the start-up), in minutes."""
+        if self.n_samples < 2:
+            return 0.0
+        return max(0.0, float(self.t_s[-1]) - self.settle_s) / 60.0
+
+
+def make_run(rec: Recording, mu: FloatArray, k_o: float, log: str | None = None) -> Run:
+    """The Run of residual mu (N, m) on rec: contact-free samples past 5 / k_O.
+
+    Contacts come from rec.ground_truth (simulator ground truth or a label column), each
+    extended by 5 / k_O for the observer's decay (eq. 48).
+    """
+    settle = SETTLE_TIME_CONSTANTS / k_o
+    t = rec.t_s
+    free = contact_free_mask(rec, k_o) & (t >= settle)
+    rest = None
+    if rec.has("dq"):
+        rest = np.all(np.abs(np.nan_to_num(rec["dq"], nan=np.inf)) < REST_SPEED_RAD_S, axis=1)
+    truth = rec.ground_truth
+    if truth is None:
+        what = "all samples"
+    elif truth.meta.get("source") == "label column":
+        what = "label==0"
+    else:
+        what = "outside ground-truth contacts"
+    return Run(
+        log=log if log is not None else (Path(rec.path).name if rec.path else "log"),
+        t_s=t,
+        mu=np.asarray(mu, dtype=np.float64),
+        free=free & np.all(np.isfinite(mu), axis=1),
+        rest=rest,
+        truth=truth,
+        what=what,
+        settle_s=settle,
+    )
+
+
+@dataclass(frozen=True)
+class Peak:
+    """Where one column's mu_max came from: log, sample index, time, and |mu - c| there."""
+
+    log: str
+    index: int
+    t_s: float
+    value: float
+
+
+@dataclass(frozen=True)
+class SampleSet:
+    """Which samples of one log calibrated: used of total, described by what."""
+
+    log: str
+    used: int
+    total: int
+    what: str
+
+    @property
+    def fraction(self) -> float:
+        return self.used / self.total if self.total else 0.0
+
+    def describe(self) -> str:
+        return f"{self.what} of {self.log}, {self.used} of {self.total} samples ({self.fraction:.0%})"
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Calibrated thresholds of one monitor (eq. 54) and where they came from.
+
+    center: (m,) static bias c (None: 0, eq. 54 as written); mu_max: (m,) max |mu - c| over
+    the collision-free samples; threshold: (m,) mu_max + epsilon_safe, with epsilon_safe =
+    margin + margin_rel * mu_max. peaks: one per column. settle_s: the start-up left out.
+    """
+
+    monitor: str
+    unit: str
+    bias: str
+    center: FloatArray | None
+    mu_max: FloatArray
+    margin: float
+    margin_rel: float
+    settle_s: float
+    peaks: tuple[Peak, ...]
+    samples: tuple[SampleSet, ...]
+
+    @property
+    def epsilon_safe(self) -> FloatArray:
+        """(m,) margin + margin_rel * mu_max."""
+        out: FloatArray = self.margin + self.margin_rel * self.mu_max
+        return out
+
+    @property
+    def threshold(self) -> FloatArray:
+        """(m,) epsilon = mu_max + epsilon_safe (eq. 54)."""
+        out: FloatArray = self.mu_max + self.epsilon_safe
+        return out
+
+    def thresholds(self) -> Thresholds:
+        return Thresholds(
+            values=self.threshold,
+            source=f"calibrated on {len(self.samples)} log(s), margin {self.margin:g} + {self.margin_rel:g} mu_max",
+            center=self.center,
+            settle_s=self.settle_s,
+        )
+
+    def with_margin(self, margin: float) -> Calibration:
+        return replace(self, margin=margin)
+
+
+def _check_margins(margin: float, margin_rel: float) -> None:
+    if not 0 <= margin < math.inf:
+        raise ConfigError(f"margin {margin}: must be a finite number >= 0 (in the residual's units)")
+    if not 0 <= margin_rel < math.inf:
+        raise ConfigError(f"relative margin {margin_rel}: must be a finite fraction >= 0 of mu_max")
+
+
+def static_bias(runs: Sequence[Run], bias: str) -> FloatArray | None:
+    """The centre c (m,) of the thresholds: None ("none"), or the per-column median of mu over
+    the collision-free samples of every run ("median"), or over those at rest ("rest").
+
+    Raises:
+        ConfigError: unknown mode, or too few samples to take the median of.
+    """
+    if bias not in BIAS_MODES:
+        raise ConfigError(f"bias '{bias}' unknown; use one of {', '.join(BIAS_MODES)}")
+    if bias == "none":
+        return None
+    if bias == "rest":
+        if any(r.rest is None for r in runs):
+            raise ConfigError("bias 'rest' needs dq in every log to find the samples at rest; use --bias median")
+        pools = [r.mu[r.free & r.rest] for r in runs if r.rest is not None]
+        where = f"collision-free samples at rest (every |dq_i| < {REST_SPEED_RAD_S:g} rad/s)"
+    else:
+        pools = [r.mu[r.free] for r in runs]
+        where = "collision-free samples"
+    pooled = np.concatenate(pools) if pools else np.empty((0, runs[0].mu.shape[1]))
+    if pooled.shape[0] < MIN_BIAS_SAMPLES:
+        raise ConfigError(
+            f"bias '{bias}': only {pooled.shape[0]} {where} in the logs, need {MIN_BIAS_SAMPLES}; "
+            "use --bias median or none, or give logs with such samples"
+        )
+    center: FloatArray = np.median(pooled, axis=0)
+    return center
+
+
+def calibrate(
+    monitor: str,
+    unit: str,
+    runs: Sequence[Run],
+    margin: float = DEFAULT_MARGIN,
+    margin_rel: float = 0.0,
+    bias: str = "none",
+) -> Calibration:
+    """eq. 54 over the collision-free samples of runs: mu_max = max |mu - c|, + epsilon_safe.
+
+    Raises:
+        ConfigError: no runs, runs of different widths, a bad margin or bias, or no
+        collision-free sample at all.
+    """
+    _check_margins(margin, margin_rel)
+    if not runs:
+        raise ConfigError(f"monitor '{monitor}': no log to calibrate on")
+    widths = {r.mu.shape[1] for r in runs}
+    if len(widths) != 1:
+        raise ConfigError(f"monitor '{monitor}': logs give {sorted(widths)} residual columns; use logs of one robot")
+    if not any(r.free.any() for r in runs):
+        raise ConfigError(
+            f"monitor '{monitor}': no collision-free sample in {', '.join(r.log for r in runs)} "
+            "(every sample is in a labelled contact or the observer start-up); give collision-free logs"
+        )
+    center = static_bias(runs, bias)
+    c = center if center is not None else 0.0
+    m = widths.pop()
+    best = np.full(m, -np.inf)
+    peaks: list[Peak | None] = [None] * m
+    for r in runs:
+        if not r.free.any():
+            continue
+        idx = np.flatnonzero(r.free)
+        dev = np.abs(r.mu[idx] - c)  # (K, m)
+        arg = np.argmax(dev, axis=0)
+        for j in range(m):
+            v = float(dev[arg[j], j])
+            if v > best[j]:
+                best[j] = v
+                i = int(idx[arg[j]])
+                peaks[j] = Peak(r.log, i, float(r.t_s[i]), v)
+    samples = tuple(SampleSet(r.log, int(r.free.sum()), r.n_samples, r.what) for r in runs)
+    return Calibration(
+        monitor=monitor,
+        unit=unit,
+        bias=bias,
+        center=center,
+        mu_max=best,
+        margin=margin,
+        margin_rel=margin_rel,
+        settle_s=max(r.settle_s for r in runs),
+        peaks=tuple(p for p in peaks if p is not None),
+        samples=samples,
+    )
+
+
+@dataclass(frozen=True)
+class HeldOut:
+    """One log scored with thresholds calibrated on the others (leave-one-log-out).
+
+    false: events that started outside every known contact; minutes: the contact-free time
+    they could start in; score: against the log's contacts, None for a collision-free log.
+    """
+
+    monitor: str
+    log: str
+    margin: float
+    events: int
+    false: int
+    minutes: float
+    score: Score | None
+    in_sample: bool = False
+
+    @property
+    def false_per_min(self) -> float | None:
+        return self.false / self.minutes if self.minutes > 0 else None
+
+
+def _score_run(run: Run, cal: Calibration, in_sample: bool) -> HeldOut:
+    th = cal.thresholds()
+    events = detect_events(run.t_s, run.mu, th, isolates=False)
+    if run.truth is not None:
+        score = score_events(events, run.truth, t_s=run.t_s, thresholds=th)
+        minutes = (score.free_s or 0.0) / 60.0
+        return HeldOut(cal.monitor, run.log, cal.margin, len(events), score.false, minutes, score, in_sample)
+    return HeldOut(cal.monitor, run.log, cal.margin, len(events), len(events), run.minutes, None, in_sample)
+
+
+def holdout(
+    monitor: str,
+    unit: str,
+    runs: Sequence[Run],
+    margins: Sequence[float] = (DEFAULT_MARGIN,),
+    margin_rel: float = 0.0,
+    bias: str = "none",
+) -> tuple[HeldOut, ...]:
+    """Leave-one-log-out: each run scored with thresholds calibrated on the other runs, per margin.
+
+    With a single run it is scored with its own calibration (in_sample=True): its collision-free
+    part calibrates, and its contacts score; honest only about detection, not false positives.
+    Runs without any collision-free sample left over are skipped as calibration sources.
+    Returns one HeldOut per (margin, run), margins outer.
+    """
+    for m in margins:
+        _check_margins(m, margin_rel)
+    out: list[HeldOut] = []
+    for i, run in enumerate(runs):
+        others = [r for k, r in enumerate(runs) if k != i and r.free.any()]
+        in_sample = not others
+        base = calibrate(monitor, unit, others or [run], margins[0], margin_rel, bias)
+        for m in margins:
+            out.append(_score_run(run, base.with_margin(m), in_sample))
+    order = {m: k for k, m in enumerate(margins)}
+    return tuple(sorted(out, key=lambda h: order[h.margin]))
+
+
+@dataclass(frozen=True)
+class RocRow:
+    """Detection against false positives at one margin, summed over the held-out logs.
+
+    contacts, detected: over the logs with ground truth or labels; false, minutes: over every
+    held-out log; delays_s: one per detected contact (event start minus contact onset).
+    """
+
+    monitor: str
+    margin: float
+    contacts: int
+    detected: int
+    false: int
+    minutes: float
+    delays_s: tuple[float, ...]
+    in_sample: bool
+
+    @property
+    def detection_rate(self) -> float | None:
+        return self.detected / self.contacts if self.contacts else None
+
+    @property
+    def false_per_min(self) -> float | None:
+        return self.false / self.minutes if self.minutes > 0 else None
+
+    @property
+    def delay_ms_median(self) -> float | None:
+        return median_ms(self.delays_s)
+
+    @property
+    def delay_ms_p90(self) -> float | None:
+        return p90_ms(self.delays_s)
+
+
+def roc(held: Sequence[HeldOut]) -> tuple[RocRow, ...]:
+    """One RocRow per (monitor, margin) of held-out results (from holdout), in their order."""
+    keys = list(dict.fromkeys((h.monitor, h.margin) for h in held))
+    rows = []
+    for monitor, margin in keys:
+        group = [h for h in held if h.monitor == monitor and h.margin == margin]
+        scored = [h.score for h in group if h.score is not None]
+        rows.append(
+            RocRow(
+                monitor=monitor,
+                margin=margin,
+                contacts=sum(s.detected + s.missed for s in scored),
+                detected=sum(s.detected for s in scored),
+                false=sum(h.false for h in group),
+                minutes=sum(h.minutes for h in group),
+                delays_s=tuple(d for s in scored for d in s.delays_s),
+                in_sample=any(h.in_sample for h in group),
+            )
+        )
+    return tuple(rows)
+
+
+def _toml_str(text: str) -> str:
+    return json.dumps(text)  # a JSON string is a valid TOML basic string (ASCII, same escapes)
+
+
+def _toml_floats(x: Sequence[float] | FloatArray) -> str:
+    return "[" + ", ".join(f"{float(v):.6g}" for v in x) + "]"
+
+
+def thresholds_toml(
+    robot: str,
+    calibrations: Sequence[Calibration],
+    settings: Mapping[str, object] | None = None,
+    friction: Mapping[str, Sequence[float]] | None = None,
+) -> str:
+    """TOML text that detect.load_thresholds reads: one [monitors."<name>"] per calibration.
+
+    Keys per monitor: threshold, center (when a bias was removed), settle_s (read back), and
+    for the record mu_max, epsilon_safe, margin, margin_rel, bias, peak_log / peak_sample /
+    peak_t_s (which log and sample set each mu_max) and samples (the sample set of each log).
+    settings: the monitor settings calibrated with (k_o, variant, ...), written as top-level
+    keys for the record. friction: a [friction] table (the compensation calibrated with).
+
+    Raises:
+        ConfigError: a threshold that is not > 0 (margin 0 on a residual that is exactly 0).
+    """
+    logs = list(dict.fromkeys(s.log for c in calibrations for s in c.samples))
+    lines = [
+        "# collide thresholds (eq. 54): a sample is a collision when |mu_i - center_i| > threshold_i,",
+        "# threshold = mu_max + epsilon_safe, mu_max = max |mu - center| over collision-free samples of:",
+        *[f"#   {log}" for log in logs],
+        "# written by collide calibrate-threshold; see docs/calibration.md",
+        f"robot = {_toml_str(robot)}",
+    ]
+    for key, value in (settings or {}).items():
+        if isinstance(value, str):
+            lines.append(f"{key} = {_toml_str(value)}")
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            lines.append(f"{key} = {value!r}")
+    lines.append("")
+    for cal in calibrations:
+        th = cal.threshold
+        if not np.all(th > 0):
+            bad = ", ".join(str(j + 1) for j in np.flatnonzero(~(th > 0)))
+            raise ConfigError(
+                f"monitor '{cal.monitor}': threshold 0 on column(s) {bad} (the residual is exactly 0 there "
+                "and the margin is 0); pass --margin > 0"
+            )
+        lines.append(
+            f"# {cal.monitor}: epsilon_safe = {cal.margin:g} {cal.unit} + {cal.margin_rel:g} * mu_max; "
+            f"bias {cal.bias}; start-up {cal.settle_s:g} s left out"
+        )
+        lines += [f"# samples: {s.describe()}" for s in cal.samples]
+        for j, p in enumerate(cal.peaks):
+            lines.append(
+                f"# column {j + 1}: mu_max {p.value:.4g} {cal.unit} at {p.log} sample {p.index} (t = {p.t_s:.3f} s)"
+            )
+        lines += [
+            f"[monitors.{_toml_str(cal.monitor)}]",
+            f"threshold = {_toml_floats(th)}  # {cal.unit}",
+        ]
+        if cal.center is not None:
+            lines.append(f"center = {_toml_floats(cal.center)}")
+        lines += [
+            f"settle_s = {cal.settle_s:.6g}",
+            f"mu_max = {_toml_floats(cal.mu_max)}",
+            f"epsilon_safe = {_toml_floats(cal.epsilon_safe)}",
+            f"margin = {cal.margin:.6g}",
+            f"margin_rel = {cal.margin_rel:.6g}",
+            f"bias = {_toml_str(cal.bias)}",
+            f"unit = {_toml_str(cal.unit)}",
+            "peak_log = [" + ", ".join(_toml_str(p.log) for p in cal.peaks) + "]",
+            "peak_sample = [" + ", ".join(str(p.index) for p in cal.peaks) + "]",
+            f"peak_t_s = {_toml_floats([p.t_s for p in cal.peaks])}",
+            "samples = [" + ", ".join(_toml_str(s.describe()) for s in cal.samples) + "]",
+            "",
+        ]
+    if friction:
+        lines += ["# friction compensation the thresholds were calibrated with (collide.friction)", "[friction]"]
+        lines += [f"{key} = {_toml_floats(values)}" for key, values in friction.items()]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def friction_table(path: str | Path) -> dict[str, list[float]] | None:
+    """The [friction] table of a thresholds file as {key: values}, or None when it has none.
+
+    Raises:
+        ConfigError: unreadable file, or a [friction] that is not a table of number lists.
+    """
+    import tomllib
+
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"thresholds file '{path}' not found") from None
+    except OSError as err:
+        raise ConfigError(f"thresholds file '{path}' cannot be read ({err.strerror}); pass a TOML file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"thresholds file '{path}' is not valid TOML: {err}") from err
+    table = doc.get("friction")
+    if table is None:
+        return None
+    bad = ConfigError(
+        f"thresholds file '{path}': [friction] must map names to lists of numbers; "
+        "write it with collide calibrate-threshold --friction"
+    )
+    if not isinstance(table, dict):
+        raise bad
+    out: dict[str, list[float]] = {}
+    for key, values in table.items():
+        if not isinstance(values, list) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in values
+        ):
+            raise bad
+        out[str(key)] = [float(v) for v in values]
+    return out
