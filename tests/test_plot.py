@@ -167,3 +167,25 @@ def test_save_figure_into_a_missing_folder_is_a_config_error(hit, tmp_path):
     fig = analysis_figure(hit, zoom=False)
     with pytest.raises(ConfigError, match="does not exist"):
         save_figure(fig, tmp_path / "nope" / "a.png")
+
+
+def test_analyze_and_compare_write_their_plots_end_to_end(tmp_path):
+    from typer.testing import CliRunner
+
+    from collide.cli import app
+
+    runner = CliRunner()
+    logs = [str(HIT), str(SAMPLES / "hit-at-rest.mcap")]
+    r = runner.invoke(app, ["analyze", *logs, "--plot", str(tmp_path / "a.png")], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    for stem in ("hit-link6", "hit-at-rest"):  # several logs: one OUT-<log stem>.png each
+        img = _png(tmp_path / f"a-{stem}.png")
+        assert img.shape[1] >= 1000 and img.shape[0] >= 600 and img.std() > 20.0
+    r = runner.invoke(app, ["compare", str(HIT), "--monitor", "momentum", "--monitor", "energy",
+                            "--plot", str(tmp_path / "c.png")], catch_exceptions=False)  # fmt: skip
+    assert r.exit_code == 0, r.output
+    img = _png(tmp_path / "c.png")
+    assert img.shape[1] >= 1000 and img.shape[0] >= 600 and img.std() > 20.0
+    r = runner.invoke(app, ["analyze", str(HIT), "--plot", str(tmp_path / "missing" / "a.png")])
+    assert r.exit_code == 1 and "folder" in r.output and "does not exist" in r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-hit-at-rest.png", "a-hit-link6.png", "c.png"]

@@ -53,6 +53,7 @@ from collide.report import (
     tracks_csv,
     write_atomic,
 )
+from collide.plot import plot_paths, write_analysis_plot
 from collide.robot import RobotModel
 
 
@@ -109,6 +110,14 @@ def analyze(
             "estimate tau_ext_ref does not count), after writing the outputs; for CI.",
         ),
     ] = False,
+    plot: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--plot",
+            help="Write a PNG: the first monitor's μ per joint with its thresholds, detections, ground-truth "
+            "or label intervals, true τ_ext and the robot's estimate; several logs: one OUT-<log stem>.png each.",
+        ),
+    ] = None,
     quiet: QuietOpt = False,
     verbose: VerboseOpt = False,
 ) -> None:
@@ -120,6 +129,7 @@ def analyze(
     set_verbosity(quiet, verbose)
     paths = expand_logs(logs)
     mcap_paths = mcap_outputs(out_mcap, paths) if out_mcap is not None else None
+    plots = dict(zip(map(str, paths), plot_paths(plot, paths))) if plot is not None else {}  # checked up front
     model = build_robot(robot, urdf, package_dir)
     job = AnalysisJob(
         robot=robot, urdf=urdf, package_dirs=tuple(package_dir or ()),
@@ -152,6 +162,9 @@ def analyze(
 
         for a in analyses:
             detail(f"wrote {write_analysis_mcap(mcap_paths[a.recording.path], a, model, job.settings)}")
+    for a in analyses:
+        if a.recording.path in plots:
+            detail(f"wrote {write_analysis_plot(a, plots[a.recording.path])}")
     if failed:
         raise typer.Exit(1)
     if fail_on_collision and collided(analyses):
