@@ -53,6 +53,7 @@ class LogResult:
     lags_ms: tuple[float, ...] = ()
     link_correct: int = 0
     link_total: int = 0
+    isolates: bool = False  # an event named a link (i_c of eq. 58); False also with no event
 
 
 def _median(x: Sequence[float]) -> float | None:
@@ -83,6 +84,7 @@ class MergedRow:
     link_correct: int
     link_total: int
     threshold_sources: tuple[str, ...] = ()
+    isolates: bool = True
 
     @property
     def delay_ms_median(self) -> float | None:
@@ -102,7 +104,8 @@ class MergedRow:
 
     @property
     def link_accuracy(self) -> float | None:
-        return self.link_correct / self.link_total if self.link_total else None
+        """Summed link_correct / link_total; None for a monitor that names no link (energy)."""
+        return self.link_correct / self.link_total if (self.link_total and self.isolates) else None
 
     @property
     def us_per_sample(self) -> float | None:
@@ -129,6 +132,7 @@ class MergedRow:
             "link_correct": self.link_correct,
             "link_total": self.link_total,
             "link_accuracy": self.link_accuracy,
+            "isolates": self.isolates,
             "threshold_sources": list(self.threshold_sources),
         }
 
@@ -169,12 +173,20 @@ def _fail(path: str, what: str) -> ConfigError:
     return ConfigError(f"'{path}' is not an analyze result ({what}); {_HOW}")
 
 
-def _log_docs(doc: Any, path: str) -> list[Mapping[str, Any]]:
-    """The per-log objects of one result document: an object, a list, or {"logs": [...]}."""
+def _log_docs(doc: Any, path: str) -> tuple[list[Mapping[str, Any]], list[str]]:
+    """The per-log objects of one result document (an object, a list, or {"logs": [...],
+    "failed": [...]}) and the logs that failed in that analyze run."""
+    failed: list[str] = []
     if isinstance(doc, Mapping) and "logs" in doc and "monitors" not in doc:
+        raw_failed = doc.get("failed") or []
+        if not isinstance(raw_failed, list):
+            raise _fail(path, '"failed" is not a list')
+        failed = [str(f.get("log")) if isinstance(f, Mapping) else str(f) for f in raw_failed]
         doc = doc["logs"]
         if not isinstance(doc, list):
             raise _fail(path, '"logs" is not a list')
+        if not doc and failed:
+            return [], failed
     items = doc if isinstance(doc, list) else [doc]
     if not items:
         raise _fail(path, "no log in it")
@@ -184,7 +196,7 @@ def _log_docs(doc: Any, path: str) -> list[Mapping[str, Any]]:
             raise _fail(path, f"{where} is a {type(item).__name__}, expected an object")
         if not isinstance(item.get("log"), str) or not isinstance(item.get("monitors"), list):
             raise _fail(path, f'{where} lacks "log" or a "monitors" list')
-    return items
+    return items, failed
 
 
 def _num(x: Any, path: str, key: str) -> float:
@@ -216,6 +228,7 @@ def _monitor_result(source: str, log: Mapping[str, Any], m: Any) -> LogResult:
         events=len(events),
         compute_s=_num(m.get("compute_s", 0.0) or 0.0, source, "compute_s"),
         threshold_source=m.get("threshold_source") if isinstance(m.get("threshold_source"), str) else None,
+        isolates=any(isinstance(e, Mapping) and (e.get("link_index") or 0) > 0 for e in events),
     )
     score = m.get("score")
     if score is None:
@@ -242,10 +255,19 @@ def _monitor_result(source: str, log: Mapping[str, Any], m: Any) -> LogResult:
 
 
 def read_results(path: str | Path) -> list[LogResult]:
-    """Every (log, monitor) of one analyze result file.
+    """Every (log, monitor) of one analyze result file (the logs that failed in analyze are left out).
 
     Raises:
         ConfigError: the file is missing, not JSON, or not in an analyze --json layout.
+    """
+    return read_result_doc(_load(path), str(path))[0]
+
+
+def _load(path: str | Path) -> Any:
+    """The parsed JSON of a result file.
+
+    Raises:
+        ConfigError: missing, unreadable or not JSON.
     """
     source = str(path)
     try:
@@ -258,7 +280,17 @@ def read_results(path: str | Path) -> list[LogResult]:
         doc = json.loads(text)
     except json.JSONDecodeError as err:
         raise ConfigError(f"'{source}' is not JSON ({err.msg}, line {err.lineno}); {_HOW}") from None
-    return [_monitor_result(source, log, m) for log in _log_docs(doc, source) for m in log["monitors"]]
+    return doc
+
+
+def read_result_doc(doc: Any, source: str) -> tuple[list[LogResult], list[str]]:
+    """Every (log, monitor) of one parsed result document, and the logs that failed in it.
+
+    Raises:
+        ConfigError: doc is not in an analyze --json layout.
+    """
+    logs, failed = _log_docs(doc, source)
+    return [_monitor_result(source, log, m) for log in logs for m in log["monitors"]], failed
 
 
 def is_result_file(path: str | Path) -> bool:
@@ -269,8 +301,12 @@ def is_result_file(path: str | Path) -> bool:
 # ---- merging ----
 
 
-def merge(results: Iterable[LogResult], monitors: Sequence[str] | None = None) -> MergedResults:
-    """Merge per-log results into one row per monitor (module docstring); monitors filters them."""
+def merge(results: Iterable[LogResult], monitors: Sequence[str] | None = None,
+          failed: Sequence[str] = ()) -> MergedResults:  # fmt: skip
+    """Merge per-log results into one row per monitor (module docstring); monitors filters them.
+
+    failed: logs the result files list as failed in analyze (named in the notes, not merged).
+    """
     items = [r for r in results if monitors is None or r.monitor in monitors]
     sources = tuple(dict.fromkeys(r.source for r in items))
     logs = tuple(dict.fromkeys(r.log for r in items))
@@ -284,6 +320,8 @@ def merge(results: Iterable[LogResult], monitors: Sequence[str] | None = None) -
     twice = sorted({log for (log, _), s in seen.items() if len(s) > 1})
     if twice:
         notes.append(f"logs in more than one result file, counted each time: {', '.join(twice)}")
+    if failed:
+        notes.append(f"failed in analyze, not merged: {', '.join(failed)}")
     rows = []
     for name in dict.fromkeys(r.monitor for r in items):
         mine = [r for r in items if r.monitor == name]
@@ -310,6 +348,7 @@ def merge(results: Iterable[LogResult], monitors: Sequence[str] | None = None) -
             link_correct=sum(r.link_correct for r in scored),
             link_total=sum(r.link_total for r in scored),
             threshold_sources=tuple(dict.fromkeys(r.threshold_source for r in ran if r.threshold_source)),
+            isolates=any(r.isolates for r in ran),
         ))  # fmt: skip
     return MergedResults(sources, logs, robots, tuple(rows), tuple(items), tuple(notes))
 
@@ -320,11 +359,18 @@ def merge_files(paths: Sequence[str | Path], monitors: Sequence[str] | None = No
     Raises:
         ConfigError: a file that is not an analyze result; a monitor filter that matches nothing.
     """
-    results = [r for p in paths for r in read_results(p)]
-    merged = merge(results, monitors)
+    results: list[LogResult] = []
+    failed: list[str] = []
+    for p in paths:
+        found, lost = read_result_doc(_load(p), str(p))
+        results += found
+        failed += lost
+    merged = merge(results, monitors, failed)
+    if not results:
+        raise ConfigError(f"no analysed log in {', '.join(map(str, paths))} (every log failed in analyze)")
     if monitors is not None and not merged.rows:
-        found = ", ".join(dict.fromkeys(r.monitor for r in results)) or "none"
-        raise ConfigError(f"--monitor {', '.join(monitors)}: not in the result files (monitors: {found})")
+        known = ", ".join(dict.fromkeys(r.monitor for r in results)) or "none"
+        raise ConfigError(f"--monitor {', '.join(monitors)}: not in the result files (monitors: {known})")
     return merged
 
 
@@ -368,7 +414,9 @@ def merged_json(m: MergedResults) -> str:
 
 
 def _md_cell(text: str) -> str:
-    return text.replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ") or "–"
+    for c in "\\|*`":  # a backslash first; '*' would start emphasis (the survey's ***** ratings)
+        text = text.replace(c, "\\" + c)
+    return text.replace("\n", " ") or "–"
 
 
 def markdown_table(rows: Sequence[Sequence[str]], numeric_from: int = 1) -> str:

@@ -13,7 +13,7 @@ import typer
 from rich import box
 from rich.table import Table
 
-from collide.cli.app import app, console, handles_errors
+from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity
 from collide.cli.options import (
     BetaOpt,
     KoOpt,
@@ -34,6 +34,7 @@ from collide.cli.options import (
 )
 from collide.compare import Comparison, CompareRow, compare_monitors, comparison_csv_rows
 from collide.errors import ConfigError
+from collide.merge import MergedResults, is_result_file
 from collide.plot import plot_paths, write_comparison_plot
 from collide.report import cell, write_atomic
 
@@ -151,7 +152,13 @@ def comparison_csv(c: Comparison) -> str:
 @app.command()
 @handles_errors
 def compare(
-    logs: Annotated[list[Path], typer.Argument(help="Log files (MCAP, .bag, rosbag2 folder, CSV).")],
+    logs: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Log files (MCAP, .bag, rosbag2 folder, CSV), or analyze --json result files (.json) to "
+            "merge into one table; not both in one call."
+        ),
+    ],
     monitor: MonitorOpt = None,
     signal: SignalOpt = None,
     thresholds: ThresholdsOpt = None,
@@ -189,8 +196,30 @@ def compare(
         int,
         typer.Option("--plot-event", help="With --plot: the K-th event (1-based, counted over the logs in order)."),
     ] = 1,
+    md_out: Annotated[Optional[Path], typer.Option("--md", help="Write the table as Markdown here.")] = None,
+    quiet: QuietOpt = False,
+    verbose: VerboseOpt = False,
 ) -> None:
-    """Run every monitor (or those named) on the logs: cost, delays, misses, isolation, vs Tables I/II."""
+    """Run every monitor (or those named) on the logs: cost, delays, misses, isolation, vs Tables I/II.
+
+    Given analyze result files (analyze --json) instead of logs, merge them into one table per
+    monitor: summed detected/missed/false, pooled delays, link accuracy, events per log.
+    """
+    set_verbosity(quiet, verbose)
+    results = [p for p in logs if is_result_file(p)]
+    if results:
+        if len(results) != len(logs):
+            raise ConfigError(
+                "compare takes logs or analyze result files (.json), not both: run collide analyze LOG "
+                "--json OUT.json on the logs first, then compare the .json files"
+            )
+        log_only = {"--signal": signal, "--thresholds": thresholds, "--reference": reference,
+                    "--option": option, "--plot": plot}  # fmt: skip
+        given = [name for name, value in log_only.items() if value]
+        if given:
+            raise ConfigError(f"{', '.join(given)}: for logs only; result files are merged as analyze wrote them")
+        merge_results(results, monitor, json_out, csv_out, md_out)
+        return
     if plot is not None:
         plot_paths(plot, [])  # a bad --plot path fails before the work
     elif plot_event != 1:
@@ -202,6 +231,8 @@ def compare(
         settings = replace(settings, options=parse_options(option))
 
     recordings = [read_recording(p, model, bindings, time) for p in logs]
+    for rec in recordings:
+        detail(f"{rec.path}: " + ", ".join(f"{k} <- {v}" for k, v in rec.sources.items()))
     if reference:
         runs = tuple(read_recording(p, model, bindings, time) for p in reference)
         settings = replace(settings, reference_runs=runs)
@@ -212,5 +243,47 @@ def compare(
         write_atomic(json_out, comparison_json(result))
     if csv_out is not None:
         write_atomic(csv_out, comparison_csv(result))
+    if md_out is not None:
+        from collide.merge import markdown_table
+
+        title = f"## collide compare on {', '.join(Path(p).name for p in result.logs)} (robot {result.robot})\n\n"
+        write_atomic(md_out, title + markdown_table(comparison_csv_rows(result)))
     if plot is not None:
         write_comparison_plot(result.analyses, plot, event=plot_event)
+
+
+def merge_results(paths: list[Path], monitor: list[str] | None, json_out: Path | None,
+                  csv_out: Path | None, md_out: Path | None) -> None:  # fmt: skip
+    """compare on result files: merge them (collide.merge), print the table, write the exports."""
+    from collide.merge import merge_files, merged_csv, merged_json, merged_markdown
+
+    names = None if not monitor or "all" in monitor else list(dict.fromkeys(monitor))
+    merged = merge_files(paths, names)
+    detail(f"merged {len(merged.per_log)} (log, monitor) results of {len(merged.logs)} logs "
+           f"from {len(merged.sources)} files")  # fmt: skip
+    console.print(merged_table(merged))
+    for out, text in ((json_out, merged_json), (csv_out, merged_csv), (md_out, merged_markdown)):
+        if out is not None:
+            write_atomic(out, text(merged))
+
+
+def merged_table(m: MergedResults) -> Table:
+    """Rich table of merged results: one row per monitor; events per log in the order of the caption."""
+    table = Table(title=f"{len(m.logs)} logs merged from {len(m.sources)} result files "
+                        f"(robot {', '.join(m.robots) or '?'})",
+                  title_justify="left", box=box.SIMPLE_HEAD)  # fmt: skip
+    table.add_column("monitor", no_wrap=True)
+    for col in ("logs", "events", "det/ miss/ false", "delay ms med/ max", "lag ms med", "link", "per log"):
+        table.add_column(col, justify="right")
+    for r in m.rows:
+        counts = f"{r.detected}/{r.missed}/{r.false}" if r.detected is not None else "–"
+        delays = f"{cell(r.delay_ms_median, '.0f')}/{cell(r.delay_ms_max, '.0f')}" if r.delays_ms else "–"
+        logs = f"{r.logs_run}" + (f" (+{r.logs_skipped} skip)" if r.logs_skipped else "")
+        per_log = " ".join("–" if e is None else str(e) for e in r.events_per_log)
+        table.add_row(r.monitor, logs, str(r.events), counts, delays, cell(r.lag_ms_median, ".0f"),
+                      cell(r.link_accuracy, ".0%"), per_log)  # fmt: skip
+    caption = ["per log: events of each log, in order: " + ", ".join(Path(p).name for p in m.logs)]
+    caption += list(m.notes)
+    table.caption = "\n".join(caption)
+    table.caption_justify = "left"
+    return table
