@@ -141,7 +141,10 @@ def interpolate(t_src: IntArray, v_src: FloatArray, t_dst: IntArray, hold: bool 
     t_src: (M,) strictly increasing; v_src: (M, k); t_dst: (N,) within [t_src[0], t_src[-1]].
     """
     if t_src.shape == t_dst.shape and np.array_equal(t_src, t_dst):
-        return v_src.astype(np.float64, copy=True)  # the clock is this signal's own stamps
+        # the clock is this signal's own stamps: the values as they are (no copy when they are
+        # already contiguous float64: a copy of every signal was a third of the read's peak memory)
+        same: FloatArray = np.ascontiguousarray(v_src, dtype=np.float64)
+        return same
     if hold:
         idx = np.searchsorted(t_src, t_dst, side="right") - 1
         return v_src[np.clip(idx, 0, len(t_src) - 1)].astype(np.float64, copy=True)
