@@ -260,3 +260,32 @@ def test_franka_touches_caught_like_the_robots_own_estimate_no_later(panda):
     assert ours.detected >= franka.detected and ours.detected >= 57, (ours, franka)
     assert ours.false <= franka.false and ours.false == 0
     assert ours.delay_ms_median <= franka.delay_ms_median
+
+
+def test_friction_is_identified_first_stored_with_the_thresholds_and_read_back(tmp_path, panda):
+    """Simulated link Coulomb friction 0.5 Nm: --friction finds it, the compensated thresholds drop, the file keeps it."""
+    from collide.cli.options import build_settings
+
+    traj = PRESETS["free-motion"].trajectory
+    logs = []
+    for seed in (1, 2):
+        scenario = Scenario(duration_s=2.5, rate_hz=RATE, trajectory=traj,
+                            effects=Effects(torque_noise_nm=0.05, link_friction_nm=0.5))  # fmt: skip
+        logs.append(write_log(simulate(scenario, seed=seed), tmp_path / f"fric{seed}.mcap"))
+    th = tmp_path / "th.toml"
+    r = runner.invoke(app, ["calibrate-threshold", *map(str, logs), "--friction", "-m", "direct", "--out", str(th),
+                            "--no-validate"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "thresholds without -> with friction compensation" in r.output
+    doc = tomllib.loads(th.read_text())
+    assert np.allclose(doc["friction"]["coulomb"], 0.5, atol=0.05), doc["friction"]
+    settings = build_settings(panda, 50.0, "rnea", "raw", None, thresholds=th)
+    assert settings.friction is not None and np.allclose(settings.friction.coulomb, doc["friction"]["coulomb"])
+    assert build_settings(panda, 50.0, "rnea", "raw", None).friction is None
+    # the compensated direct residual (eq. 31 with tau - tau_F_hat) is what the file's thresholds bound
+    plain = tmp_path / "plain.toml"
+    r = runner.invoke(app, ["calibrate-threshold", *map(str, logs), "-m", "direct", "--out", str(plain), "--no-validate"])
+    assert r.exit_code == 0, r.output
+    with_f = np.asarray(doc["monitors"]["direct"]["mu_max"])
+    without = np.asarray(tomllib.loads(plain.read_text())["monitors"]["direct"]["mu_max"])
+    assert np.all(without > 0.45) and np.all(with_f < 0.5 * without), (without, with_f)

@@ -35,6 +35,7 @@ from collide.detect import (
     detect_events,
     median_ms,
     p90_ms,
+    read_thresholds_file,
     score_events,
 )
 from collide.errors import ConfigError
@@ -481,37 +482,19 @@ def thresholds_toml(
     return "\n".join(lines)
 
 
-def friction_table(path: str | Path) -> dict[str, list[float]] | None:
-    """The [friction] table of a thresholds file as {key: values}, or None when it has none.
+def friction_table(path: str | Path) -> dict[str, object] | None:
+    """The [friction] table of a thresholds file (friction.FrictionModel.from_toml checks it), or None.
 
     Raises:
-        ConfigError: unreadable file, or a [friction] that is not a table of number lists.
+        ConfigError: unreadable file, or a [friction] that is not a table.
     """
-    import tomllib
-
-    path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"thresholds file '{path}' not found") from None
-    except OSError as err:
-        raise ConfigError(f"thresholds file '{path}' cannot be read ({err.strerror}); pass a TOML file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"thresholds file '{path}' is not valid TOML: {err}") from err
+    doc = read_thresholds_file(path)
     table = doc.get("friction")
     if table is None:
         return None
-    bad = ConfigError(
-        f"thresholds file '{path}': [friction] must map names to lists of numbers; "
-        "write it with collide calibrate-threshold --friction"
-    )
     if not isinstance(table, dict):
-        raise bad
-    out: dict[str, list[float]] = {}
-    for key, values in table.items():
-        if not isinstance(values, list) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in values
-        ):
-            raise bad
-        out[str(key)] = [float(v) for v in values]
-    return out
+        raise ConfigError(
+            f"thresholds file '{path}': 'friction' must be a [friction] table of viscous / coulomb / velocity "
+            "lists; write it with collide calibrate-threshold --friction"
+        )
+    return table

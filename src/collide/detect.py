@@ -213,7 +213,13 @@ def calibrate_thresholds(mus: Sequence[FloatArray], epsilon_safe: float) -> tupl
     return mu_max, mu_max + epsilon_safe
 
 
-def _read_toml(path: Path) -> dict[str, object]:
+def read_thresholds_file(path: str | Path) -> dict[str, object]:
+    """The parsed TOML of a thresholds file.
+
+    Raises:
+        ConfigError: missing, unreadable or not valid TOML.
+    """
+    path = Path(path)
     try:
         return tomllib.loads(path.read_text())
     except FileNotFoundError:
@@ -238,7 +244,7 @@ def _monitor_tables(path: Path, doc: dict[str, object]) -> dict[str, object]:
 def has_thresholds(path: str | Path, monitor: str) -> bool:
     """Whether the TOML file gives thresholds for this monitor (or for every monitor)."""
     path = Path(path)
-    doc = _read_toml(path)
+    doc = read_thresholds_file(path)
     return "threshold" in doc or monitor in _monitor_tables(path, doc)
 
 
@@ -252,7 +258,7 @@ def load_thresholds(path: str | Path, monitor: str, n_columns: int) -> Threshold
         ConfigError: unreadable file, or no / wrong-sized threshold for this monitor.
     """
     path = Path(path)
-    doc = _read_toml(path)
+    doc = read_thresholds_file(path)
     section = _monitor_tables(path, doc).get(monitor, {})
     if not isinstance(section, dict):
         raise ConfigError(

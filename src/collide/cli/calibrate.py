@@ -7,6 +7,7 @@ provenance, leave-one-log-out and ROC tables, and writes the TOML.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Sequence
 
@@ -83,6 +84,14 @@ def calibrate_threshold(
     validate: Annotated[
         bool, typer.Option("--validate/--no-validate", help="Leave-one-log-out false positives and the ROC table.")
     ] = True,
+    friction: Annotated[
+        bool,
+        typer.Option(
+            "--friction",
+            help="Identify viscous + Coulomb friction on the logs first, calibrate with it compensated, and store it "
+            "in the file (analyze/compare --thresholds then compensate it too).",
+        ),
+    ] = False,
     monitor: MonitorOpt = None,
     signal: SignalOpt = None,
     robot: RobotOpt = "panda",
@@ -106,14 +115,28 @@ def calibrate_threshold(
     bindings = parse_bindings(signal)
     recs = [read_recording(path, model, bindings, time) for path in logs]
     names = resolve_monitors(monitor, default_monitor(recs[0]))
+    uncompensated: list[Calibration] = []
+    friction_toml: dict[str, list[float]] | None = None
+    if friction:
+        # identified first, on the same collision-free samples (collide.friction), then compensated
+        from collide.friction import identify_friction
+
+        fm = identify_friction(recs, model, settings)
+        raw_runs, raw_units = _runs(recs, logs, model, settings, names, quiet=True)
+        uncompensated = [calibrate(n, raw_units[n], rs, margin, margin_rel, bias) for n, rs in raw_runs.items()]
+        settings = replace(settings, friction=fm)
+        friction_toml = fm.to_toml()
     runs, units = _runs(recs, logs, model, settings, names)
     if not runs:
         raise ConfigError("no monitor could run on these logs; check --signal and --monitor")
     cals = [calibrate(name, units[name], rs, margin, margin_rel, bias) for name, rs in runs.items()]
     record = {"k_o": settings.k_o, "beta_method": settings.beta_method, "variant": settings.variant}
-    write_atomic(out, thresholds_toml(model.name, cals, record))
+    write_atomic(out, thresholds_toml(model.name, cals, record, friction_toml))
     console.print(_thresholds_table(cals))
     console.print(_samples_table(cals))
+    if settings.friction is not None:
+        for table in _friction_table(settings, uncompensated, cals):
+            console.print(table)
     console.print(f"wrote {out}")
     if not validate:
         return
@@ -141,7 +164,12 @@ def _margins(text: str, margin: float) -> list[float]:
 
 
 def _runs(
-    recs: Sequence[Recording], logs: Sequence[Path], model: RobotModel, settings: MonitorSettings, names: list[str]
+    recs: Sequence[Recording],
+    logs: Sequence[Path],
+    model: RobotModel,
+    settings: MonitorSettings,
+    names: list[str],
+    quiet: bool = False,
 ) -> tuple[dict[str, list[Run]], dict[str, str]]:
     """Each monitor's residual on each log (and the robot's own estimate where logged), as Runs."""
     runs: dict[str, list[Run]] = {}
@@ -151,7 +179,8 @@ def _runs(
             mon = get_monitor(name)
             reason = mon.missing(rec, settings)
             if reason is not None:
-                warn(f"{path}: monitor '{name}' skipped: {reason}")
+                if not quiet:
+                    warn(f"{path}: monitor '{name}' skipped: {reason}")
                 continue
             result = mon.run(rec, model, settings)
             runs.setdefault(name, []).append(make_run(rec, result.residual, settings.k_o, path.name))
@@ -184,6 +213,32 @@ def _thresholds_table(cals: Sequence[Calibration]) -> Table:
                 f"{p.log}  #{p.index}  t = {p.t_s:.3f} s",
             )
     return table
+
+
+def _friction_table(
+    settings: MonitorSettings, before: Sequence[Calibration], after: Sequence[Calibration]
+) -> tuple[Table, Table]:
+    """The identified friction per joint, and each monitor's thresholds without and with its compensation."""
+    fm = settings.friction
+    assert fm is not None
+    table = Table(title=f"friction tau_F = F_v dq + F_c tanh(dq / v_s): {fm.source}", title_justify="left")
+    for col in ("joint", "F_v [Nm s/rad]", "F_c [Nm]", "v_s [rad/s]"):
+        table.add_column(col, justify="right")
+    for j in range(fm.n):
+        table.add_row(str(j + 1), f"{fm.viscous[j]:.3f}", f"{fm.coulomb[j]:.3f}", f"{fm.velocity[j]:g}")
+    pairs = [(b, a) for b in before for a in after if a.monitor == b.monitor and a.monitor != REFERENCE]
+    drop = Table(title="thresholds without -> with friction compensation", title_justify="left")
+    for col in ("monitor", "without", "with", "change"):
+        drop.add_column(col, justify="left" if col == "monitor" else "right")
+    for b, a in pairs:
+        change = (a.threshold - b.threshold) / b.threshold
+        drop.add_row(
+            a.monitor,
+            " ".join(f"{v:.3f}" for v in b.threshold),
+            " ".join(f"{v:.3f}" for v in a.threshold) + f" {a.unit}",
+            " ".join(f"{v:+.0%}" for v in change),
+        )
+    return table, drop
 
 
 def _samples_table(cals: Sequence[Calibration]) -> Table:

@@ -113,13 +113,22 @@ def read_recording(
 
 
 def build_settings(
-    robot: RobotModel, k_o: float, beta_method: str, variant: str, stiffness: str | None
+    robot: RobotModel,
+    k_o: float,
+    beta_method: str,
+    variant: str,
+    stiffness: str | None,
+    thresholds: Path | None = None,
 ) -> MonitorSettings:
     """MonitorSettings from CLI options; a single stiffness value applies to every joint.
 
+    thresholds: a --thresholds file; its [friction] table (calibrate-threshold --friction), when
+    present, switches friction compensation on, so thresholds and the compensation they were
+    calibrated with stay together.
+
     Raises:
         ConfigError: a gain that is not a positive number, an unknown beta method or variant,
-        or a stiffness of the wrong length.
+        a stiffness of the wrong length, or a malformed [friction] table.
     """
     if not 0 < k_o < math.inf:
         raise ConfigError(f"--k-o {k_o}: the observer gain must be > 0 s^-1 and finite")
@@ -133,4 +142,14 @@ def build_settings(
             k_j = k_j * robot.n
         if len(k_j) != robot.n:
             raise ConfigError(f"--stiffness: expected 1 or {robot.n} values, got {len(k_j)}")
-    return MonitorSettings(k_o=k_o, beta_method=beta_method, variant=variant, joint_stiffness=k_j)
+    friction = None
+    if thresholds is not None:
+        from collide.calibration import friction_table
+        from collide.friction import FrictionModel
+
+        table = friction_table(thresholds)
+        if table is not None:
+            friction = FrictionModel.from_toml(table, robot.n)
+    return MonitorSettings(
+        k_o=k_o, beta_method=beta_method, variant=variant, joint_stiffness=k_j, friction=friction
+    )
