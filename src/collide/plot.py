@@ -305,8 +305,8 @@ def analysis_figure(analysis: Analysis, monitor: str | None = None, zoom: bool =
     _legend(fig, [
         ("line", C_MU, "-", f"μ ({rep.name})"),
         ("band", C_BAND, "--", "threshold center ± ε (eq. 54)"),
-        ("marker", C_DETECT, "v", "detection (joints over threshold)"),
-    ] + ([("span", C_CONTACT, "", "label interval" if labels else "ground-truth contact")] if contacts else [])
+    ] + ([("marker", C_DETECT, "v", "detection (joints over threshold)")] if rep.events else [])
+      + ([("span", C_CONTACT, "", "label interval" if labels else "ground-truth contact")] if contacts else [])
       + ([("line", C_TRUE, "--", "true τ_ext (eq. 6)")] if true is not None else [])
       + ([("line", C_REF, "-", "robot's estimate (tau_ext_ref)")] if ref is not None else []))  # fmt: skip
     return fig
@@ -508,8 +508,8 @@ def comparison_figure(
             ax.xaxis.set_tick_params(labelbottom=True)
     grid[0, 0].set_xlim(float(tw[0]), float(tw[-1]) if tw.size > 1 else float(tw[0]) + 1.0)
 
-    what = target.label if target is not None else "no event: the whole log"
-    title = f"{_log_name(analysis)} (robot {analysis.robot}): the monitors around {what}"
+    what = f"around {target.label}" if target is not None else "over the whole log (no contact, no detection)"
+    title = f"{_log_name(analysis)} (robot {analysis.robot}): the monitors {what}"
     skipped = [m.name for m in analysis.monitors if m.result is None]
     if skipped:
         title += "\nnot run here: " + ", ".join(skipped)
@@ -517,7 +517,8 @@ def comparison_figure(
     n_joints = max(r.result.residual.shape[1] for r in reps if r.result is not None)
     items = [("line", colors[i], "-", f"joint {i + 1}") for i in range(n_joints)]
     items.append(("band", C_BAND, "--", "threshold ±ε (eq. 54)"))
-    items.append(("line", C_DETECT, "-", "detection (delay after onset)"))
+    if any(r.events for r in reps):
+        items.append(("line", C_DETECT, "-", "detection (delay after onset)"))
     if contacts:
         labels = all(c.profile == "label" for c in contacts)
         items.append(("span", C_CONTACT, "", "label interval" if labels else "ground-truth contact"))
