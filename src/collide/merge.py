@@ -314,12 +314,13 @@ def merge(results: Iterable[LogResult], monitors: Sequence[str] | None = None,
     notes = []
     if len(robots) > 1:
         notes.append(f"results of several robot models merged: {', '.join(robots)}")
-    seen: dict[tuple[str, str], set[str]] = {}
+    seen: dict[tuple[str, str], int] = {}
     for r in items:
-        seen.setdefault((r.log, r.monitor), set()).add(r.source)
-    twice = sorted({log for (log, _), s in seen.items() if len(s) > 1})
+        seen[(r.log, r.monitor)] = seen.get((r.log, r.monitor), 0) + 1
+    twice = sorted({log for (log, _), k in seen.items() if k > 1})
     if twice:
-        notes.append(f"logs in more than one result file, counted each time: {', '.join(twice)}")
+        notes.append(f"logs given more than once (in one or several result files), counted each time: "
+                     f"{', '.join(twice)}")
     if failed:
         notes.append(f"failed in analyze, not merged: {', '.join(failed)}")
     rows = []
