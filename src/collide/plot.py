@@ -276,13 +276,14 @@ def analysis_figure(analysis: Analysis, monitor: str | None = None, zoom: bool =
             if ref is not None:
                 ax.plot(*_envelope(tw, ref[sel, i]), color=C_REF, lw=1.0)
             ax.plot(*_envelope(tw, mu[sel, i]), color=C_MU, lw=1.3)
-            for er in rep.events:
-                ev = er.event
-                if not w0 <= ev.t_detect_s <= w1:
-                    continue
-                if i + 1 in ev.joints:
-                    ax.plot([ev.t_detect_s], [mu[ev.i_detect, i]], marker="v", ms=8, color=C_DETECT, ls="none")
-                ax.axvline(ev.t_detect_s, color=C_DETECT, lw=0.8, alpha=0.6)
+            shown = [er.event for er in rep.events if w0 <= er.event.t_detect_s <= w1]
+            if shown:  # one collection per row, however many events
+                ax.vlines([ev.t_detect_s for ev in shown], 0.0, 1.0, transform=ax.get_xaxis_transform(),
+                          color=C_DETECT, lw=0.8, alpha=0.6)  # fmt: skip
+                over = [ev for ev in shown if i + 1 in ev.joints]
+                if over:
+                    ax.plot([ev.t_detect_s for ev in over], [mu[ev.i_detect, i] for ev in over],
+                            marker="v", ms=8, color=C_DETECT, ls="none")  # fmt: skip
             if col == 0:
                 name = rec.joint_names[i] if (rep.result.per_joint and i < rec.n_joints) else rep.name
                 ax.set_ylabel(f"{_short_joint(name, i)}\n[{unit}]", rotation=0, ha="right", va="center", fontsize=9)
