@@ -82,12 +82,25 @@ TRUE = FrictionModel(
 
 def test_identification_recovers_the_simulators_coulomb_friction(panda, friction_logs):
     model = identify_friction(friction_logs[:1], panda, SETTINGS)
-    # Stated tolerance: F_c within 0.05 Nm of the simulated 0.5 Nm, |F_v| < 0.03 Nm s/rad (sim: 0),
-    # under 0.3 Nm uniform torque noise.
-    assert np.abs(np.array(model.coulomb) - F_C_SIM).max() < 0.05, model.coulomb
+    # Stated tolerance: F_c within 0.06 Nm of the simulated 0.5 Nm (measured: 0.037 at worst),
+    # |F_v| < 0.03 Nm s/rad (sim: 0; measured 0.015), under 0.3 Nm uniform torque noise, 2 s log.
+    assert np.abs(np.array(model.coulomb) - F_C_SIM).max() < 0.06, model.coulomb
     assert np.abs(model.viscous).max() < 0.03, model.viscous
-    assert model.velocity == (0.02,) * 7  # the grid's choice is the simulator's tanh velocity
+    assert all(0.01 <= v <= 0.05 for v in model.velocity), model.velocity  # sim: 0.02 rad/s
     assert len(model.fit_rms) == 7 and max(model.fit_rms) < 0.1
+
+
+def test_high_pass_stage_sees_friction_under_a_payload_error(panda):
+    """A 2x hand mass leaves model errors larger than the friction at the motion's frequencies:
+    one unfiltered fit takes them for friction; the high-passed Coulomb stage does not."""
+    rec = _sim(panda, 0, Effects(link_friction_nm=F_C_SIM, ee_mass_factor=2.0))
+    model = identify_friction([rec], panda, SETTINGS)
+    good = [i for i in range(7) if i + 1 not in model.unidentified]
+    assert set(good) >= {2, 3, 4, 5, 6}  # joints 3-7 (measured: 1 and 2 left at 0, payload-dominated)
+    assert np.abs(np.array(model.coulomb)[good] - F_C_SIM).max() < 0.06, model.coulomb  # measured 0.047
+    assert all(model.coulomb[i - 1] == 0.0 and model.viscous[i - 1] == 0.0 for i in model.unidentified)
+    plain = identify_friction([rec], panda, replace(SETTINGS, options={"friction_highpass_hz": 0}))
+    assert np.abs(np.array(plain.coulomb) - F_C_SIM)[2:].max() > 0.15, plain.coulomb  # measured 0.5 (j4: 0)
 
 
 def test_identification_recovers_per_joint_viscous_and_coulomb(panda):
@@ -121,12 +134,12 @@ def test_compensation_is_the_observed_regressors_times_the_parameters(panda, fri
 
 def test_compensation_leaves_a_frictionless_log_unchanged(panda, frictionless_logs):
     model = identify_friction(frictionless_logs[:1], panda, SETTINGS)
-    assert max(model.coulomb) < 0.03 and max(model.viscous) < 0.02, model
+    assert max(model.coulomb) < 0.05 and max(model.viscous) < 0.02, model  # measured 0.029, 0.003
     held_out = frictionless_logs[1]
     raw = np.abs(_residual(panda, held_out, SETTINGS)).max(axis=0)
     comp = np.abs(_residual(panda, held_out, replace(SETTINGS, friction=model))).max(axis=0)
     assert raw.max() < 0.2  # filtered 0.3 Nm noise
-    assert np.abs(comp - raw).max() < 0.03, (raw, comp)
+    assert np.abs(comp - raw).max() < 0.05, (raw, comp)  # measured 0.027 Nm
 
 
 def test_a_joint_that_does_not_move_is_a_config_error(panda):

@@ -55,6 +55,8 @@ MIN_PEAK_SPEED = 0.05
 MIN_MOVING_FRACTION = 0.05
 # Fewer collision-free samples than this many observer time constants 1/k_O cannot be fitted.
 MIN_TIME_CONSTANTS = 10.0
+# Stage 1 of identify_friction: high-pass both sides of the regression at this cutoff [Hz].
+HIGHPASS_HZ = 8.0
 TOML_KEYS = ("viscous", "coulomb", "velocity")
 
 
@@ -64,8 +66,9 @@ class FrictionModel:
 
     viscous: (n,) F_v [Nm s/rad]; coulomb: (n,) F_c [Nm]; velocity: (n,) v_s > 0 [rad/s].
     source: how it was obtained, for reports. fit_rms: (n,) rms of the compensated momentum
-    residual on the identification samples [Nm] (empty when not identified). Equality compares
-    the parameters only.
+    residual on the identification samples [Nm] (empty when not identified). unidentified:
+    1-based joints whose fit did not lower the collision-free max |r| and were left at 0 (model
+    errors larger than the friction). Equality compares the parameters only.
     """
 
     viscous: tuple[float, ...]
@@ -73,6 +76,7 @@ class FrictionModel:
     velocity: tuple[float, ...]
     source: str = field(default="", compare=False)
     fit_rms: tuple[float, ...] = field(default=(), compare=False)
+    unidentified: tuple[int, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
         n = len(self.viscous)
@@ -172,15 +176,16 @@ def observed_regressors(phi: FloatArray, dt: float, k_o: float) -> FloatArray:
 
 @dataclass(frozen=True)
 class _Samples:
-    """Identification data of one recording, already restricted to contact-free samples."""
+    """Identification data of one recording (the filters need every sample; keep selects)."""
 
-    dq: FloatArray  # (N, n) full log (the filter needs every sample)
+    dq: FloatArray  # (N, n) link velocity
     r: FloatArray  # (N, n) uncompensated momentum residual
     keep: npt.NDArray[np.bool_]  # (N,) contact-free samples
+    keep_hp: npt.NDArray[np.bool_]  # (N,) contact-free, one high-pass time constant from contacts and ends
     dt: float
 
 
-def _samples(rec: Recording, robot: RobotModel, settings: MonitorSettings) -> _Samples:
+def _samples(rec: Recording, robot: RobotModel, settings: MonitorSettings, highpass_hz: float) -> _Samples:
     name = torque_name(rec, settings)
     if name is None:
         raise ConfigError(
@@ -191,20 +196,44 @@ def _samples(rec: Recording, robot: RobotModel, settings: MonitorSettings) -> _S
     if q.shape[1] != robot.n:
         raise ConfigError(f"{rec.path or 'log'} has {q.shape[1]} joints, the robot model {robot.n}; pass --robot")
     r = momentum_residual(robot, q, dq, rec[name], rec.dt_s, settings)  # eq. 46 (or 67 with tau_J)
-    return _Samples(dq=dq, r=r, keep=contact_free_mask(rec, settings.k_o), dt=rec.dt_s)
+    keep = contact_free_mask(rec, settings.k_o)
+    keep_hp = keep.copy()
+    if highpass_hz > 0:  # the zero-phase filter smears a contact (and the log ends) over ~1/f
+        m = int(math.ceil(1.0 / (highpass_hz * rec.dt_s)))
+        near = np.convolve(np.pad(~keep, m, constant_values=True).astype(np.float64), np.ones(2 * m + 1), "valid")
+        keep_hp = near == 0
+    return _Samples(dq=dq, r=r, keep=keep, keep_hp=keep_hp, dt=rec.dt_s)
 
 
-def _fixed_velocity(settings: MonitorSettings) -> float | None:
-    raw = settings.options.get("friction_velocity")
+def _option(settings: MonitorSettings, key: str, default: float | None, positive: bool) -> float | None:
+    """settings.options[key] as a float (None when absent and no default); ConfigError if malformed."""
+    raw = settings.options.get(key, default)
     if raw is None:
         return None
     try:
         value = float(str(raw))
     except ValueError:
         value = math.nan
-    if not (value > 0 and math.isfinite(value)):
-        raise ConfigError(f"option friction_velocity={raw!r} must be a velocity > 0 rad/s (e.g. 0.02)")
+    if not (math.isfinite(value) and (value > 0 if positive else value >= 0)):
+        need = "> 0" if positive else ">= 0 (0 = off)"
+        raise ConfigError(f"option {key}={raw!r} must be a number {need}")
     return value
+
+
+def _highpass(x: FloatArray, dt: float, cutoff_hz: float) -> FloatArray:
+    """Zero-phase second-order Butterworth high-pass along axis 0 (identity for cutoff 0)."""
+    if cutoff_hz <= 0:
+        return x
+    from scipy.signal import butter, sosfiltfilt
+
+    if cutoff_hz >= 0.5 / dt:
+        raise ConfigError(
+            f"friction_highpass_hz={cutoff_hz:g} is above the log's Nyquist frequency {0.5 / dt:g} Hz; "
+            "lower it (0 = off)"
+        )
+    sos = butter(2, cutoff_hz, "highpass", fs=1.0 / dt, output="sos")
+    out: FloatArray = sosfiltfilt(sos, x, axis=0)
+    return out
 
 
 def _check_excitation(dq: FloatArray, names: Sequence[str], n_samples: int, k_o: float, dt: float) -> None:
@@ -262,49 +291,90 @@ def identify_friction(
     Least squares of the momentum residual (eq. 46 on tau_m, eq. 67 on tau_J; k_O and the beta
     method from settings) on the observer-filtered regressors [dq, tanh(dq / v_s)], over the
     contact-free samples of every log (detect.contact_free_mask: ground-truth or labelled
-    contacts and their decay are left out). F_v, F_c >= 0. v_s is the best per joint of
-    VELOCITY_GRID, or settings.options["friction_velocity"] for all joints. dq is the link
-    velocity the monitors use (base.link_state). settings.friction is ignored (the fit is on
-    the uncompensated torque).
+    contacts and their decay are left out), F_v, F_c >= 0, in two stages:
+
+    1. F_c and v_s with residual and regressors both high-passed (zero-phase Butterworth at
+       settings.options["friction_highpass_hz"], default HIGHPASS_HZ; 0 = one joint fit of
+       F_v and F_c without filtering). Filtering both sides keeps the linear model exact and
+       removes what a wrong model leaves at the motion's own frequencies (payload, gravity,
+       inertia errors), while the Coulomb term's sign change at each velocity reversal passes.
+       v_s: the best of VELOCITY_GRID per joint, or settings.options["friction_velocity"].
+    2. F_v on the unfiltered residual with F_c fixed (viscous friction lives at the motion's
+       frequencies, where only the unfiltered residual sees it).
+
+    eq. 54 thresholds the largest collision-free |r|, so per joint the model keeps whichever
+    of (F_v, F_c), (0, F_c), (0, 0) gives the smallest max |r| on these samples; a joint left
+    at 0 by a non-zero fit is listed in .unidentified. dq is the link velocity the monitors
+    use (base.link_state). settings.friction is ignored (the fit is on the raw torque).
 
     Raises:
-        ConfigError: no logs, too few collision-free samples, a joint that barely moves, or a
-            log whose joints do not match the robot.
+        ConfigError: no logs, too few collision-free samples, a joint that barely moves, a
+            log whose joints do not match the robot, or a malformed option.
         MonitorError: a log lacks the link state (q, or theta and tau_J with a stiffness).
     """
     if not recordings:
         raise ConfigError("friction identification needs at least one collision-free log")
-    data = [_samples(rec, robot, settings) for rec in recordings]
+    cutoff = _option(settings, "friction_highpass_hz", HIGHPASS_HZ, positive=False) or 0.0
+    fixed = _option(settings, "friction_velocity", None, positive=True)
+    data = [_samples(rec, robot, settings, cutoff) for rec in recordings]
     dq_free = np.concatenate([d.dq[d.keep] for d in data])
     _check_excitation(dq_free, recordings[0].joint_names, dq_free.shape[0], settings.k_o, data[0].dt)
+    n_hp = sum(int(d.keep_hp.sum()) for d in data)
+    if cutoff > 0 and n_hp * data[0].dt < MIN_TIME_CONSTANTS / settings.k_o:
+        raise ConfigError(
+            f"only {n_hp * data[0].dt:.3g} s of samples away from contacts and log ends for the "
+            f"{cutoff:g} Hz high-pass; give longer collision-free logs or friction_highpass_hz=0"
+        )
     y = -np.concatenate([d.r[d.keep] for d in data])  # want r + Phi~ theta = 0
-    fixed = _fixed_velocity(settings)
-    grid = (fixed,) if fixed is not None else VELOCITY_GRID
+    y_hp = -np.concatenate([_highpass(d.r, d.dt, cutoff)[d.keep_hp] for d in data])
     n = robot.n
+    grid = (fixed,) if fixed is not None else VELOCITY_GRID
     theta = np.zeros((n, 2))
     velocity = np.full(n, grid[0])
+    a_best = np.zeros((y.shape[0], n, 2))  # unfiltered observed regressors at each joint's v_s
     best_sse = np.full(n, np.inf)
     for v_s in grid:
-        a = np.concatenate(
-            [observed_regressors(friction_regressors(d.dq, v_s), d.dt, settings.k_o)[d.keep] for d in data]
-        )
-        th, sse = _fit_nonnegative(a, y)
+        observed = [observed_regressors(friction_regressors(d.dq, v_s), d.dt, settings.k_o) for d in data]
+        a_hp = np.concatenate([_highpass(o, d.dt, cutoff)[d.keep_hp] for o, d in zip(observed, data)])
+        th, sse = _fit_nonnegative(a_hp, y_hp)  # stage 1 (the only one without high-pass)
         better = sse < best_sse
         theta[better], velocity[better], best_sse[better] = th[better], v_s, sse[better]
-    rms = np.sqrt(best_sse / y.shape[0])
+        a_best[:, better] = np.concatenate([o[d.keep] for o, d in zip(observed, data)])[:, better]
+    if cutoff > 0:  # stage 2: F_v with F_c fixed, on the unfiltered residual
+        rest = y - a_best[..., 1] * theta[:, 1]
+        gram = np.einsum("ki,ki->i", a_best[..., 0], a_best[..., 0])
+        theta[:, 0] = np.maximum(np.einsum("ki,ki->i", a_best[..., 0], rest) / np.maximum(gram, 1e-300), 0.0)
+
+    options = np.stack([theta, theta * np.array([0.0, 1.0]), np.zeros_like(theta)])  # (3, n, 2)
+    # max |r_comp| per joint on the identification samples, for each option
+    peaks = np.abs(y[None] - np.einsum("kia,cia->cki", a_best, options)).max(axis=1)  # (3, n)
+    pick = np.argmin(peaks[::-1], axis=0)  # ties go to the simpler option (reversed order)
+    pick = 2 - pick
+    chosen = options[pick, np.arange(n)]
+    unidentified = tuple(int(i) + 1 for i in np.flatnonzero((pick == 2) & theta.any(axis=1)))
+    rms = np.sqrt(np.mean((y - np.einsum("kia,ia->ki", a_best, chosen)) ** 2, axis=0))
+    how = f"F_c high-passed at {cutoff:g} Hz, then F_v unfiltered" if cutoff > 0 else "one unfiltered fit"
     return FrictionModel(
-        viscous=tuple(float(v) for v in theta[:, 0]),
-        coulomb=tuple(float(v) for v in theta[:, 1]),
+        viscous=tuple(float(v) for v in chosen[:, 0]),
+        coulomb=tuple(float(v) for v in chosen[:, 1]),
         velocity=tuple(float(v) for v in velocity),
         source=(
             f"identified on {len(recordings)} log(s), {y.shape[0]} collision-free samples, "
-            f"momentum residual k_O = {settings.k_o:g} s^-1"
+            f"momentum residual k_O = {settings.k_o:g} s^-1, {how}"
+            + (
+                f"; joints {', '.join(map(str, unidentified))} left at 0 (compensation did not lower "
+                "max |r|: model errors dominate)"
+                if unidentified
+                else ""
+            )
         ),
         fit_rms=tuple(float(v) for v in rms),
+        unidentified=unidentified,
     )
 
 
 __all__ = [
+    "HIGHPASS_HZ",
     "MIN_PEAK_SPEED",
     "VELOCITY_GRID",
     "FrictionModel",
