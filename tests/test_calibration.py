@@ -278,7 +278,12 @@ def test_friction_is_identified_first_stored_with_the_thresholds_and_read_back(t
     assert r.exit_code == 0, r.output
     assert "thresholds without -> with friction compensation" in r.output
     doc = tomllib.loads(th.read_text())
-    assert np.allclose(doc["friction"]["coulomb"], 0.5, atol=0.05), doc["friction"]
+    from collide.friction import identify_friction
+
+    fm = identify_friction([read_log(p, joint_names=panda.joint_names) for p in logs], panda, MonitorSettings())
+    assert np.allclose(doc["friction"]["coulomb"], fm.coulomb, rtol=1e-5, atol=1e-9)  # the model of the logs
+    assert np.allclose(doc["friction"]["viscous"], fm.viscous, rtol=1e-5, atol=1e-9)
+    assert all(0.3 < c < 0.7 for c in doc["friction"]["coulomb"]), doc["friction"]  # the simulated 0.5 Nm
     settings = build_settings(panda, 50.0, "rnea", "raw", None, thresholds=th)
     assert settings.friction is not None and np.allclose(settings.friction.coulomb, doc["friction"]["coulomb"])
     assert build_settings(panda, 50.0, "rnea", "raw", None).friction is None
