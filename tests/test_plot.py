@@ -175,10 +175,14 @@ def test_analyze_and_compare_write_their_plots_end_to_end(tmp_path):
     from collide.cli import app
 
     runner = CliRunner()
-    logs = [str(HIT), str(SAMPLES / "hit-at-rest.mcap")]
+    bag = tmp_path / "logs" / "bag"  # a rosbag2 folder of one MCAP: its recording's path is the .mcap inside
+    bag.mkdir(parents=True)
+    (bag / "bag_0.mcap").write_bytes(HIT.read_bytes())
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: mcap\n")
+    logs = [str(HIT), str(SAMPLES / "hit-at-rest.mcap"), str(bag)]
     r = runner.invoke(app, ["analyze", *logs, "--plot", str(tmp_path / "a.png")], catch_exceptions=False)
     assert r.exit_code == 0, r.output
-    for stem in ("hit-link6", "hit-at-rest"):  # several logs: one OUT-<log stem>.png each
+    for stem in ("hit-link6", "hit-at-rest", "bag"):  # several logs: one OUT-<log stem>.png each
         img = _png(tmp_path / f"a-{stem}.png")
         assert img.shape[1] >= 1000 and img.shape[0] >= 600 and img.std() > 20.0
     r = runner.invoke(app, ["compare", str(HIT), "--monitor", "momentum", "--monitor", "energy",
@@ -188,4 +192,5 @@ def test_analyze_and_compare_write_their_plots_end_to_end(tmp_path):
     assert img.shape[1] >= 1000 and img.shape[0] >= 600 and img.std() > 20.0
     r = runner.invoke(app, ["analyze", str(HIT), "--plot", str(tmp_path / "missing" / "a.png")])
     assert r.exit_code == 1 and "folder" in r.output and "does not exist" in r.output
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-hit-at-rest.png", "a-hit-link6.png", "c.png"]
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == ["a-bag.png", "a-hit-at-rest.png", "a-hit-link6.png", "c.png"]
+    assert not list(tmp_path.glob(".*")), "a temporary file was left behind"

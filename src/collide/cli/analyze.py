@@ -129,7 +129,7 @@ def analyze(
     set_verbosity(quiet, verbose)
     paths = expand_logs(logs)
     mcap_paths = mcap_outputs(out_mcap, paths) if out_mcap is not None else None
-    plots = dict(zip(map(str, paths), plot_paths(plot, paths))) if plot is not None else {}  # checked up front
+    plots = plot_paths(plot, paths) if plot is not None else []  # one per log; a bad path fails up front
     model = build_robot(robot, urdf, package_dir)
     job = AnalysisJob(
         robot=robot, urdf=urdf, package_dirs=tuple(package_dir or ()),
@@ -138,6 +138,7 @@ def analyze(
         bindings=parse_bindings(signal), time_source=time, thresholds=thresholds, tcp_frame=tcp,
     )  # fmt: skip
     failed: list[tuple[str, str]] = []
+    outcomes: list[LogOutcome] = []
     if len(paths) == 1:  # one log: its tables; an error stops the command
         rec = read_recording(paths[0], model, job.bindings, time)
         analyses = [analyze_recording(rec, model, job)]
@@ -162,9 +163,10 @@ def analyze(
 
         for a in analyses:
             detail(f"wrote {write_analysis_mcap(mcap_paths[a.recording.path], a, model, job.settings)}")
-    for a in analyses:
-        if a.recording.path in plots:
-            detail(f"wrote {write_analysis_plot(a, plots[a.recording.path])}")
+    if plots:  # by input path: a rosbag2 folder's recording.path is its storage file; a failed log has none
+        done = [0] if len(paths) == 1 else [i for i, o in enumerate(outcomes) if o.analysis is not None]
+        for a, i in zip(analyses, done):
+            detail(f"wrote {write_analysis_plot(a, plots[i])}")
     if failed:
         raise typer.Exit(1)
     if fail_on_collision and collided(analyses):
