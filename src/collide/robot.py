@@ -28,6 +28,8 @@ FloatArray = npt.NDArray[np.float64]
 
 PANDA_LOCKED_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 _THREADS = max(1, min(2, os.cpu_count() or 1))
+RNEA_CHUNK = 1 << 16  # samples per rneaInParallel call (bounds its temporary (n, chunk) arrays)
+MDOT_STEP = 1e-6  # step of the directional derivative of M along dq (robot.mass_matrix_dot_times)
 
 
 def example_robot_data_share() -> Path:
@@ -106,7 +108,8 @@ class RobotModel:
         """Batch RNEA: M(q) a + C(q, v) v (+ g(q) when gravity), all (N, n).
 
         The gravity-free variant runs on a copy of the model with zero gravity, so that
-        M a and C v come out of one call each (NE_0 of Section III-F).
+        M a and C v come out of one call each (NE_0 of Section III-F). Runs in chunks of
+        RNEA_CHUNK samples, so the (n, chunk) buffers Pinocchio converts stay small.
         """
         if self._pool is None:
             free = self.model.copy()
@@ -114,11 +117,16 @@ class RobotModel:
             self._pool = pin.ModelPool(self.model, _THREADS)
             self._pool_free = pin.ModelPool(free, _THREADS)
         pool = self._pool if gravity else self._pool_free
-        out = pin.rneaInParallel(
-            _THREADS, pool, np.asfortranarray(q.T), np.asfortranarray(v.T), np.asfortranarray(a.T)
-        )
-        # rneaInParallel squeezes a batch of one to (n,): keep (N, n) always
-        return np.ascontiguousarray(np.asarray(out).reshape(self.n, -1).T)
+        n_samples = q.shape[0]
+        out = np.empty((n_samples, self.n))
+        for start in range(0, n_samples, RNEA_CHUNK):
+            sl = slice(start, start + RNEA_CHUNK)
+            res = pin.rneaInParallel(
+                _THREADS, pool, np.asfortranarray(q[sl].T), np.asfortranarray(v[sl].T), np.asfortranarray(a[sl].T)
+            )
+            # rneaInParallel squeezes a batch of one to (n,): keep (k, n) always
+            out[sl] = np.asarray(res).reshape(self.n, -1).T
+        return out
 
     def gravity(self, q: FloatArray) -> FloatArray:
         """g(q) = NE(q, 0, 0) [Nm], (N, n)."""
@@ -133,7 +141,7 @@ class RobotModel:
         """C(q, dq) dq = NE_0(q, dq, 0) [Nm], (N, n)."""
         return self._rnea(q, dq, np.zeros_like(q), gravity=False)
 
-    def mass_matrix_dot_times(self, q: FloatArray, dq: FloatArray, step: float = 1e-6) -> FloatArray:
+    def mass_matrix_dot_times(self, q: FloatArray, dq: FloatArray, step: float = MDOT_STEP) -> FloatArray:
         """Mdot(q, dq) dq: the directional derivative of M along dq, times dq, (N, n).
 
         Central difference in configuration (not in time), so it is exact to O(step^2)
@@ -153,6 +161,24 @@ class RobotModel:
         As NE(q, dq, 0) - Mdot dq = (g + C dq) - (C dq + C^T dq): three batched RNEA calls.
         """
         return self._rnea(q, dq, np.zeros_like(q)) - self.mass_matrix_dot_times(q, dq)
+
+    def momentum_and_beta(
+        self, q: FloatArray, dq: FloatArray, step: float = MDOT_STEP
+    ) -> tuple[FloatArray, FloatArray]:
+        """(p, beta): p = M(q) dq (eq. 9) and beta = g - C^T dq (eq. 43), each (N, n), with three
+        RNEA evaluations per sample instead of the four of momentum() + beta().
+
+        With plus/minus = NE_0(q +- step dq, 0, dq) = M(q +- step dq) dq (one call on 2N states):
+        Mdot dq = (plus - minus) / (2 step) as in mass_matrix_dot_times, and
+        p = (plus + minus) / 2 = M(q) dq + O(step^2) (the even terms of the expansion;
+        about 2e-13 Nm s from the exact p on a simulated Panda log, far below beta's own ~4e-10).
+        """
+        n_samples = q.shape[0]
+        both = self.momentum(np.concatenate([q + step * dq, q - step * dq]), np.concatenate([dq, dq]))
+        plus, minus = both[:n_samples], both[n_samples:]
+        p = 0.5 * (plus + minus)
+        beta = self._rnea(q, dq, np.zeros_like(q)) - (plus - minus) / (2.0 * step)  # NE(q, dq, 0) - Mdot dq
+        return p, beta
 
     def inverse_dynamics(self, q: FloatArray, dq: FloatArray, ddq: FloatArray) -> FloatArray:
         """M(q) ddq + C(q, dq) dq + g(q) [Nm], (N, n)."""

@@ -28,7 +28,7 @@ from collide.monitors.base import (
     register,
 )
 from collide.monitors.common import missing_link_state
-from collide.monitors.momentum import beta_terms
+from collide.monitors.momentum import momentum_and_beta
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -88,8 +88,8 @@ class TotalMomentumObserver:
         dtheta, how_theta = _motor_velocity(rec)
         b = motor_inertia(rec, settings)
         assert b is not None  # missing() checked
-        beta = beta_terms(robot, q, dq, rec.dt_s, settings.beta_method)  # eq. 43
-        p_tot = robot.momentum(q, dq) + b * dtheta  # eq. 69
+        p, beta = momentum_and_beta(robot, q, dq, rec.dt_s, settings.beta_method)  # eqs. 9, 43
+        p_tot = p + b * dtheta  # eq. 69
         r = first_order_observer(p_tot, rec["tau_m"] - beta, rec.dt_s, settings.k_o)  # eq. 70
         mu, notes = _variant(self.name, r, rec.dt_s, settings)
         return MonitorResult(

@@ -79,6 +79,18 @@ def beta_terms(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float, meth
     return beta_fn(robot, q, dq, dt)
 
 
+def momentum_and_beta(
+    robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float, method: str
+) -> tuple[FloatArray, FloatArray]:
+    """(p, beta): p = M(q) dq (eq. 9) and beta (eq. 43) by `method`, each (N, n).
+
+    For "rnea" both come from the same pair of batched RNEA calls (RobotModel.momentum_and_beta).
+    """
+    if method == "rnea":
+        return robot.momentum_and_beta(q, dq)
+    return robot.momentum(q, dq), beta_terms(robot, q, dq, dt, method)
+
+
 def momentum_residual(
     robot: RobotModel,
     q: FloatArray,
@@ -88,8 +100,7 @@ def momentum_residual(
     settings: MonitorSettings,
 ) -> FloatArray:
     """r of eq. 46 (tau = tau_m) or eq. 67 (tau = tau_J), (N, n)."""
-    beta = beta_terms(robot, q, dq, dt, settings.beta_method)  # eq. 43
-    p = robot.momentum(q, dq)  # p = M(q) dq, eq. 9
+    p, beta = momentum_and_beta(robot, q, dq, dt, settings.beta_method)  # eqs. 9, 43
     return first_order_observer(p, tau - beta, dt, settings.k_o)
 
 
@@ -157,4 +168,4 @@ def default_monitor(rec: Recording) -> str:
     )
 
 
-__all__ = ["BETA_METHODS", "beta_terms", "default_monitor", "momentum_residual"]
+__all__ = ["BETA_METHODS", "beta_terms", "default_monitor", "momentum_and_beta", "momentum_residual"]

@@ -11,8 +11,9 @@ M at the interval mean M_k and write the observer as the linear-in-r ODE
 u = tau - n(q, dq) (d_k is the direct estimate of eq. 31 with the interval's mean acceleration).
 Its exact solution over the interval is r_k = E_k r_{k-1} + (I - E_k) d_k with
 E_k = exp(-A_k dt) = V diag(exp(-K_O dt / lambda_i)) V^T from the eigendecomposition of the
-symmetric M_k: stable for every K_O dt. The time-varying linear recursion is evaluated for all
-samples at once by a parallel prefix scan (log2 N batched matrix products).
+symmetric M_k: stable for every K_O dt. The time-varying linear recursion is evaluated in
+blocks (linear_recursion: O(N) batched matrix products, loops over ~sqrt(N) blocks, not samples),
+chunk by chunk with the state carried across, so memory stays bounded on long logs.
 """
 
 from __future__ import annotations
@@ -44,44 +45,75 @@ ISOLATION_CAVEAT = (
 )
 
 
-def linear_recursion(e: FloatArray, b: FloatArray) -> FloatArray:
-    """Solve r_k = E_k r_{k-1} + b_k for k = 0..N-1 with r_{-1} = 0, by a prefix scan.
+VELOCITY_CHUNK = 1 << 15  # samples per pass (bounds the (chunk, n, n) arrays: ~13 MB each for n = 7)
 
-    e: (N, n, n); b: (N, n). Returns r (N, n). O(N n^3 log N) work in batched numpy.
+
+def linear_recursion(e: FloatArray, b: FloatArray, r_init: FloatArray | None = None) -> FloatArray:
+    """Solve r_k = E_k r_{k-1} + b_k for k = 0..N-1, r_{-1} = r_init (zero by default).
+
+    e: (N, n, n); b: (N, n); r_init: (n,). Returns r (N, n). Without a per-sample Python loop,
+    in O(N n^3) work: the samples are cut into B blocks of L ~ sqrt(N). Pass 1 runs the
+    recursion inside all blocks at once from a zero state (a loop over the L positions, each
+    step batched over the B blocks), keeping the running products P_j = E_j ... E_0 of each
+    block; pass 2 carries the true state across the B block starts (a loop over B); pass 3
+    adds P_j r_start to every sample: r = c + P r_start, the same sum in another order.
     """
-    p = e.copy()
-    c = b.copy()
-    p[0] = 0.0  # r_0 = b_0: nothing before the first sample
-    n_samples = b.shape[0]
-    shift = 1
-    while shift < n_samples:
-        # element k absorbs element k - shift: r_k = P_k (P_{k-s} r + c_{k-s}) + c_k
-        # (each right-hand side is evaluated in full before it is stored, so in place is safe)
-        c[shift:] = c[shift:] + np.einsum("kij,kj->ki", p[shift:], c[:-shift])
-        p[shift:] = np.matmul(p[shift:], p[:-shift])
-        p[:shift] = 0.0
-        shift *= 2
-    return c
+    n_samples, n = b.shape
+    if n_samples == 0:
+        return np.zeros_like(b)
+    length = max(1, int(np.ceil(np.sqrt(n_samples))))
+    blocks = -(-n_samples // length)
+    pad = blocks * length - n_samples
+    eb = np.concatenate([e, np.zeros((pad, n, n))]).reshape(blocks, length, n, n)
+    bb = np.concatenate([b, np.zeros((pad, n))]).reshape(blocks, length, n)
+    c = np.empty_like(bb)  # zero-state response inside each block
+    prod = np.empty_like(eb)  # P_j = E_j ... E_0 within each block
+    c[:, 0] = bb[:, 0]
+    prod[:, 0] = eb[:, 0]
+    for j in range(1, length):  # pass 1: L steps, each over all blocks
+        c[:, j] = (eb[:, j] @ c[:, j - 1, :, None])[..., 0] + bb[:, j]
+        prod[:, j] = eb[:, j] @ prod[:, j - 1]
+    starts = np.empty((blocks, n))  # r_{-1} of each block
+    state = np.zeros(n) if r_init is None else np.asarray(r_init, dtype=np.float64)
+    for k in range(blocks):  # pass 2: B steps
+        starts[k] = state
+        state = prod[k, -1] @ state + c[k, -1]
+    r = c + (prod @ starts[:, None, :, None])[..., 0]  # pass 3
+    out: FloatArray = r.reshape(blocks * length, n)[:n_samples]
+    return out
 
 
 def velocity_residual(
-    robot: RobotModel, q: FloatArray, dq: FloatArray, tau: FloatArray, dt: float, k_o: float
+    robot: RobotModel,
+    q: FloatArray,
+    dq: FloatArray,
+    tau: FloatArray,
+    dt: float,
+    k_o: float,
+    chunk: int = VELOCITY_CHUNK,
 ) -> FloatArray:
-    """r of eq. 38, discretized exactly per sample (module docstring), (N, n)."""
+    """r of eq. 38, discretized exactly per sample (module docstring), (N, n).
+
+    Computed in chunks of `chunk` intervals, the state r carried from one to the next, so the
+    (chunk, n, n) arrays of M, its eigenvectors and E stay small whatever the log's length.
+    """
     n_samples, n = q.shape
+    r = np.zeros_like(q)  # r_0 = 0 (eq. 38 at t = 0)
     if n_samples < 2:
-        return np.zeros_like(q)
-    mass = robot.mass_matrices(q)  # (N, n, n)
+        return r
     u = tau - robot.inverse_dynamics(q, dq, np.zeros_like(q))  # tau - n(q, dq)
-    m_mid = 0.5 * (mass[1:] + mass[:-1])  # interval mean M_k, k = 1..N-1
-    lam, vec = np.linalg.eigh(m_mid)  # M_k = V diag(lam) V^T, lam > 0
-    decay = np.exp(-k_o * dt / lam)  # eigenvalues of E_k = exp(-K_O M_k^-1 dt)
-    e = (vec * decay[:, None, :]) @ vec.transpose(0, 2, 1)  # V diag(decay) V^T
-    d = np.einsum("kij,kj->ki", m_mid, np.diff(dq, axis=0) / dt) - 0.5 * (u[1:] + u[:-1])
-    b = d - np.einsum("kij,kj->ki", e, d)  # (I - E_k) d_k
-    e_all = np.concatenate([np.zeros((1, n, n)), e])
-    b_all = np.concatenate([np.zeros((1, n)), b])  # r_0 = 0 (eq. 38 at t = 0)
-    return linear_recursion(e_all, b_all)
+    for start in range(1, n_samples, chunk):  # intervals [k-1, k], k = start..stop-1
+        stop = min(start + chunk, n_samples)
+        mass = robot.mass_matrices(q[start - 1 : stop])  # (k + 1, n, n)
+        m_mid = 0.5 * (mass[1:] + mass[:-1])  # interval mean M_k
+        lam, vec = np.linalg.eigh(m_mid)  # M_k = V diag(lam) V^T, lam > 0
+        decay = np.exp(-k_o * dt / lam)  # eigenvalues of E_k = exp(-K_O M_k^-1 dt)
+        e = (vec * decay[:, None, :]) @ vec.transpose(0, 2, 1)  # V diag(decay) V^T
+        ddq_mean = np.diff(dq[start - 1 : stop], axis=0) / dt
+        d = (m_mid @ ddq_mean[..., None])[..., 0] - 0.5 * (u[start:stop] + u[start - 1 : stop - 1])
+        b = d - (e @ d[..., None])[..., 0]  # (I - E_k) d_k
+        r[start:stop] = linear_recursion(e, b, r[start - 1])
+    return r
 
 
 @register
@@ -112,4 +144,4 @@ class VelocityObserver:
         )
 
 
-__all__ = ["ISOLATION_CAVEAT", "linear_recursion", "velocity_residual"]
+__all__ = ["ISOLATION_CAVEAT", "VELOCITY_CHUNK", "linear_recursion", "velocity_residual"]
