@@ -269,7 +269,7 @@ def test_friction_is_identified_first_stored_with_the_thresholds_and_read_back(t
     traj = PRESETS["free-motion"].trajectory
     logs = []
     for seed in (1, 2):
-        scenario = Scenario(duration_s=2.5, rate_hz=RATE, trajectory=traj,
+        scenario = Scenario(duration_s=2.0, rate_hz=RATE, trajectory=traj,
                             effects=Effects(torque_noise_nm=0.05, link_friction_nm=0.5))  # fmt: skip
         logs.append(write_log(simulate(scenario, seed=seed), tmp_path / f"fric{seed}.mcap"))
     th = tmp_path / "th.toml"
@@ -294,3 +294,20 @@ def test_friction_is_identified_first_stored_with_the_thresholds_and_read_back(t
     with_f = np.asarray(doc["monitors"]["direct"]["mu_max"])
     without = np.asarray(tomllib.loads(plain.read_text())["monitors"]["direct"]["mu_max"])
     assert np.all(without > 0.45) and np.all(with_f < 0.5 * without), (without, with_f)
+
+
+def test_paired_comparison_says_which_monitor_raised_the_alarm_first():
+    truth = GroundTruth(contacts=tuple(Contact(t, t + 0.5, "", 0, (0, 0, 0), (0, 0, 0), (0, 0, 0), "label")
+                                       for t in (5.0, 15.0)))  # fmt: skip
+    free = np.random.default_rng(5).normal(0.0, 0.05, (3000, 1))
+    fast, slow = np.zeros((3000, 1)), np.zeros((3000, 1))
+    fast[500:550], slow[503:550] = 2.0, 2.0  # first contact: fast 30 ms earlier
+    fast[1500:1550], slow[1500:1550] = 2.0, 2.0  # second: the same sample
+    held = []
+    for name, mu in (("fast", fast), ("slow", slow)):
+        held += holdout(name, "Nm", [_synthetic(mu, "lab", truth=truth), _synthetic(free, "free")], margins=(0.3,))
+    from collide.calibration import paired
+
+    p = paired(held, "fast", "slow", 0.3)
+    assert (p.both, p.earlier, p.same, p.later, p.only_monitor, p.only_reference) == (2, 1, 1, 0, 0, 0)
+    assert sorted(p.differences_s) == pytest.approx([-0.03, 0.0])

@@ -399,6 +399,54 @@ def roc(held: Sequence[HeldOut]) -> tuple[RocRow, ...]:
     return tuple(rows)
 
 
+@dataclass(frozen=True)
+class Paired:
+    """One monitor against a reference (e.g. the robot's own estimate), contact by contact.
+
+    Over the same held-out logs at one margin: contacts found by both, by one only; of those
+    found by both, how often the monitor raised its alarm earlier, at the same sample, or later.
+    differences_s: monitor delay minus reference delay, per contact found by both.
+    """
+
+    monitor: str
+    reference: str
+    margin: float
+    both: int
+    only_monitor: int
+    only_reference: int
+    earlier: int
+    same: int
+    later: int
+    differences_s: tuple[float, ...]
+
+    @property
+    def difference_ms_median(self) -> float | None:
+        return median_ms(self.differences_s)
+
+
+def paired(held: Sequence[HeldOut], monitor: str, reference: str, margin: float) -> Paired | None:
+    """Compare monitor with reference contact by contact on the logs both were held out on (None: no contacts)."""
+    ours = {h.log: h.score for h in held if h.monitor == monitor and h.margin == margin and h.score is not None}
+    refs = {h.log: h.score for h in held if h.monitor == reference and h.margin == margin and h.score is not None}
+    both = only_m = only_r = earlier = same = later = 0
+    diffs: list[float] = []
+    for log in ours.keys() & refs.keys():
+        for a, b in zip(ours[log].contacts, refs[log].contacts):
+            if a.detected and b.detected and a.delay_s is not None and b.delay_s is not None:
+                both += 1
+                d = a.delay_s - b.delay_s
+                diffs.append(d)
+                earlier += d < -1e-6
+                later += d > 1e-6
+                same += abs(d) <= 1e-6
+            else:
+                only_m += a.detected and not b.detected
+                only_r += b.detected and not a.detected
+    if not (both or only_m or only_r):
+        return None
+    return Paired(monitor, reference, margin, both, only_m, only_r, earlier, same, later, tuple(diffs))
+
+
 def _toml_str(text: str) -> str:
     return json.dumps(text)  # a JSON string is a valid TOML basic string (ASCII, same escapes)
 

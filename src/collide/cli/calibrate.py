@@ -26,7 +26,9 @@ from collide.calibration import (
     Run,
     calibrate,
     holdout,
+    Paired,
     make_run,
+    paired,
     roc,
     thresholds_toml,
 )
@@ -146,6 +148,10 @@ def calibrate_threshold(
     else:
         warn("one log: no leave-one-log-out; the ROC table below scores the log with its own calibration")
     console.print(_roc_table(roc(held), margin))
+    pairs = [paired(held, name, REFERENCE, margin) for name in runs if name != REFERENCE and REFERENCE in runs]
+    for p in pairs:
+        if p is not None:
+            console.print(_paired_line(p))
 
 
 def _margins(text: str, margin: float) -> list[float]:
@@ -262,11 +268,21 @@ def _holdout_table(held: Sequence[HeldOut], margin: float) -> Table:
     for h in held:
         s = h.score
         table.add_row(
-            h.monitor, h.log, str(h.events), str(h.false), f"{h.minutes:.2f}", cell(h.false_per_min, ".2f"),
+            h.monitor, h.log + (" (in-sample)" if h.in_sample else ""), str(h.events), str(h.false), f"{h.minutes:.2f}", cell(h.false_per_min, ".2f"),
             f"{s.detected}/{s.detected + s.missed}" if s is not None else "–",
             cell(s.delay_ms_median if s is not None else None, ".0f"),
         )  # fmt: skip
     return table
+
+
+def _paired_line(p: Paired) -> str:
+    """One line: the monitor against the robot's own estimate, touch by touch, at the chosen margin."""
+    return (
+        f"{p.monitor} vs {p.reference} at margin {p.margin:g}, contact by contact: found by both {p.both} "
+        f"(earlier {p.earlier}, same sample {p.same}, later {p.later}; median difference "
+        f"{cell(p.difference_ms_median, '+.0f')} ms), only by {p.monitor} {p.only_monitor}, "
+        f"only by {p.reference} {p.only_reference}"
+    )
 
 
 def _roc_table(rows: Sequence[RocRow], margin: float) -> Table:
