@@ -15,6 +15,7 @@ from collide.calibration import (
     calibrate,
     holdout,
     make_run,
+    paired,
     roc,
     thresholds_toml,
 )
@@ -247,19 +248,22 @@ def test_calibrate_threshold_end_to_end(logs, tmp_path):
 @requires_franka_tactile()
 def test_franka_touches_caught_like_the_robots_own_estimate_no_later(panda):
     """Leave-one-log-out on the four recordings at the default margin, both monitors on the same samples."""
-    rows = {}
+    rows, held = {}, []
     for name in ("link-momentum", "tau_ext_ref"):
         runs = []
         for csv in sorted(FRANKA_TACTILE.glob("touch_*.csv")):
             rec = read_log(csv, joint_names=panda.joint_names)
             mu = rec["tau_ext_ref"] if name == "tau_ext_ref" else get_monitor(name).run(rec, panda, MonitorSettings()).residual
             runs.append(make_run(rec, mu, 50.0))
-        (rows[name],) = roc(holdout(name, "Nm", runs, margins=(0.3,), bias="median"))
+        held += holdout(name, "Nm", runs, margins=(0.3,), bias="median")
+        (rows[name],) = roc([h for h in held if h.monitor == name])
     ours, franka = rows["link-momentum"], rows["tau_ext_ref"]
     assert ours.contacts == franka.contacts == 60
     assert ours.detected >= franka.detected and ours.detected >= 57, (ours, franka)
     assert ours.false <= franka.false and ours.false == 0
     assert ours.delay_ms_median <= franka.delay_ms_median
+    p = paired(held, "link-momentum", "tau_ext_ref", 0.3)
+    assert p.only_reference == 0 and p.later < p.earlier, p  # touch by touch: rarely later, mostly earlier
 
 
 def test_friction_is_identified_first_stored_with_the_thresholds_and_read_back(tmp_path, panda):
@@ -306,8 +310,6 @@ def test_paired_comparison_says_which_monitor_raised_the_alarm_first():
     held = []
     for name, mu in (("fast", fast), ("slow", slow)):
         held += holdout(name, "Nm", [_synthetic(mu, "lab", truth=truth), _synthetic(free, "free")], margins=(0.3,))
-    from collide.calibration import paired
-
     p = paired(held, "fast", "slow", 0.3)
     assert (p.both, p.earlier, p.same, p.later, p.only_monitor, p.only_reference) == (2, 1, 1, 0, 0, 0)
     assert sorted(p.differences_s) == pytest.approx([-0.03, 0.0])
