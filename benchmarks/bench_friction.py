@@ -28,7 +28,7 @@ from rich.table import Table
 
 from collide.detect import LATE_TOLERANCE_S, Thresholds, calibrate_thresholds, contact_free_mask, detect_events
 from collide.friction import identify_friction
-from collide.monitors import MonitorSettings
+from collide.monitors import MonitorSettings, get_monitor
 from collide.monitors.common import friction_compensated
 from collide.monitors.momentum import momentum_residual
 from collide.robot import RobotModel, load_robot
@@ -54,6 +54,7 @@ EFFECT_SETS: dict[str, Effects] = {
 SWING = Trajectory(kind="sine", amplitude=0.25, frequency_hz=(1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6), t0_s=0.0)
 SLOW_SWING = Trajectory(kind="sine", amplitude=0.3, frequency_hz=(0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8), t0_s=0.0)
 MOVE = PRESETS["free-motion"].trajectory
+OTHER_MONITORS = ("velocity", "energy")
 FORCES_N = (1.0, 2.0, 3.0, 5.0, 8.0, 12.0, 20.0, 30.0)
 
 
@@ -85,6 +86,10 @@ def _detected(rec: Recording, r: np.ndarray, eps: np.ndarray) -> tuple[bool, int
     return bool(hits), false, (hits[0].t_detect_s - c.t_start_s) * 1e3 if hits else None
 
 
+def _fmt(x: np.ndarray) -> str:
+    return "[" + " ".join(f"{v:.2f}" for v in x) + "]"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--margin", type=float, default=0.3, help="epsilon_safe of eq. 54 [Nm]")
@@ -92,7 +97,7 @@ def main() -> None:
     args = ap.parse_args()
     robot = load_robot("panda")
     settings = MonitorSettings()
-    console = Console(width=170)
+    console = Console(width=200)
     summary: list[tuple[str, float, float]] = []
     for label in args.effects.split(","):
         effects = EFFECT_SETS[label]
@@ -131,6 +136,17 @@ def main() -> None:
                   f"{100 * (1 - comp_max.sum() / raw_max.sum()):.0f} %", f"{raw_eps.sum():.2f}",
                   f"{comp_eps.sum():.2f}", f"{total:.0f} %")  # fmt: skip
         console.print(t)
+        # the monitors that read common.torque_signal compensate through MonitorSettings.friction
+        for name in OTHER_MONITORS:
+            mon = get_monitor(name)
+            mus = {k: [mon.run(r, robot, st).residual[contact_free_mask(r, settings.k_o)] for r in held]
+                   for k, st in (("raw", settings), ("comp", comp))}  # fmt: skip
+            _, e_raw = calibrate_thresholds(mus["raw"], args.margin)
+            _, e_comp = calibrate_thresholds(mus["comp"], args.margin)
+            console.print(
+                f"  {name} (via MonitorSettings.friction): thresholds raw {_fmt(e_raw)} -> comp {_fmt(e_comp)} "
+                f"({100 * (1 - e_comp.sum() / e_raw.sum()):.0f} % of the sum)"
+            )
         summary.append((label, float(np.median(1 - comp_eps / raw_eps)) * 100, total))
 
         hits = Table(title=f"\\[{label}] weak push on link 4, 0.4 s ramp-hold-release during the move", title_justify="left")
