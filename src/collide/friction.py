@@ -12,9 +12,9 @@ tau - tau_F_hat(dq) as its input torque (monitors.common.friction_compensated).
 
 Which friction this is depends on the torque it is identified against: the friction between
 the measured torque and the link. With tau_m on rigid joints (eq. 1) that is the whole joint
-friction. With tau_J on flexible joints it is only the link-side tau_F,q of eq. 13; the
-motor-side tau_F,theta of eq. 15/17 acts before the torque sensor and never enters a tau_J
-monitor (the survey's point in Section VI). On the DLR/KUKA LWR tau_F,q ~ 0, so the
+friction. With tau_J on flexible joints it is only the link-side tau_F,q of eq. 13 (which
+eq. 16 neglects); the motor-side tau_F,theta of eqs. 15/17 acts before the torque sensor and
+never enters a tau_J monitor (the survey's point in Section VI). On the DLR/KUKA LWR tau_F,q ~ 0, so the
 identification returns ~0 there and compensation changes nothing; the simulator does add a
 link-side Coulomb term on flexible joints, which the model then picks up. Identify on logs
 of the kind you will analyze (same robot, same torque signal).
@@ -26,6 +26,8 @@ tau - tau_F_hat the residual is r_comp = r + Phi~ theta, where Phi~ are the regr
 discretization, base.first_order_observer). Fitting theta to make r_comp small needs no
 ddq (no double differentiation of quantized encoder positions, the weak point of eq. 31),
 and it minimizes exactly the signal whose collision-free maximum sets the thresholds (eq. 54).
+F_c is fitted with both sides high-passed (model errors at the motion's frequencies drop out,
+the Coulomb term's reversals stay), F_v then unfiltered; see identify_friction.
 """
 
 from __future__ import annotations
