@@ -29,7 +29,8 @@ FloatArray = npt.NDArray[np.float64]
 PANDA_LOCKED_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 _THREADS = max(1, min(2, os.cpu_count() or 1))
 RNEA_CHUNK = 1 << 16  # samples per rneaInParallel call (bounds its temporary (n, chunk) arrays)
-MDOT_STEP = 1e-6  # step of the directional derivative of M along dq (robot.mass_matrix_dot_times)
+MDOT_STEP = 2e-6  # step of the directional derivative of M along dq: balances O(h^2) truncation and
+# round-off (eps |p| / h); beta within ~4e-10 Nm of the exact C^T dq at |dq| ~ 1.7 rad/s (1e-6: 7e-10)
 
 
 def example_robot_data_share() -> Path:
@@ -171,7 +172,7 @@ class RobotModel:
         With plus/minus = NE_0(q +- step dq, 0, dq) = M(q +- step dq) dq (one call on 2N states):
         Mdot dq = (plus - minus) / (2 step) as in mass_matrix_dot_times, and
         p = (plus + minus) / 2 = M(q) dq + O(step^2) (the even terms of the expansion;
-        about 2e-13 Nm s from the exact p on a simulated Panda log, far below beta's own ~4e-10).
+        ~2e-11 Nm s from the exact p at |dq| ~ 1.7 rad/s, below beta's own ~4e-10 Nm).
         """
         n_samples = q.shape[0]
         both = self.momentum(np.concatenate([q + step * dq, q - step * dq]), np.concatenate([dq, dq]))

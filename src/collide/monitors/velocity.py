@@ -90,11 +90,11 @@ def velocity_residual(
     tau: FloatArray,
     dt: float,
     k_o: float,
-    chunk: int = VELOCITY_CHUNK,
+    chunk: int | None = None,
 ) -> FloatArray:
     """r of eq. 38, discretized exactly per sample (module docstring), (N, n).
 
-    Computed in chunks of `chunk` intervals, the state r carried from one to the next, so the
+    Computed in chunks of `chunk` (default VELOCITY_CHUNK) intervals, the state r carried from one to the next, so the
     (chunk, n, n) arrays of M, its eigenvectors and E stay small whatever the log's length.
     """
     n_samples, n = q.shape
@@ -102,6 +102,7 @@ def velocity_residual(
     if n_samples < 2:
         return r
     u = tau - robot.inverse_dynamics(q, dq, np.zeros_like(q))  # tau - n(q, dq)
+    chunk = chunk or VELOCITY_CHUNK
     for start in range(1, n_samples, chunk):  # intervals [k-1, k], k = start..stop-1
         stop = min(start + chunk, n_samples)
         mass = robot.mass_matrices(q[start - 1 : stop])  # (k + 1, n, n)
