@@ -13,6 +13,7 @@ from typing import Annotated, Sequence
 
 import numpy as np
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from collide.analysis import REFERENCE
@@ -216,7 +217,7 @@ def _thresholds_table(cals: Sequence[Calibration]) -> Table:
                 f"{center[j]:+.3f}",
                 f"{cal.mu_max[j]:.3f}",
                 f"{cal.threshold[j]:.3f} {cal.unit}",
-                f"{p.log}  #{p.index}  t = {p.t_s:.3f} s",
+                escape(f"{p.log}  #{p.index}  t = {p.t_s:.3f} s"),
             )
     return table
 
@@ -228,7 +229,7 @@ def _friction_table(
     fm = settings.friction
     assert fm is not None
     table = Table(title=f"friction tau_F = F_v dq + F_c tanh(dq / v_s): {fm.source}", title_justify="left")
-    for col in ("joint", "F_v [Nm s/rad]", "F_c [Nm]", "v_s [rad/s]"):
+    for col in ("joint", r"F_v \[Nm s/rad]", r"F_c \[Nm]", r"v_s \[rad/s]"):
         table.add_column(col, justify="right")
     for j in range(fm.n):
         table.add_row(str(j + 1), f"{fm.viscous[j]:.3f}", f"{fm.coulomb[j]:.3f}", f"{fm.velocity[j]:g}")
@@ -253,7 +254,7 @@ def _samples_table(cals: Sequence[Calibration]) -> Table:
         table.add_column(col, justify="left" if col in ("log", "samples") else "right")
     seen = dict.fromkeys(s for c in cals for s in c.samples)
     for s in seen:
-        table.add_row(s.log, s.what, str(s.used), str(s.total), f"{s.fraction:.0%}")
+        table.add_row(escape(s.log), s.what, str(s.used), str(s.total), f"{s.fraction:.0%}")
     first = cals[0]
     table.caption = f"start-up left out: first {first.settle_s:g} s of each log (5 / k_O)"
     return table
@@ -263,12 +264,12 @@ def _holdout_table(held: Sequence[HeldOut], margin: float) -> Table:
     table = Table(
         title=f"leave-one-log-out at margin {margin:g}: each log with thresholds from the others", title_justify="left"
     )
-    for col in ("monitor", "held-out log", "events", "false", "free min", "false/min", "found", "delay med [ms]"):
+    for col in ("monitor", "held-out log", "events", "false", "free min", "false/min", "found", r"delay med \[ms]"):
         table.add_column(col, justify="left" if col in ("monitor", "held-out log") else "right", no_wrap=True)
     for h in held:
         s = h.score
         table.add_row(
-            h.monitor, h.log + (" (in-sample)" if h.in_sample else ""), str(h.events), str(h.false), f"{h.minutes:.2f}", cell(h.false_per_min, ".2f"),
+            h.monitor, escape(h.log) + (" (in-sample)" if h.in_sample else ""), str(h.events), str(h.false), f"{h.minutes:.2f}", cell(h.false_per_min, ".2f"),
             f"{s.detected}/{s.detected + s.missed}" if s is not None else "–",
             cell(s.delay_ms_median if s is not None else None, ".0f"),
         )  # fmt: skip
@@ -289,7 +290,7 @@ def _roc_table(rows: Sequence[RocRow], margin: float) -> Table:
     in_sample = any(r.in_sample for r in rows)
     how = "in-sample (one log)" if in_sample else "leave-one-log-out"
     table = Table(title=f"detection vs false positives across margins ({how}); * the chosen margin", title_justify="left")
-    for col in ("monitor", "margin", "found", "rate", "false", "false/min", "delay med [ms]", "delay p90 [ms]"):
+    for col in ("monitor", "margin", "found", "rate", "false", "false/min", r"delay med \[ms]", r"delay p90 \[ms]"):
         table.add_column(col, justify="left" if col == "monitor" else "right", no_wrap=True)
     last = ""
     for r in rows:
