@@ -142,6 +142,7 @@ def analyze(
     if len(paths) == 1:  # one log: its tables; an error stops the command
         rec = read_recording(paths[0], model, job.bindings, time)
         analyses = [analyze_recording(rec, model, job)]
+        outcomes = [LogOutcome(paths[0], analyses[0])]  # input path beside its analysis, as for several
         print_details(analyses[0])
     else:
         job.check()  # an unknown monitor or a bad thresholds file: one error, not one per log
