@@ -143,7 +143,7 @@ def test_comparison_png_puts_each_threshold_at_one(panda, tmp_path):
     curves = [y for y in (np.asarray(ln.get_ydata()) for ln in panels[0].get_lines()) if y.size == sel.sum()]
     assert any(np.allclose(y, (mom.result.residual[sel, 1] - c) / eps) for y in curves)
     assert max(np.max(y) for y in curves) > 1.0
-    assert x0 < 1.2 < 1.24 < x1
+    assert x0 < 1.2 and x1 > 1.24  # the whole contact is in view
 
 
 def test_plot_events_and_their_range(hit):
