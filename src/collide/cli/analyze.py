@@ -165,7 +165,7 @@ def analyze(
         for a in analyses:
             detail(f"wrote {write_analysis_mcap(mcap_paths[a.recording.path], a, model, job.settings)}")
     if plots:  # by input path: a rosbag2 folder's recording.path is its storage file; a failed log has none
-        done = [0] if len(paths) == 1 else [i for i, o in enumerate(outcomes) if o.analysis is not None]
+        done = [i for i, o in enumerate(outcomes) if o.analysis is not None]
         for a, i in zip(analyses, done):
             detail(f"wrote {write_analysis_plot(a, plots[i])}")
     if failed:
