@@ -189,7 +189,8 @@ def compare(
         typer.Option(
             "--plot",
             help="Write a PNG: the monitors side by side around one event, each μ divided by its threshold "
-            "(first ground-truth contact, else the first monitor's first detection; see --plot-event).",
+            "(the first ground-truth contact, else the first detection of the first monitor that found any; "
+            "see --plot-event).",
         ),
     ] = None,
     plot_event: Annotated[
