@@ -181,7 +181,9 @@ def _runs(
     """Each monitor's residual on each log (and the robot's own estimate where logged), as Runs."""
     runs: dict[str, list[Run]] = {}
     units: dict[str, str] = {}
+    unique = len({p.name for p in logs}) == len(logs)  # file names in reports, full paths when they clash
     for path, rec in zip(logs, recs):
+        label = path.name if unique else str(path)
         for name in names:
             mon = get_monitor(name)
             reason = mon.missing(rec, settings)
@@ -190,10 +192,10 @@ def _runs(
                     warn(f"{path}: monitor '{name}' skipped: {reason}")
                 continue
             result = mon.run(rec, model, settings)
-            runs.setdefault(name, []).append(make_run(rec, result.residual, settings.k_o, path.name))
+            runs.setdefault(name, []).append(make_run(rec, result.residual, settings.k_o, label))
             units[name] = result.unit
         if rec.has(REFERENCE):  # the robot's own estimate, thresholded by the same rule on the same samples
-            runs.setdefault(REFERENCE, []).append(make_run(rec, rec[REFERENCE], settings.k_o, path.name))
+            runs.setdefault(REFERENCE, []).append(make_run(rec, rec[REFERENCE], settings.k_o, label))
             units[REFERENCE] = "Nm"
     return runs, units
 
