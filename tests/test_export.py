@@ -176,12 +176,28 @@ def test_analyze_out_mcap_one_log_and_several(tmp_path, logs):
 
     r = runner.invoke(app, ["analyze", str(logs["hit"]), str(logs["free"]), "--out-mcap", str(tmp_path / "x.mcap")])
     assert r.exit_code == EXIT_ERROR and "pass an existing folder" in r.output
+    r = runner.invoke(app, ["analyze", str(logs["hit"]), "--out-mcap", str(tmp_path / "missing" / "a.mcap")])
+    assert r.exit_code == EXIT_ERROR and "does not exist" in r.output
     folder = tmp_path / "many"
     folder.mkdir()
-    r = runner.invoke(app, ["analyze", str(logs["hit"]), str(logs["free"]), "--out-mcap", str(folder)])
+    bag = tmp_path / "bag"  # a rosbag2 folder of one MCAP: its recording's path is the .mcap inside
+    bag.mkdir()
+    (bag / "bag_0.mcap").write_bytes(logs["hit"].read_bytes())
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: mcap\n")
+    r = runner.invoke(app, ["analyze", str(logs["hit"]), str(logs["free"]), str(bag), "--out-mcap", str(folder)])
     assert r.exit_code == EXIT_OK, r.output
-    assert sorted(p.name for p in folder.iterdir()) == ["free.collide.mcap", "hit.collide.mcap"]
+    assert sorted(p.name for p in folder.iterdir()) == ["bag.collide.mcap", "free.collide.mcap", "hit.collide.mcap"]
+    _, from_bag = _read(folder / "bag.collide.mcap")
+    assert len(from_bag["/collide/momentum/residual"]) == 801 and len(from_bag["/collide/momentum/force"]) == 1
     _, free = _read(folder / "free.collide.mcap")
+    same = tmp_path / "same"
+    (same / "a").mkdir(parents=True)
+    (same / "b").mkdir()
+    for sub in ("a", "b"):
+        (same / sub / "run.mcap").write_bytes(logs["free"].read_bytes())
+    r = runner.invoke(app, ["analyze", str(same / "a" / "run.mcap"), str(same / "b" / "run.mcap"), "--out-mcap", str(same)])
+    assert r.exit_code == EXIT_OK, r.output
+    assert sorted(p.name for p in same.glob("*.mcap")) == ["a_run.collide.mcap", "b_run.collide.mcap"]
     assert len(free["/collide/momentum/residual"]) == 501
     assert not any(msg.data for _, msg in free["/collide/momentum/collision"])
     assert "/collide/momentum/force" not in free

@@ -151,7 +151,10 @@ def analyze(
         failed = [(str(o.path), o.error) for o in outcomes if o.error is not None]
         console.print(summary_table(analyses, failed))
         for a in analyses:
-            print_details(a) if details else verbose_details(a)
+            if details:
+                print_details(a)
+            else:
+                verbose_details(a)
     several = len(paths) > 1
     if json_out is not None:
         write_atomic(json_out, analyses_json(analyses, failed, several=several))
@@ -162,8 +165,9 @@ def analyze(
     if mcap_paths is not None:
         from collide.export_mcap import write_analysis_mcap
 
-        for a in analyses:
-            detail(f"wrote {write_analysis_mcap(mcap_paths[a.recording.path], a, model, job.settings)}")
+        for o in outcomes:  # by input path, as for --plot (a rosbag2 folder's recording.path is its storage file)
+            if o.analysis is not None:
+                detail(f"wrote {write_analysis_mcap(mcap_paths[str(o.path)], o.analysis, model, job.settings)}")
     if plots:  # by input path: a rosbag2 folder's recording.path is its storage file; a failed log has none
         done = [i for i, o in enumerate(outcomes) if o.analysis is not None]
         for a, i in zip(analyses, done):
@@ -182,7 +186,7 @@ def collided(analyses: list[Analysis]) -> bool:
 
 
 def mcap_outputs(out: Path, paths: list[Path]) -> dict[str, Path]:
-    """--out-mcap per log path: the file itself for one log; for several, DIR/<name>.collide.mcap.
+    """--out-mcap per log path: the file itself for one log; for several, DIR/<log stem>.collide.mcap.
 
     Raises:
         ConfigError: several logs and out is not an existing folder; one log and out not .mcap.
@@ -192,12 +196,16 @@ def mcap_outputs(out: Path, paths: list[Path]) -> dict[str, Path]:
     if len(paths) == 1 and not out.is_dir():
         if out.suffix != ".mcap":
             raise ConfigError(f"--out-mcap '{out}' must end in .mcap")
+        if not out.parent.is_dir():
+            raise ConfigError(f"--out-mcap '{out}': folder '{out.parent}' does not exist")
         return {str(paths[0]): out}
     if not out.is_dir():
         raise ConfigError(f"--out-mcap '{out}': with {len(paths)} logs, pass an existing folder "
                           "(one LOG.collide.mcap per log is written there)")  # fmt: skip
-    names = short_names([str(p) for p in paths])
-    return {str(p): out / (Path(n.replace(os.sep, "_")).stem + ".collide.mcap") for p, n in zip(paths, names)}
+    stems = [p.stem for p in paths]
+    if len(set(stems)) < len(stems):  # same name in several folders: the path below their common folder
+        stems = [Path(n.replace(os.sep, "_")).stem for n in short_names([str(p) for p in paths])]
+    return {str(p): out / f"{stem}.collide.mcap" for p, stem in zip(paths, stems)}
 
 
 def verbose_details(a: Analysis) -> None:
