@@ -119,7 +119,8 @@ class FrictionModel:
     def from_toml(cls, table: Mapping[str, object], n: int) -> FrictionModel:
         """Read a model from a TOML table {viscous = [...], coulomb = [...], velocity = [...]}.
 
-        velocity may be one number for every joint; viscous or coulomb may be omitted (0).
+        velocity may be one number for every joint (omitted: 0.02 rad/s); viscous or coulomb may
+        be omitted (0).
 
         Raises:
             ConfigError: the table lacks both viscous and coulomb, has unknown keys, or a list
