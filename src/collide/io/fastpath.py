@@ -78,6 +78,58 @@ class Template:
     arrays: tuple[tuple[int, int], ...]  # (offset, count) of position, velocity, effort
     segments: tuple[tuple[int, int], ...]  # non-float, non-stamp byte ranges to compare
     data: bytes
+    words: _Words | None = field(default=None, repr=False, compare=False)  # built by template_match
+
+
+@dataclass(frozen=True)
+class _Words:
+    """The segments of a template as 8-byte words: which words, their wanted bits and masks."""
+
+    columns: npt.NDArray[np.intp]  # word indices (into the message's whole words) touching a segment
+    want: npt.NDArray[np.uint64]
+    mask: npt.NDArray[np.uint64]
+    tail_want: int  # the last 8 bytes when the length is not a multiple of 8 (overlapping word)
+    tail_mask: int
+
+
+def _words(tmpl: Template) -> _Words:
+    size = len(tmpl.data)
+    mask = np.zeros(size, dtype=np.uint8)
+    for a, b in tmpl.segments:
+        mask[a:b] = 0xFF
+    want = np.frombuffer(tmpl.data, dtype=np.uint8) & mask
+    nw = size // 8
+    m_w = mask[: 8 * nw].view("<u8")
+    w_w = want[: 8 * nw].view("<u8")
+    cols = np.flatnonzero(m_w)
+    tail_m = int(mask[size - 8 :].view("<u8")[0]) if size % 8 else 0
+    tail_w = int(want[size - 8 :].view("<u8")[0]) if size % 8 else 0
+    return _Words(cols, w_w[cols].copy(), m_w[cols].copy(), tail_w, tail_m)
+
+
+def template_match(rows: U8, off: int, tmpl: Template) -> npt.NDArray[np.bool_]:
+    """(k,) rows[:, off:off+len(tmpl.data)] equal tmpl.data on every segment (not the stamp, not the floats).
+
+    The test of _segment_equal on each segment, in one pass over 8-byte words: (word ^ wanted)
+    & mask must be 0 for the words that touch a segment (and for an overlapping last word when
+    the length is not a multiple of 8). rows may be a strided view; its last axis is contiguous.
+    """
+    size = len(tmpl.data)
+    if size < 8:
+        ok = np.ones(rows.shape[0], dtype=bool)
+        for a, b in tmpl.segments:
+            ok &= _segment_equal(rows, off + a, tmpl.data[a:b])
+        return ok
+    if tmpl.words is None:
+        tmpl.words = _words(tmpl)
+    w = tmpl.words
+    nw = size // 8
+    words = rows[:, off : off + 8 * nw].view("<u8")[:, w.columns]  # (k, words touching a segment)
+    bad: npt.NDArray[np.bool_] = np.any((words ^ w.want) & w.mask, axis=1)
+    if w.tail_mask:
+        tail = rows[:, off + size - 8 : off + size].view("<u8")[:, 0]
+        bad = bad | (((tail ^ np.uint64(w.tail_want)) & np.uint64(w.tail_mask)) != 0)
+    return np.logical_not(bad)
 
 
 @dataclass
@@ -348,9 +400,7 @@ def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], 
             pending = pending[1:]
             continue
         sub = rows if pending.size == rows.shape[0] else rows[pending]
-        ok = np.ones(sub.shape[0], dtype=bool)
-        for a, b in tmpl.segments:
-            ok &= _segment_equal(sub, MSG_HEADER + a, tmpl.data[a:b])
+        ok = template_match(sub, MSG_HEADER, tmpl)
         m = sub if ok.all() else sub[ok]
         idx = pending[ok]
         if not _agrees(ch, tmpl):
