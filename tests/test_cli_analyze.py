@@ -78,7 +78,7 @@ def test_calibrated_thresholds_detect_the_hit_and_stay_quiet_on_free_motion(tmp_
     r = _run("analyze", str(SAMPLES / "hit-moving.mcap"), str(SAMPLES / "free-motion.mcap"),
              "--thresholds", str(th), "--json", str(out))  # fmt: skip
     assert r.exit_code == 0, r.output
-    hit, free = json.loads(out.read_text())
+    hit, free = json.loads(out.read_text())["logs"]  # several logs: {"logs": [...], "failed": [...]}
     assert hit["monitors"][0]["threshold_source"].startswith("file:")
     assert hit["monitors"][0]["score"]["detected"] == 1 and hit["monitors"][0]["score"]["false"] == 0
     assert free["monitors"][0]["events"] == []

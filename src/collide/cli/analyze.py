@@ -134,7 +134,7 @@ def analyze(
     job = AnalysisJob(
         robot=robot, urdf=urdf, package_dirs=tuple(package_dir or ()),
         monitors=tuple(monitor) if monitor else None,
-        settings=build_settings(model, k_o, beta_method, variant, stiffness),
+        settings=build_settings(model, k_o, beta_method, variant, stiffness, thresholds),
         bindings=parse_bindings(signal), time_source=time, thresholds=thresholds, tcp_frame=tcp,
     )  # fmt: skip
     failed: list[tuple[str, str]] = []

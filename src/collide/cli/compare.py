@@ -226,7 +226,7 @@ def compare(
     elif plot_event != 1:
         raise ConfigError("--plot-event needs --plot OUT.png")
     model = build_robot(robot, urdf, package_dir)
-    settings = build_settings(model, k_o, beta_method, variant, stiffness)
+    settings = build_settings(model, k_o, beta_method, variant, stiffness, thresholds)
     bindings = parse_bindings(signal)
     if option:
         settings = replace(settings, options=parse_options(option))
