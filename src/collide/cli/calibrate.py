@@ -33,7 +33,7 @@ from collide.calibration import (
     roc,
     thresholds_toml,
 )
-from collide.cli.app import app, console, handles_errors, warn
+from collide.cli.app import QuietOpt, VerboseOpt, app, console, handles_errors, set_verbosity, warn
 from collide.cli.options import (
     BetaOpt,
     KoOpt,
@@ -105,8 +105,11 @@ def calibrate_threshold(
     variant: VariantOpt = "raw",
     stiffness: StiffnessOpt = None,
     time: TimeOpt = "log",
+    quiet: QuietOpt = False,
+    verbose: VerboseOpt = False,
 ) -> None:
     """Write thresholds = max |mu - centre| over collision-free samples + margin (eq. 54), and validate them."""
+    set_verbosity(quiet, verbose)
     for value, option in ((margin, "--margin"), (margin_rel, "--margin-rel")):
         if not 0 <= value < math.inf:
             raise ConfigError(f"{option} {value}: must be a finite number >= 0")
