@@ -41,6 +41,7 @@ import os
 import struct
 import zlib
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -420,6 +421,45 @@ def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], 
         ch.raw.append((int(keys[i]), int(log_t[i]), bytes(rows[i, MSG_HEADER:])))
 
 
+def _chunk_body(body: memoryview) -> tuple[memoryview, str, int, int]:
+    """(compressed records, compression, uncompressed size, CRC) of a Chunk record's body.
+
+    Raises:
+        Fallback: the record is inconsistent or uses an unknown compression.
+    """
+    _start, _end_t, usize, crc = struct.unpack_from("<QQQI", body, 0)
+    comp, q = _str(body, 28)
+    (n,) = struct.unpack_from("<Q", body, q)
+    q += 8
+    if q + n > len(body):
+        raise Fallback("chunk past end")
+    if usize > 64 * n + (1 << 20):  # no real chunk compresses 64:1; a damaged size field
+        raise Fallback("implausible uncompressed size")
+    if comp not in ("zstd", "lz4", ""):
+        raise Fallback(f"compression {comp}")
+    return body[q : q + n], comp, usize, crc
+
+
+def _inflate(packed: memoryview, comp: str, usize: int, crc: int) -> bytes | memoryview:
+    """The chunk's records, decompressed and CRC-checked (zstd and zlib release the GIL).
+
+    Raises:
+        Fallback: size or CRC mismatch.
+    """
+    out: bytes | memoryview = packed
+    if comp == "zstd":
+        import zstandard
+
+        out = zstandard.decompress(packed, usize)
+    elif comp == "lz4":
+        import lz4.frame
+
+        out = lz4.frame.decompress(packed)
+    if len(out) != usize or (crc != 0 and zlib.crc32(out) != crc):
+        raise Fallback("chunk CRC or size")
+    return out
+
+
 def _mcap_parse(op: int, buf: Any, p: int, end: int) -> None:
     """Parse the record body buf[p:end] with mcap's own record class, as the exact path will.
 
@@ -449,6 +489,32 @@ class _Scanner:
         self.region = 0
         self.stats = ScanStats()
         self.stop = 0  # offset of the DataEnd / Footer record that ended the data section
+        # one worker thread decompresses and CRC-checks the next chunk while numpy parses this one
+        self._pool: ThreadPoolExecutor | None = ThreadPoolExecutor(1) if (os.cpu_count() or 1) > 1 else None
+        self._ahead: dict[int, Future[bytes | memoryview]] = {}
+
+    def close(self) -> None:
+        """Wait for the worker and drop what it prefetched (views of the file's mapping)."""
+        if self._pool is not None:
+            for fut in self._ahead.values():
+                fut.cancel()
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        self._ahead.clear()
+
+    def _prefetch(self, buf: Any, p: int) -> None:
+        """Start inflating the chunk whose record starts at p, if one does (top level only)."""
+        if self._pool is None or p + 9 > len(buf) or buf[p] != OP_CHUNK:
+            return
+        (length,) = struct.unpack_from("<Q", buf, p + 1)
+        end = p + 9 + length
+        if end > len(buf):
+            return
+        try:
+            args = _chunk_body(memoryview(buf)[p + 9 : end])
+        except Exception:  # noqa: BLE001 - the walk meets this record next and decides there
+            return
+        self._ahead[p + 9] = self._pool.submit(_inflate, *args)
 
     # records other than messages
     def _record(self, op: int, buf: Any, p: int, end: int, in_chunk: bool) -> bool:
@@ -480,27 +546,9 @@ class _Scanner:
         elif in_chunk:
             return True  # mcap's breakup_chunk skips every other record type
         elif op == OP_CHUNK:
-            _start, _end_t, usize, crc = struct.unpack_from("<QQQI", body, 0)
-            comp, q = _str(body, 28)
-            (n,) = struct.unpack_from("<Q", body, q)
-            q += 8
-            if q + n > len(body):
-                raise Fallback("chunk past end")
-            packed: bytes | memoryview = body[q : q + n]
-            if usize > 64 * n + (1 << 20):  # no real chunk compresses 64:1; a damaged size field
-                raise Fallback("implausible uncompressed size")
-            if comp == "zstd":
-                import zstandard
-
-                packed = zstandard.decompress(packed, usize)
-            elif comp == "lz4":
-                import lz4.frame
-
-                packed = lz4.frame.decompress(packed)
-            elif comp != "":
-                raise Fallback(f"compression {comp}")
-            if len(packed) != usize or (crc != 0 and zlib.crc32(packed) != crc):
-                raise Fallback("chunk CRC or size")
+            ahead = self._ahead.pop(p, None)
+            packed = ahead.result() if ahead is not None else _inflate(*_chunk_body(body))
+            self._prefetch(buf, end)  # the next chunk decompresses while this one is parsed
             self.records(packed, 0, len(packed), in_chunk=True)
         elif op == OP_METADATA:
             name, q = _str(body, 0)
@@ -767,15 +815,17 @@ def scan(path: str, keep: Callable[[str, str, str], bool]) -> FastScan:
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:  # read-only mapping
             buf = memoryview(mm)
             failed = ""
+            sc = _Scanner(keep)
             try:
                 if buf[:8] != MAGIC:
                     raise Fallback("no magic")
-                sc = _Scanner(keep)
                 if sc.records(buf, 8, size - 8):
                     raise Fallback("no DataEnd or Footer record")
                 sc.summary(buf, sc.stop, size)
             except Exception as err:  # noqa: BLE001 - also a decompressor's error: damaged input in general
                 failed = f"{type(err).__name__}: {err}"
+            finally:
+                sc.close()
             buf.release()  # out of the handler: the traceback, whose frames hold views of the mapping, is gone
     if failed:
         raise Fallback(failed)
