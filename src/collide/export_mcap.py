@@ -24,8 +24,6 @@ encodes (their layout is fixed once the joint names are), so only the record wri
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -33,11 +31,13 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import numpy.typing as npt
 from mcap.writer import CompressionType, Writer
-from mcap_ros2._dynamic import serialize_dynamic  # the encoder mcap_ros2's own Writer uses
+from mcap_ros2._dynamic import (
+    serialize_dynamic,  # the encoder mcap_ros2's own Writer uses
+)
 
 from collide.analysis import Analysis, MonitorReport
-from collide.errors import ConfigError
 from collide.monitors import MonitorSettings
+from collide.outfile import atomic_output
 from collide.robot import RobotModel
 from collide.sim.writer import JOINT_STATE, JOINT_STATE_DEFINITION
 
@@ -273,29 +273,13 @@ def write_analysis_mcap(path: str | Path, analysis: Analysis, robot: RobotModel,
     from collide.errors import MonitorError
     from collide.monitors.base import link_state
 
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise ConfigError(f"cannot write '{path}': folder '{folder}' does not exist")
     try:
         q: FloatArray | None = link_state(analysis.recording, settings)[0]
     except MonitorError:
         q = None  # no link positions: no event was isolated either
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as err:
-        raise ConfigError(f"cannot write '{path}': {err.strerror}") from err
-    try:
-        with os.fdopen(fd, "wb") as stream:
-            _write(stream, analysis, robot, q)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except OSError as err:  # e.g. path is a folder, or the disk is full
-        raise ConfigError(f"cannot write '{path}': {err.strerror}; pass a file path in a writable folder") from err
-    finally:
-        Path(tmp).unlink(missing_ok=True)  # gone already after the rename
+    path = Path(path)
+    with atomic_output(path) as stream:
+        _write(stream, analysis, robot, q)
     return path
 
 

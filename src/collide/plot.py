@@ -15,8 +15,6 @@ functions, so importing collide (and `collide --help`) does not pay for it. No p
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
@@ -26,6 +24,7 @@ import numpy.typing as npt
 
 from collide.analysis import REFERENCE, Analysis, MonitorReport
 from collide.errors import ConfigError, MonitorError
+from collide.outfile import atomic_output
 from collide.signals import Contact
 
 if TYPE_CHECKING:
@@ -97,25 +96,9 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = DPI) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise ConfigError(f"cannot write '{path}': folder '{folder}' does not exist")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as err:
-        raise ConfigError(f"cannot write '{path}': {err.strerror}") from err
-    try:
+    with atomic_output(path) as stream:
         FigureCanvasAgg(fig)  # attaches itself to fig: render off-screen, whatever the default backend
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png", dpi=dpi)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except OSError as err:
-        raise ConfigError(f"cannot write '{path}': {err.strerror}; pass a file path in a writable folder") from err
-    finally:
-        Path(tmp).unlink(missing_ok=True)  # gone already after the rename
+        fig.savefig(stream, format="png", dpi=dpi)
     return path
 
 

@@ -6,7 +6,6 @@ import csv
 import io
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Iterable, Iterator, Sequence
 
@@ -15,41 +14,20 @@ from rich import box
 from rich.table import Table
 
 from collide.analysis import Analysis, EventReport, MonitorReport
-from collide.errors import ConfigError
+from collide.outfile import atomic_output
 
 if TYPE_CHECKING:
     from collide.isolate import EventEstimate
 
 
 def write_atomic(path: str | Path, text: str) -> None:
-    """Write text to path through a temporary file in the same folder and a rename.
+    """Write text (UTF-8) to path through a temporary file in the same folder and a rename.
 
     Raises:
         ConfigError: the folder does not exist or is not writable, or path is a folder.
     """
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise ConfigError(f"cannot write '{path}': folder '{folder}' does not exist")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as err:
-        raise ConfigError(f"cannot write '{path}': {err.strerror}") from err
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(text)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except OSError as err:  # e.g. path is a folder, or the disk is full
-        raise ConfigError(f"cannot write '{path}': {err.strerror}; pass a file path in a writable folder") from err
-    finally:
-        Path(tmp).unlink(missing_ok=True)  # gone already after the rename
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+    with atomic_output(path) as stream:
+        stream.write(text.encode())
 
 
 def _vec(x: Any) -> list[float] | None:
