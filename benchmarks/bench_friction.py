@@ -1,6 +1,6 @@
 """How far the eq. 54 thresholds drop when the monitors compensate an identified friction model.
 
-Run: python benchmarks/bench_friction.py [--margin 0.3] [--effects friction,sensing,realistic]
+Run: python benchmarks/bench_friction.py [--margin 0.3] [--effects friction,sensing,realistic] [--highpass 8]
 
 For each effect set (all with the simulator's link-side Coulomb friction 0.5 tanh(dq / 0.02)):
   friction   friction only
@@ -94,6 +94,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--margin", type=float, default=0.3, help="epsilon_safe of eq. 54 [Nm]")
     ap.add_argument("--effects", default=",".join(EFFECT_SETS), help="comma-separated effect sets")
+    ap.add_argument("--highpass", type=float, default=0.0, help="identify_friction's friction_highpass_hz (0: one fit)")
     args = ap.parse_args()
     robot = load_robot("panda")
     settings = MonitorSettings()
@@ -103,7 +104,7 @@ def main() -> None:
         effects = EFFECT_SETS[label]
         start = time.perf_counter()
         ident, held = _free_logs(robot, effects)
-        model = identify_friction(ident, robot, settings)
+        model = identify_friction(ident, robot, replace(settings, options={"friction_highpass_hz": args.highpass}))
         comp = replace(settings, friction=model)
         raw_mu = [_residual(robot, r, settings)[contact_free_mask(r, settings.k_o)] for r in held]
         comp_mu = [_residual(robot, r, comp)[contact_free_mask(r, settings.k_o)] for r in held]
@@ -112,7 +113,9 @@ def main() -> None:
 
         t = Table(
             title=f"\\[{label}] momentum observer, K_O = 50 s^-1, 1 kHz; eq. 54 on 2 held-out logs, "
-            f"epsilon_safe = {args.margin:g} Nm; friction identified on 2 other logs",
+            f"epsilon_safe = {args.margin:g} Nm; friction identified on 2 other logs"
+            + (f" (high-passed at {args.highpass:g} Hz)" if args.highpass else "")
+            + (f"; left at 0: joints {model.unidentified}" if model.unidentified else ""),
             title_justify="left",
         )
         for col in ("joint", "sim F_c / F_v / v_s", "identified F_c [Nm]", "F_v [Nm s/rad]", "v_s [rad/s]",

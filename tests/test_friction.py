@@ -20,7 +20,7 @@ from collide.monitors import MonitorSettings, get_monitor
 from collide.monitors.common import friction_compensated, torque_signal
 from collide.monitors.momentum import momentum_residual
 from collide.signals import Recording
-from collide.simulate import Effects, Scenario, Trajectory, simulate, write_log
+from collide.simulate import PRESETS, Effects, Scenario, Trajectory, simulate, write_log
 
 SETTINGS = MonitorSettings()  # k_O = 50 s^-1, beta by RNEA
 F_C_SIM = 0.5  # the simulator's link-side Coulomb friction [Nm] (the survey's VII-B value)
@@ -82,9 +82,9 @@ TRUE = FrictionModel(
 
 def test_identification_recovers_the_simulators_coulomb_friction(panda, friction_logs):
     model = identify_friction(friction_logs[:1], panda, SETTINGS)
-    # Stated tolerance: F_c within 0.06 Nm of the simulated 0.5 Nm (measured: 0.037 at worst),
+    # Stated tolerance: F_c within 0.05 Nm of the simulated 0.5 Nm (measured: 0.021 at worst),
     # |F_v| < 0.03 Nm s/rad (sim: 0; measured 0.015), under 0.3 Nm uniform torque noise, 2 s log.
-    assert np.abs(np.array(model.coulomb) - F_C_SIM).max() < 0.06, model.coulomb
+    assert np.abs(np.array(model.coulomb) - F_C_SIM).max() < 0.05, model.coulomb
     assert np.abs(model.viscous).max() < 0.03, model.viscous
     assert all(0.01 <= v <= 0.05 for v in model.velocity), model.velocity  # sim: 0.02 rad/s
     assert len(model.fit_rms) == 7 and max(model.fit_rms) < 0.1
@@ -94,13 +94,24 @@ def test_high_pass_stage_sees_friction_under_a_payload_error(panda):
     """A 2x hand mass leaves model errors larger than the friction at the motion's frequencies:
     one unfiltered fit takes them for friction; the high-passed Coulomb stage does not."""
     rec = _sim(panda, 0, Effects(link_friction_nm=F_C_SIM, ee_mass_factor=2.0))
-    model = identify_friction([rec], panda, SETTINGS)
+    model = identify_friction([rec], panda, replace(SETTINGS, options={"friction_highpass_hz": 8.0}))
     good = [i for i in range(7) if i + 1 not in model.unidentified]
     assert set(good) >= {2, 3, 4, 5, 6}  # joints 3-7 (measured: 1 and 2 left at 0, payload-dominated)
     assert np.abs(np.array(model.coulomb)[good] - F_C_SIM).max() < 0.06, model.coulomb  # measured 0.047
     assert all(model.coulomb[i - 1] == 0.0 and model.viscous[i - 1] == 0.0 for i in model.unidentified)
-    plain = identify_friction([rec], panda, replace(SETTINGS, options={"friction_highpass_hz": 0}))
+    plain = identify_friction([rec], panda, SETTINGS)  # default: one unfiltered fit
     assert np.abs(np.array(plain.coulomb) - F_C_SIM)[2:].max() > 0.15, plain.coulomb  # measured 0.5 (j4: 0)
+
+
+def test_identification_on_a_slow_rest_to_rest_move(panda):
+    """Each joint moves once, one way (the free-motion preset, peak 0.28-0.76 rad/s): no velocity
+    reversal, yet the default fit finds F_c (the high-passed option is off by 0.13 Nm here)."""
+    effects = Effects(link_friction_nm=F_C_SIM, torque_noise_nm=0.05)
+    sc = replace(PRESETS["free-motion"], rate_hz=500.0, effects=effects)
+    rec = simulate(sc, seed=2, robot=panda).recording
+    model = identify_friction([rec], panda, SETTINGS)
+    assert np.abs(np.array(model.coulomb) - F_C_SIM).max() < 0.05, model.coulomb
+    assert max(model.viscous) < 0.05, model.viscous
 
 
 def test_identification_recovers_per_joint_viscous_and_coulomb(panda):
@@ -134,12 +145,12 @@ def test_compensation_is_the_observed_regressors_times_the_parameters(panda, fri
 
 def test_compensation_leaves_a_frictionless_log_unchanged(panda, frictionless_logs):
     model = identify_friction(frictionless_logs[:1], panda, SETTINGS)
-    assert max(model.coulomb) < 0.05 and max(model.viscous) < 0.02, model  # measured 0.029, 0.003
+    assert max(model.coulomb) < 0.05 and max(model.viscous) < 0.02, model  # measured 0, 0.004
     held_out = frictionless_logs[1]
     raw = np.abs(_residual(panda, held_out, SETTINGS)).max(axis=0)
     comp = np.abs(_residual(panda, held_out, replace(SETTINGS, friction=model))).max(axis=0)
     assert raw.max() < 0.2  # filtered 0.3 Nm noise
-    assert np.abs(comp - raw).max() < 0.05, (raw, comp)  # measured 0.027 Nm
+    assert np.abs(comp - raw).max() < 0.05, (raw, comp)  # measured 0.007 Nm
 
 
 def test_a_joint_that_does_not_move_is_a_config_error(panda):

@@ -26,8 +26,9 @@ tau - tau_F_hat the residual is r_comp = r + Phi~ theta, where Phi~ are the regr
 discretization, base.first_order_observer). Fitting theta to make r_comp small needs no
 ddq (no double differentiation of quantized encoder positions, the weak point of eq. 31),
 and it minimizes exactly the signal whose collision-free maximum sets the thresholds (eq. 54).
-F_c is fitted with both sides high-passed (model errors at the motion's frequencies drop out,
-the Coulomb term's reversals stay), F_v then unfiltered; see identify_friction.
+Optionally F_c is fitted with both sides high-passed (model errors at the motion's
+frequencies drop out, the Coulomb term's reversals stay), F_v then unfiltered; see
+identify_friction.
 """
 
 from __future__ import annotations
@@ -57,8 +58,10 @@ MIN_PEAK_SPEED = 0.05
 MIN_MOVING_FRACTION = 0.05
 # Fewer collision-free samples than this many observer time constants 1/k_O cannot be fitted.
 MIN_TIME_CONSTANTS = 10.0
-# Stage 1 of identify_friction: high-pass both sides of the regression at this cutoff [Hz].
-HIGHPASS_HZ = 8.0
+# identify_friction's option friction_highpass_hz [Hz]: 0 (default) = one unfiltered fit; the
+# two-stage fit with this cutoff resists payload / model errors on briskly reversing motion.
+HIGHPASS_HZ = 0.0
+RECOMMENDED_HIGHPASS_HZ = 8.0
 TOML_KEYS = ("viscous", "coulomb", "velocity")
 
 
@@ -294,14 +297,18 @@ def identify_friction(
     Least squares of the momentum residual (eq. 46 on tau_m, eq. 67 on tau_J; k_O and the beta
     method from settings) on the observer-filtered regressors [dq, tanh(dq / v_s)], over the
     contact-free samples of every log (detect.contact_free_mask: ground-truth or labelled
-    contacts and their decay are left out), F_v, F_c >= 0, in two stages:
+    contacts and their decay are left out), F_v, F_c >= 0. v_s: the best of VELOCITY_GRID per
+    joint, or settings.options["friction_velocity"] for all.
 
-    1. F_c and v_s with residual and regressors both high-passed (zero-phase Butterworth at
-       settings.options["friction_highpass_hz"], default HIGHPASS_HZ; 0 = one joint fit of
-       F_v and F_c without filtering). Filtering both sides keeps the linear model exact and
-       removes what a wrong model leaves at the motion's own frequencies (payload, gravity,
-       inertia errors), while the Coulomb term's sign change at each velocity reversal passes.
-       v_s: the best of VELOCITY_GRID per joint, or settings.options["friction_velocity"].
+    By default (settings.options["friction_highpass_hz"] = HIGHPASS_HZ = 0) one fit of F_v and
+    F_c: accurate when the rigid-body model is right, whatever the motion. With a cutoff > 0
+    (RECOMMENDED_HIGHPASS_HZ = 8 Hz) two stages, for logs with a payload or model error and
+    motion that reverses briskly:
+    1. F_c and v_s with residual and regressors both high-passed (zero-phase Butterworth).
+       Filtering both sides keeps the linear model exact and removes what a wrong model leaves
+       at the motion's own frequencies (payload, gravity, inertia errors), while the Coulomb
+       term's sign change at each velocity reversal passes. Slow or rest-to-rest motion has
+       too little of that left: F_c then comes out wrong (measured 0.19 instead of 0.5 Nm).
     2. F_v on the unfiltered residual with F_c fixed (viscous friction lives at the motion's
        frequencies, where only the unfiltered residual sees it).
 
@@ -378,6 +385,7 @@ def identify_friction(
 
 __all__ = [
     "HIGHPASS_HZ",
+    "RECOMMENDED_HIGHPASS_HZ",
     "MIN_PEAK_SPEED",
     "VELOCITY_GRID",
     "FrictionModel",
