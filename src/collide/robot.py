@@ -175,10 +175,16 @@ class RobotModel:
         ~2e-11 Nm s from the exact p at |dq| ~ 1.7 rad/s, below beta's own ~4e-10 Nm).
         """
         n_samples = q.shape[0]
-        both = self.momentum(np.concatenate([q + step * dq, q - step * dq]), np.concatenate([dq, dq]))
-        plus, minus = both[:n_samples], both[n_samples:]
-        p = 0.5 * (plus + minus)
-        beta = self._rnea(q, dq, np.zeros_like(q)) - (plus - minus) / (2.0 * step)  # NE(q, dq, 0) - Mdot dq
+        p = np.empty((n_samples, self.n))
+        beta = np.empty((n_samples, self.n))
+        for start in range(0, n_samples, RNEA_CHUNK):  # chunk by chunk: no (2N, n) temporaries
+            sl = slice(start, start + RNEA_CHUNK)
+            qk, dqk = q[sl], dq[sl]
+            k = qk.shape[0]
+            both = self.momentum(np.concatenate([qk + step * dqk, qk - step * dqk]), np.concatenate([dqk, dqk]))
+            plus, minus = both[:k], both[k:]
+            p[sl] = 0.5 * (plus + minus)
+            beta[sl] = self._rnea(qk, dqk, np.zeros_like(qk)) - (plus - minus) / (2.0 * step)  # NE(q, dq, 0) - Mdot dq
         return p, beta
 
     def inverse_dynamics(self, q: FloatArray, dq: FloatArray, ddq: FloatArray) -> FloatArray:

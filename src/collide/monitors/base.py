@@ -126,9 +126,18 @@ def first_order_observer(p: FloatArray, u: FloatArray, dt: float, k_o: float) ->
     if p.shape[0] < 2:
         return np.zeros_like(p)
     a = float(np.exp(-k_o * dt))
-    drive = np.zeros_like(p)
-    drive[1:] = np.diff(p, axis=0) / dt - 0.5 * (u[1:] + u[:-1])
+    drive = np.empty_like(p)  # built in place: the same operations as diff(p) / dt - (u_{k-1} + u_k) / 2
+    drive[0] = 0.0
+    np.subtract(p[1:], p[:-1], out=drive[1:])
+    drive[1:] /= dt
+    mean_u = u[1:] + u[:-1]
+    mean_u *= 0.5
+    drive[1:] -= mean_u
+    del mean_u
     return first_order_filter(drive, a)
+
+
+FILTER_SEGMENT = 1 << 16  # samples per pass of first_order_filter (whole blocks)
 
 
 def first_order_filter(x: FloatArray, a: float, b: float | None = None) -> FloatArray:
@@ -146,16 +155,25 @@ def first_order_filter(x: FloatArray, a: float, b: float | None = None) -> Float
     if a == 0.0 or n == 0:
         return gain * x
     block = int(max(1, min(n, 30.0 // -np.log(a))))
-    pad = (-n) % block
-    xb = np.concatenate([x, np.zeros((pad,) + x.shape[1:])]).reshape((-1, block) + x.shape[1:])
     powers = a ** np.arange(block, dtype=np.float64)  # a^j within a block
     shape = (1, block) + (1,) * (x.ndim - 1)
-    local = powers.reshape(shape) * np.cumsum(xb / powers.reshape(shape), axis=1) * gain
+    step = (a * powers).reshape(shape[1:])
+    out = np.empty_like(x)
     carry = np.zeros(x.shape[1:])
-    for k in range(local.shape[0]):  # N / L iterations: carry each block's end state
-        local[k] += (a * powers).reshape(shape[1:]) * carry
-        carry = local[k, -1].copy()
-    return local.reshape((-1,) + x.shape[1:])[:n]
+    # segments of whole blocks (~64k samples), so the temporaries stay small on long inputs;
+    # the blocks and the carried state are the same as over the whole input at once
+    segment = block * max(1, FILTER_SEGMENT // block)
+    for s0 in range(0, n, segment):
+        xs = x[s0 : s0 + segment]
+        m = xs.shape[0]
+        pad = (-m) % block
+        xb = np.concatenate([xs, np.zeros((pad,) + x.shape[1:])]).reshape((-1, block) + x.shape[1:])
+        local = powers.reshape(shape) * np.cumsum(xb / powers.reshape(shape), axis=1) * gain
+        for k in range(local.shape[0]):  # N / L iterations: carry each block's end state
+            local[k] += step * carry
+            carry = local[k, -1].copy()
+        out[s0 : s0 + m] = local.reshape((-1,) + x.shape[1:])[:m]
+    return out
 
 
 def high_pass(mu: FloatArray, dt: float, k_o: float) -> FloatArray:
