@@ -233,3 +233,27 @@ def test_torque_signal_compensates_and_says_so(panda, friction_logs):
     wrong = replace(SETTINGS, friction=FrictionModel(viscous=(0.0,), coulomb=(0.5,), velocity=(0.02,)))
     with pytest.raises(MonitorError, match="1 joints, the torque 7"):
         torque_signal(rec, wrong)
+
+
+def test_the_momentum_monitor_compensates_through_the_settings(panda, friction_logs):
+    """The registered observer (not only momentum_residual) applies settings.friction, and says so."""
+    model = identify_friction(friction_logs[:1], panda, SETTINGS)
+    held_out = friction_logs[1]
+    monitor = get_monitor("momentum")  # link-momentum shares its _observe (eq. 67 with tau_J)
+    raw = monitor.run(held_out, panda, SETTINGS)
+    comp = monitor.run(held_out, panda, replace(SETTINGS, friction=model))
+    assert any("friction compensated" in n for n in comp.notes)
+    assert not any("friction" in n for n in raw.notes)
+    np.testing.assert_allclose(comp.residual, _residual(panda, held_out, replace(SETTINGS, friction=model)), atol=1e-9)
+    assert np.abs(comp.residual).max() < 0.35 * np.abs(raw.residual).max()
+
+
+def test_torque_tube_stays_raw_with_friction_set(panda, friction_logs):
+    """The tube compares raw runs with raw runs: friction is the same in both and cancels."""
+    rec, ref = friction_logs
+    plain = replace(SETTINGS, reference_runs=(ref,))
+    tube = get_monitor("torque-tube")
+    if tube.missing(rec, plain) is not None:
+        pytest.skip(f"torque-tube cannot run here: {tube.missing(rec, plain)}")
+    with_friction = replace(plain, friction=TRUE)
+    np.testing.assert_array_equal(tube.run(rec, panda, plain).residual, tube.run(rec, panda, with_friction).residual)

@@ -22,7 +22,7 @@ from collide.monitors.base import (
     missing_signals,
     register,
 )
-from collide.monitors.common import apply_variant, missing_link_state, missing_variant
+from collide.monitors.common import apply_variant, friction_compensated, missing_link_state, missing_variant
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -109,10 +109,11 @@ def _observe(
 ) -> tuple[FloatArray, dict[str, FloatArray], tuple[str, ...]]:
     """(mu, extras, notes) of the momentum observer driven by rec[torque] (eq. 46 or 67)."""
     q, dq, how = link_state(rec, settings)
-    tau = rec[torque]
+    tau, friction_note = friction_compensated(rec[torque], dq, settings)  # tau - tau_F_hat (eq. 1)
     r = momentum_residual(robot, q, dq, tau, rec.dt_s, settings)
     mu, extras, notes = apply_variant(name, r, rec, robot, settings, tau)
-    return mu, extras, (how, f"beta: {settings.beta_method} (Section III-F)", *notes)
+    frictions = (friction_note,) if friction_note else ()
+    return mu, extras, (how, f"beta: {settings.beta_method} (Section III-F)", *frictions, *notes)
 
 
 @register

@@ -178,7 +178,8 @@ class TorqueTube:
         return None
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        tau, note = torque_signal(rec, settings)
+        # raw torque: the reference runs are raw too, and their friction cancels in the difference
+        tau, note = torque_signal(rec, settings, compensate=False)
         signal = str(torque_name(rec, settings))
         ref, margin, ref_notes = tube_reference(rec, settings.reference_runs, signal)
         estimate = ref - tau  # tau_ext ~ tau_ref - tau: same motion, so the difference is external
