@@ -58,6 +58,7 @@ MAX_TEMPLATES = 4
 MAX_PERIOD = 32  # longest record pattern looked for (records of interleaved channels per group)
 MIN_RUN = 16  # records a pattern must cover to count as found (shorter ones happen by chance)
 HEAD = 11  # opcode 1 + length 8 + channel 2: what fixes a record's place in the pattern
+PREFETCH_LOOKAHEAD = 256  # records (message indexes) looked past for the next chunk to prefetch
 JOINT_STATE = "sensor_msgs/msg/JointState"
 FIELDS = ("position", "velocity", "effort")
 
@@ -503,12 +504,21 @@ class _Scanner:
         self._ahead.clear()
 
     def _prefetch(self, buf: Any, p: int) -> None:
-        """Start inflating the chunk whose record starts at p, if one does (top level only)."""
-        if self._pool is None or p + 9 > len(buf) or buf[p] != OP_CHUNK:
+        """Start inflating the next chunk: the record at p, or after the message indexes there."""
+        if self._pool is None:
             return
-        (length,) = struct.unpack_from("<Q", buf, p + 1)
-        end = p + 9 + length
-        if end > len(buf):
+        size = len(buf)
+        for _ in range(PREFETCH_LOOKAHEAD):  # a chunk is followed by one message index per channel
+            if p + 9 > size:
+                return
+            (length,) = struct.unpack_from("<Q", buf, p + 1)
+            end = p + 9 + length
+            if end > size or buf[p] not in (OP_CHUNK, OP_MESSAGE_INDEX):
+                return
+            if buf[p] == OP_CHUNK:
+                break
+            p = end
+        else:
             return
         try:
             args = _chunk_body(memoryview(buf)[p + 9 : end])
