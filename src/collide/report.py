@@ -72,6 +72,9 @@ def score_dict(m: MonitorReport) -> dict[str, Any] | None:
         "false": s.false,
         "delay_ms_median": s.delay_ms_median,
         "delay_ms_max": s.delay_ms_max,
+        "delay_ms_p90": s.delay_ms_p90,
+        "detection_rate": s.detection_rate,
+        "false_per_min": s.false_per_min,
         "lag_ms_median": s.lag_ms_median,
         "lag_ms_max": s.lag_ms_max,
         "link_correct": s.link_correct,
@@ -296,8 +299,8 @@ def score_table(a: Analysis) -> Table | None:
     if a.recording.ground_truth is None:
         return None
     table = Table(title="against ground truth", title_justify="left")
-    for col in ("monitor", "contacts", "found", "missed", "false",
-                r"delay med/max \[ms]", r"lag \[ms]", "link ok"):  # fmt: skip
+    for col in ("monitor", "contacts", "found", "missed", "false", "false/min",
+                r"delay med/p90/max \[ms]", r"lag \[ms]", "link ok"):  # fmt: skip
         table.add_column(col, justify="left" if col == "monitor" else "right", no_wrap=True)
     for m in a.monitors:
         s = m.score
@@ -305,7 +308,8 @@ def score_table(a: Analysis) -> Table | None:
             continue
         table.add_row(
             m.name, str(len(s.contacts)), str(s.detected), str(s.missed), str(s.false),
-            f"{cell(s.delay_ms_median, '.1f')} / {cell(s.delay_ms_max, '.1f')}",
+            cell(s.false_per_min, ".2f"),
+            " / ".join(cell(d, ".1f") for d in (s.delay_ms_median, s.delay_ms_p90, s.delay_ms_max)),
             cell(s.lag_ms_median, ".1f"),
             f"{s.link_correct}/{s.link_total}" if s.link_total else "–",
         )  # fmt: skip
