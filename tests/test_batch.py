@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from collide.batch import AnalysisJob, LogOutcome, analyze_logs, expand_logs, is_rosbag2, worker_count
 from collide.errors import ConfigError, LogReadError, MonitorError
-from collide.report import analyses_json, analysis_dict, summary_table
+from collide.report import analyses_json, analysis_dict, event_dict, summary_table
 from collide.sim.scenario import ContactSpec
 from collide.simulate import PRESETS, Scenario, simulate, write_log
 from test_io_helpers import PANDA_JOINTS, rosbags_js, typestore, write_bag
@@ -126,7 +126,9 @@ def batch(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Path], list[Lo
     (d / "broken.mcap").write_bytes(b"\x89MCAP0\r\n" + bytes(100))
     paths += [d / "broken.mcap", _hit_log(d / "hit.mcap")]
     job = AnalysisJob()
-    return paths, analyze_logs(paths, job, jobs=1), analyze_logs(paths, job, jobs=2)
+    # as analyze runs several logs: workers write the log's own outputs, then drop the arrays
+    lean = replace(job, keep_series=False, plots={str(paths[3]): d / "hit.png"})
+    return paths, analyze_logs(paths, job, jobs=1), analyze_logs(paths, lean, jobs=2)
 
 
 def _comparable(o: LogOutcome) -> object:
@@ -143,6 +145,18 @@ def test_jobs_2_gives_the_results_of_jobs_1_in_input_order(batch) -> None:  # ty
     assert [o.path for o in serial] == [o.path for o in parallel] == paths
     assert [_comparable(o) for o in parallel] == [_comparable(o) for o in serial]
     assert [o.analysis.recording.path for o in parallel if o.analysis] == [str(p) for i, p in enumerate(paths) if i != 2]
+
+
+def test_lean_outcomes_keep_the_report_and_drop_the_arrays(batch) -> None:  # type: ignore[no-untyped-def]
+    paths, serial, parallel = batch
+    full, lean = serial[3].analysis, parallel[3].analysis
+    assert full.recording.signals and full.monitors[0].result.residual.shape == (401, 7)
+    assert lean.recording.signals == {} and lean.monitors[0].result.residual.shape == (0, 7)
+    assert lean.recording.ground_truth.tau_ext is None and lean.recording.ground_truth.contacts
+    assert [event_dict(e) for e in lean.monitors[0].events] == [event_dict(e) for e in full.monitors[0].events]
+    assert lean.monitors[0].events[0].contact is not None  # the estimate's series stay, for --track-csv
+    assert parallel[3].written == (paths[3].parent / "hit.png",) and parallel[3].written[0].stat().st_size > 10_000
+    assert all(o.written == () for o in serial + parallel[:3])
 
 
 def test_one_broken_log_fails_alone(batch) -> None:  # type: ignore[no-untyped-def]

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
+
+import numpy as np
 
 from collide.detect import (
     Event,
@@ -127,3 +129,27 @@ def run_analysis(
         )
         reports.append(MonitorReport(name, result, thresholds, event_reports, score, seconds))
     return Analysis(recording=rec, robot=robot.name, monitors=tuple(reports))
+
+
+def without_series(a: Analysis) -> Analysis:
+    """The analysis without its per-sample arrays: the log's signals, the true tau_ext, each monitor's mu.
+
+    What remains (clock, sources, warnings, contacts, thresholds, events with their contact
+    estimates, scores) is what the tables, --json, --csv and --track-csv report, so a batch of
+    many long logs holds a few kB per log instead of every signal (about 250 MB for 10 min at
+    1 kHz). Plots and MCAP outputs need the arrays: write them before.
+    """
+    rec = a.recording
+    truth = rec.ground_truth
+    slim = replace(
+        rec,
+        signals={},
+        ground_truth=replace(truth, tau_ext=None) if truth is not None else None,
+    )
+    monitors = tuple(
+        replace(m, result=replace(m.result, residual=np.empty((0, m.result.residual.shape[1])), extras={}))
+        if m.result is not None
+        else m
+        for m in a.monitors
+    )
+    return replace(a, recording=slim, monitors=monitors)

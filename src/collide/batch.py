@@ -13,7 +13,7 @@ import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Callable, Iterator, Mapping, Sequence
 
 from collide.errors import CollideError, ConfigError, LogReadError
 from collide.monitors import MONITORS, MonitorSettings, get_monitor
@@ -134,6 +134,9 @@ class AnalysisJob:
     time_source: str = "log"
     thresholds: Path | None = None
     tcp_frame: str | None = None
+    plots: Mapping[str, Path] = field(default_factory=dict)  # input log path -> PNG (--plot)
+    mcaps: Mapping[str, Path] = field(default_factory=dict)  # input log path -> MCAP (--out-mcap)
+    keep_series: bool = True  # False: outcomes drop the per-sample arrays (analysis.without_series)
 
     def check(self) -> None:
         """Raise the error every log would give, once: unknown monitor, unreadable thresholds file.
@@ -192,6 +195,7 @@ class LogOutcome:
     warnings: tuple[str, ...] = ()
     error: str | None = None
     seconds: float = 0.0
+    written: tuple[Path, ...] = ()  # the log's own outputs (plot, MCAP), written where it was analysed
 
     @property
     def ok(self) -> bool:
@@ -221,11 +225,37 @@ def analyze_log(path: Path, model: RobotModel | CollideError, job: AnalysisJob) 
         rec = read_for(path, model, job)
         warnings = tuple(recording_warnings(path, rec, model.name))
         analysis = analyze_recording(rec, model, job)
+        written = write_log_outputs(path, analysis, model, job)
     except CollideError as err:
         text = str(err)
         text = text if text.startswith(str(path)) else f"{path}: {text}"
         return LogOutcome(path, None, warnings, text, time.perf_counter() - start)
-    return LogOutcome(path, analysis, warnings, None, time.perf_counter() - start)
+    if not job.keep_series:
+        from collide.analysis import without_series
+
+        analysis = without_series(analysis)
+    return LogOutcome(path, analysis, warnings, None, time.perf_counter() - start, written)
+
+
+def write_log_outputs(path: Path, analysis: Analysis, model: RobotModel, job: AnalysisJob) -> tuple[Path, ...]:
+    """Write the log's --out-mcap and --plot files (job.mcaps / job.plots, by input path); return them.
+
+    Keyed by the input path, not recording.path: a rosbag2 folder's recording.path is its storage file.
+
+    Raises:
+        ConfigError: an output cannot be written.
+    """
+    written = []
+    key = str(path)
+    if key in job.mcaps:
+        from collide.export_mcap import write_analysis_mcap
+
+        written.append(write_analysis_mcap(job.mcaps[key], analysis, model, job.settings))
+    if key in job.plots:
+        from collide.plot import write_analysis_plot
+
+        written.append(write_analysis_plot(analysis, job.plots[key]))
+    return tuple(written)
 
 
 # ---- worker processes ----

@@ -3,15 +3,29 @@
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+)
 
 from collide.analysis import Analysis
-from collide.batch import AnalysisJob, LogOutcome, analyze_logs, analyze_recording, expand_logs
+from collide.batch import (
+    AnalysisJob,
+    LogOutcome,
+    analyze_logs,
+    analyze_recording,
+    expand_logs,
+    write_log_outputs,
+)
 from collide.cli.app import (
     EXIT_COLLISION,
     QuietOpt,
@@ -42,6 +56,7 @@ from collide.cli.options import (
     parse_bindings,
     read_recording,
 )
+from collide.plot import plot_paths
 from collide.report import (
     analyses_csv,
     analyses_json,
@@ -53,7 +68,6 @@ from collide.report import (
     tracks_csv,
     write_atomic,
 )
-from collide.plot import plot_paths, write_analysis_plot
 from collide.robot import RobotModel
 
 
@@ -137,13 +151,16 @@ def analyze(
         settings=build_settings(model, k_o, beta_method, variant, stiffness, thresholds),
         bindings=parse_bindings(signal), time_source=time, thresholds=thresholds, tcp_frame=tcp,
     )  # fmt: skip
+    # each log's plot and MCAP are written where it is analysed (a worker, for several logs), which
+    # then keeps only the summary: a batch of long logs does not hold every signal in memory
+    job = replace(job, plots=dict(zip(map(str, paths), plots)), mcaps=mcap_paths or {}, keep_series=False)
     failed: list[tuple[str, str]] = []
     outcomes: list[LogOutcome] = []
     if len(paths) == 1:  # one log: its tables; an error stops the command
         rec = read_recording(paths[0], model, job.bindings, time)
         analyses = [analyze_recording(rec, model, job)]
-        outcomes = [LogOutcome(paths[0], analyses[0])]  # input path beside its analysis, as for several
         print_details(analyses[0])
+        outcomes = [LogOutcome(paths[0], analyses[0], written=write_log_outputs(paths[0], analyses[0], model, job))]
     else:
         job.check()  # an unknown monitor or a bad thresholds file: one error, not one per log
         outcomes = run_batch(paths, job, jobs, model)
@@ -162,16 +179,9 @@ def analyze(
         write_atomic(csv_out, analyses_csv(analyses))
     if track_csv is not None:
         write_atomic(track_csv, tracks_csv(analyses))
-    if mcap_paths is not None:
-        from collide.export_mcap import write_analysis_mcap
-
-        for o in outcomes:  # by input path, as for --plot (a rosbag2 folder's recording.path is its storage file)
-            if o.analysis is not None:
-                detail(f"wrote {write_analysis_mcap(mcap_paths[str(o.path)], o.analysis, model, job.settings)}")
-    if plots:  # by input path: a rosbag2 folder's recording.path is its storage file; a failed log has none
-        done = [i for i, o in enumerate(outcomes) if o.analysis is not None]
-        for a, i in zip(analyses, done):
-            detail(f"wrote {write_analysis_plot(a, plots[i])}")
+    for o in outcomes:
+        for written in o.written:
+            detail(f"wrote {written}")
     if failed:
         raise typer.Exit(1)
     if fail_on_collision and collided(analyses):
