@@ -299,16 +299,15 @@ def score_table(a: Analysis) -> Table | None:
     if a.recording.ground_truth is None:
         return None
     table = Table(title="against ground truth", title_justify="left")
-    for col in ("monitor", "contacts", "found", "missed", "false", "false/min",
-                r"delay med/p90/max \[ms]", r"lag \[ms]", "link ok"):  # fmt: skip
+    for col in ("monitor", "found", "false (/min)", r"delay med/p90/max \[ms]", r"lag \[ms]", "link ok"):
         table.add_column(col, justify="left" if col == "monitor" else "right", no_wrap=True)
     for m in a.monitors:
         s = m.score
         if s is None:
             continue
         table.add_row(
-            m.name, str(len(s.contacts)), str(s.detected), str(s.missed), str(s.false),
-            cell(s.false_per_min, ".2f"),
+            m.name, f"{s.detected}/{len(s.contacts)}",
+            f"{s.false} ({cell(s.false_per_min, '.1f')})",
             " / ".join(cell(d, ".1f") for d in (s.delay_ms_median, s.delay_ms_p90, s.delay_ms_max)),
             cell(s.lag_ms_median, ".1f"),
             f"{s.link_correct}/{s.link_total}" if s.link_total else "–",
