@@ -167,7 +167,7 @@ import atexit, sys
 def _peak():
     with open('/proc/self/status') as f:
         kb = next((line.split()[1] for line in f if line.startswith('VmHWM:')), '0')
-    with open(sys.argv[1], 'w') as f:
+    with open(out, 'w') as f:
         f.write(kb)
 out = sys.argv[1]
 atexit.register(_peak)
@@ -392,9 +392,10 @@ def main() -> None:
     # -- linearity
     if args.linearity:
         sizes = [60_000, 600_000] + ([3_600_000] if args.huge else [])
-        lt = Table(title="cost against log length: collide analyze LOG end to end (default monitor)",
+        lt = Table(title=f"cost against log length: collide analyze LOG end to end, and read_log + {default} in process",
                    title_justify="left")  # fmt: skip
-        for col in ("samples", "wall s", "samples/s", "µs/sample", "minus imports µs/sample", "peak RSS MB", "events"):
+        for col in ("samples", "wall s", "samples/s", "µs/sample", "minus imports µs/sample", "peak RSS MB", "events",
+                    "read+monitor in process s", "µs/sample "):  # fmt: skip
             lt.add_column(col, justify="right")
         for size in sizes:
             lpath, lmade = cached_log(args.cache, size)
@@ -405,8 +406,14 @@ def main() -> None:
                 out = Path(tmp) / "a.json"
                 wall, rss, code = run_cli(["analyze", str(lpath), "--json", str(out)])
                 events = str(analyze_events(out)) if code == 0 else f"exit {code}"
+            t0 = time.perf_counter()
+            lrec = read_log(lpath, joint_names=robot.joint_names)
+            get_monitor(default).run(lrec, robot, settings)
+            replay = time.perf_counter() - t0
+            del lrec
             lt.add_row(f"{size:,}", f"{wall:.2f}", _rate(size, wall), f"{wall / size * 1e6:.2f}",
-                       f"{(wall - wall_imports) / size * 1e6:.2f}", f"{rss:.0f}", events)  # fmt: skip
+                       f"{(wall - wall_imports) / size * 1e6:.2f}", f"{rss:.0f}", events,
+                       f"{replay:.2f}", f"{replay / size * 1e6:.2f}")  # fmt: skip
         console.print(lt)
     for line in notes:
         console.print(line)
