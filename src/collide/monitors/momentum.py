@@ -16,7 +16,6 @@ from collide.monitors.base import (
     FloatArray,
     MonitorResult,
     MonitorSettings,
-    backward_derivative,
     first_order_observer,
     link_state,
     missing_signals,
@@ -32,6 +31,9 @@ def _beta_rnea(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> F
     return robot.beta(q, dq)
 
 
+NE_FD_CHUNK = 1 << 15  # samples of M(q) held at once by the ne-fd beta method
+
+
 def _beta_ne_fd(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> FloatArray:
     """Section III-F method 1: beta = NE(q, dq, 0) - (M_k - M_{k-1}) / T_s dq.
 
@@ -39,9 +41,19 @@ def _beta_ne_fd(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> 
     batched NE_0 columns, RobotModel.mass_matrices);
     NE(q, dq, 0) = C dq + g. Accurate to O(T_s): differs from the exact beta where M changes fast.
     """
-    mdot = backward_derivative(robot.mass_matrices(q), dt)  # (N, n, n)
     ne = robot.inverse_dynamics(q, dq, np.zeros_like(q))  # C dq + g
-    beta: FloatArray = ne - np.einsum("kij,kj->ki", mdot, dq)
+    n_samples = q.shape[0]
+    mdot_dq = np.zeros_like(q)  # one sample: backward_derivative gives Mdot = 0
+    first: FloatArray | None = None  # Mdot at sample 1, which sample 0 takes (backward_derivative)
+    for start in range(1, n_samples, NE_FD_CHUNK):  # chunks of (k, n, n) matrices, not the whole log
+        stop = min(start + NE_FD_CHUNK, n_samples)
+        mdot = np.diff(robot.mass_matrices(q[start - 1 : stop]), axis=0) / dt  # samples start..stop-1
+        mdot_dq[start:stop] = np.einsum("kij,kj->ki", mdot, dq[start:stop])
+        if first is None:
+            first = mdot[0]
+    if first is not None:
+        mdot_dq[0] = np.einsum("ij,j->i", first, dq[0])
+    beta: FloatArray = ne - mdot_dq
     return beta
 
 
