@@ -57,9 +57,8 @@ RIGID_MONITORS = ("abs-torque", "torque-change", "torque-tube", "energy", "direc
 
 
 def _simulate_window(seed: int):  # -> (SimulationResult, first sample index of the window)
-    from collide.simulate import ContactSpec, Effects, Scenario, Trajectory, simulate
-
     from collide.sim.robots import Q_READY
+    from collide.simulate import ContactSpec, Effects, Scenario, Trajectory, simulate
 
     contacts = tuple(
         ContactSpec(link=link, peak_force_n=f, t_start_s=SETTLE_S + t, duration_s=d, profile=prof)
@@ -77,7 +76,7 @@ def _simulate_window(seed: int):  # -> (SimulationResult, first sample index of 
     )
     res = simulate(scenario)
     rate = scenario.rate_hz
-    return res, int(round(SETTLE_S * rate)), int(round(WINDOW_S * rate))
+    return res, round(SETTLE_S * rate), round(WINDOW_S * rate)
 
 
 def _tiled_contacts(res, i0: int, width: int, n_samples: int):
@@ -108,7 +107,7 @@ def write_tiled_log(path: Path, n_samples: int, seed: int = 0) -> dict[str, floa
     rec = res.recording
     window = {name: np.asarray(rec[name][i0 : i0 + width]) for name in rec.signals}
     tau_ext = np.asarray(rec.ground_truth.tau_ext[i0 : i0 + width])
-    dt_ns = int(round(rec.dt_s * 1e9))
+    dt_ns = round(rec.dt_s * 1e9)
     t_first = int(rec.t_ns[0])
     names = list(rec.joint_names)
     streams = [
@@ -196,7 +195,7 @@ def run_cli(args: list[str]) -> tuple[float, float, int]:
 
 def analyze_events(json_path: Path) -> int:
     doc = json.loads(json_path.read_text())
-    logs = doc["logs"] if "logs" in doc else [doc]
+    logs = doc.get("logs", [doc])
     return sum(len(m.get("events", [])) for log in logs for m in log.get("monitors", []))
 
 

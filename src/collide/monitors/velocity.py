@@ -97,7 +97,7 @@ def velocity_residual(
     Computed in chunks of `chunk` (default VELOCITY_CHUNK) intervals, the state r carried from one to the next, so the
     (chunk, n, n) arrays of M, its eigenvectors and E stay small whatever the log's length.
     """
-    n_samples, n = q.shape
+    n_samples = q.shape[0]
     r = np.zeros_like(q)  # r_0 = 0 (eq. 38 at t = 0)
     if n_samples < 2:
         return r
