@@ -161,6 +161,7 @@ class ChannelScan:
     keep: bool | None = None
     standard: bool | None = None  # the standard JointState definition (see _agrees)
     agreed: set[tuple[Any, bytes]] = field(default_factory=set)  # layouts the exact decoder confirmed
+    last: Template | None = field(default=None, repr=False)  # the template the previous chunk used
 
     @property
     def is_joint_state_cdr(self) -> bool:
@@ -396,7 +397,13 @@ def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], 
         if pending.size == 0:
             return
         first = int(pending[0])
-        tmpl = parse_template(bytes(rows[first, MSG_HEADER:]))
+        tmpl = ch.last
+        # the previous chunk's template, when this message has its bytes outside the stamp and the
+        # floats: parse_template would give the same layout (it reads only those bytes)
+        if tmpl is None or len(tmpl.data) != rows.shape[1] - MSG_HEADER or not template_match(
+            rows[first : first + 1], MSG_HEADER, tmpl
+        )[0]:
+            tmpl = parse_template(bytes(rows[first, MSG_HEADER:]))
         if tmpl is None:
             ch.raw.append((int(keys[first]), int(log_t[first]), bytes(rows[first, MSG_HEADER:])))
             pending = pending[1:]
@@ -417,6 +424,7 @@ def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], 
             for o, c in tmpl.arrays
         )
         ch.blocks.append(Block(keys[idx], log_t[idx], sec * 1_000_000_000 + nsec, tmpl.names, arrays))
+        ch.last = tmpl
         pending = pending[~ok]
     for i in pending:
         ch.raw.append((int(keys[i]), int(log_t[i]), bytes(rows[i, MSG_HEADER:])))
