@@ -176,6 +176,27 @@ main()
 """
 
 
+_REPLAY = """
+import sys, time
+from collide.io import read_log
+from collide.monitors import MonitorSettings, get_monitor
+from collide.robot import load_robot
+robot = load_robot('panda')
+t0 = time.perf_counter()
+rec = read_log(sys.argv[1], joint_names=robot.joint_names)
+t1 = time.perf_counter()
+get_monitor(sys.argv[2]).run(rec, robot, MonitorSettings())
+print(t1 - t0, time.perf_counter() - t1)
+"""
+
+
+def run_replay(path: Path, monitor: str) -> tuple[float, float]:
+    """(read_log s, monitor s) in a fresh child Python, so the sizes do not share one heap."""
+    out = subprocess.run([sys.executable, "-c", _REPLAY, str(path), monitor], capture_output=True, text=True, check=True)
+    read_s, monitor_s = (float(x) for x in out.stdout.split())
+    return read_s, monitor_s
+
+
 def run_cli(args: list[str]) -> tuple[float, float, int]:
     """(wall s, peak RSS MB, exit code) of `collide ARGS` in a child Python (imports included).
 
@@ -270,7 +291,7 @@ def main() -> None:
     args = ap.parse_args()
     n_main = 20_000 if args.quick else args.samples
     n_naive = args.naive_samples or (5_000 if args.quick else min(n_main, 600_000))
-    console = Console(width=120)
+    console = Console(width=140)
 
     from collide.io import read_log
     from collide.monitors import MONITORS, MonitorSettings
@@ -391,10 +412,10 @@ def main() -> None:
     # -- linearity
     if args.linearity:
         sizes = [60_000, 600_000] + ([3_600_000] if args.huge else [])
-        lt = Table(title=f"cost against log length: collide analyze LOG end to end, and read_log + {default} in process",
+        lt = Table(title=f"cost against log length: collide analyze LOG end to end; read_log + {default} in a child",
                    title_justify="left")  # fmt: skip
-        for col in ("samples", "wall s", "samples/s", "µs/sample", "minus imports µs/sample", "peak RSS MB", "events",
-                    "read+monitor in process s", "µs/sample "):  # fmt: skip
+        for col in ("samples", "wall s", "samples/s", "µs/sample", "µs/sample - imports", "peak RSS MB", "events",
+                    "read_log s", "monitor s", "replay µs/sample"):  # fmt: skip
             lt.add_column(col, justify="right")
         for size in sizes:
             lpath, lmade = cached_log(args.cache, size)
@@ -405,14 +426,10 @@ def main() -> None:
                 out = Path(tmp) / "a.json"
                 wall, rss, code = run_cli(["analyze", str(lpath), "--json", str(out)])
                 events = str(analyze_events(out)) if code == 0 else f"exit {code}"
-            t0 = time.perf_counter()
-            lrec = read_log(lpath, joint_names=robot.joint_names)
-            get_monitor(default).run(lrec, robot, settings)
-            replay = time.perf_counter() - t0
-            del lrec
+            read_s, monitor_s = run_replay(lpath, default)
             lt.add_row(f"{size:,}", f"{wall:.2f}", _rate(size, wall), f"{wall / size * 1e6:.2f}",
                        f"{(wall - wall_imports) / size * 1e6:.2f}", f"{rss:.0f}", events,
-                       f"{replay:.2f}", f"{replay / size * 1e6:.2f}")  # fmt: skip
+                       f"{read_s:.2f}", f"{monitor_s:.2f}", f"{(read_s + monitor_s) / size * 1e6:.2f}")  # fmt: skip
         console.print(lt)
     for line in notes:
         console.print(line)
