@@ -2,9 +2,9 @@
 samples/s, peak memory, a naive reference replay side by side, and cost against log length.
 
     python benchmarks/bench_replay.py                    # 600k samples (10 min at 1 kHz)
-    python benchmarks/bench_replay.py --quick            # smoke run: 20k samples, a few seconds
+    python benchmarks/bench_replay.py --quick            # smoke run: 20k samples (~20 s cold, ~6 s cached)
     python benchmarks/bench_replay.py --linearity        # also 60k and 600k end to end
-    python benchmarks/bench_replay.py --linearity --huge # and 3.6M samples (1 h; ~1 GB log, slow to write once)
+    python benchmarks/bench_replay.py --linearity --huge # and 3.6M samples (1 h of log: 1.9 GB, ~13 min to write once)
 
 The log: a flexible-joint Panda (q, dq, tau_J on /joint_states; theta, dtheta, tau_m on
 /motor_states; q_d, ground truth), all VII-B effects, multi-sine motion with a common period of
