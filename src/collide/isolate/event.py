@@ -167,14 +167,16 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
         raise ConfigError(f"baseline '{baseline}' unknown; use one of {', '.join(BASELINES)}")
     dt = float(t_s[1] - t_s[0]) if N > 1 else 0.0
     offset, note = _baseline(mu, i_detect, k_o, dt) if baseline == "pre-event" else (None, None)
-    if offset is not None:
-        mu = mu - offset
-    mu_norm = np.nan_to_num(np.linalg.norm(mu, axis=1), nan=0.0)
-    method, first, last, i_peak = settling_window(mu_norm, i_detect, i_end, k_o, dt)
-    sl = slice(first, last + 1)
+    # only the event's samples from here on: the cost of an event does not grow with the log
+    ev = slice(i_detect, i_end + 1)
+    q_ev, mu_ev = q[ev], mu[ev] if offset is None else mu[ev] - offset
+    mu_norm = np.nan_to_num(np.linalg.norm(mu_ev, axis=1), nan=0.0)
+    method, first, last, i_peak = settling_window(mu_norm, 0, i_end - i_detect, k_o, dt)
+    sl = slice(first, last + 1)  # within the event
     with np.errstate(invalid="ignore"):
-        q_set = np.nanmean(q[sl], axis=0, keepdims=True)
-        mu_set = np.nanmean(mu[sl], axis=0, keepdims=True)
+        q_set = np.nanmean(q_ev[sl], axis=0, keepdims=True)
+        mu_set = np.nanmean(mu_ev[sl], axis=0, keepdims=True)
+    first, last, i_peak = first + i_detect, last + i_detect, i_peak + i_detect
     b_set = _estimate_batch(robot, q_set, mu_set, link_index, tcp_frame, settings)
     settled = _contact_from_batch(robot, b_set, 0, mu_set[0], link_index, tcp_frame, settings)
     if method == "peak":
@@ -182,11 +184,10 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
     if note:
         settled = _with_note(settled, note)
 
-    ev = slice(i_detect, i_end + 1)
     # The surface search (rank-deficient J_i, ~20 ms per sample) runs for the settled
     # estimate only; the time series then holds NaN for links below 6.
-    b = _estimate_batch(robot, q[ev], mu[ev], link_index, tcp_frame, settings, search_surface=False)
-    peak_comp = _lag_compensated_peak(b, settled, mu[ev], dt, k_o) if tcp_frame is None else math.nan
+    b = _estimate_batch(robot, q_ev, mu_ev, link_index, tcp_frame, settings, search_surface=False)
+    peak_comp = _lag_compensated_peak(b, settled, mu_ev, dt, k_o) if tcp_frame is None else math.nan
     return EventEstimate(
         settled=settled,
         method=method,
@@ -197,7 +198,7 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
         force_world_n=b.force,
         contact_point_world_m=b.contact,
         confidence=b.confidence,
-        mu_norm=mu_norm[ev].copy(),
+        mu_norm=mu_norm,
         peak_force_n=_peak(b.force),
         peak_force_lag_compensated_n=peak_comp,
     )
