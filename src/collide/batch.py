@@ -268,12 +268,9 @@ def _init_worker(job: AnalysisJob, pin_threads: bool) -> None:
     """Build the worker's robot model once (pinocchio objects are not shared across processes)."""
     global _JOB, _MODEL
     if pin_threads:
-        import collide.robot
+        from collide.robot import set_threads
 
-        # one RNEA thread per worker: robot.py asks for min(2, cpu_count) threads explicitly,
-        # which OMP_NUM_THREADS does not limit
-        if hasattr(collide.robot, "_THREADS"):
-            collide.robot._THREADS = 1
+        set_threads(1)  # one RNEA thread per worker (OMP_NUM_THREADS does not limit Pinocchio's count)
     _JOB = job
     try:
         _MODEL = load_model(job)

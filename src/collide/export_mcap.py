@@ -150,7 +150,10 @@ def _joint_state_payloads(encode: Callable[[Any], bytes], t_ns: npt.NDArray[np.i
                        "effort": [0.0] * m})  # fmt: skip
     size = len(template)
     if m == 0 or template[-8 * m :] != bytes(8 * m) or template[:2] != b"\x00\x01":
-        raise AssertionError("unexpected JointState CDR layout")  # mcap_ros2 changed its encoding
+        raise ConfigError(  # mcap_ros2 changed its encoding: no silently wrong bytes
+            "mcap_ros2 encodes sensor_msgs/JointState in a layout --out-mcap does not know; "
+            "install the mcap-ros2-support version in collide's requirements, or leave out --out-mcap"
+        )
     dtype = np.dtype({"names": ["sec", "nsec", "effort"], "formats": ["<i4", "<u4", ("<f8", (m,))],
                       "offsets": [4, 8, size - 8 * m], "itemsize": size})  # fmt: skip
     buf = np.frombuffer(template * k, dtype=np.uint8).copy()  # bytes, not fields: keeps the gaps

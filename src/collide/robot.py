@@ -28,6 +28,16 @@ FloatArray = npt.NDArray[np.float64]
 
 PANDA_LOCKED_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 _THREADS = max(1, min(2, os.cpu_count() or 1))
+
+
+def set_threads(n: int) -> None:
+    """Threads of the batched RNEA (rneaInParallel) for models whose pools are built after this call.
+
+    Default min(2, CPUs). Worker processes of a batch set 1 so that they do not oversubscribe the
+    CPUs; OMP_NUM_THREADS does not reach it, the count is passed to Pinocchio explicitly.
+    """
+    global _THREADS
+    _THREADS = max(1, int(n))
 RNEA_CHUNK = 1 << 16  # samples per rneaInParallel call (bounds its temporary (n, chunk) arrays)
 MDOT_STEP = 2e-6  # step of the directional derivative of M along dq: balances O(h^2) truncation and
 # round-off (eps |p| / h); beta within ~4e-10 Nm of the exact C^T dq at |dq| ~ 1.7 rad/s (1e-6: 7e-10)
