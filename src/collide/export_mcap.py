@@ -36,6 +36,7 @@ from mcap_ros2._dynamic import (
 )
 
 from collide.analysis import Analysis, MonitorReport
+from collide.errors import ConfigError
 from collide.monitors import MonitorSettings
 from collide.outfile import atomic_output
 from collide.robot import RobotModel
