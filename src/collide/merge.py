@@ -228,7 +228,8 @@ def _monitor_result(source: str, log: Mapping[str, Any], m: Any) -> LogResult:
         events=len(events),
         compute_s=_num(m.get("compute_s", 0.0) or 0.0, source, "compute_s"),
         threshold_source=m.get("threshold_source") if isinstance(m.get("threshold_source"), str) else None,
-        isolates=any(isinstance(e, Mapping) and (e.get("link_index") or 0) > 0 for e in events),
+        isolates=any(isinstance(e, Mapping) and _count(e.get("link_index") or 0, source, "link_index") > 0
+                     for e in events),
     )
     score = m.get("score")
     if score is None:
