@@ -203,6 +203,24 @@ def test_analyze_out_mcap_one_log_and_several(tmp_path, logs):
     assert "/collide/momentum/force" not in free
 
 
+def test_analyze_out_mcap_same_name_in_one_folder(tmp_path, logs):
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    (folder / "run.mcap").write_bytes(logs["free"].read_bytes())
+    bag = folder / "run"  # a rosbag2 folder beside run.mcap: the same name below the common folder
+    bag.mkdir()
+    (bag / "run_0.mcap").write_bytes(logs["hit"].read_bytes())
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  version: 5\n  storage_identifier: mcap\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    r = runner.invoke(app, ["analyze", str(folder / "run.mcap"), str(bag), "--out-mcap", str(out)])
+    assert r.exit_code == EXIT_OK, r.output
+    assert sorted(p.name for p in out.iterdir()) == ["run-1.collide.mcap", "run-2.collide.mcap"]
+    _, free = _read(out / "run-1.collide.mcap")
+    _, hit = _read(out / "run-2.collide.mcap")
+    assert "/collide/momentum/force" not in free and len(hit["/collide/momentum/force"]) == 1
+
+
 def test_exit_codes(tmp_path, logs):
     hit, free = str(logs["hit"]), str(logs["free"])
     assert runner.invoke(app, ["analyze", free, "--fail-on-collision"]).exit_code == EXIT_OK

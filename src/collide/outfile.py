@@ -5,8 +5,9 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+from collections import Counter
 from pathlib import Path
-from typing import BinaryIO, Iterator
+from typing import BinaryIO, Iterator, Sequence
 
 from collide.errors import ConfigError
 
@@ -45,3 +46,9 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def numbered(names: Sequence[str]) -> list[str]:
+    """names with '-<k>' appended where a name occurs more than once (k: its 1-based position)."""
+    counts = Counter(names)
+    return [f"{name}-{k + 1}" if counts[name] > 1 else name for k, name in enumerate(names)]

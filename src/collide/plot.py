@@ -24,7 +24,7 @@ import numpy.typing as npt
 
 from collide.analysis import REFERENCE, Analysis, MonitorReport
 from collide.errors import ConfigError, MonitorError
-from collide.outfile import atomic_output
+from collide.outfile import atomic_output, numbered
 from collide.signals import Contact
 
 if TYPE_CHECKING:
@@ -79,12 +79,8 @@ def plot_paths(out: str | Path, logs: Sequence[str | Path]) -> list[Path]:
         raise ConfigError(f"cannot write '{out}': folder '{folder}' does not exist")
     if len(logs) <= 1:
         return [out]
-    stems = [Path(p).stem if Path(p).suffix else Path(p).name for p in logs]
-    paths = []
-    for k, stem in enumerate(stems):
-        name = f"{out.stem}-{stem}" + (f"-{k + 1}" if stems.count(stem) > 1 else "")
-        paths.append(out.with_name(name + out.suffix))
-    return paths
+    stems = numbered([Path(p).stem for p in logs])
+    return [out.with_name(f"{out.stem}-{stem}{out.suffix}") for stem in stems]
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = DPI) -> Path:

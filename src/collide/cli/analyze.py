@@ -56,6 +56,7 @@ from collide.cli.options import (
     parse_bindings,
     read_recording,
 )
+from collide.outfile import numbered
 from collide.plot import plot_paths
 from collide.report import (
     analyses_csv,
@@ -215,6 +216,7 @@ def mcap_outputs(out: Path, paths: list[Path]) -> dict[str, Path]:
     stems = [p.stem for p in paths]
     if len(set(stems)) < len(stems):  # same name in several folders: the path below their common folder
         stems = [Path(n.replace(os.sep, "_")).stem for n in short_names([str(p) for p in paths])]
+        stems = numbered(stems)  # a.mcap and a.csv in one folder: still one name, numbered as --plot does
     return {str(p): out / f"{stem}.collide.mcap" for p, stem in zip(paths, stems)}
 
 
