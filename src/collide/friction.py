@@ -336,7 +336,7 @@ def identify_friction(
             f"{cutoff:g} Hz high-pass; give longer collision-free logs or friction_highpass_hz=0"
         )
     y = -np.concatenate([d.r[d.keep] for d in data])  # want r + Phi~ theta = 0
-    y_hp = -np.concatenate([_highpass(d.r, d.dt, cutoff)[d.keep_hp] for d in data])
+    y_hp = -np.concatenate([_highpass(d.r, d.dt, cutoff)[d.keep_hp] for d in data]) if cutoff > 0 else y
     n = robot.n
     grid = (fixed,) if fixed is not None else VELOCITY_GRID
     theta = np.zeros((n, 2))
@@ -345,11 +345,14 @@ def identify_friction(
     best_sse = np.full(n, np.inf)
     for v_s in grid:
         observed = [observed_regressors(friction_regressors(d.dq, v_s), d.dt, settings.k_o) for d in data]
-        a_hp = np.concatenate([_highpass(o, d.dt, cutoff)[d.keep_hp] for o, d in zip(observed, data)])
+        a = np.concatenate([o[d.keep] for o, d in zip(observed, data)])
+        a_hp = a  # without high-pass keep_hp is keep: the fit's regressors are a itself
+        if cutoff > 0:
+            a_hp = np.concatenate([_highpass(o, d.dt, cutoff)[d.keep_hp] for o, d in zip(observed, data)])
         th, sse = _fit_nonnegative(a_hp, y_hp)  # stage 1 (the only one without high-pass)
         better = sse < best_sse
         theta[better], velocity[better], best_sse[better] = th[better], v_s, sse[better]
-        a_best[:, better] = np.concatenate([o[d.keep] for o, d in zip(observed, data)])[:, better]
+        a_best[:, better] = a[:, better]
     if cutoff > 0:  # stage 2: F_v with F_c fixed, on the unfiltered residual
         rest = y - a_best[..., 1] * theta[:, 1]
         gram = np.einsum("ki,ki->i", a_best[..., 0], a_best[..., 0])
