@@ -344,7 +344,11 @@ def _mark_events(ax: Axes, rep: MonitorReport, w0: float, w1: float) -> None:
 
 
 def _legend(fig: Figure, items: Sequence[tuple[str, str, str, str]]) -> None:
-    """A legend above the panels from (kind, color, style, label) items."""
+    """A legend below the panels from (kind, color, style, label) items.
+
+    kind: "span" (a shaded interval), "band" (a shaded band with dashed edges), "rule" (a thin
+    line: the comparison figure's threshold lines), "marker" (style: the marker), else a line.
+    """
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
@@ -354,6 +358,8 @@ def _legend(fig: Figure, items: Sequence[tuple[str, str, str, str]]) -> None:
             handles.append(Patch(facecolor=color, alpha=0.25, label=label))
         elif kind == "band":
             handles.append(Patch(facecolor=color, alpha=0.2, edgecolor=color, ls=style, label=label))
+        elif kind == "rule":
+            handles.append(Line2D([], [], color=color, ls=style, lw=1.2, label=label))
         elif kind == "marker":
             handles.append(Line2D([], [], color=color, marker=style, ls="none", ms=8, label=label))
         else:
@@ -496,7 +502,7 @@ def comparison_figure(
     fig.suptitle(title, fontsize=11)
     n_joints = max(r.result.residual.shape[1] for r in reps if r.result is not None)
     items = [("line", colors[i], "-", f"joint {i + 1}") for i in range(n_joints)]
-    items.append(("band", C_BAND, "--", "threshold ±ε (eq. 54)"))
+    items.append(("rule", C_BAND, "--", "threshold ±ε (eq. 54)"))
     if any(r.events for r in reps):
         items.append(("line", C_DETECT, "-", "detection (delay after onset)"))
     if contacts:
@@ -504,23 +510,8 @@ def comparison_figure(
         items.append(("span", C_CONTACT, "", "label interval" if labels else "ground-truth contact"))
     if loaded is not None:
         items.append(("line", C_TRUE, "--", f"true τ_ext,{loaded + 1} / ε_{loaded + 1} (most loaded joint)"))
-    _legend_wide(fig, items)
+    _legend(fig, items)
     return fig
-
-
-def _legend_wide(fig: Figure, items: Sequence[tuple[str, str, str, str]]) -> None:
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
-
-    handles: list[Any] = []
-    for kind, color, style, label in items:
-        if kind == "span":
-            handles.append(Patch(facecolor=color, alpha=0.25, label=label))
-        elif kind == "band":
-            handles.append(Line2D([], [], color=color, ls=style, lw=1.2, label=label))
-        else:
-            handles.append(Line2D([], [], color=color, ls=style, lw=1.5, label=label))
-    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6), fontsize=9, frameon=False)
 
 
 def _joint_colors(n: int) -> list[Any]:
