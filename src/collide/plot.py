@@ -500,8 +500,7 @@ def comparison_figure(
     if skipped:
         title += "\nnot run here: " + ", ".join(skipped)
     fig.suptitle(title, fontsize=11)
-    n_joints = max(r.result.residual.shape[1] for r in reps if r.result is not None)
-    items = [("line", colors[i], "-", f"joint {i + 1}") for i in range(n_joints)]
+    items = [("line", color, "-", f"joint {i + 1}") for i, color in enumerate(colors)]  # one per column
     items.append(("rule", C_BAND, "--", "threshold ±ε (eq. 54)"))
     if any(r.events for r in reps):
         items.append(("line", C_DETECT, "-", "detection (delay after onset)"))
