@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -143,18 +142,19 @@ def analyze(
     """
     set_verbosity(quiet, verbose)
     paths = expand_logs(logs)
-    mcap_paths = mcap_outputs(out_mcap, paths) if out_mcap is not None else None
-    plots = plot_paths(plot, paths) if plot is not None else []  # one per log; a bad path fails up front
+    # one output per log; a bad path fails up front
+    mcaps = mcap_outputs(out_mcap, paths) if out_mcap is not None else {}
+    plots = dict(zip(map(str, paths), plot_paths(plot, paths))) if plot is not None else {}
     model = build_robot(robot, urdf, package_dir)
+    # each log's plot and MCAP are written where it is analysed (a worker, for several logs), which
+    # then keeps only the summary: a batch of long logs does not hold every signal in memory
     job = AnalysisJob(
         robot=robot, urdf=urdf, package_dirs=tuple(package_dir or ()),
         monitors=tuple(monitor) if monitor else None,
         settings=build_settings(model, k_o, beta_method, variant, stiffness, thresholds),
         bindings=parse_bindings(signal), time_source=time, thresholds=thresholds, tcp_frame=tcp,
+        plots=plots, mcaps=mcaps, keep_series=False,
     )  # fmt: skip
-    # each log's plot and MCAP are written where it is analysed (a worker, for several logs), which
-    # then keeps only the summary: a batch of long logs does not hold every signal in memory
-    job = replace(job, plots=dict(zip(map(str, paths), plots)), mcaps=mcap_paths or {}, keep_series=False)
     failed: list[tuple[str, str]] = []
     outcomes: list[LogOutcome] = []
     if len(paths) == 1:  # one log: its tables; an error stops the command
