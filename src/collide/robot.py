@@ -38,6 +38,8 @@ def set_threads(n: int) -> None:
     """
     global _THREADS
     _THREADS = max(1, int(n))
+
+
 RNEA_CHUNK = 1 << 16  # samples per rneaInParallel call (bounds its temporary (n, chunk) arrays)
 MDOT_STEP = 2e-6  # step of the directional derivative of M along dq: balances O(h^2) truncation and
 # round-off (eps |p| / h); beta within ~4e-10 Nm of the exact C^T dq at |dq| ~ 1.7 rad/s (1e-6: 7e-10)
