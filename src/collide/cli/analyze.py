@@ -16,7 +16,7 @@ from rich.progress import (
     TimeElapsedColumn,
 )
 
-from collide.analysis import Analysis
+from collide.analysis import REFERENCE, Analysis
 from collide.batch import (
     AnalysisJob,
     LogOutcome,
@@ -55,6 +55,7 @@ from collide.cli.options import (
     parse_bindings,
     read_recording,
 )
+from collide.errors import ConfigError
 from collide.outfile import numbered
 from collide.plot import plot_paths
 from collide.report import (
@@ -191,8 +192,6 @@ def analyze(
 
 def collided(analyses: list[Analysis]) -> bool:
     """True when a monitor of ours (not the robot's own estimate) detected an event in some log."""
-    from collide.analysis import REFERENCE
-
     return any(m.events for a in analyses for m in a.monitors if m.name != REFERENCE)
 
 
@@ -202,8 +201,6 @@ def mcap_outputs(out: Path, paths: list[Path]) -> dict[str, Path]:
     Raises:
         ConfigError: several logs and out is not an existing folder; one log and out not .mcap.
     """
-    from collide.errors import ConfigError
-
     if len(paths) == 1 and not out.is_dir():
         if out.suffix != ".mcap":
             raise ConfigError(f"--out-mcap '{out}' must end in .mcap")
