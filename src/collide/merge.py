@@ -329,10 +329,9 @@ def merge(results: Iterable[LogResult], monitors: Sequence[str] | None = None,
         mine = [r for r in items if r.monitor == name]
         ran = [r for r in mine if r.skipped is None]
         scored = [r for r in ran if r.detected is not None]
-        per_log: list[int | None] = []
-        for log in logs:
-            counts = [r.events for r in ran if r.log == log]
-            per_log.append(sum(counts) if counts else None)
+        counts: dict[str, int] = {}  # events per log that ran it (summed when a log comes twice)
+        for r in ran:
+            counts[r.log] = counts.get(r.log, 0) + r.events
         rows.append(MergedRow(
             monitor=name,
             logs_run=len(ran),
@@ -341,7 +340,7 @@ def merge(results: Iterable[LogResult], monitors: Sequence[str] | None = None,
             samples=sum(r.n_samples for r in ran),
             compute_s=sum(r.compute_s for r in ran),
             events=sum(r.events for r in ran),
-            events_per_log=tuple(per_log),
+            events_per_log=tuple(counts.get(log) for log in logs),
             detected=sum(r.detected or 0 for r in scored) if scored else None,
             missed=sum(r.missed or 0 for r in scored) if scored else None,
             false=sum(r.false or 0 for r in scored) if scored else None,
