@@ -313,3 +313,13 @@ def test_paired_comparison_says_which_monitor_raised_the_alarm_first():
     p = paired(held, "fast", "slow", 0.3)
     assert (p.both, p.earlier, p.same, p.later, p.only_monitor, p.only_reference) == (2, 1, 1, 0, 0, 0)
     assert sorted(p.differences_s) == pytest.approx([-0.03, 0.0])
+
+
+def test_a_malformed_friction_table_names_its_thresholds_file(panda, tmp_path):
+    from collide.cli.options import build_settings
+    from collide.errors import ConfigError
+
+    path = tmp_path / "th.toml"
+    path.write_text('threshold = 1.0\n[friction]\nviscous = [0.1, 0.2]\ncoulomb = [0.1]\n')
+    with pytest.raises(ConfigError, match=r"^thresholds file '.*th\.toml': friction\.viscous: expected 7"):
+        build_settings(panda, 50.0, "rnea", "raw", None, path)

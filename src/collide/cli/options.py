@@ -149,7 +149,10 @@ def build_settings(
 
         table = friction_table(thresholds)
         if table is not None:
-            friction = FrictionModel.from_toml(table, robot.n)
+            try:
+                friction = FrictionModel.from_toml(table, robot.n)
+            except ConfigError as err:  # say which file: the model's own message does not know it
+                raise ConfigError(f"thresholds file '{thresholds}': {err}") from None
     return MonitorSettings(
         k_o=k_o, beta_method=beta_method, variant=variant, joint_stiffness=k_j, friction=friction
     )
