@@ -194,3 +194,23 @@ def test_analyze_and_compare_write_their_plots_end_to_end(tmp_path):
     assert r.exit_code == 1 and "folder" in r.output and "does not exist" in r.output
     assert sorted(p.name for p in tmp_path.glob("*.png")) == ["a-bag.png", "a-hit-at-rest.png", "a-hit-link6.png", "c.png"]
     assert not list(tmp_path.glob(".*")), "a temporary file was left behind"
+
+
+def test_analyze_plot_monitor_chooses_what_the_plot_draws(tmp_path):
+    from typer.testing import CliRunner
+
+    from collide.cli import app
+
+    runner = CliRunner()
+    both = ["analyze", str(HIT), "-m", "momentum", "-m", "energy", "--plot"]
+    r = runner.invoke(app, [*both, str(tmp_path / "first.png")], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, [*both, str(tmp_path / "energy.png"), "--plot-monitor", "energy"], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    first, energy = _png(tmp_path / "first.png"), _png(tmp_path / "energy.png")
+    assert energy.shape[1] >= 1000 and energy.shape[0] >= 600 and energy.std() > 20.0
+    assert first.shape != energy.shape or not np.array_equal(first, energy)  # another monitor drawn
+    r = runner.invoke(app, ["analyze", str(HIT), "--plot", str(tmp_path / "x.png"), "--plot-monitor", "velocity"])
+    assert r.exit_code == 1 and "cannot plot monitor 'velocity'" in r.output and not (tmp_path / "x.png").exists()
+    r = runner.invoke(app, ["analyze", str(HIT), "--plot-monitor", "energy"])
+    assert r.exit_code == 1 and "--plot-monitor needs --plot" in r.output

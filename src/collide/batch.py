@@ -135,6 +135,7 @@ class AnalysisJob:
     thresholds: Path | None = None
     tcp_frame: str | None = None
     plots: Mapping[str, Path] = field(default_factory=dict)  # input log path -> PNG (--plot)
+    plot_monitor: str | None = None  # the monitor the plot draws (None: the first that ran)
     mcaps: Mapping[str, Path] = field(default_factory=dict)  # input log path -> MCAP (--out-mcap)
     keep_series: bool = True  # False: outcomes drop the per-sample arrays (analysis.without_series)
 
@@ -254,7 +255,7 @@ def write_log_outputs(path: Path, analysis: Analysis, model: RobotModel, job: An
     if key in job.plots:
         from collide.plot import write_analysis_plot
 
-        written.append(write_analysis_plot(analysis, job.plots[key]))
+        written.append(write_analysis_plot(analysis, job.plots[key], job.plot_monitor))
     return tuple(written)
 
 

@@ -133,6 +133,10 @@ def analyze(
             "or label intervals, true τ_ext and the robot's estimate; several logs: one OUT-<log stem>.png each.",
         ),
     ] = None,
+    plot_monitor: Annotated[
+        Optional[str],
+        typer.Option("--plot-monitor", help="The monitor --plot draws (default: the first that ran)."),
+    ] = None,
     quiet: QuietOpt = False,
     verbose: VerboseOpt = False,
 ) -> None:
@@ -146,6 +150,8 @@ def analyze(
     # one output per log; a bad path fails up front
     mcaps = mcap_outputs(out_mcap, paths) if out_mcap is not None else {}
     plots = dict(zip(map(str, paths), plot_paths(plot, paths))) if plot is not None else {}
+    if plot_monitor is not None and plot is None:
+        raise ConfigError("--plot-monitor needs --plot OUT.png")
     model = build_robot(robot, urdf, package_dir)
     # each log's plot and MCAP are written where it is analysed (a worker, for several logs), which
     # then keeps only the summary: a batch of long logs does not hold every signal in memory
@@ -154,7 +160,7 @@ def analyze(
         monitors=tuple(monitor) if monitor else None,
         settings=build_settings(model, k_o, beta_method, variant, stiffness, thresholds),
         bindings=parse_bindings(signal), time_source=time, thresholds=thresholds, tcp_frame=tcp,
-        plots=plots, mcaps=mcaps, keep_series=False,
+        plots=plots, plot_monitor=plot_monitor, mcaps=mcaps, keep_series=False,
     )  # fmt: skip
     failed: list[tuple[str, str]] = []
     outcomes: list[LogOutcome] = []
