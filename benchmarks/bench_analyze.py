@@ -26,8 +26,7 @@ def main() -> None:
     seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 30.0
     base = PRESETS["sine-free"]
     hits = tuple(
-        ContactSpec(link=4 + (k % 4), peak_force_n=40.0, t_start_s=1.0 + 2.0 * k, duration_s=0.05,
-                    profile="half-sine")  # fmt: skip
+        ContactSpec(link=4 + (k % 4), peak_force_n=40.0, t_start_s=1.0 + 2.0 * k, duration_s=0.05, profile="half-sine")
         for k in range(int((seconds - 1.0) // 2.0))
     )
     scenario = type(base)(**{**base.__dict__, "duration_s": seconds, "contacts": hits, "name": "bench"})
@@ -46,8 +45,9 @@ def main() -> None:
             a = run_analysis(rec, robot, ["momentum"], MonitorSettings(), isolate_contacts=isolate)
             rows.append((isolate, time.perf_counter() - t0, a))
     n = rec.n_samples
-    table = Table(title=f"collide analyze, {seconds:g} s at 1 kHz ({n} samples, {len(hits)} hits)",
-                  title_justify="left")  # fmt: skip
+    table = Table(
+        title=f"collide analyze, {seconds:g} s at 1 kHz ({n} samples, {len(hits)} hits)", title_justify="left"
+    )
     for col in ("stage", "s", "µs/sample"):
         table.add_column(col, justify="left" if col == "stage" else "right")
     table.add_row("(simulate + write, not part of analyze)", f"{t_sim:.2f}", "")
@@ -61,8 +61,10 @@ def main() -> None:
     Console().print(f"peak resident memory of this process: {peak_mb:.0f} MB")
     score = rows[-1][2].monitors[0].score
     if score is not None:
-        Console().print(f"detected {score.detected}/{score.detected + score.missed}, false {score.false}, "
-                        f"link right {score.link_correct}/{score.link_total}")  # fmt: skip
+        Console().print(
+            f"detected {score.detected}/{score.detected + score.missed}, false {score.false}, "
+            f"link right {score.link_correct}/{score.link_total}"
+        )
 
 
 if __name__ == "__main__":

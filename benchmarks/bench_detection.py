@@ -37,8 +37,7 @@ def main() -> None:
                   title_justify="left")  # fmt: skip
     for col in ("scenario", "monitor", "thresholds", "contacts", "found", "false",
                 "delay med/max [ms]", "lag med [ms]", "link ok"):  # fmt: skip
-        table.add_column(col, justify="left" if col in ("scenario", "monitor", "thresholds") else "right",
-                         no_wrap=True)
+        table.add_column(col, justify="left" if col in ("scenario", "monitor", "thresholds") else "right", no_wrap=True)
     for name, preset in PRESETS.items():
         recs = [simulate(dataclasses.replace(preset, seed=s)).recording for s in range(args.seeds)]
         monitor = args.monitor or default_monitor(recs[0])

@@ -56,7 +56,10 @@ def main() -> None:
         ("per-sample Python loop: crba, computeCoriolisMatrix, gravity", rate(loop_beta, n_loop, 1)),
         ("batch p = M dq (parallel RNEA)", rate(lambda: robot.momentum(q, dq), n)),
         ("batch beta = NE(q, dq, 0) - Mdot dq (3 parallel RNEA)", rate(lambda: robot.beta(q, dq), n)),
-        ("observer recursion only (vectorised first-order filter)", rate(lambda: first_order_observer(q, tau, 1e-3, 50.0), n)),
+        (
+            "observer recursion only (vectorised first-order filter)",
+            rate(lambda: first_order_observer(q, tau, 1e-3, 50.0), n),
+        ),
         ("momentum monitor end to end", rate(lambda: get_monitor("momentum").run(rec, robot, MonitorSettings()), n)),
     ]
     table = Table(title=f"batch dynamics, Panda, N = {n}, {pin.__version__=}", title_justify="left")

@@ -65,7 +65,9 @@ def _free_logs(robot: RobotModel, effects: Effects) -> tuple[list[Recording], li
     ]
     held = [
         simulate(replace(PRESETS["free-motion"], effects=effects), seed=2, robot=robot),
-        simulate(Scenario(name="slow-swing", duration_s=3.0, trajectory=SLOW_SWING, effects=effects), seed=3, robot=robot),
+        simulate(
+            Scenario(name="slow-swing", duration_s=3.0, trajectory=SLOW_SWING, effects=effects), seed=3, robot=robot
+        ),
     ]
     return [r.recording for r in ident], [r.recording for r in held]
 
@@ -152,8 +154,15 @@ def main() -> None:
             )
         summary.append((label, float(np.median(1 - comp_eps / raw_eps)) * 100, total))
 
-        hits = Table(title=f"\\[{label}] weak push on link 4, 0.4 s ramp-hold-release during the move", title_justify="left")
-        for col in ("force [N]", "peak |tau_ext| j1..7 [Nm]", "raw: found / false / delay", "comp: found / false / delay"):
+        hits = Table(
+            title=f"\\[{label}] weak push on link 4, 0.4 s ramp-hold-release during the move", title_justify="left"
+        )
+        for col in (
+            "force [N]",
+            "peak |tau_ext| j1..7 [Nm]",
+            "raw: found / false / delay",
+            "comp: found / false / delay",
+        ):
             hits.add_column(col, justify="right", no_wrap=True)
         for force in FORCES_N:
             sc = replace(
@@ -168,7 +177,9 @@ def main() -> None:
             cells = []
             for s, eps in ((settings, raw_eps), (comp, comp_eps)):
                 found, false, delay = _detected(rec, _residual(robot, rec, s), eps)
-                cells.append(f"{'yes' if found else 'no'} / {false} / " + (f"{delay:.0f} ms" if delay is not None else "–"))
+                cells.append(
+                    f"{'yes' if found else 'no'} / {false} / " + (f"{delay:.0f} ms" if delay is not None else "–")
+                )
             hits.add_row(f"{force:g}", " ".join(f"{v:.2f}" for v in peak), *cells)
         console.print(hits)
         console.print(f"\\[{label}] {time.perf_counter() - start:.1f} s (simulation included)\n")

@@ -105,8 +105,12 @@ def bench_ideal_static(console: Console, robot: RobotModel, count: int) -> None:
                 pe.append(np.linalg.norm(est.contact_point_world_m - pw))
                 fe.append(np.linalg.norm(est.force_world_n - f))
         table.add_row(
-            str(link), str(used), str(n_rank), str(n_ok),
-            f"{max(pe):.1e}" if pe else "-", f"{max(fe):.1e}" if fe else "-",
+            str(link),
+            str(used),
+            str(n_rank),
+            str(n_ok),
+            f"{max(pe):.1e}" if pe else "-",
+            f"{max(fe):.1e}" if fe else "-",
             f"{np.median(cost) * 1e3:.2f}",
         )
     console.print(table)
@@ -151,13 +155,19 @@ def _score(ev, gt, t_s: np.ndarray) -> tuple[float, ...]:  # type: ignore[no-unt
     f_true = np.asarray(gt.force_world_n)
     spec = ContactSpec(t_start_s=gt.t_start_s, duration_s=gt.t_end_s - gt.t_start_s, profile=gt.profile)
     scale = float(np.mean(spec.profile_at(t_s[ev.window[0] : ev.window[1] + 1])))
-    pe = (float(np.linalg.norm(est.contact_point_link_m - np.asarray(gt.point_link_m)))
-          if est.contact_point_link_m is not None else math.nan)
+    pe = (
+        float(np.linalg.norm(est.contact_point_link_m - np.asarray(gt.point_link_m)))
+        if est.contact_point_link_m is not None
+        else math.nan
+    )
     if est.force_world_n is not None:
         ae = angle_deg(est.force_world_n, f_true)
         # a window after the contact (the residual's decay) has no true force to compare with
-        me = (abs(np.linalg.norm(est.force_world_n) / (scale * np.linalg.norm(f_true)) - 1.0) * 100
-              if scale > 0.05 else math.nan)
+        me = (
+            abs(np.linalg.norm(est.force_world_n) / (scale * np.linalg.norm(f_true)) - 1.0) * 100
+            if scale > 0.05
+            else math.nan
+        )
     else:
         ae = me = math.nan
     peak_ratio = ev.peak_force_n / float(np.linalg.norm(f_true))
@@ -174,11 +184,25 @@ def bench_simulated(console: Console, robot: RobotModel, seeds: int, quick: bool
     links = (4, 5, 6, 7)
     settings = MonitorSettings(k_o=K_O)
     monitor = get_monitor("momentum")
-    headers = ("effect", "profile", "link", "cases", "located", "point err med \\[mm]",
-               "p90 \\[mm]", "force dir err med \\[deg]", "|F| err med \\[%]", "conf med", "peak |F| / true", "lag-comp. peak / true")
+    headers = (
+        "effect",
+        "profile",
+        "link",
+        "cases",
+        "located",
+        "point err med \\[mm]",
+        "p90 \\[mm]",
+        "force dir err med \\[deg]",
+        "|F| err med \\[%]",
+        "conf med",
+        "peak |F| / true",
+        "lag-comp. peak / true",
+    )
     oracle = Table(title=f"simulated logs, oracle event window and link, momentum observer K_O={K_O:g}")
-    pipe = Table(title="simulated logs, pipeline: detect_events (thresholds eq. 54 from a contact-free run "
-                       "of the same motion: max|mu| + 0.2 Nm) -> i_c, window")
+    pipe = Table(
+        title="simulated logs, pipeline: detect_events (thresholds eq. 54 from a contact-free run "
+        "of the same motion: max|mu| + 0.2 Nm) -> i_c, window"
+    )
     for t in (oracle, pipe):
         for col in headers:
             t.add_column(col, justify="right")
@@ -202,13 +226,15 @@ def bench_simulated(console: Console, robot: RobotModel, seeds: int, quick: bool
                     i1 = int(round(gt.t_end_s / dt))
                     ev = estimate_event(robot, rec["q"], mu, rec.t_s, i0, i1, link, K_O)
                     o_errs.append(_score(ev, gt, rec.t_s))
-                    events = [e for e in detect_events(rec.t_s, mu, calibrated)
-                              if e.i_end >= i0 and e.i_detect <= i1 + int(0.1 / dt)]
+                    events = [
+                        e
+                        for e in detect_events(rec.t_s, mu, calibrated)
+                        if e.i_end >= i0 and e.i_detect <= i1 + int(0.1 / dt)
+                    ]
                     if events and events[0].link_index >= 1:
                         e = events[0]
                         correct += e.link_index == link
-                        pev = estimate_event(robot, rec["q"], mu, rec.t_s, e.i_detect, e.i_end,
-                                             e.link_index, K_O)
+                        pev = estimate_event(robot, rec["q"], mu, rec.t_s, e.i_detect, e.i_end, e.link_index, K_O)
                         sc = _score(pev, gt, rec.t_s)
                         p_errs.append(sc if e.link_index == link else (math.nan,) + sc[1:])
                 oracle.add_row(eff_name, profile, str(link), *_row(o_errs))
@@ -235,10 +261,22 @@ def bench_real(console: Console, robot: RobotModel) -> None:
     if not DATA.is_dir():
         console.print(f"[yellow]real data skipped: {DATA} not found[/yellow]")
         return
-    table = Table(title="franka-tactile (real Panda at rest, tau_ext = g(q) - tau_J), touches = detected events overlapping label==1")
-    for col in ("file", "touches", "events", "i_c counts", "rank-6 events", "line hits mesh",
-                "|F| med \\[N]", "|F| range \\[N]", "conf med (rank 6)", "rank<6: |f| lower bound med \\[N]",
-                "rank<6: ambiguity med \\[cm]"):
+    table = Table(
+        title="franka-tactile (real Panda at rest, tau_ext = g(q) - tau_J), touches = detected events overlapping label==1"
+    )
+    for col in (
+        "file",
+        "touches",
+        "events",
+        "i_c counts",
+        "rank-6 events",
+        "line hits mesh",
+        "|F| med \\[N]",
+        "|F| range \\[N]",
+        "conf med (rank 6)",
+        "rank<6: |f| lower bound med \\[N]",
+        "rank<6: ambiguity med \\[cm]",
+    ):
         table.add_column(col, justify="right")
     for path in sorted(DATA.glob("*.csv")):
         t, q, mu, label = franka_tactile(path, robot)
@@ -262,7 +300,12 @@ def bench_real(console: Console, robot: RobotModel) -> None:
                 amb.append(est.ambiguity_m * 100)
         counts = ", ".join(f"{k}:{ic.count(k)}" for k in sorted(set(ic)))
         table.add_row(
-            path.stem, str(touches), str(len(events)), counts, str(full), f"{hits}/{full}",
+            path.stem,
+            str(touches),
+            str(len(events)),
+            counts,
+            str(full),
+            f"{hits}/{full}",
             f"{np.median(forces):.1f}" if forces else "-",
             f"{min(forces):.1f}-{max(forces):.1f}" if forces else "-",
             f"{np.median(conf):.2f}" if conf else "-",

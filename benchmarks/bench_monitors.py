@@ -75,12 +75,30 @@ def main() -> None:
         rows.append((name, kind, cost_us(lambda: monitor.run(log, robot, base), n)))
     for method in ("ne-fd", "coriolis"):
         s = replace(base, beta_method=method)
-        rows.append((f"momentum, beta {method}", "rigid, tau_m", cost_us(lambda: get_monitor("momentum").run(rigid, robot, s), n)))
+        rows.append(
+            (
+                f"momentum, beta {method}",
+                "rigid, tau_m",
+                cost_us(lambda: get_monitor("momentum").run(rigid, robot, s), n),
+            )
+        )
     for variant in ("highpass", "difference"):
         s = replace(base, variant=variant)
-        rows.append((f"momentum, variant {variant}", "rigid, tau_m", cost_us(lambda: get_monitor("momentum").run(rigid, robot, s), n)))
+        rows.append(
+            (
+                f"momentum, variant {variant}",
+                "rigid, tau_m",
+                cost_us(lambda: get_monitor("momentum").run(rigid, robot, s), n),
+            )
+        )
     s = replace(base, options={"energy_form": "kinetic"})
-    rows.append(("energy, kinetic form (eq. 28)", "rigid, tau_m", cost_us(lambda: get_monitor("energy").run(rigid, robot, s), n)))
+    rows.append(
+        (
+            "energy, kinetic form (eq. 28)",
+            "rigid, tau_m",
+            cost_us(lambda: get_monitor("energy").run(rigid, robot, s), n),
+        )
+    )
     table = Table(
         title=f"monitor cost, Panda, {seconds:g} s at {rate_hz:g} Hz (N = {n}), pin {pin.__version__}, best of 3",
         title_justify="left",

@@ -50,7 +50,8 @@ T0 = 1_700_000_000 * 10**9
 
 
 def _cdr_template(
-    filled: tuple[bool, ...] = (True, True, True), frame: str = "",
+    filled: tuple[bool, ...] = (True, True, True),
+    frame: str = "",
 ) -> tuple[bytearray, list[int]]:
     """A JointState CDR message and the payload offsets of its filled arrays (position, velocity, effort)."""
     out = bytearray(b"\x00\x01\x00\x00")
@@ -125,7 +126,9 @@ def _rosbags_msgs(n: int, ros1: bool):  # type: ignore[no-untyped-def]
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.LATEST)
-    JS, H, Tm = (ts.types[k] for k in ("sensor_msgs/msg/JointState", "std_msgs/msg/Header", "builtin_interfaces/msg/Time"))
+    JS, H, Tm = (
+        ts.types[k] for k in ("sensor_msgs/msg/JointState", "std_msgs/msg/Header", "builtin_interfaces/msg/Time")
+    )
     q = _values(n)
     for i in range(n):
         t = T0 + i * 1_000_000
@@ -194,8 +197,10 @@ def _best(fn: Callable[[], object], repeat: int) -> float:
 def _scan_decode(path: Path, topics: tuple[str, ...] = ("/joint_states",)) -> None:
     src = McapSource(str(path))
     src.topics()
-    fields = {t: [f for f, on in zip(("position", "velocity", "effort"), INTERLEAVED.get(t, ((True,) * 3, ""))[0]) if on]
-              for t in topics}
+    fields = {
+        t: [f for f, on in zip(("position", "velocity", "effort"), INTERLEAVED.get(t, ((True,) * 3, ""))[0]) if on]
+        for t in topics
+    }
     src.read([parse_path(f"{t}.{f}") for t in topics for f in fields[t]], "log")
 
 
@@ -219,8 +224,12 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=200_000, help="messages on the fast path")
     ap.add_argument("--n-slow", type=int, default=20_000, help="messages on the exact paths")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--only", choices=("all", "fast", "interleaved"), default="all",
-                    help="fast: the single-channel fast-path rows; interleaved: the 2- and 4-channel rows")
+    ap.add_argument(
+        "--only",
+        choices=("all", "fast", "interleaved"),
+        default="all",
+        help="fast: the single-channel fast-path rows; interleaved: the 2- and 4-channel rows",
+    )
     ap.add_argument("--log", help="also time read_log on this MCAP (e.g. a simulator log)")
     args = ap.parse_args()
     if args.log:
@@ -242,7 +251,9 @@ def main() -> None:
                     p = write_ros2_mcap(d / f"inter{k}-{comp}.mcap", args.n, comp, topics)
                     n = (args.n // k) * k
                     a = _best(lambda p=p, topics=topics: _scan_decode(p, topics), args.repeat)
-                    b = _best(lambda p=p, topics=topics: read_log(p, bindings=_interleaved_bindings(topics)), args.repeat)
+                    b = _best(
+                        lambda p=p, topics=topics: read_log(p, bindings=_interleaved_bindings(topics)), args.repeat
+                    )
                     rows.append((f"ROS 2 MCAP, {k} topics interleaved", comp, n, n / a, n / b))
         if args.only == "all":
             for comp in ("none", "zstd"):

@@ -49,8 +49,16 @@ HITS = (  # (link, peak N, start s within the window, duration s, profile)
     (7, 20.0, 14.5, 0.3, "ramp-hold-release"),
 )
 LOG_VERSION = "1"  # bump when the log recipe changes (invalidates the cache)
-RIGID_MONITORS = ("abs-torque", "torque-change", "torque-tube", "energy", "direct",
-                  "inverse-dynamics", "velocity", "momentum")  # fmt: skip  (Table I rows of compare)
+RIGID_MONITORS = (
+    "abs-torque",
+    "torque-change",
+    "torque-tube",
+    "energy",
+    "direct",
+    "inverse-dynamics",
+    "velocity",
+    "momentum",
+)  # fmt: skip  (Table I rows of compare)
 
 
 # ---------------------------------------------------------------- the log
@@ -192,7 +200,9 @@ print(t1 - t0, time.perf_counter() - t1)
 
 def run_replay(path: Path, monitor: str) -> tuple[float, float]:
     """(read_log s, monitor s) in a fresh child Python, so the sizes do not share one heap."""
-    out = subprocess.run([sys.executable, "-c", _REPLAY, str(path), monitor], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", _REPLAY, str(path), monitor], capture_output=True, text=True, check=True
+    )
     read_s, monitor_s = (float(x) for x in out.stdout.split())
     return read_s, monitor_s
 

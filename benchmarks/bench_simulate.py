@@ -28,8 +28,18 @@ def main() -> None:
     ap.add_argument("--robot", default="panda", help="comma list of built-in robots")
     args = ap.parse_args()
     table = Table(title=f"collide simulate, {args.duration:g} s per run, 1 kHz log")
-    for col in ("robot", "preset", "model", "dt int. \\[µs]", "sim \\[s]", "wall \\[s]", "sim s / wall s",
-                "write \\[s]", "msg/s", "MB"):
+    for col in (
+        "robot",
+        "preset",
+        "model",
+        "dt int. \\[µs]",
+        "sim \\[s]",
+        "wall \\[s]",
+        "sim s / wall s",
+        "write \\[s]",
+        "msg/s",
+        "MB",
+    ):
         table.add_column(col, justify="left" if col in ("robot", "preset", "model") else "right")
     runs = [(robot, name) for robot in args.robot.split(",") for name in args.presets.split(",")]
     with tempfile.TemporaryDirectory() as tmp:

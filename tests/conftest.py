@@ -25,6 +25,4 @@ def panda():
 
 def requires_franka_tactile() -> pytest.MarkDecorator:
     """Skip unless ../shared/datasets/franka-tactile is present (it is not shipped with the repo)."""
-    return pytest.mark.skipif(
-        not FRANKA_TACTILE.is_dir(), reason=f"real dataset not present at {FRANKA_TACTILE}"
-    )
+    return pytest.mark.skipif(not FRANKA_TACTILE.is_dir(), reason=f"real dataset not present at {FRANKA_TACTILE}")

@@ -144,7 +144,9 @@ def test_jobs_2_gives_the_results_of_jobs_1_in_input_order(batch) -> None:  # ty
     paths, serial, parallel = batch
     assert [o.path for o in serial] == [o.path for o in parallel] == paths
     assert [_comparable(o) for o in parallel] == [_comparable(o) for o in serial]
-    assert [o.analysis.recording.path for o in parallel if o.analysis] == [str(p) for i, p in enumerate(paths) if i != 2]
+    assert [o.analysis.recording.path for o in parallel if o.analysis] == [
+        str(p) for i, p in enumerate(paths) if i != 2
+    ]
 
 
 def test_lean_outcomes_keep_the_report_and_drop_the_arrays(batch) -> None:  # type: ignore[no-untyped-def]

@@ -137,7 +137,7 @@ def test_leave_one_log_out_counts_false_events_per_minute():
     quiet = [rng.normal(0.0, 0.03, (6000, 2)) for _ in range(2)]  # 60 s at 100 Hz
     bursts = rng.normal(0.0, 0.03, (6000, 2))
     bursts[1000:1010, 0] += 0.6  # two short unlabelled bursts in a 'collision-free' log
-    bursts[4000:1010 + 3000, 1] -= 0.6
+    bursts[4000 : 1010 + 3000, 1] -= 0.6
     runs = [_synthetic(quiet[0], "a"), _synthetic(bursts, "b"), _synthetic(quiet[1], "c")]
     held = {h.log: h for h in holdout("m", "Nm", runs, margins=(0.1,))}
     # b held out: thresholds from a and c (~0.12 + 0.1 Nm) -> both bursts are false events
@@ -194,10 +194,10 @@ def test_old_threshold_files_still_load(tmp_path):
     th = load_thresholds(flat, "anything", 3)
     assert np.allclose(th.values, 2.0) and th.center is None
     bad = tmp_path / "bad.toml"
-    bad.write_text('[monitors.m]\nthreshold = [1, 1]\ncenter = [0.1, 0.2, 0.3]\n')
+    bad.write_text("[monitors.m]\nthreshold = [1, 1]\ncenter = [0.1, 0.2, 0.3]\n")
     with pytest.raises(ConfigError, match="center must be 2 finite values"):
         load_thresholds(bad, "m", 2)
-    bad.write_text('[monitors.m]\nthreshold = [1, 1]\nsettle_s = -1\n')
+    bad.write_text("[monitors.m]\nthreshold = [1, 1]\nsettle_s = -1\n")
     with pytest.raises(ConfigError, match="settle_s"):
         load_thresholds(bad, "m", 2)
 
@@ -211,7 +211,13 @@ def test_label_zero_stretches_of_a_table_log_calibrate_and_the_bias_is_measured(
     tau[:, 0] += 0.4  # a static bias on joint 1 (model error)
     label = ((t >= 1.5) & (t < 2.0)).astype(int)
     tau[label == 1, 1] -= 3.0  # the touch
-    cols = ["time", *[f"q{i}" for i in range(7)], *[f"dq{i}" for i in range(7)], *[f"tau_J{i}" for i in range(7)], "label"]
+    cols = [
+        "time",
+        *[f"q{i}" for i in range(7)],
+        *[f"dq{i}" for i in range(7)],
+        *[f"tau_J{i}" for i in range(7)],
+        "label",
+    ]
     data = np.column_stack([t, q, np.zeros((n, 7)), tau, label])
     path = tmp_path / "touch.csv"
     np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.9g")
@@ -253,7 +259,11 @@ def test_franka_touches_caught_like_the_robots_own_estimate_no_later(panda):
         runs = []
         for csv in sorted(FRANKA_TACTILE.glob("touch_*.csv")):
             rec = read_log(csv, joint_names=panda.joint_names)
-            mu = rec["tau_ext_ref"] if name == "tau_ext_ref" else get_monitor(name).run(rec, panda, MonitorSettings()).residual
+            mu = (
+                rec["tau_ext_ref"]
+                if name == "tau_ext_ref"
+                else get_monitor(name).run(rec, panda, MonitorSettings()).residual
+            )
             runs.append(make_run(rec, mu, 50.0))
         held += holdout(name, "Nm", runs, margins=(0.3,), bias="median")
         (rows[name],) = roc([h for h in held if h.monitor == name])
@@ -293,7 +303,9 @@ def test_friction_is_identified_first_stored_with_the_thresholds_and_read_back(t
     assert build_settings(panda, 50.0, "rnea", "raw", None).friction is None
     # the compensated direct residual (eq. 31 with tau - tau_F_hat) is what the file's thresholds bound
     plain = tmp_path / "plain.toml"
-    r = runner.invoke(app, ["calibrate-threshold", *map(str, logs), "-m", "direct", "--out", str(plain), "--no-validate"])
+    r = runner.invoke(
+        app, ["calibrate-threshold", *map(str, logs), "-m", "direct", "--out", str(plain), "--no-validate"]
+    )
     assert r.exit_code == 0, r.output
     with_f = np.asarray(doc["monitors"]["direct"]["mu_max"])
     without = np.asarray(tomllib.loads(plain.read_text())["monitors"]["direct"]["mu_max"])
@@ -320,6 +332,6 @@ def test_a_malformed_friction_table_names_its_thresholds_file(panda, tmp_path):
     from collide.errors import ConfigError
 
     path = tmp_path / "th.toml"
-    path.write_text('threshold = 1.0\n[friction]\nviscous = [0.1, 0.2]\ncoulomb = [0.1]\n')
+    path.write_text("threshold = 1.0\n[friction]\nviscous = [0.1, 0.2]\ncoulomb = [0.1]\n")
     with pytest.raises(ConfigError, match=r"^thresholds file '.*th\.toml': friction\.viscous: expected 7"):
         build_settings(panda, 50.0, "rnea", "raw", None, path)

@@ -73,7 +73,7 @@ def test_calibrated_thresholds_detect_the_hit_and_stay_quiet_on_free_motion(tmp_
     th = tmp_path / "th.toml"
     r = _run("calibrate-threshold", str(SAMPLES / "free-motion.mcap"), "--out", str(th), "--margin", "1.0")
     assert r.exit_code == 0, r.output
-    assert "[monitors.\"momentum\"]" in th.read_text()
+    assert '[monitors."momentum"]' in th.read_text()
     out = tmp_path / "a.json"
     r = _run("analyze", str(SAMPLES / "hit-moving.mcap"), str(SAMPLES / "free-motion.mcap"),
              "--thresholds", str(th), "--json", str(out))  # fmt: skip
@@ -110,7 +110,9 @@ def test_bad_input_is_one_error_line_and_exit_1(tmp_path, args, message):
 
 def test_calibrate_margin_must_be_a_finite_number(tmp_path):
     out = tmp_path / "th.toml"
-    r = runner.invoke(app, ["calibrate-threshold", str(SAMPLES / "free-motion.mcap"), "--margin", "nan", "-o", str(out)])
+    r = runner.invoke(
+        app, ["calibrate-threshold", str(SAMPLES / "free-motion.mcap"), "--margin", "nan", "-o", str(out)]
+    )
     assert r.exit_code == 1 and "finite number >= 0" in r.output and not out.exists(), r.output
 
 

@@ -11,20 +11,20 @@ import pytest
 from typer.testing import CliRunner
 
 from collide.cli import app
-from conftest import FRANKA_TACTILE, requires_franka_tactile
 from collide.compare import PAPER_TABLE, classify_contact, compare_monitors
 from collide.monitors import MONITORS, MonitorSettings
 from collide.simulate import Q_READY, ContactSpec, Scenario, Trajectory, simulate, write_log
+from conftest import FRANKA_TACTILE, requires_franka_tactile
 
 TURN_J1 = Trajectory(kind="quintic", q0=Q_READY, q1=(0.9,) + tuple(Q_READY[1:]), t0_s=0.1, T_s=1.1)
 HOLD = Trajectory(kind="hold", q0=Q_READY)
 
 
-def _scenario(name: str, trajectory: Trajectory, direction=None, contact: bool = True,
-              point=(0.0, -0.08, 0.0)) -> Scenario:  # fmt: skip
+def _scenario(
+    name: str, trajectory: Trajectory, direction=None, contact: bool = True, point=(0.0, -0.08, 0.0)
+) -> Scenario:
     contacts = (
-        (ContactSpec(link=4, peak_force_n=50.0, t_start_s=0.4, duration_s=0.4, direction_world=direction,
-                     point=point),)  # fmt: skip
+        (ContactSpec(link=4, peak_force_n=50.0, t_start_s=0.4, duration_s=0.4, direction_world=direction, point=point),)
         if contact
         else ()
     )
@@ -74,8 +74,17 @@ def test_compare_rows(panda, sims):
     assert any("another trajectory" in n for n in tube.notes)
     assert rows["momentum"].rated is PAPER_TABLE["momentum"]
     d = c.as_dict()
-    for key in ("name", "needs", "us_per_sample", "detected", "missed", "false", "delay_ms_median",
-                "delay_ms_max", "link_accuracy"):  # fmt: skip
+    for key in (
+        "name",
+        "needs",
+        "us_per_sample",
+        "detected",
+        "missed",
+        "false",
+        "delay_ms_median",
+        "delay_ms_max",
+        "link_accuracy",
+    ):
         assert key in d["monitors"][0]
     json.dumps(d)
 
@@ -100,7 +109,7 @@ def test_without_ground_truth_rows_count_events(panda, sims):
 
 def test_thresholds_file_for_listed_monitors_auto_for_others(panda, sims, tmp_path):
     path = tmp_path / "thr.toml"
-    path.write_text('[monitors.momentum]\nthreshold = [1e6, 1e6, 1e6, 1e6, 1e6, 1e6, 1e6]\n')
+    path.write_text("[monitors.momentum]\nthreshold = [1e6, 1e6, 1e6, 1e6, 1e6, 1e6, 1e6]\n")
     c = compare_monitors([sims["ortho"].recording], panda, ["momentum", "direct"], MonitorSettings(), path)
     rows = {r.name: r for r in c.rows}
     assert rows["momentum"].detected == 0 and "file" in rows["momentum"].thresholds
@@ -115,9 +124,20 @@ def test_compare_cli_end_to_end(sims, tmp_path):
     out_json, out_csv = tmp_path / "cmp.json", tmp_path / "cmp.csv"
     r = CliRunner().invoke(
         app,
-        ["compare", logs[0], logs[1], "--monitor", "all", "--reference", logs[2],
-         "--json", str(out_json), "--csv", str(out_csv)],
-    )  # fmt: skip
+        [
+            "compare",
+            logs[0],
+            logs[1],
+            "--monitor",
+            "all",
+            "--reference",
+            logs[2],
+            "--json",
+            str(out_json),
+            "--csv",
+            str(out_csv),
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert "momentum" in r.output and "skipped" in r.output
     doc = json.loads(out_json.read_text())
@@ -128,8 +148,9 @@ def test_compare_cli_end_to_end(sims, tmp_path):
     rows = list(csv.reader(out_csv.open()))
     assert len(rows) == 1 + len(MONITORS) and rows[0][0] == "name"
     # monitor options reach the monitors: the kinetic-energy form (eq. 28) notes itself
-    r2 = CliRunner().invoke(app, ["compare", logs[1], "-m", "energy", "--option", "energy_form=kinetic",
-                                  "--json", str(out_json)])  # fmt: skip
+    r2 = CliRunner().invoke(
+        app, ["compare", logs[1], "-m", "energy", "--option", "energy_form=kinetic", "--json", str(out_json)]
+    )
     assert r2.exit_code == 0, r2.output
     energy = json.loads(out_json.read_text())["monitors"][0]
     assert any("eq. 28" in n for n in energy["notes"])

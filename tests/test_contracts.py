@@ -33,8 +33,13 @@ def test_every_reader_has_the_log_source_methods(cls: type) -> None:
 def test_table_read_by_message_path_is_a_log_read_error(tmp_path: Path) -> None:
     p = tmp_path / "x.csv"
     t = np.arange(5) / 100.0
-    np.savetxt(p, np.column_stack([t, np.zeros((5, 7))]), delimiter=",",
-               header=",".join(["time"] + [f"q{k}" for k in range(7)]), comments="")
+    np.savetxt(
+        p,
+        np.column_stack([t, np.zeros((5, 7))]),
+        delimiter=",",
+        header=",".join(["time"] + [f"q{k}" for k in range(7)]),
+        comments="",
+    )
     source = open_source(p)
     assert source.topics()["table"].count == 5
     with pytest.raises(LogReadError, match=r"not message paths \(/table\.q\); bind columns instead"):

@@ -195,7 +195,9 @@ def test_analyze_out_mcap_one_log_and_several(tmp_path, logs):
     (same / "b").mkdir()
     for sub in ("a", "b"):
         (same / sub / "run.mcap").write_bytes(logs["free"].read_bytes())
-    r = runner.invoke(app, ["analyze", str(same / "a" / "run.mcap"), str(same / "b" / "run.mcap"), "--out-mcap", str(same)])
+    r = runner.invoke(
+        app, ["analyze", str(same / "a" / "run.mcap"), str(same / "b" / "run.mcap"), "--out-mcap", str(same)]
+    )
     assert r.exit_code == EXIT_OK, r.output
     assert sorted(p.name for p in same.glob("*.mcap")) == ["a_run.collide.mcap", "b_run.collide.mcap"]
     assert len(free["/collide/momentum/residual"]) == 501

@@ -19,8 +19,10 @@ def _seed_log(tmp: Path, compression: str) -> bytes:
     if compression not in _CACHE:
         # "nocrc": chunks without CRCs, so that mutations reach the record parser and the CDR decoder
         p = write_ros2_mcap(
-            tmp / f"seed-{compression}.mcap", {"/joint_states": uniform_js("/joint_states", 60, 1000.0)},
-            compression="none" if compression == "nocrc" else compression, chunk_size=2048,
+            tmp / f"seed-{compression}.mcap",
+            {"/joint_states": uniform_js("/joint_states", 60, 1000.0)},
+            compression="none" if compression == "nocrc" else compression,
+            chunk_size=2048,
             enable_crcs=compression != "nocrc",
         )
         _CACHE[compression] = p.read_bytes()

@@ -46,8 +46,11 @@ def test_info_cli_gaps_and_simulator_metadata(tmp_path: Path) -> None:
     msgs = uniform_js("/joint_states", 400, 1000.0)
     msgs = msgs[:100] + msgs[200:]
     b = {"q": "/joint_states.position", "tau_m": "/joint_states.effort"}
-    p = write_ros2_mcap(tmp_path / "g.mcap", {"/joint_states": msgs},
-                        metadata={"collide": {"layout": "rigid", "bindings": json.dumps(b), "format_version": "1"}})
+    p = write_ros2_mcap(
+        tmp_path / "g.mcap",
+        {"/joint_states": msgs},
+        metadata={"collide": {"layout": "rigid", "bindings": json.dumps(b), "format_version": "1"}},
+    )
     r = CliRunner().invoke(app, ["info", str(p)])
     assert r.exit_code == 0, r.output
     out = " ".join(r.output.split())

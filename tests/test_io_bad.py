@@ -15,13 +15,24 @@ from typer.testing import CliRunner
 from collide.cli import app
 from collide.errors import CollideError, LogReadError, SignalError
 from collide.io import read_log
-from test_io_helpers import JOINT_STATE_DEF, PANDA_JOINTS, js_msg, rosbags_js, typestore, uniform_js, write_bag, write_ros2_mcap
+from test_io_helpers import (
+    JOINT_STATE_DEF,
+    PANDA_JOINTS,
+    js_msg,
+    rosbags_js,
+    typestore,
+    uniform_js,
+    write_bag,
+    write_ros2_mcap,
+)
 
 
 def _valid(tmp_path: Path, n: int = 400, chunk_size: int = 1 << 20, compression: str = "zstd") -> Path:
     return write_ros2_mcap(
-        tmp_path / "ok.mcap", {"/joint_states": uniform_js("/joint_states", n, 1000.0)},
-        chunk_size=chunk_size, compression=compression,
+        tmp_path / "ok.mcap",
+        {"/joint_states": uniform_js("/joint_states", n, 1000.0)},
+        chunk_size=chunk_size,
+        compression=compression,
     )
 
 
@@ -124,8 +135,14 @@ def test_undecodable_message(tmp_path: Path) -> None:
 
 def test_truncated_ros1_bag(tmp_path: Path) -> None:
     ts = typestore(True)
-    items = [(i * 1_000_000 + 1, rosbags_js(ts, i * 1_000_000 + 1, PANDA_JOINTS, [0.0] * 7, [0.0] * 7, [0.0] * 7, True),
-              "sensor_msgs/msg/JointState") for i in range(500)]
+    items = [
+        (
+            i * 1_000_000 + 1,
+            rosbags_js(ts, i * 1_000_000 + 1, PANDA_JOINTS, [0.0] * 7, [0.0] * 7, [0.0] * 7, True),
+            "sensor_msgs/msg/JointState",
+        )
+        for i in range(500)
+    ]
     p = write_bag(tmp_path / "a.bag", {"/joint_states": items}, ts)
     data = p.read_bytes()
     cut = tmp_path / "cut.bag"
@@ -188,8 +205,10 @@ def test_every_error_is_one_line(tmp_path: Path) -> None:
 def test_non_monotonic_header_stamps_sorted(tmp_path: Path) -> None:
     msgs = uniform_js("/js", 100, 1000.0)
     # header stamps jump back in the middle (clock reset); log time is fine
-    msgs = [(t, js_msg(t - (5_000_000 if 40 <= i < 45 else 0), PANDA_JOINTS, m["position"], m["velocity"], m["effort"]))
-            for i, (t, m) in enumerate(msgs)]
+    msgs = [
+        (t, js_msg(t - (5_000_000 if 40 <= i < 45 else 0), PANDA_JOINTS, m["position"], m["velocity"], m["effort"]))
+        for i, (t, m) in enumerate(msgs)
+    ]
     p = write_ros2_mcap(tmp_path / "h.mcap", {"/js": msgs})
     rec = read_log(p, time_source="header")
     assert any("out of order; sorted" in w for w in rec.warnings)
@@ -198,8 +217,14 @@ def test_non_monotonic_header_stamps_sorted(tmp_path: Path) -> None:
 
 def test_bags_are_read_without_writing(tmp_path: Path) -> None:
     ts = typestore(False)
-    items = [(i * 1_000_000 + 1, rosbags_js(ts, i * 1_000_000 + 1, PANDA_JOINTS, [0.1] * 7, [0.0] * 7, [0.0] * 7, False),
-              "sensor_msgs/msg/JointState") for i in range(50)]
+    items = [
+        (
+            i * 1_000_000 + 1,
+            rosbags_js(ts, i * 1_000_000 + 1, PANDA_JOINTS, [0.1] * 7, [0.0] * 7, [0.0] * 7, False),
+            "sensor_msgs/msg/JointState",
+        )
+        for i in range(50)
+    ]
     bag = write_bag(tmp_path / "b2", {"/joint_states": items}, ts, "sqlite3")
     before = {p.name: (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns) for p in bag.iterdir()}
     for p in bag.iterdir():
@@ -238,15 +263,21 @@ def test_table_time_beyond_int64_ns(tmp_path: Path) -> None:
 )
 def test_malformed_ground_truth_contacts(tmp_path: Path, contacts: object, pattern: str) -> None:
     js = uniform_js("/joint_states", 50, 1000.0)
-    p = write_ros2_mcap(tmp_path / "gt.mcap", {"/joint_states": js},
-                        json_channels={"/collide/ground_truth/contacts": [(js[0][0], {"contacts": contacts})]})
+    p = write_ros2_mcap(
+        tmp_path / "gt.mcap",
+        {"/joint_states": js},
+        json_channels={"/collide/ground_truth/contacts": [(js[0][0], {"contacts": contacts})]},
+    )
     with pytest.raises(LogReadError, match=pattern):
         read_log(p)
 
 
 def test_metadata_binding_that_is_not_a_message_path(tmp_path: Path) -> None:
     """A damaged 'collide' metadata record names the file and the fix, not just the bad path."""
-    p = write_ros2_mcap(tmp_path / "m.mcap", {"/joint_states": uniform_js("/joint_states", 50, 1000.0)},
-                        metadata={"collide": {"bindings": '{"q": "nopath"}'}})
+    p = write_ros2_mcap(
+        tmp_path / "m.mcap",
+        {"/joint_states": uniform_js("/joint_states", 50, 1000.0)},
+        metadata={"collide": {"bindings": '{"q": "nopath"}'}},
+    )
     with pytest.raises(LogReadError, match=r"m.mcap: the 'collide' metadata record has invalid 'bindings'.*--signal"):
         read_log(p)

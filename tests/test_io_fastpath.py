@@ -110,8 +110,9 @@ def test_irregular_file_agrees(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
             ev.append(("/gripper", t, cdr_joint_state(t, ["finger"], [0.01 * i], [], [])))
         if i % 5 == 0:  # a non-JointState channel
             ev.append(("/scalar", t, b"\x00\x01\x00\x00" + np.float64(i).tobytes()))
-    p = write_raw_cdr_mcap(tmp_path / "irr.mcap", ev, chunk_size=16 * 1024,
-                           other_types={"/scalar": ("std_msgs/msg/Float64", FLOAT64_DEF)})
+    p = write_raw_cdr_mcap(
+        tmp_path / "irr.mcap", ev, chunk_size=16 * 1024, other_types={"/scalar": ("std_msgs/msg/Float64", FLOAT64_DEF)}
+    )
     fast, exact = _count_fast(p, "/joint_states")
     assert fast + exact == 2400 and fast > 1500  # the regular majority stays on the fast path
     for kw in (
@@ -167,8 +168,13 @@ def test_damaged_file_same_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 # /collide/ground_truth/tau_ext: full (/joint_states, /desired), effort only (/tau_ext), another
 # frame_id (/motor_states)
 TOPICS4 = ("/joint_states", "/tau_ext", "/motor_states", "/desired")
-BIND4 = {"q": "/joint_states.position", "dq": "/joint_states.velocity", "tau_J": "/tau_ext.effort",
-         "theta": "/motor_states.position", "q_d": "/desired.position"}
+BIND4 = {
+    "q": "/joint_states.position",
+    "dq": "/joint_states.velocity",
+    "tau_J": "/tau_ext.effort",
+    "theta": "/motor_states.position",
+    "q_d": "/desired.position",
+}
 BIND2 = {"q": "/joint_states.position", "dq": "/joint_states.velocity", "tau_J": "/tau_ext.effort"}
 
 
@@ -207,12 +213,25 @@ def _interleaved(n: int, topics: tuple[str, ...], odd: dict[tuple[int, str], obj
     return ev
 
 
-def _write(path: Path, events: list[tuple], compression: str = "zstd", chunk_size: int = 16 * 1024,
-           use_chunking: bool = True, js_def: str = JOINT_STATE_DEF) -> Path:
+def _write(
+    path: Path,
+    events: list[tuple],
+    compression: str = "zstd",
+    chunk_size: int = 16 * 1024,
+    use_chunking: bool = True,
+    js_def: str = JOINT_STATE_DEF,
+) -> Path:
     """Events ("msg", topic, t, cdr) / ("meta", name, {k: v}) in file order (write_raw_cdr_mcap)."""
     raw = [e[1:] for e in events]  # (topic, t, cdr) or (name, {k: v})
-    return write_raw_cdr_mcap(path, raw, compression, chunk_size, use_chunking,
-                              other_types={"/scalar": ("std_msgs/msg/Float64", FLOAT64_DEF)}, js_def=js_def)
+    return write_raw_cdr_mcap(
+        path,
+        raw,
+        compression,
+        chunk_size,
+        use_chunking,
+        other_types={"/scalar": ("std_msgs/msg/Float64", FLOAT64_DEF)},
+        js_def=js_def,
+    )
 
 
 def _stats(path: Path) -> fastpath.ScanStats:
@@ -228,8 +247,9 @@ def _n_chunks(path: Path) -> int:
 
 @pytest.mark.parametrize("compression", ["none", "lz4", "zstd"])
 @pytest.mark.parametrize("k", [2, 4])
-def test_interleaved_channels_go_fast_and_agree(tmp_path: Path, compression: str, k: int,
-                                                monkeypatch: pytest.MonkeyPatch) -> None:
+def test_interleaved_channels_go_fast_and_agree(
+    tmp_path: Path, compression: str, k: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
     topics = TOPICS4[:k]
     n = 1500
     p = _write(tmp_path / "i.mcap", _interleaved(n, topics), compression=compression, chunk_size=50_000)
@@ -348,7 +368,10 @@ def test_odd_strings_go_exact(tmp_path: Path, damage: str, monkeypatch: pytest.M
         ev[j] = (*ev[j][:3], bytes(data))
     p = _write(tmp_path / "odd.mcap", ev, compression="lz4")
     for topic in topics:
-        assert _count_fast(p, topic) == (300 - sum(ev[j][1] == topic for j in where), sum(ev[j][1] == topic for j in where))
+        assert _count_fast(p, topic) == (
+            300 - sum(ev[j][1] == topic for j in where),
+            sum(ev[j][1] == topic for j in where),
+        )
     a, b = _both(monkeypatch, p, bindings=bind)
     if damage == "frame_id not UTF-8":  # both refuse the message; mcap_reader numbers it among the
         # exactly decoded messages of the channel on the fast path (message 0), among all on the
@@ -362,7 +385,8 @@ def test_odd_strings_go_exact(tmp_path: Path, damage: str, monkeypatch: pytest.M
 
 
 ROS2_JS_DEF = JOINT_STATE_DEF.replace("string[] name", "# joint names\nstring[] name  # one per joint").replace(
-    "MSG: std_msgs/Header", "MSG: std_msgs/msg/Header\n# Standard metadata")  # as rosbag2 embeds it, comments and all
+    "MSG: std_msgs/Header", "MSG: std_msgs/msg/Header\n# Standard metadata"
+)  # as rosbag2 embeds it, comments and all
 
 
 @pytest.mark.parametrize("definition", ["with comments", "fields swapped", "damaged"])
@@ -371,8 +395,9 @@ def test_embedded_definition_decides(tmp_path: Path, definition: str, monkeypatc
     the standard one or the exact decoder, built from it, reads a template's message the same way."""
     js_def = {
         "with comments": ROS2_JS_DEF,
-        "fields swapped": JOINT_STATE_DEF.replace("float64[] position\nfloat64[] velocity",
-                                                  "float64[] velocity\nfloat64[] position"),
+        "fields swapped": JOINT_STATE_DEF.replace(
+            "float64[] position\nfloat64[] velocity", "float64[] velocity\nfloat64[] position"
+        ),
         "damaged": JOINT_STATE_DEF.replace("float64[] velocity", "float6#[] velocity"),
     }[definition]
     p = _write(tmp_path / "def.mcap", _interleaved(300, TOPICS4[:2]), compression="lz4", js_def=js_def)
@@ -423,7 +448,7 @@ def test_damage_outside_chunks_same_as_exact(tmp_path: Path, damage: str, monkey
         assert recs[0][0] == 0x01
         data[data.index(b"ros2")] = 0xFF  # the profile string is no UTF-8 any more
     elif damage == "summary channel":
-        _, at, _ = next(r for r in recs[ends[0]:] if r[0] == 0x04)
+        _, at, _ = next(r for r in recs[ends[0] :] if r[0] == 0x04)
         data[data.index(b"/tau_ext", at)] = 0xFF
     else:
         _, at, _ = next(r for r in recs if r[0] == 0x07)
@@ -503,8 +528,12 @@ def test_random_patterns_decode_the_same(tmp_path: Path, seed: int, monkeypatch:
             if rng.random() < 0.02:
                 ev.append(("msg", "/scalar", t, b"\x00\x01\x00\x00" + np.float64(i).tobytes()))
             i += 1
-    p = _write(tmp_path / "rnd.mcap", ev, compression=str(rng.choice(["none", "lz4", "zstd"])),
-               chunk_size=int(rng.integers(3000, 40000)))
+    p = _write(
+        tmp_path / "rnd.mcap",
+        ev,
+        compression=str(rng.choice(["none", "lz4", "zstd"])),
+        chunk_size=int(rng.integers(3000, 40000)),
+    )
     st = _stats(p)
     assert st.periodic + st.single == len(ev) and st.periodic > 0.5 * len(ev)
     for topic in topics:

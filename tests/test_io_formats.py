@@ -109,9 +109,20 @@ def _franka_ros1_msgs(ts: object, n: int = 100, rate: float = 1000.0) -> list:
             coll[3] = 1.0
         m = State(
             header=Header(seq=i, stamp=Time(sec=t // 1_000_000_000, nanosec=t % 1_000_000_000), frame_id=""),
-            q=a(7, 0.1), q_d=a(7, 0.2), dq=a(7, 0.3), dq_d=a(7, 0.4), ddq_d=a(7, 0.5), theta=a(7, 0.6),
-            dtheta=a(7, 0.7), tau_J=a(7, 0.8), dtau_J=a(7), tau_J_d=a(7), joint_contact=coll,
-            joint_collision=coll, tau_ext_hat_filtered=np.arange(7.0) + 1.0, O_F_ext_hat_K=np.zeros(6),
+            q=a(7, 0.1),
+            q_d=a(7, 0.2),
+            dq=a(7, 0.3),
+            dq_d=a(7, 0.4),
+            ddq_d=a(7, 0.5),
+            theta=a(7, 0.6),
+            dtheta=a(7, 0.7),
+            tau_J=a(7, 0.8),
+            dtau_J=a(7),
+            tau_J_d=a(7),
+            joint_contact=coll,
+            joint_collision=coll,
+            tau_ext_hat_filtered=np.arange(7.0) + 1.0,
+            O_F_ext_hat_K=np.zeros(6),
         )
         out.append((t, m, "franka_msgs/msg/FrankaState"))
     return out
@@ -126,7 +137,9 @@ def test_franka_state_ros1_autodetected(tmp_path: Path, container: str) -> None:
     else:
         p = write_ros1_mcap(tmp_path / "f.mcap", msgs, ts)
     rec = read_log(p, joint_names=PANDA_JOINTS)
-    assert {"q", "dq", "theta", "dtheta", "tau_J", "q_d", "dq_d", "ddq_d", "tau_ext_ref", "collision_ref"} <= set(rec.signals)
+    assert {"q", "dq", "theta", "dtheta", "tau_J", "q_d", "dq_d", "ddq_d", "tau_ext_ref", "collision_ref"} <= set(
+        rec.signals
+    )
     i = np.arange(100.0)
     np.testing.assert_allclose(rec["q"][:, 0], i + 0.1)
     np.testing.assert_allclose(rec["tau_J"][:, 6], i + 0.8)
@@ -190,16 +203,34 @@ def test_franka_robot_state_ros2_autodetected(tmp_path: Path) -> None:
         val = [float(k) + 0.001 * i for k in perm]
         js = js_msg(t, names, val, val, [10.0 + v for v in val])
         tau_ext = js_msg(t, PANDA_JOINTS, eff=[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0])
-        msgs.append((t, {
-            "header": js["header"],
-            "collision_indicators": {"is_cartesian_linear_collision": {"x": 0.0, "y": 0.0, "z": 0.0},
-                                     "is_joint_collision": [0.0] * 6 + [float(i >= 30)], "is_joint_contact": [0.0] * 7},
-            "measured_joint_state": js, "desired_joint_state": js,
-            "measured_joint_motor_state": js_msg(t, PANDA_JOINTS, [0.5] * 7, [0.25] * 7, []),
-            "ddq_d": [0.0] * 7, "dtau_j": [0.0] * 7, "tau_ext_hat_filtered": tau_ext, "time": 0.0, "robot_mode": 2,
-        }))
-    p = write_ros2_mcap(tmp_path / "fr.mcap", {"/franka_robot_state_broadcaster/robot_state": msgs},
-                        schemas={"/franka_robot_state_broadcaster/robot_state": ("franka_msgs/msg/FrankaRobotState", FRANKA_ROBOT_STATE_ROS2)})
+        msgs.append(
+            (
+                t,
+                {
+                    "header": js["header"],
+                    "collision_indicators": {
+                        "is_cartesian_linear_collision": {"x": 0.0, "y": 0.0, "z": 0.0},
+                        "is_joint_collision": [0.0] * 6 + [float(i >= 30)],
+                        "is_joint_contact": [0.0] * 7,
+                    },
+                    "measured_joint_state": js,
+                    "desired_joint_state": js,
+                    "measured_joint_motor_state": js_msg(t, PANDA_JOINTS, [0.5] * 7, [0.25] * 7, []),
+                    "ddq_d": [0.0] * 7,
+                    "dtau_j": [0.0] * 7,
+                    "tau_ext_hat_filtered": tau_ext,
+                    "time": 0.0,
+                    "robot_mode": 2,
+                },
+            )
+        )
+    p = write_ros2_mcap(
+        tmp_path / "fr.mcap",
+        {"/franka_robot_state_broadcaster/robot_state": msgs},
+        schemas={
+            "/franka_robot_state_broadcaster/robot_state": ("franka_msgs/msg/FrankaRobotState", FRANKA_ROBOT_STATE_ROS2)
+        },
+    )
     rec = read_log(p, joint_names=PANDA_JOINTS)
     np.testing.assert_allclose(rec["q"][0], np.arange(7.0))
     np.testing.assert_allclose(rec["tau_J"][10], 10.0 + np.arange(7.0) + 0.01)

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -28,7 +29,10 @@ PANDA_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 
 def js_msg(t_ns: int, names: Sequence[str], pos: Any = (), vel: Any = (), eff: Any = (), frame: str = "") -> dict:
     return {
-        "header": {"stamp": {"sec": int(t_ns) // 1_000_000_000, "nanosec": int(t_ns) % 1_000_000_000}, "frame_id": frame},
+        "header": {
+            "stamp": {"sec": int(t_ns) // 1_000_000_000, "nanosec": int(t_ns) % 1_000_000_000},
+            "frame_id": frame,
+        },
         "name": list(names),
         "position": [float(x) for x in pos],
         "velocity": [float(x) for x in vel],
@@ -88,8 +92,14 @@ def write_ros2_mcap(
 
 
 def uniform_js(
-    topic: str, n_samples: int, rate_hz: float, names: Sequence[str] = PANDA_JOINTS, t0_ns: int = 1_000_000_000,
-    fn: Any = None, with_vel: bool = True, with_eff: bool = True,
+    topic: str,
+    n_samples: int,
+    rate_hz: float,
+    names: Sequence[str] = PANDA_JOINTS,
+    t0_ns: int = 1_000_000_000,
+    fn: Any = None,
+    with_vel: bool = True,
+    with_eff: bool = True,
 ) -> list[tuple[int, dict]]:
     """JointState messages at a fixed rate; fn(t_s) -> (n,) positions (default sin per joint)."""
     n = len(names)
@@ -179,8 +189,9 @@ def write_bag(path: Path, msgs: Mapping[str, Sequence[tuple[int, Any, str]]], ts
     return path
 
 
-def write_ros1_mcap(path: Path, msgs: Mapping[str, Sequence[tuple[int, Any, str]]], ts: Any,
-                    compression: str = "zstd") -> Path:
+def write_ros1_mcap(
+    path: Path, msgs: Mapping[str, Sequence[tuple[int, Any, str]]], ts: Any, compression: str = "zstd"
+) -> Path:
     """A ROS 1-encoded MCAP (profile ros1): ros1msg schemas, ros1-serialized messages."""
     from mcap.writer import CompressionType, Writer
 
@@ -202,7 +213,9 @@ def write_ros1_mcap(path: Path, msgs: Mapping[str, Sequence[tuple[int, Any, str]
     return path
 
 
-def write_json_mcap(path: Path, msgs: Mapping[str, Sequence[tuple[int, dict]]], typename: str = "sensor_msgs/msg/JointState") -> Path:
+def write_json_mcap(
+    path: Path, msgs: Mapping[str, Sequence[tuple[int, dict]]], typename: str = "sensor_msgs/msg/JointState"
+) -> Path:
     """A JSON-encoded MCAP (Foxglove style)."""
     from mcap.writer import Writer
 
@@ -219,8 +232,14 @@ def write_json_mcap(path: Path, msgs: Mapping[str, Sequence[tuple[int, dict]]], 
 
 
 def cdr_joint_state(
-    t_ns: int, names: Sequence[str], pos: Sequence[float], vel: Sequence[float], eff: Sequence[float],
-    frame: str = "", big_endian: bool = False, empty_frame_len0: bool = False,
+    t_ns: int,
+    names: Sequence[str],
+    pos: Sequence[float],
+    vel: Sequence[float],
+    eff: Sequence[float],
+    frame: str = "",
+    big_endian: bool = False,
+    empty_frame_len0: bool = False,
 ) -> bytes:
     """Hand-made CDR of sensor_msgs/msg/JointState (either endianness; frame_id length 0 or 1 when empty)."""
     import struct
@@ -257,8 +276,12 @@ def cdr_joint_state(
 
 
 def write_raw_cdr_mcap(
-    path: Path, events: Sequence[tuple[str, int, bytes] | tuple[str, dict[str, str]]], compression: str = "zstd",
-    chunk_size: int = 4096, use_chunking: bool = True, other_types: Mapping[str, tuple[str, str]] | None = None,
+    path: Path,
+    events: Sequence[tuple[str, int, bytes] | tuple[str, dict[str, str]]],
+    compression: str = "zstd",
+    chunk_size: int = 4096,
+    use_chunking: bool = True,
+    other_types: Mapping[str, tuple[str, str]] | None = None,
     js_def: str = JOINT_STATE_DEF,
 ) -> Path:
     """events in file order: (topic, log_time_ns, CDR bytes), or (name, {key: value}) for a Metadata

@@ -66,7 +66,12 @@ def test_rate_override_and_index_paths(tmp_path: Path) -> None:
 
 def test_path_syntax() -> None:
     mp = parse_path("-/robot/state.measured_joint_state.position[1:4]")
-    assert (mp.topic, mp.fields, mp.index, mp.negate) == ("/robot/state", ("measured_joint_state", "position"), (1, 4), True)
+    assert (mp.topic, mp.fields, mp.index, mp.negate) == (
+        "/robot/state",
+        ("measured_joint_state", "position"),
+        (1, 4),
+        True,
+    )
     assert parse_path("/a.b[2]").index == 2
     for bad in ("joint_states.position", "/joint_states", "/x.a-b", "/x.[1]"):
         with pytest.raises(ConfigError, match="message path"):
@@ -113,15 +118,33 @@ def test_simulator_layout_metadata_and_ground_truth(tmp_path: Path) -> None:
             eff[:4] = [1.0, -2.0, 3.0, 0.5]
         gt.append((t, js_msg(t, PANDA_JOINTS, eff=eff)))
     bindings = {
-        "q": "/joint_states.position", "dq": "/joint_states.velocity", "tau_J": "/joint_states.effort",
-        "theta": "/motor_states.position", "dtheta": "/motor_states.velocity", "tau_m": "/motor_states.effort",
+        "q": "/joint_states.position",
+        "dq": "/joint_states.velocity",
+        "tau_J": "/joint_states.effort",
+        "theta": "/motor_states.position",
+        "dtheta": "/motor_states.velocity",
+        "tau_m": "/motor_states.effort",
     }
     contacts = {
-        "contacts": [{"t_start_s": 0.1, "t_end_s": 0.2, "link": "panda_link4", "link_index": 4,
-                      "point_world_m": [0.1, 0.2, 0.3], "point_link_m": [0.0, 0.0, 0.05],
-                      "force_world_n": [10.0, 0.0, 0.0], "profile": "ramp-hold-release"}],
-        "scenario": "link4-impact", "seed": 3, "robot": "panda", "flexible": True,
-        "effects": {"noise": False}, "joint_stiffness": [5000.0] * 7, "motor_inertia": [0.3] * 7,
+        "contacts": [
+            {
+                "t_start_s": 0.1,
+                "t_end_s": 0.2,
+                "link": "panda_link4",
+                "link_index": 4,
+                "point_world_m": [0.1, 0.2, 0.3],
+                "point_link_m": [0.0, 0.0, 0.05],
+                "force_world_n": [10.0, 0.0, 0.0],
+                "profile": "ramp-hold-release",
+            }
+        ],
+        "scenario": "link4-impact",
+        "seed": 3,
+        "robot": "panda",
+        "flexible": True,
+        "effects": {"noise": False},
+        "joint_stiffness": [5000.0] * 7,
+        "motor_inertia": [0.3] * 7,
     }
     p = write_ros2_mcap(
         tmp_path / "sim.mcap",

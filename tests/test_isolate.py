@@ -375,9 +375,7 @@ def test_pre_event_baseline_removes_a_model_offset(robot: RobotModel) -> None:
     np.testing.assert_allclose(ev.settled.contact_point_world_m, p_w, atol=1e-6)
     raw = estimate_event(robot, q, mu, t, 305, 700, link, k_o, baseline="none")
     assert raw.baseline_nm is None
-    assert raw.settled.contact_point_world_m is None or (
-        np.linalg.norm(raw.settled.contact_point_world_m - p_w) > 1e-3
-    )
+    assert raw.settled.contact_point_world_m is None or (np.linalg.norm(raw.settled.contact_point_world_m - p_w) > 1e-3)
     from collide.errors import ConfigError
 
     with pytest.raises(ConfigError, match="baseline 'x' unknown"):
@@ -388,8 +386,13 @@ def test_pre_event_baseline_removes_a_model_offset(robot: RobotModel) -> None:
 
 
 def test_without_collision_meshes_the_force_remains(robot: RobotModel) -> None:
-    bare = RobotModel(name="panda-bare", model=robot.model.copy(), collision_model=None,
-                      joint_names=robot.joint_names, link_frames=robot.link_frames)
+    bare = RobotModel(
+        name="panda-bare",
+        model=robot.model.copy(),
+        collision_model=None,
+        joint_names=robot.joint_names,
+        link_frames=robot.link_frames,
+    )
     q, p_w, f_w = _ideal_cases(robot, 7, 1, seed=51)[0]
     mu = _point_jacobian(robot, q, 7, p_w).T @ f_w
     est = estimate_contact(bare, q, mu, 7)

@@ -30,8 +30,11 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _run(robot: RobotModel, link: int, seed: int, effects: Effects, tmp_path: Path | None = None):
-    sc = Scenario(duration_s=1.0, contacts=(ContactSpec(link=link, peak_force_n=30.0, t_start_s=0.4, duration_s=0.3),),
-                  effects=effects)
+    sc = Scenario(
+        duration_s=1.0,
+        contacts=(ContactSpec(link=link, peak_force_n=30.0, t_start_s=0.4, duration_s=0.3),),
+        effects=effects,
+    )
     rec = simulate(sc, seed=seed).recording
     if tmp_path is not None:  # through the real writer and reader
         rec = read_log(write_log(simulate(sc, seed=seed), tmp_path / f"l{link}s{seed}.mcap"))

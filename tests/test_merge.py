@@ -127,12 +127,16 @@ def test_compare_cli_on_result_files(tmp_path, results):
         ('{"robot": "panda"}', 'lacks "log" or a "monitors" list'),
         ("[]", "no log in it"),
         ('{"logs": 3}', '"logs" is not a list'),
-        ('[1, 2]', "log 1 is a int, expected an object"),
+        ("[1, 2]", "log 1 is a int, expected an object"),
         ('{"log": "x.mcap", "monitors": [{"events": []}]}', "has no name"),
-        ('{"log": "x.mcap", "monitors": [{"name": "momentum", "events": [], "score": {"detected": "2"}}]}',
-         "\"detected\" is '2', expected a count"),
-        ('{"log": "x.mcap", "monitors": [{"name": "momentum", "events": [{"link_index": "6"}]}]}',
-         "\"link_index\" is '6', expected a count"),
+        (
+            '{"log": "x.mcap", "monitors": [{"name": "momentum", "events": [], "score": {"detected": "2"}}]}',
+            "\"detected\" is '2', expected a count",
+        ),
+        (
+            '{"log": "x.mcap", "monitors": [{"name": "momentum", "events": [{"link_index": "6"}]}]}',
+            "\"link_index\" is '6', expected a count",
+        ),
     ],
 )
 def test_bad_result_files_are_one_line_config_errors(tmp_path, text, message):

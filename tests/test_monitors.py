@@ -37,16 +37,13 @@ def _rec(t: np.ndarray, names: tuple[str, ...], **signals: np.ndarray) -> Record
 # ---- simulated logs (collide.simulate), small and shared per module ----
 
 TURN_J1 = Trajectory(kind="quintic", q0=Q_READY, q1=(0.9,) + tuple(Q_READY[1:]), t0_s=0.1, T_s=1.1)
-MOVE = Trajectory(
-    kind="quintic", q0=Q_READY, q1=(0.5, -0.2, 0.3, -2.0, 0.2, 1.9, 0.5), t0_s=0.1, T_s=1.1
-)
+MOVE = Trajectory(kind="quintic", q0=Q_READY, q1=(0.5, -0.2, 0.3, -2.0, 0.2, 1.9, 0.5), t0_s=0.1, T_s=1.1)
 
 
 def _push(direction=None, t=0.35, d=0.6, force=40.0, link=4, point=(-0.08, 0.0, 0.0)) -> ContactSpec:
     """A push at a fixed point of the link (snapped to its mesh), so the tests do not depend on
     how the simulator picks points."""
-    return ContactSpec(link=link, peak_force_n=force, t_start_s=t, duration_s=d, direction_world=direction,
-                       point=point)  # fmt: skip
+    return ContactSpec(link=link, peak_force_n=force, t_start_s=t, duration_s=d, direction_world=direction, point=point)
 
 
 @pytest.fixture(scope="module")
@@ -399,8 +396,9 @@ def test_abs_torque_and_torque_change(panda):
 def flexible_friction():
     """Flexible joints, collision-free move, motor-side Coulomb friction 1 Nm (eq. 17)."""
     return simulate(
-        Scenario(name="flex-friction", flexible=True, duration_s=1.3, trajectory=MOVE,
-                 effects=Effects(motor_friction_nm=1.0))  # fmt: skip
+        Scenario(
+            name="flex-friction", flexible=True, duration_s=1.3, trajectory=MOVE, effects=Effects(motor_friction_nm=1.0)
+        )
     ).recording
 
 
@@ -422,8 +420,13 @@ def test_total_momentum_sees_motor_friction_link_momentum_does_not(panda, flexib
 def test_flexible_monitors_use_q_hat_without_link_encoders(panda, flexible_push):
     """Without q, the link momentum observer runs on q_hat = theta - K_J^-1 tau_J (eq. 25)."""
     signals = {k: v for k, v in flexible_push.signals.items() if k not in ("q", "dq")}
-    rec = Recording(flexible_push.t_ns, signals, flexible_push.joint_names, meta=flexible_push.meta,
-                    ground_truth=flexible_push.ground_truth)  # fmt: skip
+    rec = Recording(
+        flexible_push.t_ns,
+        signals,
+        flexible_push.joint_names,
+        meta=flexible_push.meta,
+        ground_truth=flexible_push.ground_truth,
+    )
     res = get_monitor("link-momentum").run(rec, panda, MonitorSettings())
     assert any("q_hat" in n for n in res.notes)
     truth = rec.ground_truth.tau_ext

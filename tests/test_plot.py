@@ -192,7 +192,12 @@ def test_analyze_and_compare_write_their_plots_end_to_end(tmp_path):
     assert img.shape[1] >= 1000 and img.shape[0] >= 600 and img.std() > 20.0
     r = runner.invoke(app, ["analyze", str(HIT), "--plot", str(tmp_path / "missing" / "a.png")])
     assert r.exit_code == 1 and "folder" in r.output and "does not exist" in r.output
-    assert sorted(p.name for p in tmp_path.glob("*.png")) == ["a-bag.png", "a-hit-at-rest.png", "a-hit-link6.png", "c.png"]
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == [
+        "a-bag.png",
+        "a-hit-at-rest.png",
+        "a-hit-link6.png",
+        "c.png",
+    ]
     assert not list(tmp_path.glob(".*")), "a temporary file was left behind"
 
 

@@ -33,7 +33,9 @@ def test_batch_terms_match_exact_per_sample(panda):
         assert np.allclose(p[k], M @ dq[k], atol=1e-10)
         assert np.allclose(g[k], gk, atol=1e-10)
         assert np.allclose(beta[k], gk - C.T @ dq[k], atol=1e-6)  # eq. 43
-    assert np.allclose(panda.mass_matrices(q[:3])[1], np.triu(pin.crba(m, d, q[1])) + np.triu(pin.crba(m, d, q[1]), 1).T)
+    assert np.allclose(
+        panda.mass_matrices(q[:3])[1], np.triu(pin.crba(m, d, q[1])) + np.triu(pin.crba(m, d, q[1]), 1).T
+    )
 
 
 def test_batched_mass_matrices_equal_crba_on_every_sample_and_chunk(panda):

@@ -32,7 +32,7 @@ def test_writes_a_log_with_the_options(tmp_path):
         reader = make_reader(f)
         counts = reader.get_summary().statistics.channel_message_counts
         channels = {c.id: c.topic for c in reader.get_summary().channels.values()}
-        (_, _, msg), = reader.iter_messages(topics=["/collide/ground_truth/contacts"])
+        ((_, _, msg),) = reader.iter_messages(topics=["/collide/ground_truth/contacts"])
     per_topic = {channels[k]: v for k, v in counts.items()}
     assert per_topic["/joint_states"] == 751  # 1.5 s at 500 Hz, both ends
     doc = json.loads(msg.data)

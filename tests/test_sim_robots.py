@@ -86,7 +86,7 @@ def test_log_round_trips_with_the_robots_joint_names(run):
     assert rec.ground_truth.contacts[0].link == robot.link_frames[rec.ground_truth.contacts[0].link_index - 1]
     assert rec.meta["robot"] == name and res.scenario.robot == name
     with open(path, "rb") as f:
-        (_, _, msg), = make_reader(f).iter_messages(topics=["/collide/ground_truth/contacts"])
+        ((_, _, msg),) = make_reader(f).iter_messages(topics=["/collide/ground_truth/contacts"])
     assert json.loads(msg.data)["robot"] == name
 
 
@@ -116,7 +116,11 @@ def test_tau_ext_is_the_contact_jacobian_transpose_force(run):
 def test_contact_points_lie_on_the_collision_mesh_and_push_in(run):
     name, robot, res, _ = run
     for spec, c in zip(res.scenario.contacts, res.recording.ground_truth.contacts):
-        geoms = [g for g in robot.collision_model.geometryObjects if g.parentJoint == c.link_index and str(g.meshPath).endswith(".stl")]
+        geoms = [
+            g
+            for g in robot.collision_model.geometryObjects
+            if g.parentJoint == c.link_index and str(g.meshPath).endswith(".stl")
+        ]
         meshes = []
         for g in geoms:
             mesh = trimesh.load(g.meshPath, force="mesh")
@@ -258,7 +262,14 @@ def test_end_effector_mass_error_on_a_ur5():
     heavy = true_robot(ur5, 2.0)
     extra = sum(i.mass for i in heavy.model.inertias) - sum(i.mass for i in ur5.model.inertias)
     assert extra == pytest.approx(end_effector_inertia(ur5).mass) and extra > 0.1
-    res = simulate(Scenario(robot="ur5", duration_s=0.2, trajectory=Trajectory(kind="hold"), effects=replace(Scenario().effects, ee_mass_factor=2.0)))
+    res = simulate(
+        Scenario(
+            robot="ur5",
+            duration_s=0.2,
+            trajectory=Trajectory(kind="hold"),
+            effects=replace(Scenario().effects, ee_mass_factor=2.0),
+        )
+    )
     sag = res.recording["q"][0] - res.recording["q_d"][0]
     assert np.abs(sag).max() > 1e-4  # the heavier wrist sags the arm against the PD
 

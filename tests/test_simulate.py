@@ -54,7 +54,9 @@ def test_flexible_free_fall_conserves_energy(panda):
     m, d = panda.model, panda.data
     E = np.array(
         [
-            pin.computeKineticEnergy(m, d, q, v) + pin.computePotentialEnergy(m, d, q) + 0.5 * w @ (B * w)
+            pin.computeKineticEnergy(m, d, q, v)
+            + pin.computePotentialEnergy(m, d, q)
+            + 0.5 * w @ (B * w)
             + 0.5 * (th - q) @ (K * (th - q))
             for q, v, th, w in zip(rec["q"], rec["dq"], rec["theta"], rec["dtheta"])
         ]
@@ -143,7 +145,9 @@ def test_flexible_model_equations_16_17(flexible_push, panda):
     ddq = (rec["dq"][2:] - rec["dq"][:-2]) / (2 * dt)
     ddth = (rec["dtheta"][2:] - rec["dtheta"][:-2]) / (2 * dt)
     mid = slice(1, -1)
-    link = panda.inverse_dynamics(rec["q"][mid], rec["dq"][mid], ddq) - rec["tau_J"][mid] - rec.ground_truth.tau_ext[mid]
+    link = (
+        panda.inverse_dynamics(rec["q"][mid], rec["dq"][mid], ddq) - rec["tau_J"][mid] - rec.ground_truth.tau_ext[mid]
+    )
     motor = B * ddth + rec["tau_J"][mid] - rec["tau_m"][mid]
     assert np.abs(link).max() < 0.05
     assert np.abs(motor).max() < 0.05
@@ -185,7 +189,13 @@ def test_mcap_has_the_simulator_layout(flexible_push, tmp_path):
     bindings = json.loads(meta.metadata["bindings"])
     assert bindings["tau_J"] == "/joint_states.effort" and bindings["theta"] == "/motor_states.position"
     assert compression == {"zstd"}
-    topics = {"/joint_states", "/motor_states", "/collide/desired", "/collide/ground_truth/tau_ext", "/collide/ground_truth/contacts"}
+    topics = {
+        "/joint_states",
+        "/motor_states",
+        "/collide/desired",
+        "/collide/ground_truth/tau_ext",
+        "/collide/ground_truth/contacts",
+    }
     assert set(decoded) == topics
     for topic in topics - {"/collide/ground_truth/contacts"}:
         msgs = decoded[topic]
@@ -210,7 +220,9 @@ def test_mcap_has_the_simulator_layout(flexible_push, tmp_path):
 
 
 def test_same_seed_same_file_other_seed_other_noise(tmp_path):
-    sc = Scenario(duration_s=0.3, effects=Effects.realistic(), contacts=(ContactSpec(link=5, t_start_s=0.1, duration_s=0.1),))
+    sc = Scenario(
+        duration_s=0.3, effects=Effects.realistic(), contacts=(ContactSpec(link=5, t_start_s=0.1, duration_s=0.1),)
+    )
     a, b, c = simulate(sc, seed=7), simulate(sc, seed=7), simulate(sc, seed=8)
     pa, pb, pc = (write_log(r, tmp_path / f"{k}.mcap") for k, r in zip("abc", (a, b, c)))
     assert pa.read_bytes() == pb.read_bytes()
@@ -243,7 +255,9 @@ def test_effects_switch_on_and_off():
 
 
 def test_flexible_torque_effects_hit_tau_j_not_tau_m():
-    res = simulate(Scenario(flexible=True, duration_s=0.4, effects=Effects(torque_noise_nm=0.3, encoder_increments=1600)))
+    res = simulate(
+        Scenario(flexible=True, duration_s=0.4, effects=Effects(torque_noise_nm=0.3, encoder_increments=1600))
+    )
     rec, true = res.recording, res.true_signals
     e = rec["tau_J"] - true["tau_J"]
     assert 0.25 < np.abs(e).max() <= 0.3

@@ -10,10 +10,11 @@ import glob
 import multiprocessing
 import os
 import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING
 
 from collide.errors import CollideError, ConfigError, LogReadError
 from collide.monitors import MONITORS, MonitorSettings, get_monitor

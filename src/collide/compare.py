@@ -17,9 +17,10 @@ commanded joint speed is below REST_JOINT_SPEED_RAD_S, and never classed orthogo
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -78,16 +79,20 @@ PAPER_TABLE: dict[str, Rated] = {
     ),
     "torque-tube": Rated("motor/joint torque tube", "*", "****", "no", "*", "tau_m = K_i i_m", _TJ),
     "energy": Rated("energy observer", "**", "**", "partly", "**", "tau_m, q, dq", f"{_QH}, {_TJ}, {_DQH}"),
-    "direct": Rated(
-        "direct estimation", "*****", "*", "yes", "***", "tau_m, q, dq, ddq", f"{_QH}, {_DQH}, ddq, {_TJ}"
-    ),
+    "direct": Rated("direct estimation", "*****", "*", "yes", "***", "tau_m, q, dq, ddq", f"{_QH}, {_DQH}, ddq, {_TJ}"),
     "inverse-dynamics": Rated("inverse dynamics", "*****", "**", "no", "*****", "tau_m", _TJ),
     "velocity": Rated("velocity observer", "*****", "*", "partly", "*", "tau_m, q, dq", f"{_QH}, {_TJ}, {_DQH}"),
     "momentum": Rated("momentum observer", "*****", "*", "partly", "****", "tau_m, q, dq", None),
     "link-momentum": Rated("link momentum observer", None, None, None, None, None, f"{_QH}, {_TJ}, {_DQH}"),
     "total-momentum": Rated("total momentum observer", None, None, None, None, None, f"theta, dtheta, {_QH}, {_DQH}"),
     "motor-friction": Rated(
-        "motor-side residual (Section VI, not in the tables)", None, None, None, None, None, "tau_m, tau_J, theta, dtheta"
+        "motor-side residual (Section VI, not in the tables)",
+        None,
+        None,
+        None,
+        None,
+        None,
+        "tau_m, tau_J, theta, dtheta",
     ),
 }
 
@@ -270,9 +275,7 @@ def classify_contact(robot: RobotModel, rec: Recording, contact: Contact) -> Con
 # ---- running ----
 
 
-def _thresholds(
-    path: str | Path | None, name: str, result: MonitorResult, robot: RobotModel
-) -> Thresholds:
+def _thresholds(path: str | Path | None, name: str, result: MonitorResult, robot: RobotModel) -> Thresholds:
     """The file's thresholds for this monitor when it lists them, else the automatic rule."""
     return thresholds_for(name, result.residual, result.unit, result.threshold_floor,
                           robot.effort_limit, path=path, required=False)  # fmt: skip
@@ -367,9 +370,7 @@ def _check_settings(settings: MonitorSettings) -> None:
     from collide.monitors.momentum import BETA_METHODS
 
     if settings.beta_method not in BETA_METHODS:
-        raise ConfigError(
-            f"--beta-method '{settings.beta_method}' unknown (known: {', '.join(BETA_METHODS)})"
-        )
+        raise ConfigError(f"--beta-method '{settings.beta_method}' unknown (known: {', '.join(BETA_METHODS)})")
     if settings.variant not in VARIANTS:
         raise ConfigError(f"--variant '{settings.variant}' unknown (known: {', '.join(VARIANTS)})")
 

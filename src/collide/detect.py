@@ -8,9 +8,9 @@ robust rule that the contacts cannot inflate (see auto_thresholds).
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -146,9 +146,7 @@ def p90_ms(seconds: Sequence[float]) -> float | None:
     return float(np.percentile(seconds, 90.0) * 1e3) if len(seconds) else None
 
 
-def auto_thresholds(
-    mu: FloatArray, floor: float | FloatArray = 0.5, sigmas: float = AUTO_SIGMAS
-) -> Thresholds:
+def auto_thresholds(mu: FloatArray, floor: float | FloatArray = 0.5, sigmas: float = AUTO_SIGMAS) -> Thresholds:
     """Thresholds from the log itself: |mu_i - median_i| > sigmas * 1.4826 * MAD_i + floor_i.
 
     mu: (N, m). The median is the collision-free offset (model errors at the poses the log
@@ -170,9 +168,7 @@ def auto_thresholds(
     )
 
 
-def auto_thresholds_for(
-    mu: FloatArray, unit: str, floor: float, effort_limit: FloatArray | None = None
-) -> Thresholds:
+def auto_thresholds_for(mu: FloatArray, unit: str, floor: float, effort_limit: FloatArray | None = None) -> Thresholds:
     """auto_thresholds with epsilon_safe scaled to each joint's torque range for Nm residuals.
 
     Model errors grow with the torques a joint carries (the survey's own rule, VII-E, is

@@ -34,8 +34,8 @@ identify_friction.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -289,9 +289,7 @@ def _fit_nonnegative(a: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArr
     return best, np.maximum(best_sse, 0.0)
 
 
-def identify_friction(
-    recordings: Sequence[Recording], robot: RobotModel, settings: MonitorSettings
-) -> FrictionModel:
+def identify_friction(recordings: Sequence[Recording], robot: RobotModel, settings: MonitorSettings) -> FrictionModel:
     """Fit tau_F(dq) = F_v dq + F_c tanh(dq / v_s) per joint to collision-free logs.
 
     Least squares of the momentum residual (eq. 46 on tau_m, eq. 67 on tau_J; k_O and the beta
@@ -388,8 +386,8 @@ def identify_friction(
 
 __all__ = [
     "HIGHPASS_HZ",
-    "RECOMMENDED_HIGHPASS_HZ",
     "MIN_PEAK_SPEED",
+    "RECOMMENDED_HIGHPASS_HZ",
     "VELOCITY_GRID",
     "FrictionModel",
     "friction_regressors",

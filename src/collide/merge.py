@@ -17,9 +17,10 @@ from __future__ import annotations
 import csv
 import io
 import json
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -158,11 +159,21 @@ class MergedResults:
             "notes": list(self.notes),
             "monitors": [r.as_dict() for r in self.rows],
             "per_log": [
-                {"log": p.log, "source": p.source, "monitor": p.monitor, "skipped": p.skipped,
-                 "events": p.events, "detected": p.detected, "missed": p.missed, "false": p.false,
-                 "delays_ms": list(p.delays_ms), "link_correct": p.link_correct, "link_total": p.link_total}
+                {
+                    "log": p.log,
+                    "source": p.source,
+                    "monitor": p.monitor,
+                    "skipped": p.skipped,
+                    "events": p.events,
+                    "detected": p.detected,
+                    "missed": p.missed,
+                    "false": p.false,
+                    "delays_ms": list(p.delays_ms),
+                    "link_correct": p.link_correct,
+                    "link_total": p.link_total,
+                }
                 for p in self.per_log
-            ],  # fmt: skip
+            ],
         }
 
 
@@ -228,8 +239,9 @@ def _monitor_result(source: str, log: Mapping[str, Any], m: Any) -> LogResult:
         events=len(events),
         compute_s=_num(m.get("compute_s", 0.0) or 0.0, source, "compute_s"),
         threshold_source=m.get("threshold_source") if isinstance(m.get("threshold_source"), str) else None,
-        isolates=any(isinstance(e, Mapping) and _count(e.get("link_index") or 0, source, "link_index") > 0
-                     for e in events),
+        isolates=any(
+            isinstance(e, Mapping) and _count(e.get("link_index") or 0, source, "link_index") > 0 for e in events
+        ),
     )
     score = m.get("score")
     if score is None:
@@ -302,8 +314,9 @@ def is_result_file(path: str | Path) -> bool:
 # ---- merging ----
 
 
-def merge(results: Iterable[LogResult], monitors: Sequence[str] | None = None,
-          failed: Sequence[str] = ()) -> MergedResults:  # fmt: skip
+def merge(
+    results: Iterable[LogResult], monitors: Sequence[str] | None = None, failed: Sequence[str] = ()
+) -> MergedResults:
     """Merge per-log results into one row per monitor (module docstring); monitors filters them.
 
     failed: logs the result files list as failed in analyze (named in the notes, not merged).
@@ -320,8 +333,9 @@ def merge(results: Iterable[LogResult], monitors: Sequence[str] | None = None,
         seen[(r.log, r.monitor)] = seen.get((r.log, r.monitor), 0) + 1
     twice = sorted({log for (log, _), k in seen.items() if k > 1})
     if twice:
-        notes.append(f"logs given more than once (in one or several result files), counted each time: "
-                     f"{', '.join(twice)}")
+        notes.append(
+            f"logs given more than once (in one or several result files), counted each time: {', '.join(twice)}"
+        )
     if failed:
         notes.append(f"failed in analyze, not merged: {', '.join(failed)}")
     rows = []
@@ -332,25 +346,27 @@ def merge(results: Iterable[LogResult], monitors: Sequence[str] | None = None,
         counts: dict[str, int] = {}  # events per log that ran it (summed when a log comes twice)
         for r in ran:
             counts[r.log] = counts.get(r.log, 0) + r.events
-        rows.append(MergedRow(
-            monitor=name,
-            logs_run=len(ran),
-            logs_skipped=len(mine) - len(ran),
-            logs_scored=len(scored),
-            samples=sum(r.n_samples for r in ran),
-            compute_s=sum(r.compute_s for r in ran),
-            events=sum(r.events for r in ran),
-            events_per_log=tuple(counts.get(log) for log in logs),
-            detected=sum(r.detected or 0 for r in scored) if scored else None,
-            missed=sum(r.missed or 0 for r in scored) if scored else None,
-            false=sum(r.false or 0 for r in scored) if scored else None,
-            delays_ms=tuple(d for r in scored for d in r.delays_ms),
-            lags_ms=tuple(d for r in scored for d in r.lags_ms),
-            link_correct=sum(r.link_correct for r in scored),
-            link_total=sum(r.link_total for r in scored),
-            threshold_sources=tuple(dict.fromkeys(r.threshold_source for r in ran if r.threshold_source)),
-            isolates=any(r.isolates for r in ran),
-        ))  # fmt: skip
+        rows.append(
+            MergedRow(
+                monitor=name,
+                logs_run=len(ran),
+                logs_skipped=len(mine) - len(ran),
+                logs_scored=len(scored),
+                samples=sum(r.n_samples for r in ran),
+                compute_s=sum(r.compute_s for r in ran),
+                events=sum(r.events for r in ran),
+                events_per_log=tuple(counts.get(log) for log in logs),
+                detected=sum(r.detected or 0 for r in scored) if scored else None,
+                missed=sum(r.missed or 0 for r in scored) if scored else None,
+                false=sum(r.false or 0 for r in scored) if scored else None,
+                delays_ms=tuple(d for r in scored for d in r.delays_ms),
+                lags_ms=tuple(d for r in scored for d in r.lags_ms),
+                link_correct=sum(r.link_correct for r in scored),
+                link_total=sum(r.link_total for r in scored),
+                threshold_sources=tuple(dict.fromkeys(r.threshold_source for r in ran if r.threshold_source)),
+                isolates=any(r.isolates for r in ran),
+            )
+        )
     return MergedResults(sources, logs, robots, tuple(rows), tuple(items), tuple(notes))
 
 
@@ -378,10 +394,22 @@ def merge_files(paths: Sequence[str | Path], monitors: Sequence[str] | None = No
 # ---- tables ----
 
 COLUMNS = (
-    "monitor", "logs_run", "logs_skipped", "events", "events_per_log", "detected", "missed", "false",
-    "delay_ms_median", "delay_ms_max", "lag_ms_median", "link_accuracy", "link_correct", "link_total",
+    "monitor",
+    "logs_run",
+    "logs_skipped",
+    "events",
+    "events_per_log",
+    "detected",
+    "missed",
+    "false",
+    "delay_ms_median",
+    "delay_ms_max",
+    "lag_ms_median",
+    "link_accuracy",
+    "link_correct",
+    "link_total",
     "us_per_sample",
-)  # fmt: skip
+)
 
 
 def _text(x: Any) -> str:
@@ -431,8 +459,11 @@ def markdown_table(rows: Sequence[Sequence[str]], numeric_from: int = 1) -> str:
 
 def merged_markdown(m: MergedResults) -> str:
     """Markdown: the per-monitor table, then the logs in the order of events_per_log."""
-    parts = [f"## collide results: {len(m.logs)} logs, robot {', '.join(m.robots) or '?'}\n",
-             markdown_table(table_rows(m)), "\nLogs (order of events_per_log):\n"]  # fmt: skip
+    parts = [
+        f"## collide results: {len(m.logs)} logs, robot {', '.join(m.robots) or '?'}\n",
+        markdown_table(table_rows(m)),
+        "\nLogs (order of events_per_log):\n",
+    ]
     parts += [f"{i}. `{log}`\n" for i, log in enumerate(m.logs, start=1)]
     if m.notes:
         parts.append("\n" + "".join(f"- {n}\n" for n in m.notes))

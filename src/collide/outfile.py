@@ -6,8 +6,9 @@ import contextlib
 import os
 import tempfile
 from collections import Counter
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import BinaryIO, Iterator, Sequence
+from typing import BinaryIO
 
 from collide.errors import ConfigError
 

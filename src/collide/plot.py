@@ -15,9 +15,10 @@ functions, so importing collide (and `collide --help`) does not pay for it. No p
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -382,7 +383,9 @@ def plot_events(analyses: Sequence[Analysis]) -> list[PlotEvent]:
             gt = a.recording.ground_truth
             for c in gt.contacts if gt is not None else ():
                 where = f"link {c.link_index}" if c.link_index > 0 else "label"
-                out.append(PlotEvent(k, c.t_start_s, c.t_end_s, f"contact {c.t_start_s:.3f}–{c.t_end_s:.3f} s, {where}"))
+                out.append(
+                    PlotEvent(k, c.t_start_s, c.t_end_s, f"contact {c.t_start_s:.3f}–{c.t_end_s:.3f} s, {where}")
+                )
         return out
     names = [m.name for a in analyses for m in _ran(a) if m.events]
     if not names:
@@ -397,9 +400,7 @@ def plot_events(analyses: Sequence[Analysis]) -> list[PlotEvent]:
     return out
 
 
-def comparison_figure(
-    analyses: Sequence[Analysis], event: int = 1, monitors: Sequence[str] | None = None
-) -> Figure:
+def comparison_figure(analyses: Sequence[Analysis], event: int = 1, monitors: Sequence[str] | None = None) -> Figure:
     """The monitors side by side around one event: one panel per monitor that ran.
 
     event: 1-based index into plot_events(analyses) (the first ground-truth contact, or the

@@ -6,8 +6,9 @@ import csv
 import io
 import json
 import os
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rich import box
@@ -337,8 +338,7 @@ def summary_table(analyses: Sequence[Analysis], failed: Sequence[tuple[str, str]
     names = short_names([a.recording.path for a in analyses] + [log for log, _ in failed])
     n_events = sum(len(m.events) for a in analyses for m in a.monitors)
     table = Table(
-        title=f"{len(analyses) + len(failed)} logs: {n_events} events"
-        + (f", {len(failed)} failed" if failed else ""),
+        title=f"{len(analyses) + len(failed)} logs: {n_events} events" + (f", {len(failed)} failed" if failed else ""),
         title_justify="left",
         caption="d/m/f: contacts detected / missed, false events" if scored else None,
         caption_justify="left",
@@ -369,6 +369,6 @@ def summary_table(analyses: Sequence[Analysis], failed: Sequence[tuple[str, str]
                 s = m.score
                 row.append("–" if s is None else f"{s.detected}/{s.missed}/{s.false}")
             table.add_row(*head, *row)
-    for name in names[len(analyses):]:
+    for name in names[len(analyses) :]:
         table.add_row(name, "", "", "[red]failed[/]")
     return table

@@ -12,11 +12,11 @@ parallel RNEA and the identities
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -51,8 +51,7 @@ def example_robot_data_share() -> Path:
         dist = metadata.distribution("example-robot-data")
     except metadata.PackageNotFoundError as err:
         raise ModelError(
-            "example-robot-data is not installed; pip install example-robot-data, "
-            "or pass --urdf PATH"
+            "example-robot-data is not installed; pip install example-robot-data, or pass --urdf PATH"
         ) from err
     share = Path(str(dist.locate_file("cmeel.prefix/share")))
     if not (share / "example-robot-data" / "robots").is_dir():
@@ -239,11 +238,7 @@ def _link_frames(model: pin.Model) -> tuple[str, ...]:
     """Name of the body each actuated joint carries first (its child link)."""
     frames: list[str] = []
     for joint_id in range(1, model.njoints):
-        bodies = [
-            f.name
-            for f in model.frames
-            if f.parentJoint == joint_id and f.type == pin.FrameType.BODY
-        ]
+        bodies = [f.name for f in model.frames if f.parentJoint == joint_id and f.type == pin.FrameType.BODY]
         frames.append(bodies[0] if bodies else model.names[joint_id])
     return tuple(frames)
 
@@ -268,9 +263,7 @@ def load_urdf(
     except Exception as err:  # pinocchio raises plain RuntimeError/ValueError
         raise ModelError(f"cannot parse URDF '{urdf}': {err}") from err
     try:
-        collision = pin.buildGeomFromUrdf(
-            model, str(urdf), pin.GeometryType.COLLISION, package_dirs=dirs
-        )
+        collision = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION, package_dirs=dirs)
     except Exception:
         collision = None  # meshes not resolvable: dynamics still work, contact points do not
     if locked_joints:

@@ -12,8 +12,8 @@ Signal names (all arrays are (N, n) float64, one column per robot joint in model
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Mapping
 
 import numpy as np
 import numpy.typing as npt
@@ -91,9 +91,7 @@ class Recording:
         n_samples = self.t_ns.shape[0]
         for name, values in self.signals.items():
             if values.ndim != 2 or values.shape[0] != n_samples:
-                raise SignalError(
-                    f"signal '{name}' has shape {values.shape}, expected ({n_samples}, n)"
-                )
+                raise SignalError(f"signal '{name}' has shape {values.shape}, expected ({n_samples}, n)")
 
     def has(self, *names: str) -> bool:
         """Return True when every named signal is present."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 from rich.markup import escape
@@ -92,24 +92,20 @@ def analyze(
     beta_method: BetaOpt = "rnea",
     variant: VariantOpt = "raw",
     stiffness: StiffnessOpt = None,
-    tcp: Annotated[
-        Optional[str], typer.Option("--tcp", help="Frame of a task contact (J_c = J_TCP, eq. 65).")
-    ] = None,
+    tcp: Annotated[str | None, typer.Option("--tcp", help="Frame of a task contact (J_c = J_TCP, eq. 65).")] = None,
     time: TimeOpt = "log",
-    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the JSON report here.")] = None,
-    csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write one CSV row per event here.")] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="Write the JSON report here.")] = None,
+    csv_out: Annotated[Path | None, typer.Option("--csv", help="Write one CSV row per event here.")] = None,
     track_csv: Annotated[
-        Optional[Path],
+        Path | None,
         typer.Option("--track-csv", help="Write the contact point and force over each event, per sample."),
     ] = None,
-    jobs: Annotated[
-        int, typer.Option("--jobs", "-j", help="Worker processes for several logs (0: one per CPU).")
-    ] = 1,
+    jobs: Annotated[int, typer.Option("--jobs", "-j", help="Worker processes for several logs (0: one per CPU).")] = 1,
     details: Annotated[
         bool, typer.Option("--details", help="With several logs, print each log's tables after the summary.")
     ] = False,
     out_mcap: Annotated[
-        Optional[Path],
+        Path | None,
         typer.Option(
             "--out-mcap",
             help="Write residuals, thresholds, collision flags, force and contact point as ROS 2 MCAP "
@@ -126,7 +122,7 @@ def analyze(
         ),
     ] = False,
     plot: Annotated[
-        Optional[Path],
+        Path | None,
         typer.Option(
             "--plot",
             help="Write a PNG: the first monitor's μ per joint with its thresholds, detections, ground-truth "
@@ -134,7 +130,7 @@ def analyze(
         ),
     ] = None,
     plot_monitor: Annotated[
-        Optional[str],
+        str | None,
         typer.Option("--plot-monitor", help="The monitor --plot draws (default: the first that ran)."),
     ] = None,
     quiet: QuietOpt = False,
@@ -252,7 +248,9 @@ def run_batch(paths: list[Path], job: AnalysisJob, jobs: int, model: RobotModel)
     """analyze_logs with a transient progress bar on a terminal's stderr; warnings and errors as they come."""
     names = short_names([str(p) for p in paths])
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=err_console, transient=True, disable=is_quiet() or not err_console.is_terminal) as bar:
+    with Progress(
+        *columns, console=err_console, transient=True, disable=is_quiet() or not err_console.is_terminal
+    ) as bar:
         task = bar.add_task(f"analysing {len(paths)} logs", total=len(paths))
 
         def on_result(i: int, outcome: LogOutcome) -> None:

@@ -7,9 +7,10 @@ provenance, leave-one-log-out and ROC tables, and writes the TOML.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated, Sequence
+from typing import Annotated
 
 import numpy as np
 import typer
@@ -23,11 +24,11 @@ from collide.calibration import (
     ROC_MARGINS,
     Calibration,
     HeldOut,
+    Paired,
     RocRow,
     Run,
     calibrate,
     holdout,
-    Paired,
     make_run,
     paired,
     roc,
@@ -63,7 +64,8 @@ from collide.signals import Recording
 @handles_errors
 def calibrate_threshold(
     logs: Annotated[
-        list[Path], typer.Argument(help="Collision-free logs, or labelled ones (their label==0 / contact-free part calibrates).")
+        list[Path],
+        typer.Argument(help="Collision-free logs, or labelled ones (their label==0 / contact-free part calibrates)."),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="TOML file to write.")] = Path("thresholds.toml"),
     margin: Annotated[
@@ -294,7 +296,9 @@ def _paired_line(p: Paired) -> str:
 def _roc_table(rows: Sequence[RocRow], margin: float) -> Table:
     in_sample = any(r.in_sample for r in rows)
     how = "in-sample (one log)" if in_sample else "leave-one-log-out"
-    table = Table(title=f"detection vs false positives across margins ({how}); * the chosen margin", title_justify="left")
+    table = Table(
+        title=f"detection vs false positives across margins ({how}); * the chosen margin", title_justify="left"
+    )
     for col in ("monitor", "margin", "found", "rate", "false", "false/min", r"delay med \[ms]", r"delay p90 \[ms]"):
         table.add_column(col, justify="left" if col == "monitor" else "right", no_wrap=True)
     last = ""
@@ -311,4 +315,3 @@ def _roc_table(rows: Sequence[RocRow], margin: float) -> Table:
         )
         last = r.monitor
     return table
-

@@ -7,7 +7,7 @@ import io
 import json
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 from rich import box
@@ -32,7 +32,7 @@ from collide.cli.options import (
     read_recording,
     resolve_monitors,
 )
-from collide.compare import Comparison, CompareRow, compare_monitors, comparison_csv_rows
+from collide.compare import CompareRow, Comparison, compare_monitors, comparison_csv_rows
 from collide.errors import ConfigError
 from collide.merge import MergedResults, is_result_file
 from collide.plot import plot_paths, write_comparison_plot
@@ -110,9 +110,7 @@ def _cells(r: CompareRow, wide: bool = False) -> list[str]:
     scored = r.detected is not None
     link = ("none" if not r.isolates else cell(r.link_accuracy, ".0%")) if scored else "–"
     counts = f"{r.detected}/{r.missed}/{r.false}" if scored else f"{r.events} ev."
-    delays = (
-        f"{cell(r.delay_ms_median, '.0f')}/{cell(r.delay_ms_max, '.0f')}" if r.delays_s else "–"
-    )
+    delays = f"{cell(r.delay_ms_median, '.0f')}/{cell(r.delay_ms_max, '.0f')}" if r.delays_s else "–"
     return [
         name, cell(r.us_per_sample, ".2f"), counts, delays, link,
         _frac(r.at_rest), _frac(r.orthogonal), paper,
@@ -170,11 +168,11 @@ def compare(
     variant: VariantOpt = "raw",
     stiffness: StiffnessOpt = None,
     reference: Annotated[
-        Optional[list[Path]],
+        list[Path] | None,
         typer.Option("--reference", help="Earlier run of the same trajectory, for torque-tube (repeatable)."),
     ] = None,
     option: Annotated[
-        Optional[list[str]],
+        list[str] | None,
         typer.Option(
             "--option",
             help="Monitor option KEY=VALUE (repeatable): energy_form=kinetic, direct_filter=none, "
@@ -182,10 +180,10 @@ def compare(
         ),
     ] = None,
     time: TimeOpt = "log",
-    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the comparison as JSON here.")] = None,
-    csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write one CSV row per monitor here.")] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="Write the comparison as JSON here.")] = None,
+    csv_out: Annotated[Path | None, typer.Option("--csv", help="Write one CSV row per monitor here.")] = None,
     plot: Annotated[
-        Optional[Path],
+        Path | None,
         typer.Option(
             "--plot",
             help="Write a PNG: the monitors side by side around one event, each μ divided by its threshold "
@@ -197,7 +195,7 @@ def compare(
         int,
         typer.Option("--plot-event", help="With --plot: the K-th event (1-based, counted over the logs in order)."),
     ] = 1,
-    md_out: Annotated[Optional[Path], typer.Option("--md", help="Write the table as Markdown here.")] = None,
+    md_out: Annotated[Path | None, typer.Option("--md", help="Write the table as Markdown here.")] = None,
     quiet: QuietOpt = False,
     verbose: VerboseOpt = False,
 ) -> None:

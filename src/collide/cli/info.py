@@ -45,8 +45,15 @@ def info(
     for col in ("encoding", "msgs", "Hz", "first \\[s]", "last \\[s]"):
         table.add_column(col, justify="right" if col != "encoding" else "left", no_wrap=True)
     for t in li.topics:
-        table.add_row(t.name, t.type or "-", t.encoding, str(t.count), f"{t.rate_hz:.1f}",
-                      _stamp(t.first_ns, t0), _stamp(t.last_ns, t0))
+        table.add_row(
+            t.name,
+            t.type or "-",
+            t.encoding,
+            str(t.count),
+            f"{t.rate_hz:.1f}",
+            _stamp(t.first_ns, t0),
+            _stamp(t.last_ns, t0),
+        )
     console.print(table)
     if li.signals:
         st = Table(title=f"signals (clock {li.clock_rate_hz:.1f} Hz, {li.n_samples} samples, {li.time_source} time)")

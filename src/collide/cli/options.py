@@ -4,30 +4,28 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from collide.batch import recording_warnings
+from collide.cli.app import warn
 from collide.errors import ConfigError
 from collide.monitors import MONITORS, MonitorSettings
 from collide.monitors.common import VARIANTS
 from collide.monitors.momentum import BETA_METHODS
 from collide.robot import ROBOT_NAMES, RobotModel, load_robot, load_urdf
 from collide.signals import SIGNAL_NAMES, Recording
-from collide.cli.app import warn
 
-RobotOpt = Annotated[
-    str, typer.Option("--robot", help=f"Built-in robot model: {', '.join(ROBOT_NAMES)}.")
-]
+RobotOpt = Annotated[str, typer.Option("--robot", help=f"Built-in robot model: {', '.join(ROBOT_NAMES)}.")]
 UrdfOpt = Annotated[
-    Optional[Path], typer.Option("--urdf", help="URDF of another arm (joints matched to the log by name).")
+    Path | None, typer.Option("--urdf", help="URDF of another arm (joints matched to the log by name).")
 ]
 PackageDirOpt = Annotated[
-    Optional[list[Path]], typer.Option("--package-dir", help="Folder that resolves package:// mesh URIs.")
+    list[Path] | None, typer.Option("--package-dir", help="Folder that resolves package:// mesh URIs.")
 ]
 SignalOpt = Annotated[
-    Optional[list[str]],
+    list[str] | None,
     typer.Option(
         "--signal",
         help="Bind a signal to a message path, e.g. tau_J=/joint_states.effort (repeatable). "
@@ -35,21 +33,17 @@ SignalOpt = Annotated[
     ),
 ]
 MonitorOpt = Annotated[
-    Optional[list[str]],
+    list[str] | None,
     typer.Option("--monitor", "-m", help="Monitor to run (repeatable); 'all' for every one."),
 ]
-ThresholdsOpt = Annotated[
-    Optional[Path], typer.Option("--thresholds", help="TOML thresholds (from calibrate-threshold).")
-]
+ThresholdsOpt = Annotated[Path | None, typer.Option("--thresholds", help="TOML thresholds (from calibrate-threshold).")]
 KoOpt = Annotated[float, typer.Option("--k-o", help="Observer gain K_O [1/s], every joint.")]
-BetaOpt = Annotated[
-    str, typer.Option("--beta-method", help="How beta = g - C^T dq is computed (Section III-F).")
-]
+BetaOpt = Annotated[str, typer.Option("--beta-method", help="How beta = g - C^T dq is computed (Section III-F).")]
 VariantOpt = Annotated[
     str, typer.Option("--variant", help="Monitoring signal: raw, highpass (eq. 55), difference (eq. 56).")
 ]
 StiffnessOpt = Annotated[
-    Optional[str],
+    str | None,
     typer.Option("--stiffness", help="Joint stiffness K_J [Nm/rad]: one value or n comma-separated."),
 ]
 TimeOpt = Annotated[str, typer.Option("--time", help="Time stamps: log (receive) or header.")]
@@ -94,9 +88,7 @@ def build_robot(robot: str, urdf: Path | None, package_dir: list[Path] | None) -
     return load_robot(robot)
 
 
-def read_recording(
-    path: Path, model: RobotModel, bindings: dict[str, str], time: str
-) -> Recording:
+def read_recording(path: Path, model: RobotModel, bindings: dict[str, str], time: str) -> Recording:
     """read_log with the model's joint order and limits (the degrees check), warnings printed."""
     from collide.io import read_log  # imported here: io pulls in every reader
 
@@ -153,6 +145,4 @@ def build_settings(
                 friction = FrictionModel.from_toml(table, robot.n)
             except ConfigError as err:  # say which file: the model's own message does not know it
                 raise ConfigError(f"thresholds file '{thresholds}': {err}") from None
-    return MonitorSettings(
-        k_o=k_o, beta_method=beta_method, variant=variant, joint_stiffness=k_j, friction=friction
-    )
+    return MonitorSettings(k_o=k_o, beta_method=beta_method, variant=variant, joint_stiffness=k_j, friction=friction)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Optional
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
@@ -40,13 +40,13 @@ def _xyz(v: tuple[float, ...]) -> str:
 @app.command()
 @handles_errors
 def simulate(
-    preset: Annotated[Optional[str], typer.Argument(help="Scenario preset (see --list).")] = None,
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output .mcap (default PRESET.mcap).")] = None,
-    seed: Annotated[Optional[int], typer.Option(help="Seed for contact points and noise (default: the preset's).")] = None,
-    rate: Annotated[Optional[float], typer.Option(help="Log rate [Hz] (default 1000).")] = None,
-    duration: Annotated[Optional[float], typer.Option(help="Log duration [s] (default: the preset's).")] = None,
+    preset: Annotated[str | None, typer.Argument(help="Scenario preset (see --list).")] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Output .mcap (default PRESET.mcap).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed for contact points and noise (default: the preset's).")] = None,
+    rate: Annotated[float | None, typer.Option(help="Log rate [Hz] (default 1000).")] = None,
+    duration: Annotated[float | None, typer.Option(help="Log duration [s] (default: the preset's).")] = None,
     effects: Annotated[
-        Optional[str], typer.Option(help="ideal | realistic | comma list of effect names (default: the preset's).")
+        str | None, typer.Option(help="ideal | realistic | comma list of effect names (default: the preset's).")
     ] = None,
     list_presets: Annotated[bool, typer.Option("--list", help="List the presets and exit.")] = False,
     robot: RobotOpt = "panda",
@@ -106,11 +106,14 @@ def simulate(
                f"{_xyz(c.point_link_m)} m (link)")  # fmt: skip
     for name in sc.effects.active:
         detail(f"effect {name}: {getattr(sc.effects, name)}")
-    hits = "; ".join(
-        f"link {c.link_index} {sum(f * f for f in c.force_world_n) ** 0.5:.0f} N {c.profile} "
-        f"{c.t_start_s:.2f}-{c.t_end_s:.2f} s"
-        for c in contacts
-    ) or "no contact"
+    hits = (
+        "; ".join(
+            f"link {c.link_index} {sum(f * f for f in c.force_world_n) ** 0.5:.0f} N {c.profile} "
+            f"{c.t_start_s:.2f}-{c.t_end_s:.2f} s"
+            for c in contacts
+        )
+        or "no contact"
+    )
     size_mb = path.stat().st_size / 1e6
     fx = ", ".join(sc.effects.active) or "ideal"
     console.print(

@@ -5,8 +5,8 @@ Public API: read_log, inspect_log, parse_bindings. See docs/formats.md.
 
 from __future__ import annotations
 
-from collide.io.paths import parse_bindings, parse_path
 from collide.io.inspect import LogInfo, SignalInfo, inspect_log
+from collide.io.paths import parse_bindings, parse_path
 from collide.io.read import read_log
 from collide.io.source import TopicInfo
 

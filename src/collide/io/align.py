@@ -50,7 +50,10 @@ def clean(
                 "expected finite numbers: fix the recorder or bind another field with --signal"
             )
         notes.append(
-            ("values", f"dropped {bad} of {m} samples with NaN or inf (values there are interpolated from their neighbours)")
+            (
+                "values",
+                f"dropped {bad} of {m} samples with NaN or inf (values there are interpolated from their neighbours)",
+            )
         )
         t_ns, values = t_ns[finite], values[finite]
     d = np.diff(t_ns)
@@ -89,9 +92,7 @@ def gap_warnings(signal: str, source: str, t_ns: IntArray, t0_ns: int) -> list[s
     ]
 
 
-def uniform_clock(
-    file: str, primary_t: IntArray, spans: list[tuple[str, int, int]], rate_hz: float | None
-) -> IntArray:
+def uniform_clock(file: str, primary_t: IntArray, spans: list[tuple[str, int, int]], rate_hz: float | None) -> IntArray:
     """(N,) int64 uniform clock at the primary's rate over the overlap of all spans.
 
     spans: (signal, first_ns, last_ns) per signal.
@@ -109,9 +110,7 @@ def uniform_clock(
     end = min(e for _, _, e in spans)
     if end <= start:
         desc = ", ".join(f"{n}: {s * 1e-9:.3f}..{e * 1e-9:.3f} s" for n, s, e in spans)
-        raise SignalError(
-            f"{file}: the bound signals do not overlap in time ({desc}); bind topics recorded together"
-        )
+        raise SignalError(f"{file}: the bound signals do not overlap in time ({desc}); bind topics recorded together")
     p0 = int(primary_t[0])
     k0 = int(np.ceil((start - p0) / dt - 1e-9))
     k1 = int(np.floor((end - p0) / dt + 1e-9))

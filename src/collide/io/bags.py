@@ -6,8 +6,9 @@ embeds; a rosbag2 bag without embedded definitions falls back to the standard RO
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from collide.errors import LogReadError
 from collide.io.messages import Series, extract, read_per_topic, restamp
@@ -61,8 +62,12 @@ class BagSource:
                     typ = _ros1_name(c.msgtype) if self.is_ros1 else c.msgtype
                     prev = out.get(c.topic)
                     out[c.topic] = TopicInfo(
-                        c.topic, typ, "ros1" if self.is_ros1 else "cdr",
-                        count + (prev.count if prev else 0), None, None,
+                        c.topic,
+                        typ,
+                        "ros1" if self.is_ros1 else "cdr",
+                        count + (prev.count if prev else 0),
+                        None,
+                        None,
                     )
                 # first/last stamps per topic: one pass without deserializing
                 firsts: dict[str, int] = {}

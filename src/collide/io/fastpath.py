@@ -282,9 +282,7 @@ def _segment_equal(rows: U8, off: int, want: bytes) -> npt.NDArray[np.bool_]:
     """
     n = len(want)
     if n < 8:
-        same: npt.NDArray[np.bool_] = (
-            rows[:, off : off + n] == np.frombuffer(want, dtype=np.uint8)
-        ).all(axis=1)
+        same: npt.NDArray[np.bool_] = (rows[:, off : off + n] == np.frombuffer(want, dtype=np.uint8)).all(axis=1)
         return same
     nw = n // 8
     words = rows[:, off : off + 8 * nw].view("<u8")
@@ -363,7 +361,9 @@ def _agrees(ch: ChannelScan, tmpl: Template) -> bool:
     the embedded definition (a damaged one, or another type under the JointState name, fails).
     """
     if ch.standard is None:
-        ch.standard = ch.encoding == "cdr" and ch.schema_encoding == "ros2msg" and _is_standard_definition(ch.schema_data)
+        ch.standard = (
+            ch.encoding == "cdr" and ch.schema_encoding == "ros2msg" and _is_standard_definition(ch.schema_data)
+        )
     if ch.standard:
         return True
     seen = (tmpl.arrays, b"".join(tmpl.data[a:b] for a, b in tmpl.segments))
@@ -400,9 +400,11 @@ def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], 
         tmpl = ch.last
         # the previous chunk's template, when this message has its bytes outside the stamp and the
         # floats: parse_template would give the same layout (it reads only those bytes)
-        if tmpl is None or len(tmpl.data) != rows.shape[1] - MSG_HEADER or not template_match(
-            rows[first : first + 1], MSG_HEADER, tmpl
-        )[0]:
+        if (
+            tmpl is None
+            or len(tmpl.data) != rows.shape[1] - MSG_HEADER
+            or not template_match(rows[first : first + 1], MSG_HEADER, tmpl)[0]
+        ):
             tmpl = parse_template(bytes(rows[first, MSG_HEADER:]))
         if tmpl is None:
             ch.raw.append((int(keys[first]), int(log_t[first]), bytes(rows[first, MSG_HEADER:])))
@@ -420,8 +422,7 @@ def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], 
         sec = m[:, MSG_HEADER + 4 : MSG_HEADER + 8].view("<i4")[:, 0].astype(np.int64)
         nsec = m[:, MSG_HEADER + 8 : MSG_HEADER + 12].view("<u4")[:, 0].astype(np.int64)
         arrays = tuple(
-            _f8(m, MSG_HEADER + o, MSG_HEADER + o + 8 * c) if c else np.zeros((m.shape[0], 0))
-            for o, c in tmpl.arrays
+            _f8(m, MSG_HEADER + o, MSG_HEADER + o + 8 * c) if c else np.zeros((m.shape[0], 0)) for o, c in tmpl.arrays
         )
         ch.blocks.append(Block(keys[idx], log_t[idx], sec * 1_000_000_000 + nsec, tmpl.names, arrays))
         ch.last = tmpl
@@ -481,8 +482,15 @@ def _mcap_parse(op: int, buf: Any, p: int, end: int) -> None:
     from mcap import records as r
     from mcap.data_stream import ReadDataStream
 
-    cls = {0x01: r.Header, 0x08: r.ChunkIndex, 0x09: r.Attachment, 0x0A: r.AttachmentIndex,
-           0x0B: r.Statistics, 0x0D: r.MetadataIndex, 0x0E: r.SummaryOffset}[op]
+    cls = {
+        0x01: r.Header,
+        0x08: r.ChunkIndex,
+        0x09: r.Attachment,
+        0x0A: r.AttachmentIndex,
+        0x0B: r.Statistics,
+        0x0D: r.MetadataIndex,
+        0x0E: r.SummaryOffset,
+    }[op]
     stream = ReadDataStream(BytesIO(bytes(buf[p : min(len(buf), end + 64)])))
     cls.read(stream)  # type: ignore[attr-defined]
     if stream.count > end - p:
@@ -718,8 +726,9 @@ class _Scanner:
             return 0, irregular
         return self._take(runs, offs, sigs, *short), irregular
 
-    def _take(self, runs: list[Run], offs: list[int], sigs: list[tuple[int, int]],
-              lead: int, period: int, group: int, k: int) -> int:
+    def _take(
+        self, runs: list[Run], offs: list[int], sigs: list[tuple[int, int]], lead: int, period: int, group: int, k: int
+    ) -> int:
         """Append the lead records and the period's runs of k groups; the offset after them."""
         for i in range(lead):
             runs.append((offs[i], 0, 1, 9 + sigs[i][0], sigs[i][1]))

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 from collide.errors import CollideError
 from collide.io.read import (
@@ -52,9 +52,7 @@ class LogInfo:
         return (self.end_ns - self.start_ns) * 1e-9
 
 
-def inspect_log(
-    path: str | Path, bindings: Mapping[str, str] | None = None, time_source: str = "log"
-) -> LogInfo:
+def inspect_log(path: str | Path, bindings: Mapping[str, str] | None = None, time_source: str = "log") -> LogInfo:
     """Describe a log: topics, counts, rates, span, the signals read_log would use, joints, gaps.
 
     Raises:
@@ -82,8 +80,12 @@ def _inspect(path: str | Path, bindings: Mapping[str, str] | None, time_source: 
         rec = read_source(source, bindings=bindings, time_source=time_source)
         how = rec.meta.get("bindings_how", {})
         signals = tuple(
-            SignalInfo(s, p, str(how.get(s, "auto")) if isinstance(how, dict) else "auto",
-                       chosen[s].detail if s in chosen else "")
+            SignalInfo(
+                s,
+                p,
+                str(how.get(s, "auto")) if isinstance(how, dict) else "auto",
+                chosen[s].detail if s in chosen else "",
+            )
             for s, p in rec.sources.items()
         )
         joint_names = rec.joint_names

@@ -14,7 +14,8 @@ import contextlib
 import io
 import json
 import os
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -22,9 +23,9 @@ import numpy.typing as npt
 from collide.errors import LogReadError
 from collide.io import fastpath
 from collide.io.fastpath import FIELDS, ChannelScan
+from collide.io.franka import FRANKA_ROS1, FRANKA_ROS2, IIWA
 from collide.io.messages import Series, extract, read_per_topic, restamp, select_columns, stamp_ns
 from collide.io.paths import MessagePath
-from collide.io.franka import FRANKA_ROS1, FRANKA_ROS2, IIWA
 from collide.io.source import JOINT_STATE_TYPES, TopicInfo
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -151,8 +152,7 @@ class McapSource:
                 ) from None
             if truncated and n_msgs > 0:
                 self.warnings.append(
-                    f"{self.path}: file ends early (truncated); read the {n_msgs} complete messages, "
-                    "the rest is lost"
+                    f"{self.path}: file ends early (truncated); read the {n_msgs} complete messages, the rest is lost"
                 )
             elif truncated:
                 raise LogReadError(
@@ -194,8 +194,12 @@ class McapSource:
                 firsts = [x for x in (prev.first_ns, ch.first_ns) if x is not None]
                 lasts = [x for x in (prev.last_ns, ch.last_ns) if x is not None]
                 out[ch.topic] = TopicInfo(
-                    ch.topic, prev.type, prev.encoding, prev.count + ch.count,
-                    min(firsts) if firsts else None, max(lasts) if lasts else None,
+                    ch.topic,
+                    prev.type,
+                    prev.encoding,
+                    prev.count + ch.count,
+                    min(firsts) if firsts else None,
+                    max(lasts) if lasts else None,
                 )
         return out
 

@@ -6,8 +6,9 @@ fixed-layout JointState CDR lives in fastpath.py and must agree with this one.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -205,7 +206,9 @@ def extract(
             values = np.zeros((0, 0))
         else:
             k = max(lengths, key=lambda L: lengths[L])
-            ref_names = next((nm for r, nm in zip(rows, row_names) if len(r) == k and nm is not None and len(nm) == k), None)
+            ref_names = next(
+                (nm for r, nm in zip(rows, row_names) if len(r) == k and nm is not None and len(nm) == k), None
+            )
             bad = n_msgs - lengths[k]
             if bad:
                 seen = ", ".join(f"{c}x{L}" for L, c in sorted(lengths.items()))
@@ -239,8 +242,7 @@ def extract(
                 values, ref_names = select_columns(path, values, ref_names)
             except IndexError:
                 raise LogReadError(
-                    f"{file}: index {path.index} out of range for '{path.text}' "
-                    f"({k} values per message); fix the index"
+                    f"{file}: index {path.index} out of range for '{path.text}' ({k} values per message); fix the index"
                 ) from None
         t_arr = _stamps(file, topic, t)
         out.append(
@@ -281,9 +283,7 @@ def restamp(path: str, topic: str, msgs: list[tuple[int, Any]], time_source: str
     for _, m in msgs:
         s = stamp_ns(m)
         if s is None:
-            raise LogReadError(
-                f"{path}: topic '{topic}' has no header stamp; use --time log (log receive times)"
-            )
+            raise LogReadError(f"{path}: topic '{topic}' has no header stamp; use --time log (log receive times)")
         out.append((s, m))
     return out
 

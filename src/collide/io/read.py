@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -239,9 +240,7 @@ def read_series(
     return out
 
 
-def _order(
-    file: str, signal: str, s: Series, target: tuple[str, ...] | None, n: int | None
-) -> np.ndarray:
+def _order(file: str, signal: str, s: Series, target: tuple[str, ...] | None, n: int | None) -> np.ndarray:
     """(M, n) values of s in the target joint order.
 
     Raises:
@@ -279,8 +278,12 @@ def _order(
 
 
 def _ground_truth(
-    source: LogSource, topics: Mapping[str, TopicInfo], t_ns: np.ndarray, target: tuple[str, ...],
-    time_source: str, warnings: list[str],
+    source: LogSource,
+    topics: Mapping[str, TopicInfo],
+    t_ns: np.ndarray,
+    target: tuple[str, ...],
+    time_source: str,
+    warnings: list[str],
 ) -> tuple[GroundTruth | None, dict[str, Any]]:
     meta: dict[str, Any] = {}
     if GT_TAU not in topics and GT_CONTACTS not in topics:
@@ -292,7 +295,9 @@ def _ground_truth(
             notes: list[tuple[str, str]] = []
             tt, vv = align.clean(source.path, "ground_truth.tau_ext", s.path, s.t_ns, s.values, notes)
             warnings.extend(f"signal 'ground_truth.tau_ext' ({s.path}): {note}" for _, note in notes)
-            vv = _order(source.path, "ground_truth.tau_ext", Series(s.path, s.topic, tt, vv, s.names), target, len(target))
+            vv = _order(
+                source.path, "ground_truth.tau_ext", Series(s.path, s.topic, tt, vv, s.names), target, len(target)
+            )
             if tt[0] > t_ns[0] or tt[-1] < t_ns[-1]:
                 warnings.append("ground-truth tau_ext does not cover the whole clock; held at its ends")
             tau = align.interpolate(tt, vv, t_ns)
@@ -334,9 +339,7 @@ def _vec3(v: Any) -> tuple[float, float, float]:
     return (a, b, c)
 
 
-def degrees_warnings(
-    rec_signals: Mapping[str, np.ndarray], limits: JointLimits | None
-) -> list[str]:
+def degrees_warnings(rec_signals: Mapping[str, np.ndarray], limits: JointLimits | None) -> list[str]:
     """Warn when positions exceed the joint limits by far (0.5 rad), and say if they look like degrees."""
     if limits is None:
         return []
@@ -354,9 +357,7 @@ def degrees_warnings(
         rad = np.deg2rad(v)
         looks_deg = bool(((rad >= lower - 0.05) & (rad <= upper + 0.05)).all())
         hint = (
-            "they look like degrees: convert the log to radians"
-            if looks_deg
-            else "check the units and the joint order"
+            "they look like degrees: convert the log to radians" if looks_deg else "check the units and the joint order"
         )
         out.append(
             f"signal '{name}' exceeds the joint limits by more than 0.5 rad on joints {joints} "
@@ -441,9 +442,18 @@ def read_source(
     if not raw:
         raise _no_bindings_error(source, topics)
     how = {b.signal: b for b in chosen}
-    return assemble(source.path, raw, how, joint_names, time_source, rate_hz, joint_limits, warnings,
-                    gt=lambda t, target: _ground_truth(source, topics, t, target, time_source, warnings),
-                    meta=_collide_meta(source))
+    return assemble(
+        source.path,
+        raw,
+        how,
+        joint_names,
+        time_source,
+        rate_hz,
+        joint_limits,
+        warnings,
+        gt=lambda t, target: _ground_truth(source, topics, t, target, time_source, warnings),
+        meta=_collide_meta(source),
+    )
 
 
 def assemble(
@@ -492,9 +502,7 @@ def assemble(
         warnings.extend(align.gap_warnings(s, raw[s].path, cleaned[s][0], t0))
     spans = [(s, int(cleaned[s][0][0]), int(cleaned[s][0][-1])) for s in order]
     t_ns = align.uniform_clock(file, cleaned[primary][0], spans, rate_hz)
-    signals = {
-        s: align.interpolate(cleaned[s][0], values[s], t_ns, hold=s in HOLD_SIGNALS) for s in order
-    }
+    signals = {s: align.interpolate(cleaned[s][0], values[s], t_ns, hold=s in HOLD_SIGNALS) for s in order}
     names = target if target is not None else tuple(f"joint{i + 1}" for i in range(n))
     rate = 1e9 * (len(t_ns) - 1) / float(t_ns[-1] - t_ns[0])
     if rate < SLOW_RATE_HZ:

@@ -1,6 +1,6 @@
 """Isolation and identification of a contact (survey Sections IV-B, IV-C).
 
-    from collide.isolate import estimate_contact, estimate_event, ContactEstimate
+from collide.isolate import estimate_contact, estimate_event, ContactEstimate
 """
 
 from __future__ import annotations

@@ -220,8 +220,9 @@ def _frame_id(robot: RobotModel, name: str, what: str) -> int:
     return int(robot.model.getFrameId(name))
 
 
-def _kinematics(robot: RobotModel, q: FloatArray, frame_ids: list[int], joint_id: int
-                ) -> tuple[dict[int, FloatArray], dict[int, FloatArray], FloatArray]:
+def _kinematics(
+    robot: RobotModel, q: FloatArray, frame_ids: list[int], joint_id: int
+) -> tuple[dict[int, FloatArray], dict[int, FloatArray], FloatArray]:
     """Per-sample FK and frame Jacobians: {fid: (B, 6, n)}, {fid: (B, 4, 4) oMf}, (B, 4, 4) oMi."""
     model, data = robot.model, robot.data
     B, n = q.shape
@@ -238,9 +239,15 @@ def _kinematics(robot: RobotModel, q: FloatArray, frame_ids: list[int], joint_id
     return jac, pose, joint_pose
 
 
-def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index: int,
-                    tcp_frame: str | None, settings: IsolationSettings,
-                    search_surface: bool = True) -> _Batch:
+def _estimate_batch(
+    robot: RobotModel,
+    q: FloatArray,
+    mu: FloatArray,
+    link_index: int,
+    tcp_frame: str | None,
+    settings: IsolationSettings,
+    search_surface: bool = True,
+) -> _Batch:
     B, n = q.shape
     # Samples with NaN (gaps in a log) give NaN results and confidence 0, not an SVD failure.
     valid = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(mu), axis=1)
@@ -362,8 +369,9 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
         )
         vs_wrench[rk_v >= 6] = local[rk_v >= 6]
 
-    confidence = _confidence(settings, J, pinv, rank, fnorm, pitch, miss, contact, fit, mu,
-                             tcp=tcp_id is not None, jc_rank=jc_rank)
+    confidence = _confidence(
+        settings, J, pinv, rank, fnorm, pitch, miss, contact, fit, mu, tcp=tcp_id is not None, jc_rank=jc_rank
+    )
 
     # Rank-deficient J_i: search the surface for pure-force points that explain mu.
     n_cols = int(np.sum(np.linalg.norm(J[0], axis=0) > 1e-12)) if B else 0
@@ -390,12 +398,32 @@ def _estimate_batch(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index
         pitch[bad] = miss[bad] = fit[bad] = np.nan
         confidence[bad] = 0.0
     return _Batch(
-        rank=rank, sv=sv, u=U, wrench_lwa=wrench, origin=origin, rotation=rotation, pitch=pitch,
-        line_point=line_point, line_dir=line_dir, point_a=point_a, point_b=point_b,
-        nearest=nearest, miss=miss, contact=contact, force=force, moment=moment,
-        fit_residual=fit, confidence=confidence, vs_wrench=vs_wrench, jc_rank=jc_rank,
-        searched=search.searched, ambiguity=search.ambiguity, force_range=search.force_range,
-        spread_points=search.points, no_mesh=no_mesh, jacobian=J,
+        rank=rank,
+        sv=sv,
+        u=U,
+        wrench_lwa=wrench,
+        origin=origin,
+        rotation=rotation,
+        pitch=pitch,
+        line_point=line_point,
+        line_dir=line_dir,
+        point_a=point_a,
+        point_b=point_b,
+        nearest=nearest,
+        miss=miss,
+        contact=contact,
+        force=force,
+        moment=moment,
+        fit_residual=fit,
+        confidence=confidence,
+        vs_wrench=vs_wrench,
+        jc_rank=jc_rank,
+        searched=search.searched,
+        ambiguity=search.ambiguity,
+        force_range=search.force_range,
+        spread_points=search.points,
+        no_mesh=no_mesh,
+        jacobian=J,
     )
 
 
@@ -413,10 +441,14 @@ class _SearchResult:
     @staticmethod
     def empty(B: int, k: int = 5) -> _SearchResult:
         return _SearchResult(
-            searched=np.zeros(B, dtype=bool), best=np.full((B, 3), np.nan),
-            force=np.full((B, 3), np.nan), residual=np.full(B, np.nan),
-            ambiguity=np.full(B, np.nan), force_range=np.full((B, 2), np.nan),
-            points=np.full((B, k, 3), np.nan), confidence=np.zeros(B),
+            searched=np.zeros(B, dtype=bool),
+            best=np.full((B, 3), np.nan),
+            force=np.full((B, 3), np.nan),
+            residual=np.full(B, np.nan),
+            ambiguity=np.full(B, np.nan),
+            force_range=np.full((B, 2), np.nan),
+            points=np.full((B, k, 3), np.nan),
+            confidence=np.zeros(B),
         )
 
 
@@ -424,9 +456,16 @@ _SEARCH_BUDGET = 100_000  # samples x surface points per vectorised chunk
 _SPREAD_POINTS = 5
 
 
-def _surface_search(surface: LinkSurface, J: FloatArray, origin: FloatArray,
-                    joint_pose: FloatArray, mu: FloatArray, idx: IntArray, n_cols: int,
-                    settings: IsolationSettings) -> _SearchResult:
+def _surface_search(
+    surface: LinkSurface,
+    J: FloatArray,
+    origin: FloatArray,
+    joint_pose: FloatArray,
+    mu: FloatArray,
+    idx: IntArray,
+    n_cols: int,
+    settings: IsolationSettings,
+) -> _SearchResult:
     """Pure-force contact points on the surface that explain mu when J_i lacks row rank.
 
     For every surface point x (grid, outward normal n): J_c(x) = J_v - S(x - o_i) J_omega
@@ -506,9 +545,21 @@ def _farthest_points(points: FloatArray, start: FloatArray, k: int) -> FloatArra
     return out
 
 
-def _confidence(settings: IsolationSettings, J: FloatArray, pinv: FloatArray, rank: IntArray,
-                fnorm: FloatArray, pitch: FloatArray, miss: FloatArray, contact: FloatArray,
-                fit: FloatArray, mu: FloatArray, *, tcp: bool, jc_rank: IntArray) -> FloatArray:
+def _confidence(
+    settings: IsolationSettings,
+    J: FloatArray,
+    pinv: FloatArray,
+    rank: IntArray,
+    fnorm: FloatArray,
+    pitch: FloatArray,
+    miss: FloatArray,
+    contact: FloatArray,
+    fit: FloatArray,
+    mu: FloatArray,
+    *,
+    tcp: bool,
+    jc_rank: IntArray,
+) -> FloatArray:
     """Confidence of the contact point and force, 0..1: a product of factors.
 
     rank:  0 unless J_i has full row rank (6), then 1.
@@ -541,9 +592,9 @@ def _describe_null(basis_link: FloatArray, link: str) -> str:
         fpart, mpart = col[:3], col[3:]
         fn, mn = float(np.linalg.norm(fpart)), float(np.linalg.norm(mpart))
         if mn < 1e-3 * max(fn, 1e-300):
-            parts.append(f"force along ({fpart[0]/fn:+.2f}, {fpart[1]/fn:+.2f}, {fpart[2]/fn:+.2f})")
+            parts.append(f"force along ({fpart[0] / fn:+.2f}, {fpart[1] / fn:+.2f}, {fpart[2] / fn:+.2f})")
         elif fn < 1e-3 * max(mn, 1e-300):
-            parts.append(f"moment about ({mpart[0]/mn:+.2f}, {mpart[1]/mn:+.2f}, {mpart[2]/mn:+.2f})")
+            parts.append(f"moment about ({mpart[0] / mn:+.2f}, {mpart[1] / mn:+.2f}, {mpart[2] / mn:+.2f})")
         else:
             parts.append(
                 f"wrench f=({fpart[0]:+.2f}, {fpart[1]:+.2f}, {fpart[2]:+.2f}) "
@@ -558,15 +609,20 @@ def _describe_null(basis_link: FloatArray, link: str) -> str:
 
 def _check_inputs(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index: int) -> None:
     if q.shape != mu.shape or q.ndim != 2 or q.shape[1] != robot.n:
-        raise ModelError(
-            f"q {q.shape} and mu {mu.shape} must both be (N, {robot.n}) for robot '{robot.name}'"
-        )
+        raise ModelError(f"q {q.shape} and mu {mu.shape} must both be (N, {robot.n}) for robot '{robot.name}'")
     if not 1 <= link_index <= robot.n:
         raise ModelError(f"link index {link_index} outside 1..{robot.n}; pass the isolated link i_c")
 
 
-def _contact_from_batch(robot: RobotModel, b: _Batch, k: int, mu: FloatArray, link_index: int,
-                        tcp_frame: str | None, settings: IsolationSettings) -> ContactEstimate:
+def _contact_from_batch(
+    robot: RobotModel,
+    b: _Batch,
+    k: int,
+    mu: FloatArray,
+    link_index: int,
+    tcp_frame: str | None,
+    settings: IsolationSettings,
+) -> ContactEstimate:
     link = robot.link_frames[link_index - 1]
     notes: list[str] = []
     R, o = b.rotation[k], b.origin[k]
@@ -628,8 +684,7 @@ def _contact_from_batch(robot: RobotModel, b: _Batch, k: int, mu: FloatArray, li
                 )
         if np.isfinite(b.pitch[k]) and abs(b.pitch[k]) > settings.pitch_scale_m:
             notes.append(
-                f"wrench is not a pure force (pitch {b.pitch[k] * 1e3:.0f} mm): "
-                "contact moments or a second contact"
+                f"wrench is not a pure force (pitch {b.pitch[k] * 1e3:.0f} mm): contact moments or a second contact"
             )
     if tcp_frame is not None:
         tcp_joint = int(robot.model.frames[robot.model.getFrameId(tcp_frame)].parentJoint)
@@ -677,9 +732,14 @@ def _contact_from_batch(robot: RobotModel, b: _Batch, k: int, mu: FloatArray, li
     )
 
 
-def estimate_contact(robot: RobotModel, q: FloatArray, mu: FloatArray, link_index: int,
-                     tcp_frame: str | None = None,
-                     settings: IsolationSettings | None = None) -> ContactEstimate:
+def estimate_contact(
+    robot: RobotModel,
+    q: FloatArray,
+    mu: FloatArray,
+    link_index: int,
+    tcp_frame: str | None = None,
+    settings: IsolationSettings | None = None,
+) -> ContactEstimate:
     """Isolate and identify one contact from the settled residual mu at configuration q.
 
     Args:

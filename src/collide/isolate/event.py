@@ -28,8 +28,8 @@ import numpy.typing as npt
 from collide.errors import ConfigError, ModelError
 from collide.isolate.contact import (
     ContactEstimate,
-    _Batch,
     IsolationSettings,
+    _Batch,
     _check_inputs,
     _contact_from_batch,
     _estimate_batch,
@@ -91,32 +91,41 @@ class EventEstimate:
             "window": list(self.window),
             "i_peak": self.i_peak,
             "peak_force_n": self.peak_force_n if math.isfinite(self.peak_force_n) else None,
-            "peak_force_lag_compensated_n": (self.peak_force_lag_compensated_n
-                                             if math.isfinite(self.peak_force_lag_compensated_n) else None),
+            "peak_force_lag_compensated_n": (
+                self.peak_force_lag_compensated_n if math.isfinite(self.peak_force_lag_compensated_n) else None
+            ),
             "baseline_nm": None if self.baseline_nm is None else self.baseline_nm.tolist(),
             "series": self.rows(),
         }
 
     def rows(self) -> list[dict[str, float | None]]:
         """One dict per sample for CSV / JSON (NaN -> None)."""
+
         def val(x: float) -> float | None:
             return float(x) if math.isfinite(x) else None
 
         out = []
         for k in range(self.t_s.shape[0]):
             f, p = self.force_world_n[k], self.contact_point_world_m[k]
-            out.append({
-                "t_s": float(self.t_s[k]),
-                "fx_n": val(f[0]), "fy_n": val(f[1]), "fz_n": val(f[2]),
-                "x_m": val(p[0]), "y_m": val(p[1]), "z_m": val(p[2]),
-                "confidence": float(self.confidence[k]),
-                "mu_norm_nm": float(self.mu_norm[k]),
-            })
+            out.append(
+                {
+                    "t_s": float(self.t_s[k]),
+                    "fx_n": val(f[0]),
+                    "fy_n": val(f[1]),
+                    "fz_n": val(f[2]),
+                    "x_m": val(p[0]),
+                    "y_m": val(p[1]),
+                    "z_m": val(p[2]),
+                    "confidence": float(self.confidence[k]),
+                    "mu_norm_nm": float(self.mu_norm[k]),
+                }
+            )
         return out
 
 
-def settling_window(mu_norm: FloatArray, i_detect: int, i_end: int, k_o: float, dt_s: float
-                    ) -> tuple[str, int, int, int]:
+def settling_window(
+    mu_norm: FloatArray, i_detect: int, i_end: int, k_o: float, dt_s: float
+) -> tuple[str, int, int, int]:
     """Return (method, first, last, i_peak) of the settling window (module docstring).
 
     mu_norm: (N,) |mu| over the whole recording.
@@ -132,11 +141,19 @@ def settling_window(mu_norm: FloatArray, i_detect: int, i_end: int, k_o: float, 
     return "window-mean", int(sel[0]), int(sel[-1]), i_peak
 
 
-def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatArray,
-                   i_detect: int, i_end: int, link_index: int, k_o: float,
-                   tcp_frame: str | None = None,
-                   settings: IsolationSettings | None = None,
-                   baseline: str = "pre-event") -> EventEstimate:
+def estimate_event(
+    robot: RobotModel,
+    q: FloatArray,
+    mu: FloatArray,
+    t_s: FloatArray,
+    i_detect: int,
+    i_end: int,
+    link_index: int,
+    k_o: float,
+    tcp_frame: str | None = None,
+    settings: IsolationSettings | None = None,
+    baseline: str = "pre-event",
+) -> EventEstimate:
     """Isolate and identify the contact of one detected event.
 
     Args:
@@ -204,8 +221,7 @@ def estimate_event(robot: RobotModel, q: FloatArray, mu: FloatArray, t_s: FloatA
     )
 
 
-def _lag_compensated_peak(b: _Batch, settled: ContactEstimate, mu: FloatArray, dt: float,
-                          k_o: float) -> float:
+def _lag_compensated_peak(b: _Batch, settled: ContactEstimate, mu: FloatArray, dt: float, k_o: float) -> float:
     """Peak |F| (eq. 65) from mu + mu'/K_O at the settled point fixed on the link."""
     if settled.contact_point_link_m is None or mu.shape[0] < 3 or not (k_o > 0 and dt > 0):
         return math.nan
@@ -235,8 +251,7 @@ def _peak(force: FloatArray) -> float:
     return float(np.nanmax(norms)) if np.isfinite(norms).any() else math.nan
 
 
-def _baseline(mu: FloatArray, i_detect: int, k_o: float, dt: float
-              ) -> tuple[FloatArray | None, str | None]:
+def _baseline(mu: FloatArray, i_detect: int, k_o: float, dt: float) -> tuple[FloatArray | None, str | None]:
     """Median of mu before the event's rise, (n,), or None with the reason."""
     gap = _settle_samples(k_o, dt)
     length = int(round(BASELINE_S / dt)) if dt > 0 else 0

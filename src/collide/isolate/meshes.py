@@ -131,9 +131,16 @@ def _geometry_key(robot: RobotModel) -> tuple[object, ...]:
         return ()
     key: list[object] = []
     for g in robot.collision_model.geometryObjects:
-        key.append((g.name, int(g.parentJoint), str(g.meshPath),
-                    g.placement.homogeneous.round(12).tobytes(), type(g.geometry).__name__,
-                    np.asarray(g.meshScale).tobytes()))
+        key.append(
+            (
+                g.name,
+                int(g.parentJoint),
+                str(g.meshPath),
+                g.placement.homogeneous.round(12).tobytes(),
+                type(g.geometry).__name__,
+                np.asarray(g.meshScale).tobytes(),
+            )
+        )
     return tuple(key)
 
 
@@ -236,8 +243,7 @@ def intersect_lines(surface: LinkSurface, points: FloatArray, directions: FloatA
     return LineHits(t=t_out, normal_dot=n_out)
 
 
-def intersect_lines_embree(surface: LinkSurface, points: FloatArray, directions: FloatArray
-                           ) -> LineHits:
+def intersect_lines_embree(surface: LinkSurface, points: FloatArray, directions: FloatArray) -> LineHits:
     """Same as intersect_lines with trimesh + embreex (float32 inside: hits agree to ~1e-7 m)."""
     caster = surface.mesh.ray  # type: ignore[attr-defined]  # embree when embreex is installed
     # Start each ray just outside the surface's bounding sphere, on the line (float32 precision).
@@ -260,8 +266,9 @@ def intersect_lines_embree(surface: LinkSurface, points: FloatArray, directions:
     return LineHits(t=t_out, normal_dot=n_out)
 
 
-def nearest_to_lines(surface: LinkSurface, points: FloatArray, directions: FloatArray
-                     ) -> tuple[FloatArray, FloatArray, FloatArray]:
+def nearest_to_lines(
+    surface: LinkSurface, points: FloatArray, directions: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Nearest surface point to each line, over the triangle edges (exact for missing lines).
 
     points, directions: (B, 3), joint frame, directions unit.

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, ClassVar, Mapping, Protocol, Sequence, TypeVar
+from typing import TYPE_CHECKING, ClassVar, Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -96,9 +97,7 @@ def get_monitor(name: str) -> Monitor:
     try:
         return MONITORS[name]
     except KeyError:
-        raise MonitorError(
-            f"unknown monitor '{name}' (known: {', '.join(sorted(MONITORS))})"
-        ) from None
+        raise MonitorError(f"unknown monitor '{name}' (known: {', '.join(sorted(MONITORS))})") from None
 
 
 def missing_signals(rec: Recording, needs: Sequence[str]) -> str | None:
@@ -221,7 +220,4 @@ def link_state(rec: Recording, settings: MonitorSettings) -> tuple[FloatArray, F
         dtheta = rec["dtheta"] if rec.has("dtheta") else derivative(rec["theta"], rec.dt_s)
         dq_hat = dtheta - derivative(rec["tau_J"], rec.dt_s) / k_j
         return q_hat, dq_hat, "q_hat = theta - K_J^-1 tau_J (eq. 25)"
-    raise MonitorError(
-        "needs link position q (and dq), or theta and tau_J with a joint stiffness "
-        "(--stiffness)"
-    )
+    raise MonitorError("needs link position q (and dq), or theta and tau_J with a joint stiffness (--stiffness)")

@@ -48,9 +48,7 @@ def torque_name(rec: Recording, settings: MonitorSettings) -> str | None:
     return None
 
 
-def friction_compensated(
-    tau: FloatArray, dq: FloatArray, settings: MonitorSettings
-) -> tuple[FloatArray, str | None]:
+def friction_compensated(tau: FloatArray, dq: FloatArray, settings: MonitorSettings) -> tuple[FloatArray, str | None]:
     """(tau - tau_F_hat(dq), note) with settings.friction, else (tau, None); tau, dq (N, n).
 
     The note says "friction compensated", for result notes.
@@ -68,9 +66,7 @@ def friction_compensated(
     return tau - model.torque(dq), "friction compensated: tau - tau_F_hat(dq) (eq. 1, collide.friction)"
 
 
-def torque_signal(
-    rec: Recording, settings: MonitorSettings, compensate: bool = True
-) -> tuple[FloatArray, str]:
+def torque_signal(rec: Recording, settings: MonitorSettings, compensate: bool = True) -> tuple[FloatArray, str]:
     """(tau, note): the input torque (N, n) and a note naming it, for result notes.
 
     With settings.friction and compensate, tau - tau_F_hat(dq) (friction_compensated), dq from
@@ -193,9 +189,7 @@ def apply_variant(
         extras["tau_ext_invdyn"] = tau_hat
         mu = tau_hat - r  # eq. 56
         return mu, extras, ("mu'' = tau_ext_invdyn - r ~ s/(s+k_O) tau_ext (eq. 56), while q ~ q_d",)
-    raise MonitorError(
-        f"monitor '{name}' has no variant '{settings.variant}' (known: {', '.join(VARIANTS)})"
-    )
+    raise MonitorError(f"monitor '{name}' has no variant '{settings.variant}' (known: {', '.join(VARIANTS)})")
 
 
 def mass_matrices(robot: RobotModel, q: FloatArray, chunk: int = 20_000) -> FloatArray:

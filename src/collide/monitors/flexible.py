@@ -40,9 +40,7 @@ def motor_inertia(rec: Recording, settings: MonitorSettings) -> FloatArray | Non
         return None
     out = np.asarray(b, dtype=np.float64).ravel()
     if out.shape != (rec.n_joints,):
-        raise MonitorError(
-            f"motor inertia B has {out.size} values, the log {rec.n_joints} joints"
-        )
+        raise MonitorError(f"motor inertia B has {out.size} values, the log {rec.n_joints} joints")
     return out
 
 
@@ -78,9 +76,7 @@ class TotalMomentumObserver:
         if settings.variant not in ("raw", "highpass"):
             return f"variant '{settings.variant}' not available for {self.name} (raw, highpass)"
         return (
-            missing_signals(rec, ("tau_m", "theta"))
-            or missing_link_state(rec, settings)
-            or _missing_b(rec, settings)
+            missing_signals(rec, ("tau_m", "theta")) or missing_link_state(rec, settings) or _missing_b(rec, settings)
         )
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:

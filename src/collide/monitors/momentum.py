@@ -6,7 +6,8 @@ estimate of the external joint torque, sensitive at rest and for any force direc
 
 from __future__ import annotations
 
-from typing import Callable, ClassVar
+from collections.abc import Callable
+from typing import ClassVar
 
 import numpy as np
 import pinocchio as pin
@@ -176,9 +177,7 @@ def default_monitor(rec: Recording) -> str:
         return "link-momentum"
     if rec.has("tau_m"):
         return "momentum"
-    raise MonitorError(
-        f"{rec.path or 'log'} has neither tau_m nor tau_J; bind one with --signal tau_m=/topic.field"
-    )
+    raise MonitorError(f"{rec.path or 'log'} has neither tau_m nor tau_J; bind one with --signal tau_m=/topic.field")
 
 
 __all__ = ["BETA_METHODS", "beta_terms", "default_monitor", "momentum_and_beta", "momentum_residual"]

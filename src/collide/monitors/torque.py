@@ -125,14 +125,10 @@ def tube_reference(
     notes: list[str] = []
     for k, run in enumerate(runs):
         if not run.has(signal):
-            raise MonitorError(
-                f"reference run {run.path or k + 1} has no {signal}; record the same signals"
-            )
+            raise MonitorError(f"reference run {run.path or k + 1} has no {signal}; record the same signals")
         x = run[signal]
         if x.shape[1] != n:
-            raise MonitorError(
-                f"reference run {run.path or k + 1} has {x.shape[1]} joints, the log {n}"
-            )
+            raise MonitorError(f"reference run {run.path or k + 1} has {x.shape[1]} joints, the log {n}")
         if run.duration_s + run.dt_s < rec.duration_s:
             notes.append(
                 f"reference {run.path or k + 1} is shorter ({run.duration_s:.3f} s) than the log "

@@ -140,7 +140,13 @@ class VelocityObserver:
         return MonitorResult(
             self.name,
             mu,
-            notes=(how, note, "exact per-sample discretization of eq. 41 (matrix exponential)", *notes, ISOLATION_CAVEAT),
+            notes=(
+                how,
+                note,
+                "exact per-sample discretization of eq. 41 (matrix exponential)",
+                *notes,
+                ISOLATION_CAVEAT,
+            ),
             extras=extras,
         )
 

@@ -351,9 +351,7 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
         k4 = deriv(i + 2, x + h * k3)
         x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         if not np.all(np.isfinite(x)):
-            raise ConfigError(
-                f"simulation diverged at t = {(s + 1) * h:.4f} s; lower the gains or the contact force"
-            )
+            raise ConfigError(f"simulation diverged at t = {(s + 1) * h:.4f} s; lower the gains or the contact force")
         if (s + 1) % sub == 0:
             states[(s + 1) // sub] = x
     wall = time.perf_counter() - start

@@ -135,7 +135,10 @@ def ray_hits(origins: FloatArray, directions: FloatArray, triangles: FloatArray,
     step = max(1, _MAX_PAIRS // len(triangles))
     if len(origins) > step:
         return np.concatenate(
-            [ray_hits(origins[i : i + step], directions[i : i + step], triangles, reach) for i in range(0, len(origins), step)]
+            [
+                ray_hits(origins[i : i + step], directions[i : i + step], triangles, reach)
+                for i in range(0, len(origins), step)
+            ]
         )
     a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
     e1, e2 = b - a, c - a  # (F, 3)
@@ -156,7 +159,9 @@ _CULL_PAIRS = 1_000_000  # above this many ray-triangle pairs, rays go in spatia
 _CULL_GROUP = 64
 
 
-def _segment_hits(origins: FloatArray, directions: FloatArray, tris: FloatArray, lo: FloatArray, hi: FloatArray, reach: float) -> npt.NDArray[np.int64]:
+def _segment_hits(
+    origins: FloatArray, directions: FloatArray, tris: FloatArray, lo: FloatArray, hi: FloatArray, reach: float
+) -> npt.NDArray[np.int64]:
     """ray_hits for finite rays, testing only the rays whose segment box overlaps the mesh box [lo, hi].
 
     With many pairs (the xArm's 5k-triangle meshes), the rays are sorted along the longest axis
@@ -185,7 +190,9 @@ def _segment_hits(origins: FloatArray, directions: FloatArray, tris: FloatArray,
     return out
 
 
-def reachable(points: FloatArray, approach: FloatArray, meshes: dict[int, FloatArray], own: int) -> npt.NDArray[np.bool_]:
+def reachable(
+    points: FloatArray, approach: FloatArray, meshes: dict[int, FloatArray], own: int
+) -> npt.NDArray[np.bool_]:
     """Surface points (world (R, 3)) a pusher can reach coming along `approach` (unit, (R, 3)).
 
     False when the point lies inside another body's (closed) mesh (odd crossing count of a ray),

@@ -72,9 +72,7 @@ def _build(robot: str, n: int, poses: RobotPoses, vertical_joint1: bool) -> tupl
             duration_s=3.0,
             trajectory=turn,
             contacts=(
-                ContactSpec(
-                    link=4, peak_force_n=40.0, t_start_s=0.8, duration_s=1.2, direction_world=(0.0, 0.0, -1.0)
-                ),
+                ContactSpec(link=4, peak_force_n=40.0, t_start_s=0.8, duration_s=1.2, direction_world=(0.0, 0.0, -1.0)),
             ),
             description="joint 1 turns; 40 N downward push on link 4, orthogonal to its velocity (eq. 30)",
         ),
@@ -158,7 +156,9 @@ def _build(robot: str, n: int, poses: RobotPoses, vertical_joint1: bool) -> tupl
             robot=robot,
             duration_s=4.0,
             trajectory=sine,
-            contacts=tuple(_impact(link, force, t=0.5 + 0.7 * k, duration=0.05) for k, (link, force) in enumerate(sweep)),
+            contacts=tuple(
+                _impact(link, force, t=0.5 + 0.7 * k, duration=0.05) for k, (link, force) in enumerate(sweep)
+            ),
             description=f"one 50 ms hit on each of links 3..{last} ({forces} N), 0.7 s apart, sine motion",
         )
     )

@@ -186,7 +186,12 @@ def derived_joint_defaults(robot: RobotModel, q_ready: FloatArray) -> JointDefau
     kd_flex = 2.0 * B * MOTOR_BANDWIDTH
 
     return JointDefaults(
-        floats(kp), floats(kd), floats(kp_flex), floats(kd_flex), floats(K_J), floats(B),
+        floats(kp),
+        floats(kd),
+        floats(kp_flex),
+        floats(kd_flex),
+        floats(K_J),
+        floats(B),
         rule="derived: K_p = tau_max/0.15 rad, K_d = 2 sqrt(K_p M_ii), K_J = tau_max/0.01 rad, "
         "B = tau_max/(150 rad/s^2), motor PD 50 rad/s critical on B",
     )
@@ -273,7 +278,12 @@ def robot_defaults(robot: RobotModel) -> RobotDefaults:
     poses = _tuned(robot) or _searched_poses(robot)
     if is_panda(robot):
         joints = JointDefaults(
-            DEFAULT_KP, DEFAULT_KD, DEFAULT_KP_FLEX, DEFAULT_KD_FLEX, DEFAULT_KJ, DEFAULT_B,
+            DEFAULT_KP,
+            DEFAULT_KD,
+            DEFAULT_KP_FLEX,
+            DEFAULT_KD_FLEX,
+            DEFAULT_KJ,
+            DEFAULT_B,
             rule="panda table: Franka joint-impedance gains, LWR-like K_J and B",
         )
     else:

@@ -54,9 +54,7 @@ class Trajectory:
 
     def validate(self, n: int) -> None:
         if self.kind not in TRAJECTORY_KINDS:
-            raise ConfigError(
-                f"trajectory kind '{self.kind}' unknown; use one of {', '.join(TRAJECTORY_KINDS)}"
-            )
+            raise ConfigError(f"trajectory kind '{self.kind}' unknown; use one of {', '.join(TRAJECTORY_KINDS)}")
         for name in ("q0", "q1"):
             value = getattr(self, name)
             if value is not None and len(value) != n:
@@ -245,6 +243,8 @@ def _check_effect_names(names: tuple[str, ...]) -> None:
     unknown = [n for n in names if n not in EFFECT_NAMES]
     if unknown:
         raise ConfigError(f"unknown effects {unknown}; known: {', '.join(EFFECT_NAMES)}")
+
+
 EFFECT_PRESETS: dict[str, Effects] = {"ideal": Effects(), "realistic": Effects.realistic()}
 
 # The Panda's gains, K_J and B (DEFAULT_*) and poses (Q_READY, Q_STEP) live in collide.sim.robots.
