@@ -234,17 +234,25 @@ class McapSource:
 
     @staticmethod
     def _make_decoder(enc: str, ch: ChannelScan, schema: Any) -> Callable[[bytes], Any] | None:
-        """mcap_ros2 / mcap_ros1 decoder for the channel (their parsers print on bad schemas: muted)."""
-        exact: Callable[[bytes], Any] | None = None
-        if enc == "cdr" and ch.schema_encoding == "ros2msg":
-            from mcap_ros2.decoder import DecoderFactory as Ros2Factory
-
-            exact = Ros2Factory().decoder_for(enc, schema)
-        elif enc == "ros1" and ch.schema_encoding == "ros1msg":
-            from mcap_ros1.decoder import DecoderFactory as Ros1Factory
-
-            exact = Ros1Factory().decoder_for(enc, schema)
+        """rosbags' decoder, with mcap_ros2 / mcap_ros1's as the fallback (their parsers print on bad
+        schemas: muted). mcap_ros2 refuses upper-case field names (Franka's tau_J, O_T_EE), which
+        ROS 1 allows and rosbags parses: there rosbags alone decodes, and the refusal is raised only
+        when rosbags cannot parse the definition either."""
         fast = _rosbags_decoder(enc, ch)
+        exact: Callable[[bytes], Any] | None = None
+        try:
+            if enc == "cdr" and ch.schema_encoding == "ros2msg":
+                from mcap_ros2.decoder import DecoderFactory as Ros2Factory
+
+                exact = Ros2Factory().decoder_for(enc, schema)
+            elif enc == "ros1" and ch.schema_encoding == "ros1msg":
+                from mcap_ros1.decoder import DecoderFactory as Ros1Factory
+
+                exact = Ros1Factory().decoder_for(enc, schema)
+        except Exception:  # noqa: BLE001 (mcap_ros2 raises NameError, ValueError, ...): rosbags decides
+            if fast is None:
+                raise
+            return fast
         if fast is None or exact is None:
             return exact
 
