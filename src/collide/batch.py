@@ -27,6 +27,7 @@ if TYPE_CHECKING:
 LOG_SUFFIXES = (".mcap", ".bag", ".csv")  # what a folder or a glob yields, besides rosbag2 folders
 ROSBAG2_MARKER = "metadata.yaml"
 _GLOB_CHARS = frozenset("*?[")
+LogPath = Path | str  # a local log, or an fsspec URL (s3://, gs://, https://) as a string
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 _SEARCHED = f"{', '.join(LOG_SUFFIXES)} files and rosbag2 folders (with {ROSBAG2_MARKER})"
 
@@ -95,22 +96,31 @@ def _expand_one(arg: Path) -> list[Path]:
     return sorted(logs)
 
 
-def expand_logs(args: Sequence[str | Path]) -> list[Path]:
+def expand_logs(args: Sequence[str | Path]) -> list[LogPath]:
     """Logs named by files, globs ('logs/*.mcap', 'logs/**/*.bag') and folders, de-duplicated.
 
     A folder is searched recursively for .mcap, .bag and .csv files and rosbag2 folders; a rosbag2
     folder (one holding metadata.yaml) is one log and is not searched inside. Each glob's or
     folder's logs are sorted; the arguments keep their order; a log named twice comes once, at
     its first place. A path that exists, or has no glob character, is passed on as given (a missing
-    file is reported when it is read).
+    file is reported when it is read). An fsspec URL (s3://bucket/prefix/, gs://..., https://...)
+    is expanded the same way (a prefix ending in '/' is a folder) and stays a URL string.
 
     Raises:
         LogReadError: a glob or folder matches no log (the message names what was searched for).
+        ConfigError: a URL whose filesystem package is not installed.
     """
-    logs: dict[Path, Path] = {}
+    from collide.io.remote import expand_url, local_of, url_of  # here: collide.io pulls in every reader
+
+    logs: dict[str, LogPath] = {}
     for arg in args:
-        for log in _expand_one(Path(arg)):
-            logs.setdefault(log.resolve(), log)
+        url = url_of(arg) if isinstance(arg, str) else None
+        if url is not None:
+            for u in expand_url(url):
+                logs.setdefault(u, u)
+            continue
+        for log in _expand_one(local_of(arg)):
+            logs.setdefault(str(log.resolve()), log)
     return list(logs.values())
 
 
@@ -135,9 +145,9 @@ class AnalysisJob:
     time_source: str = "log"
     thresholds: Path | None = None
     tcp_frame: str | None = None
-    plots: Mapping[str, Path] = field(default_factory=dict)  # input log path -> PNG (--plot)
+    plots: Mapping[str, Path | str] = field(default_factory=dict)  # input log path -> PNG (--plot)
     plot_monitor: str | None = None  # the monitor the plot draws (None: the first that ran)
-    mcaps: Mapping[str, Path] = field(default_factory=dict)  # input log path -> MCAP (--out-mcap)
+    mcaps: Mapping[str, Path | str] = field(default_factory=dict)  # input log path -> MCAP (--out-mcap)
     keep_series: bool = True  # False: outcomes drop the per-sample arrays (analysis.without_series)
 
     def check(self) -> None:
@@ -165,7 +175,7 @@ def load_model(job: AnalysisJob) -> RobotModel:
     return load_robot(job.robot)
 
 
-def recording_warnings(path: Path, rec: Recording, model_name: str) -> list[str]:
+def recording_warnings(path: LogPath, rec: Recording, model_name: str) -> list[str]:
     """The reader's warnings, each naming the log, and one if the log was recorded on another robot."""
     out = [w if w.startswith(str(path)) else f"{path}: {w}" for w in rec.warnings]
     logged = rec.meta.get("robot")
@@ -175,7 +185,7 @@ def recording_warnings(path: Path, rec: Recording, model_name: str) -> list[str]
     return out
 
 
-def read_for(path: Path, model: RobotModel, job: AnalysisJob) -> Recording:
+def read_for(path: LogPath, model: RobotModel, job: AnalysisJob) -> Recording:
     """read_log with the model's joint order and limits (the degrees check) and the job's bindings."""
     from collide.io import read_log  # imported here: io pulls in every reader
 
@@ -192,12 +202,12 @@ def read_for(path: Path, model: RobotModel, job: AnalysisJob) -> Recording:
 class LogOutcome:
     """One log of a batch: its analysis, or the one-line error that stopped it; warnings name the log."""
 
-    path: Path
+    path: LogPath
     analysis: Analysis | None
     warnings: tuple[str, ...] = ()
     error: str | None = None
     seconds: float = 0.0
-    written: tuple[Path, ...] = ()  # the log's own outputs (plot, MCAP), written where it was analysed
+    written: tuple[Path | str, ...] = ()  # the log's own outputs (plot, MCAP), written where it was analysed
 
     @property
     def ok(self) -> bool:
@@ -214,7 +224,7 @@ def analyze_recording(rec: Recording, model: RobotModel, job: AnalysisJob) -> An
     return run_analysis(rec, model, names, job.settings, job.thresholds, tcp_frame=job.tcp_frame)
 
 
-def analyze_log(path: Path, model: RobotModel | CollideError, job: AnalysisJob) -> LogOutcome:
+def analyze_log(path: LogPath, model: RobotModel | CollideError, job: AnalysisJob) -> LogOutcome:
     """Read and analyse one log; a CollideError becomes the outcome's error line, naming the log.
 
     model: the robot model, or the error that building it raised (every log then fails with it).
@@ -239,7 +249,7 @@ def analyze_log(path: Path, model: RobotModel | CollideError, job: AnalysisJob) 
     return LogOutcome(path, analysis, warnings, None, time.perf_counter() - start, written)
 
 
-def write_log_outputs(path: Path, analysis: Analysis, model: RobotModel, job: AnalysisJob) -> tuple[Path, ...]:
+def write_log_outputs(path: LogPath, analysis: Analysis, model: RobotModel, job: AnalysisJob) -> tuple[Path | str, ...]:
     """Write the log's --out-mcap and --plot files (job.mcaps / job.plots, by input path); return them.
 
     Keyed by the input path, not recording.path: a rosbag2 folder's recording.path is its storage file.
@@ -280,7 +290,7 @@ def _init_worker(job: AnalysisJob, pin_threads: bool) -> None:
         _MODEL = err
 
 
-def _work(path: Path) -> LogOutcome:
+def _work(path: LogPath) -> LogOutcome:
     """One log in a worker process (after _init_worker)."""
     if _JOB is None or _MODEL is None:
         raise RuntimeError("collide.batch worker used without _init_worker")
@@ -315,7 +325,7 @@ def worker_count(jobs: int, n_logs: int) -> int:
 
 
 def analyze_logs(
-    paths: Sequence[Path],
+    paths: Sequence[LogPath],
     job: AnalysisJob,
     jobs: int = 1,
     model: RobotModel | None = None,

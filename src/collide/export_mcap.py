@@ -266,7 +266,7 @@ def _write(stream: Any, analysis: Analysis, robot: RobotModel, q: FloatArray | N
 
 
 def write_analysis_mcap(path: str | Path, analysis: Analysis, robot: RobotModel,
-                        settings: MonitorSettings) -> Path:  # fmt: skip
+                        settings: MonitorSettings) -> Path | str:  # fmt: skip
     """Write the analysis as MCAP channels (module docstring) to path, atomically.
 
     robot and settings must be those of the analysis: they give the link positions the
@@ -282,7 +282,9 @@ def write_analysis_mcap(path: str | Path, analysis: Analysis, robot: RobotModel,
         q: FloatArray | None = link_state(analysis.recording, settings)[0]
     except MonitorError:
         q = None  # no link positions: no event was isolated either
-    path = Path(path)
+    from collide.io.remote import url_of
+
+    path = url_of(path) or Path(path)  # a URL stays one (Path would collapse its '//')
     with atomic_output(path) as stream:
         _write(stream, analysis, robot, q)
     return path

@@ -21,9 +21,24 @@ def atomic_output(path: str | Path) -> Iterator[BinaryIO]:
     file mode (umask applied) rather than mkstemp's 0600. On any error it is removed, so no
     half-written output is ever left behind.
 
+    path may be an fsspec URL (s3://bucket/report.json): the content is written to a local
+    temporary file and uploaded when the block ends.
+
     Raises:
-        ConfigError: the folder does not exist or is not writable, or path is a folder.
+        ConfigError: the folder does not exist or is not writable, or path is a folder; an upload failed.
     """
+    from collide.io.remote import upload, url_of
+
+    url = url_of(path)
+    if url is not None:
+        fd, tmp = tempfile.mkstemp(prefix="collide-out-", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as stream:
+                yield stream
+            upload(Path(tmp), url)
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+        return
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():

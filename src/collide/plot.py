@@ -66,25 +66,32 @@ class PlotEvent:
 # ---- files ----
 
 
-def plot_paths(out: str | Path, logs: Sequence[str | Path]) -> list[Path]:
+def plot_paths(out: str | Path, logs: Sequence[str | Path]) -> list[Path | str]:
     """The PNG path for each log: out itself for one log, OUT-<log stem>.png for several.
+
+    out may be a URL (s3://bucket/plots/run.png): the names are made the same way.
 
     Raises:
         ConfigError: out does not end in .png, or its folder does not exist.
     """
+    from collide.io.remote import url_of
+
+    url = url_of(out)
     out = Path(out)
     if out.suffix.lower() != ".png":
-        raise ConfigError(f"--plot '{out}': expected a file name ending in .png, e.g. --plot residuals.png")
+        raise ConfigError(f"--plot '{url or out}': expected a file name ending in .png, e.g. --plot residuals.png")
     folder = out.parent if str(out.parent) else Path(".")
-    if not folder.is_dir():
+    if url is None and not folder.is_dir():
         raise ConfigError(f"cannot write '{out}': folder '{folder}' does not exist")
     if len(logs) <= 1:
-        return [out]
-    stems = numbered([Path(p).stem for p in logs])
+        return [url or out]
+    stems = numbered([Path(str(p).rstrip("/")).stem for p in logs])
+    if url is not None:
+        return [f"{url[: -len(out.name)]}{out.stem}-{stem}{out.suffix}" for stem in stems]
     return [out.with_name(f"{out.stem}-{stem}{out.suffix}") for stem in stems]
 
 
-def save_figure(fig: Figure, path: str | Path, dpi: int = DPI) -> Path:
+def save_figure(fig: Figure, path: str | Path, dpi: int = DPI) -> Path | str:
     """Write fig as PNG to path through a temporary file in the same folder and a rename.
 
     Raises:
@@ -92,21 +99,23 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = DPI) -> Path:
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    path = Path(path)
+    from collide.io.remote import url_of
+
+    path = url_of(path) or Path(path)  # a URL stays one (Path would collapse its '//')
     with atomic_output(path) as stream:
         FigureCanvasAgg(fig)  # attaches itself to fig: render off-screen, whatever the default backend
         fig.savefig(stream, format="png", dpi=dpi)
     return path
 
 
-def write_analysis_plot(analysis: Analysis, path: str | Path, monitor: str | None = None) -> Path:
+def write_analysis_plot(analysis: Analysis, path: str | Path, monitor: str | None = None) -> Path | str:
     """analysis_figure of analysis, written as PNG to path (atomically); returns path."""
     return save_figure(analysis_figure(analysis, monitor), path)
 
 
 def write_comparison_plot(
     analyses: Sequence[Analysis], path: str | Path, event: int = 1, monitors: Sequence[str] | None = None
-) -> Path:
+) -> Path | str:
     """comparison_figure of analyses, written as PNG to path (atomically); returns path."""
     return save_figure(comparison_figure(analyses, event, monitors), path)
 

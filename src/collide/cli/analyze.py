@@ -20,6 +20,7 @@ from collide.analysis import REFERENCE, Analysis
 from collide.batch import (
     AnalysisJob,
     LogOutcome,
+    LogPath,
     analyze_logs,
     analyze_recording,
     expand_logs,
@@ -56,6 +57,7 @@ from collide.cli.options import (
     read_recording,
 )
 from collide.errors import ConfigError
+from collide.io.remote import url_child, url_of
 from collide.outfile import numbered
 from collide.plot import plot_paths
 from collide.report import (
@@ -76,10 +78,11 @@ from collide.robot import RobotModel
 @handles_errors
 def analyze(
     logs: Annotated[
-        list[Path],
+        list[str],
         typer.Argument(
             help="Logs (MCAP, .bag, rosbag2 folder, CSV), folders searched for them, or quoted globs "
-            "('logs/*.mcap', 'logs/**/*.bag')."
+            "('logs/*.mcap', 'logs/**/*.bag'); any of them may be an fsspec URL (s3://bucket/prefix/, "
+            "gs://, https://; credentials and endpoint from the environment, e.g. AWS_ENDPOINT_URL)."
         ),
     ],
     monitor: MonitorOpt = None,
@@ -197,12 +200,19 @@ def collided(analyses: list[Analysis]) -> bool:
     return any(m.events for a in analyses for m in a.monitors if m.name != REFERENCE)
 
 
-def mcap_outputs(out: Path, paths: list[Path]) -> dict[str, Path]:
+def mcap_outputs(out: Path, paths: list[LogPath]) -> dict[str, Path | str]:
     """--out-mcap per log path: the file itself for one log; for several, DIR/<log stem>.collide.mcap.
+
+    out may be a URL (s3://bucket/out.mcap; for several logs a prefix, s3://bucket/results).
 
     Raises:
         ConfigError: several logs and out is not an existing folder; one log and out not .mcap.
     """
+    url = url_of(out)
+    if url is not None:
+        if len(paths) == 1 and url.endswith(".mcap"):
+            return {str(paths[0]): url}
+        return {str(p): url_child(url, f"{stem}.collide.mcap") for p, stem in zip(paths, log_stems(paths))}
     if len(paths) == 1 and not out.is_dir():
         if out.suffix != ".mcap":
             raise ConfigError(f"--out-mcap '{out}' must end in .mcap")
@@ -212,11 +222,16 @@ def mcap_outputs(out: Path, paths: list[Path]) -> dict[str, Path]:
     if not out.is_dir():
         raise ConfigError(f"--out-mcap '{out}': with {len(paths)} logs, pass an existing folder "
                           "(one LOG.collide.mcap per log is written there)")  # fmt: skip
-    stems = [p.stem for p in paths]
+    return {str(p): out / f"{stem}.collide.mcap" for p, stem in zip(paths, log_stems(paths))}
+
+
+def log_stems(paths: list[LogPath]) -> list[str]:
+    """One distinct file stem per log (for per-log output names)."""
+    stems = [Path(str(p).rstrip("/")).stem for p in paths]
     if len(set(stems)) < len(stems):  # same name in several folders: the path below their common folder
-        stems = [Path(n.replace(os.sep, "_")).stem for n in short_names([str(p) for p in paths])]
+        stems = [Path(n.replace(os.sep, "_").replace("/", "_")).stem for n in short_names([str(p) for p in paths])]
         stems = numbered(stems)  # a.mcap and a.csv in one folder: still one name, numbered as --plot does
-    return {str(p): out / f"{stem}.collide.mcap" for p, stem in zip(paths, stems)}
+    return stems
 
 
 def verbose_details(a: Analysis) -> None:
@@ -244,7 +259,7 @@ def print_details(a: Analysis) -> None:
             console.print(extra)
 
 
-def run_batch(paths: list[Path], job: AnalysisJob, jobs: int, model: RobotModel) -> list[LogOutcome]:
+def run_batch(paths: list[LogPath], job: AnalysisJob, jobs: int, model: RobotModel) -> list[LogOutcome]:
     """analyze_logs with a transient progress bar on a terminal's stderr; warnings and errors as they come."""
     names = short_names([str(p) for p in paths])
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())

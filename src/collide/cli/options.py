@@ -88,7 +88,7 @@ def build_robot(robot: str, urdf: Path | None, package_dir: list[Path] | None) -
     return load_robot(robot)
 
 
-def read_recording(path: Path, model: RobotModel, bindings: dict[str, str], time: str) -> Recording:
+def read_recording(path: Path | str, model: RobotModel, bindings: dict[str, str], time: str) -> Recording:
     """read_log with the model's joint order and limits (the degrees check), warnings printed."""
     from collide.io import read_log  # imported here: io pulls in every reader
 

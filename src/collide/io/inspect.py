@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from collide.errors import CollideError
@@ -16,6 +16,7 @@ from collide.io.read import (
     read_source,
     resolve_bindings,
 )
+from collide.io.remote import local_copy, local_of, url_of
 from collide.io.source import TopicInfo
 
 SignalInfo = Binding  # one signal collide found: where from and how it was chosen ("auto", "metadata", "--signal")
@@ -59,8 +60,21 @@ def inspect_log(path: str | Path, bindings: Mapping[str, str] | None = None, tim
         LogReadError: the file cannot be opened at all (a failure to bind signals is reported in
         LogInfo.read_error instead, so the topics can still be shown).
     """
-    with one_line_errors():
-        return _inspect(path, bindings, time_source)
+    url = url_of(path)
+    if url is None:
+        with one_line_errors():
+            return _inspect(local_of(path), bindings, time_source)
+    with one_line_errors(), local_copy(url) as local:  # a URL: inspect a local copy
+        try:
+            info = _inspect(local, bindings, time_source)
+        except CollideError as err:
+            raise type(err)(str(err).replace(str(local), url)) from None
+    return replace(
+        info,
+        path=url,
+        warnings=tuple(w.replace(str(local), url) for w in info.warnings),
+        read_error=info.read_error.replace(str(local), url) if info.read_error else None,
+    )
 
 
 def _inspect(path: str | Path, bindings: Mapping[str, str] | None, time_source: str) -> LogInfo:

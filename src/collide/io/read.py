@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +16,7 @@ from collide.io import align
 from collide.io.franka import franka_bindings, iiwa_bindings
 from collide.io.messages import Series
 from collide.io.paths import MessagePath, parse_path
+from collide.io.remote import local_copy, local_of, url_of
 from collide.io.source import JointLimits, LogSource, TopicInfo
 from collide.robot import robots_matching
 from collide.signals import SIGNAL_NAMES, Contact, GroundTruth, Recording
@@ -392,8 +393,18 @@ def read_log(
         SignalError: a signal is malformed (NaN/inf, too short, no overlap).
         ModelError: joint names or counts do not match joint_names.
     """
-    with one_line_errors():
-        return read_source(open_source(path), bindings, joint_names, time_source, rate_hz, joint_limits)
+    url = url_of(path)
+    if url is None:
+        with one_line_errors():
+            return read_source(open_source(local_of(path)), bindings, joint_names, time_source, rate_hz, joint_limits)
+    with one_line_errors(), local_copy(url) as local:  # a URL: read a local copy with the same readers
+        try:
+            rec = read_source(open_source(local), bindings, joint_names, time_source, rate_hz, joint_limits)
+        except CollideError as err:
+            raise type(err)(str(err).replace(str(local), url)) from None
+    return replace(
+        rec, path=rec.path.replace(str(local), url), warnings=tuple(w.replace(str(local), url) for w in rec.warnings)
+    )
 
 
 def one_line(text: str) -> str:
