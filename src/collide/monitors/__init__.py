@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from collide.monitors import direct as _direct  # noqa: F401
 from collide.monitors import energy as _energy  # noqa: F401
-from collide.monitors import flexible as _flexible  # noqa: F401
 
 # Importing the families registers them.
+from collide.monitors import filtered as _filtered  # noqa: F401
+from collide.monitors import flexible as _flexible  # noqa: F401
 from collide.monitors import momentum as _momentum  # noqa: F401
 from collide.monitors import torque as _torque  # noqa: F401
 from collide.monitors import velocity as _velocity  # noqa: F401
