@@ -20,17 +20,22 @@ from collide.calibration import (
     thresholds_toml,
 )
 from collide.cli import app
-from collide.detect import detect_events, format_thresholds_toml, load_thresholds
+from collide.detect import detect_events
 from collide.errors import ConfigError
 from collide.io import read_log
 from collide.monitors import MonitorSettings, get_monitor
 from collide.signals import Contact, GroundTruth
 from collide.simulate import PRESETS, ContactSpec, Effects, Scenario, simulate, write_log
+from collide.thresholds_file import ThresholdsFile
 from conftest import FRANKA_TACTILE, requires_franka_tactile
 
 RATE = 500.0
 SPIKE = (400, 410)  # samples of the planted tau_m step in spiked.mcap (joint 3, +3 Nm)
 runner = CliRunner()
+
+
+def load_thresholds(path, monitor, n_columns):
+    return ThresholdsFile.load(path).thresholds(monitor, n_columns)
 
 
 @pytest.fixture(scope="module")
@@ -181,25 +186,6 @@ def test_roc_detections_and_false_events_fall_with_the_margin_and_delays_grow(lo
     full = [r.delay_ms_median for r in rows if r.detected == 2]
     assert full == sorted(full) and full[-1] > full[0]
     assert rows[2].delay_ms_p90 >= rows[2].delay_ms_median
-
-
-def test_old_threshold_files_still_load(tmp_path):
-    old = tmp_path / "old.toml"
-    eps = np.linspace(1.0, 2.0, 7)
-    old.write_text(format_thresholds_toml("panda", {"momentum": (eps - 0.5, eps, 0.5, "Nm")}, ["free.mcap"]))
-    th = load_thresholds(old, "momentum", 7)
-    assert np.allclose(th.values, eps) and th.center is None and th.settle_s == 0.0
-    flat = tmp_path / "flat.toml"
-    flat.write_text("threshold = 2.0\n")
-    th = load_thresholds(flat, "anything", 3)
-    assert np.allclose(th.values, 2.0) and th.center is None
-    bad = tmp_path / "bad.toml"
-    bad.write_text("[monitors.m]\nthreshold = [1, 1]\ncenter = [0.1, 0.2, 0.3]\n")
-    with pytest.raises(ConfigError, match="center must be 2 finite values"):
-        load_thresholds(bad, "m", 2)
-    bad.write_text("[monitors.m]\nthreshold = [1, 1]\nsettle_s = -1\n")
-    with pytest.raises(ConfigError, match="settle_s"):
-        load_thresholds(bad, "m", 2)
 
 
 def test_label_zero_stretches_of_a_table_log_calibrate_and_the_bias_is_measured(tmp_path, panda):

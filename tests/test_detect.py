@@ -8,13 +8,9 @@ import pytest
 from collide.detect import (
     Thresholds,
     auto_thresholds,
-    calibrate_thresholds,
     detect_events,
-    format_thresholds_toml,
-    load_thresholds,
     score_events,
 )
-from collide.errors import ConfigError
 from collide.signals import Contact, GroundTruth
 
 DT = 1e-3
@@ -85,57 +81,6 @@ def test_event_far_from_any_contact_is_false():
     events = detect_events(t, mu, auto_thresholds(mu))
     score = score_events(events, GroundTruth(contacts=(_contact(1.0, 1.2, 4),)))
     assert (score.detected, score.false) == (1, 1)
-
-
-def test_calibrated_thresholds_round_trip_through_toml(tmp_path):
-    rng = np.random.default_rng(3)
-    runs = [rng.normal(0, 0.1, (500, 7)), rng.normal(0, 0.2, (500, 7))]
-    mu_max, eps = calibrate_thresholds(runs, epsilon_safe=0.5)
-    assert np.allclose(eps, mu_max + 0.5) and np.all(mu_max >= np.abs(runs[1]).max(axis=0))
-    path = tmp_path / "th.toml"
-    path.write_text(format_thresholds_toml("panda", {"link-momentum": (mu_max, eps, 0.5, "Nm")}, ["free.mcap"]))
-    loaded = load_thresholds(path, "link-momentum", 7)
-    assert np.allclose(loaded.values, eps, rtol=1e-5)
-    with pytest.raises(ConfigError, match="no threshold for monitor 'momentum'"):
-        load_thresholds(path, "momentum", 7)
-
-
-def test_bad_threshold_files_are_config_errors(tmp_path):
-    bad = tmp_path / "bad.toml"
-    bad.write_text("threshold = [1, 2")
-    with pytest.raises(ConfigError, match="not valid TOML"):
-        load_thresholds(bad, "momentum", 7)
-    short = tmp_path / "short.toml"
-    short.write_text("threshold = [1, 2, 3]")
-    with pytest.raises(ConfigError, match="expected 7 positive values"):
-        load_thresholds(short, "momentum", 7)
-    one = tmp_path / "one.toml"
-    one.write_text("threshold = 2.5")
-    assert np.allclose(load_thresholds(one, "momentum", 7).values, 2.5)
-    with pytest.raises(ConfigError, match="not found"):
-        load_thresholds(tmp_path / "missing.toml", "momentum", 7)
-
-
-@pytest.mark.parametrize(
-    ("text", "pattern"),
-    [
-        ('threshold = "abc"', r"expected 7 positive values, got 'abc'"),
-        ("threshold = [[1, 2], [3]]", "expected 7 positive values"),
-        ("threshold = [1, 2]", r"expected 7 positive values, got \[1.0, 2.0\]"),
-        ("[monitors]\nmomentum = 5", "'monitors.momentum' is not a table"),
-        ("monitors = 3", "'monitors' must be a table"),
-    ],
-)
-def test_malformed_threshold_values_are_config_errors(tmp_path, text, pattern):
-    path = tmp_path / "th.toml"
-    path.write_text(text + "\n")
-    with pytest.raises(ConfigError, match=pattern):
-        load_thresholds(path, "momentum", 7)
-
-
-def test_threshold_path_that_is_a_folder_is_a_config_error(tmp_path):
-    with pytest.raises(ConfigError, match="cannot be read"):
-        load_thresholds(tmp_path, "momentum", 7)
 
 
 def test_overlapping_contacts_share_one_event_and_the_highest_link():

@@ -14,13 +14,14 @@ from collide.detect import (
     Event,
     Score,
     Thresholds,
+    auto_thresholds_for,
     detect_events,
     score_events,
-    thresholds_for,
 )
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.robot import RobotModel
 from collide.signals import Recording
+from collide.thresholds_file import ThresholdsFile, load_thresholds_file
 
 if TYPE_CHECKING:
     from collide.isolate import EventEstimate
@@ -65,7 +66,7 @@ def run_analysis(
     robot: RobotModel,
     monitor_names: Sequence[str],
     settings: MonitorSettings,
-    thresholds_file: str | Path | None = None,
+    thresholds_file: str | Path | ThresholdsFile | None = None,
     tcp_frame: str | None = None,
     isolate_contacts: bool = True,
     include_reference: bool = True,
@@ -75,9 +76,13 @@ def run_analysis(
     With include_reference and a log that carries the robot's own estimate (tau_ext_ref, e.g.
     Franka's tau_ext_hat_filtered), that signal is thresholded and scored the same way, as a
     last report named "tau_ext_ref", so the built-in monitor sits beside ours.
+
+    thresholds_file: the file (or its path, read here) whose thresholds every monitor must find
+    (the robot's own estimate takes them only where the file gives some); None: the automatic rule.
     """
     from collide.monitors.base import link_state
 
+    tfile = load_thresholds_file(thresholds_file)
     reports = []
     t_s = rec.t_s
     names = list(monitor_names)
@@ -97,10 +102,12 @@ def run_analysis(
         seconds = time.perf_counter() - start
         mu = result.residual
         # the robot's own estimate takes the file's thresholds only where the file gives some
-        thresholds = thresholds_for(
-            name, mu, result.unit, result.threshold_floor, robot.effort_limit,
-            path=thresholds_file, required=name != REFERENCE,
-        )  # fmt: skip
+        if tfile is None:
+            thresholds = auto_thresholds_for(mu, result.unit, result.threshold_floor, robot.effort_limit)
+        else:
+            thresholds = tfile.thresholds_for(
+                name, mu, result.unit, result.threshold_floor, robot.effort_limit, required=name != REFERENCE
+            )
         isolates = result.isolates and result.per_joint
         events = detect_events(t_s, mu, thresholds, isolates=isolates)
         contacts: list[EventEstimate | None] = [None] * len(events)

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 from collide.errors import CollideError, ConfigError, LogReadError
 from collide.monitors import MONITORS, MonitorSettings, get_monitor
+from collide.thresholds_file import ThresholdsFile, load_thresholds_file
 
 if TYPE_CHECKING:
     from collide.analysis import Analysis
@@ -134,6 +135,7 @@ class AnalysisJob:
     robot / urdf / package_dirs: the model (--urdf wins over --robot).
     monitors: monitor names, or None for each log's default (momentum.default_monitor).
     bindings: signal -> message path (--signal).
+    thresholds: the --thresholds file, read once (a path is read where it is used).
     """
 
     robot: str = "panda"
@@ -143,7 +145,7 @@ class AnalysisJob:
     settings: MonitorSettings = field(default_factory=MonitorSettings)
     bindings: dict[str, str] = field(default_factory=dict)
     time_source: str = "log"
-    thresholds: Path | None = None
+    thresholds: ThresholdsFile | Path | None = None
     tcp_frame: str | None = None
     plots: Mapping[str, Path | str] = field(default_factory=dict)  # input log path -> PNG (--plot)
     plot_monitor: str | None = None  # the monitor the plot draws (None: the first that ran)
@@ -160,10 +162,7 @@ class AnalysisJob:
         for name in self.monitors or ():
             if name != "all":
                 get_monitor(name)
-        if self.thresholds is not None:
-            from collide.detect import has_thresholds
-
-            has_thresholds(self.thresholds, (self.monitors or ("momentum",))[0])
+        load_thresholds_file(self.thresholds)
 
 
 def load_model(job: AnalysisJob) -> RobotModel:

@@ -19,7 +19,6 @@ against the ground truth or labels of the held-out logs (a log never scores its 
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -35,11 +34,11 @@ from collide.detect import (
     detect_events,
     median_ms,
     p90_ms,
-    read_thresholds_file,
     score_events,
 )
 from collide.errors import ConfigError
 from collide.signals import GroundTruth, Recording
+from collide.thresholds_file import MonitorEntry, ThresholdsFile
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -447,45 +446,36 @@ def paired(held: Sequence[HeldOut], monitor: str, reference: str, margin: float)
     return Paired(monitor, reference, margin, both, only_m, only_r, earlier, same, later, tuple(diffs))
 
 
-def _toml_str(text: str) -> str:
-    return json.dumps(text)  # a JSON string is a valid TOML basic string (ASCII, same escapes)
-
-
-def _toml_floats(x: Sequence[float] | FloatArray) -> str:
-    return "[" + ", ".join(f"{float(v):.6g}" for v in x) + "]"
-
-
-def thresholds_toml(
+def thresholds_file(
     robot: str,
     calibrations: Sequence[Calibration],
     settings: Mapping[str, object] | None = None,
     friction: Mapping[str, Sequence[float]] | None = None,
-) -> str:
-    """TOML text that detect.load_thresholds reads: one [monitors."<name>"] per calibration.
+) -> ThresholdsFile:
+    """The ThresholdsFile of calibrations: one [monitors."<name>"] per calibration.
 
     Keys per monitor: threshold, center (when a bias was removed), settle_s (read back), and
     for the record mu_max, epsilon_safe, margin, margin_rel, bias, peak_log / peak_sample /
     peak_t_s (which log and sample set each mu_max) and samples (the sample set of each log).
-    settings: the monitor settings calibrated with (k_o, variant, ...), written as top-level
-    keys for the record. friction: a [friction] table (the compensation calibrated with).
+    settings: the monitor settings calibrated with (thresholds_file.RECORDED: k_o, variant, ...),
+    written as top-level keys that analyze and compare apply. friction: a [friction] table (the
+    compensation calibrated with).
 
     Raises:
         ConfigError: a threshold that is not > 0 (margin 0 on a residual that is exactly 0).
     """
     logs = list(dict.fromkeys(s.log for c in calibrations for s in c.samples))
-    lines = [
+    header = (
         "# collide thresholds (eq. 54): a sample is a collision when |mu_i - center_i| > threshold_i,",
         "# threshold = mu_max + epsilon_safe, mu_max = max |mu - center| over collision-free samples of:",
         *[f"#   {log}" for log in logs],
         "# written by collide calibrate-threshold; see docs/calibration.md",
-        f"robot = {_toml_str(robot)}",
-    ]
+    )
+    recorded: dict[str, float | str] = {}
     for key, value in (settings or {}).items():
-        if isinstance(value, str):
-            lines.append(f"{key} = {_toml_str(value)}")
-        elif isinstance(value, (int, float)) and not isinstance(value, bool):
-            lines.append(f"{key} = {value!r}")
-    lines.append("")
+        if isinstance(value, str) or (isinstance(value, (int, float)) and not isinstance(value, bool)):
+            recorded[key] = value
+    monitors: dict[str, MonitorEntry] = {}
     for cal in calibrations:
         th = cal.threshold
         if not np.all(th > 0):
@@ -494,40 +484,53 @@ def thresholds_toml(
                 f"monitor '{cal.monitor}': threshold 0 on column(s) {bad} (the residual is exactly 0 there "
                 "and the margin is 0); pass --margin > 0"
             )
-        lines.append(
+        comments = [
             f"# {cal.monitor}: epsilon_safe = {cal.margin:g} {cal.unit} + {cal.margin_rel:g} * mu_max; "
             f"bias {cal.bias}; start-up {cal.settle_s:g} s left out"
-        )
-        lines += [f"# samples: {s.describe()}" for s in cal.samples]
-        for j, p in enumerate(cal.peaks):
-            lines.append(
-                f"# column {j + 1}: mu_max {p.value:.4g} {cal.unit} at {p.log} sample {p.index} (t = {p.t_s:.3f} s)"
-            )
-        lines += [
-            f"[monitors.{_toml_str(cal.monitor)}]",
-            f"threshold = {_toml_floats(th)}  # {cal.unit}",
         ]
+        comments += [f"# samples: {s.describe()}" for s in cal.samples]
+        comments += [
+            f"# column {j + 1}: mu_max {p.value:.4g} {cal.unit} at {p.log} sample {p.index} (t = {p.t_s:.3f} s)"
+            for j, p in enumerate(cal.peaks)
+        ]
+        values: dict[str, object] = {"threshold": _floats(th)}
         if cal.center is not None:
-            lines.append(f"center = {_toml_floats(cal.center)}")
-        lines += [
-            f"settle_s = {cal.settle_s:.6g}",
-            f"mu_max = {_toml_floats(cal.mu_max)}",
-            f"epsilon_safe = {_toml_floats(cal.epsilon_safe)}",
-            f"margin = {cal.margin:.6g}",
-            f"margin_rel = {cal.margin_rel:.6g}",
-            f"bias = {_toml_str(cal.bias)}",
-            f"unit = {_toml_str(cal.unit)}",
-            "peak_log = [" + ", ".join(_toml_str(p.log) for p in cal.peaks) + "]",
-            "peak_sample = [" + ", ".join(str(p.index) for p in cal.peaks) + "]",
-            f"peak_t_s = {_toml_floats([p.t_s for p in cal.peaks])}",
-            "samples = [" + ", ".join(_toml_str(s.describe()) for s in cal.samples) + "]",
-            "",
-        ]
-    if friction:
-        lines += ["# friction compensation the thresholds were calibrated with (collide.friction)", "[friction]"]
-        lines += [f"{key} = {_toml_floats(values)}" for key, values in friction.items()]
-        lines.append("")
-    return "\n".join(lines)
+            values["center"] = _floats(cal.center)
+        values.update(
+            settle_s=float(cal.settle_s),
+            mu_max=_floats(cal.mu_max),
+            epsilon_safe=_floats(cal.epsilon_safe),
+            margin=float(cal.margin),
+            margin_rel=float(cal.margin_rel),
+            bias=cal.bias,
+            unit=cal.unit,
+            peak_log=[p.log for p in cal.peaks],
+            peak_sample=[int(p.index) for p in cal.peaks],
+            peak_t_s=[float(p.t_s) for p in cal.peaks],
+            samples=[s.describe() for s in cal.samples],
+        )
+        monitors[cal.monitor] = MonitorEntry(values, tuple(comments))
+    return ThresholdsFile(
+        robot=robot,
+        settings=recorded,
+        monitors=monitors,
+        friction={k: _floats(v) for k, v in friction.items()} if friction else None,
+        header=header,
+    )
+
+
+def _floats(x: Sequence[float] | FloatArray) -> list[float]:
+    return [float(v) for v in x]
+
+
+def thresholds_toml(
+    robot: str,
+    calibrations: Sequence[Calibration],
+    settings: Mapping[str, object] | None = None,
+    friction: Mapping[str, Sequence[float]] | None = None,
+) -> str:
+    """The TOML text of thresholds_file(...) (ThresholdsFile.dumps, the one writer)."""
+    return thresholds_file(robot, calibrations, settings, friction).dumps()
 
 
 def friction_table(path: str | Path) -> dict[str, object] | None:
@@ -536,13 +539,5 @@ def friction_table(path: str | Path) -> dict[str, object] | None:
     Raises:
         ConfigError: unreadable file, or a [friction] that is not a table.
     """
-    doc = read_thresholds_file(path)
-    table = doc.get("friction")
-    if table is None:
-        return None
-    if not isinstance(table, dict):
-        raise ConfigError(
-            f"thresholds file '{path}': 'friction' must be a [friction] table of viscous / coulomb / velocity "
-            "lists; write it with collide calibrate-threshold --friction"
-        )
-    return table
+    table = ThresholdsFile.load(path).friction
+    return dict(table) if table is not None else None

@@ -30,16 +30,17 @@ from collide.detect import (
     Event,
     Score,
     Thresholds,
+    auto_thresholds_for,
     detect_events,
     max_ms,
     median_ms,
     score_events,
-    thresholds_for,
 )
 from collide.errors import ConfigError, MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.robot import RobotModel
 from collide.signals import Contact, Recording
+from collide.thresholds_file import ThresholdsFile, load_thresholds_file
 
 REST_SPEED_M_S = 0.01
 REST_JOINT_SPEED_RAD_S = 1e-3  # labels without a link: at rest if every commanded joint is slower
@@ -275,10 +276,12 @@ def classify_contact(robot: RobotModel, rec: Recording, contact: Contact) -> Con
 # ---- running ----
 
 
-def _thresholds(path: str | Path | None, name: str, result: MonitorResult, robot: RobotModel) -> Thresholds:
+def _thresholds(tfile: ThresholdsFile | None, name: str, result: MonitorResult, robot: RobotModel) -> Thresholds:
     """The file's thresholds for this monitor when it lists them, else the automatic rule."""
-    return thresholds_for(name, result.residual, result.unit, result.threshold_floor,
-                          robot.effort_limit, path=path, required=False)  # fmt: skip
+    mu, unit, floor = result.residual, result.unit, result.threshold_floor
+    if tfile is None:
+        return auto_thresholds_for(mu, unit, floor, robot.effort_limit)
+    return tfile.thresholds_for(name, mu, unit, floor, robot.effort_limit, required=False)
 
 
 @dataclass
@@ -397,7 +400,7 @@ def compare_monitors(
     robot: RobotModel,
     names: Sequence[str],
     settings: MonitorSettings,
-    thresholds_file: str | Path | None = None,
+    thresholds_file: str | Path | ThresholdsFile | None = None,
     keep_analyses: bool = False,
 ) -> Comparison:
     """Run each named monitor on every recording and build one comparison row per monitor.
@@ -413,6 +416,7 @@ def compare_monitors(
         ConfigError: an unknown beta method or variant, or a malformed thresholds file.
     """
     _check_settings(settings)
+    tfile = load_thresholds_file(thresholds_file)
     monitors = [get_monitor(n) for n in names]
     accs = {m.name: _Acc() for m in monitors}
     ref_acc = _Acc()
@@ -441,13 +445,13 @@ def compare_monitors(
                 continue
             seconds = time.perf_counter() - start
             acc.seconds += seconds
-            thr = _thresholds(thresholds_file, monitor.name, result, robot)
+            thr = _thresholds(tfile, monitor.name, result, robot)
             events, score = acc.add_result(rec, result, thr, classes)
             reports.append(_report(monitor.name, result, thr, events, score, seconds, robot))
         if rec.has(REFERENCE_ROW):
             note = f"from {rec.sources.get(REFERENCE_ROW, 'the log')}"
             result = MonitorResult(REFERENCE_ROW, rec[REFERENCE_ROW], notes=(note,))
-            thr = _thresholds(thresholds_file, REFERENCE_ROW, result, robot)
+            thr = _thresholds(tfile, REFERENCE_ROW, result, robot)
             events, score = ref_acc.add_result(rec, result, thr, classes)
             reports.append(_report(REFERENCE_ROW, result, thr, events, score, 0.0, robot))
         if keep_analyses:

@@ -1,21 +1,19 @@
 """Detection (eq. 54), events, isolation of the colliding link (eq. 58), and scoring.
 
 Thresholds are per residual column. They come from a TOML file (calibrated on collision-free
-motion, eq. 54: epsilon = mu_max + epsilon_safe), or, without one, from the log itself by a
-robust rule that the contacts cannot inflate (see auto_thresholds).
+motion, eq. 54: epsilon = mu_max + epsilon_safe; collide.thresholds_file reads and writes it),
+or, without one, from the log itself by a robust rule that the contacts cannot inflate (see
+auto_thresholds).
 """
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
-from collide.errors import ConfigError
 from collide.signals import Contact, GroundTruth, Recording
 
 FloatArray = npt.NDArray[np.float64]
@@ -181,25 +179,6 @@ def auto_thresholds_for(mu: FloatArray, unit: str, floor: float, effort_limit: F
     return auto_thresholds(mu, floor=floors)
 
 
-def thresholds_for(
-    name: str,
-    mu: FloatArray,
-    unit: str,
-    floor: float,
-    effort_limit: FloatArray | None = None,
-    path: str | Path | None = None,
-    required: bool = True,
-) -> Thresholds:
-    """The thresholds for monitor `name`: from the TOML file at path, else the automatic rule.
-
-    required: a file that does not list this monitor is a ConfigError (what analyze asks
-    for); otherwise the automatic rule fills in (compare, and the robot's own estimate).
-    """
-    if path is not None and (required or has_thresholds(path, name)):
-        return load_thresholds(path, name, mu.shape[1])
-    return auto_thresholds_for(mu, unit, floor, effort_limit)
-
-
 def calibrate_thresholds(mus: Sequence[FloatArray], epsilon_safe: float) -> tuple[FloatArray, FloatArray]:
     """eq. 54 on collision-free runs: mu_max = max |mu| per column, epsilon = mu_max + epsilon_safe.
 
@@ -207,126 +186,6 @@ def calibrate_thresholds(mus: Sequence[FloatArray], epsilon_safe: float) -> tupl
     """
     mu_max = np.max(np.stack([np.nanmax(np.abs(m), axis=0) for m in mus]), axis=0)
     return mu_max, mu_max + epsilon_safe
-
-
-def read_thresholds_file(path: str | Path) -> dict[str, object]:
-    """The parsed TOML of a thresholds file.
-
-    Raises:
-        ConfigError: missing, unreadable or not valid TOML.
-    """
-    path = Path(path)
-    try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"thresholds file '{path}' not found") from None
-    except OSError as err:
-        raise ConfigError(f"thresholds file '{path}' cannot be read ({err.strerror}); pass a TOML file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"thresholds file '{path}' is not valid TOML: {err}") from err
-
-
-def _monitor_tables(path: Path, doc: dict[str, object]) -> dict[str, object]:
-    """The ``[monitors]`` table of a thresholds file ({} when absent)."""
-    monitors = doc.get("monitors", {})
-    if not isinstance(monitors, dict):
-        raise ConfigError(
-            f"thresholds file '{path}': 'monitors' must be a table of [monitors.<name>] sections; "
-            "write it as collide calibrate-threshold does"
-        )
-    return monitors
-
-
-def has_thresholds(path: str | Path, monitor: str) -> bool:
-    """Whether the TOML file gives thresholds for this monitor (or for every monitor)."""
-    path = Path(path)
-    doc = read_thresholds_file(path)
-    return "threshold" in doc or monitor in _monitor_tables(path, doc)
-
-
-def load_thresholds(path: str | Path, monitor: str, n_columns: int) -> Thresholds:
-    """Read thresholds for one monitor from a TOML file.
-
-    Layout: ``[monitors.<name>] threshold = [...]``, or a top-level ``threshold = [...]`` for
-    every monitor not listed. A single number applies to every column.
-
-    Raises:
-        ConfigError: unreadable file, or no / wrong-sized threshold for this monitor.
-    """
-    path = Path(path)
-    doc = read_thresholds_file(path)
-    section = _monitor_tables(path, doc).get(monitor, {})
-    if not isinstance(section, dict):
-        raise ConfigError(
-            f"thresholds file '{path}': 'monitors.{monitor}' is not a table; "
-            f"write [monitors.{monitor}] threshold = [...]"
-        )
-    raw = section.get("threshold", doc.get("threshold"))
-    if raw is None:
-        raise ConfigError(
-            f"thresholds file '{path}' has no threshold for monitor '{monitor}'; add "
-            f"[monitors.{monitor}] threshold = [...] (collide calibrate-threshold writes one)"
-        )
-    expected = f"expected {n_columns} positive values"
-    try:
-        values = np.atleast_1d(np.asarray(raw, dtype=np.float64))
-    except (TypeError, ValueError):
-        raise ConfigError(f"thresholds file '{path}', monitor '{monitor}': {expected}, got {raw!r}") from None
-    if values.size == 1:
-        values = np.full(n_columns, float(values.flat[0]))
-    if values.shape != (n_columns,) or not np.all(values > 0):
-        raise ConfigError(f"thresholds file '{path}', monitor '{monitor}': {expected}, got {values.tolist()}")
-    center = _center(path, monitor, section.get("center"), n_columns)
-    settle = section.get("settle_s", 0.0)
-    if isinstance(settle, bool) or not isinstance(settle, (int, float)) or not 0 <= settle < np.inf:
-        raise ConfigError(
-            f"thresholds file '{path}', monitor '{monitor}': settle_s must be a number of seconds >= 0, got {settle!r}"
-        )
-    return Thresholds(values=values, source=f"file: {path}", center=center, settle_s=float(settle))
-
-
-def _center(path: Path, monitor: str, raw: object, n_columns: int) -> FloatArray | None:
-    """The optional ``center = [...]`` (static bias) of a monitor's section, (m,) or None."""
-    if raw is None:
-        return None
-    expected = f"center must be {n_columns} finite values"
-    try:
-        center = np.atleast_1d(np.asarray(raw, dtype=np.float64))
-    except (TypeError, ValueError):
-        raise ConfigError(f"thresholds file '{path}', monitor '{monitor}': {expected}, got {raw!r}") from None
-    if center.size == 1:
-        center = np.full(n_columns, float(center.flat[0]))
-    if center.shape != (n_columns,) or not np.all(np.isfinite(center)):
-        raise ConfigError(f"thresholds file '{path}', monitor '{monitor}': {expected}, got {center.tolist()}")
-    return center
-
-
-def format_thresholds_toml(
-    robot: str,
-    entries: dict[str, tuple[FloatArray, FloatArray, float, str]],
-    logs: Sequence[str],
-) -> str:
-    """TOML text for calibrated thresholds: monitor -> (mu_max, epsilon, epsilon_safe, unit)."""
-
-    def arr(x: FloatArray) -> str:
-        return "[" + ", ".join(f"{v:.6g}" for v in x) + "]"
-
-    lines = [
-        "# collide thresholds, eq. 54: threshold = mu_max + epsilon_safe,",
-        "# mu_max = max |mu| per joint over collision-free motion in:",
-        *[f"#   {log}" for log in logs],
-        f'robot = "{robot}"',
-        "",
-    ]
-    for name, (mu_max, eps, safe, unit) in entries.items():
-        lines += [
-            f'[monitors."{name}"]',
-            f"threshold = {arr(eps)}  # {unit}",
-            f"mu_max = {arr(mu_max)}",
-            f"epsilon_safe = {safe:g}",
-            "",
-        ]
-    return "\n".join(lines)
 
 
 def detect_events(

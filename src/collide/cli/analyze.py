@@ -44,7 +44,7 @@ from collide.cli.options import (
     KoOpt,
     MonitorOpt,
     PackageDirOpt,
-    RobotOpt,
+    RobotFileOpt,
     SignalOpt,
     StiffnessOpt,
     ThresholdsOpt,
@@ -55,6 +55,8 @@ from collide.cli.options import (
     build_settings,
     parse_bindings,
     read_recording,
+    read_thresholds,
+    robot_name,
 )
 from collide.errors import ConfigError
 from collide.io.remote import url_child, url_of
@@ -88,12 +90,12 @@ def analyze(
     monitor: MonitorOpt = None,
     signal: SignalOpt = None,
     thresholds: ThresholdsOpt = None,
-    robot: RobotOpt = "panda",
+    robot: RobotFileOpt = None,
     urdf: UrdfOpt = None,
     package_dir: PackageDirOpt = None,
-    k_o: KoOpt = 50.0,
-    beta_method: BetaOpt = "rnea",
-    variant: VariantOpt = "raw",
+    k_o: KoOpt = None,
+    beta_method: BetaOpt = None,
+    variant: VariantOpt = None,
     stiffness: StiffnessOpt = None,
     tcp: Annotated[str | None, typer.Option("--tcp", help="Frame of a task contact (J_c = J_TCP, eq. 65).")] = None,
     time: TimeOpt = "log",
@@ -151,14 +153,16 @@ def analyze(
     plots = dict(zip(map(str, paths), plot_paths(plot, paths))) if plot is not None else {}
     if plot_monitor is not None and plot is None:
         raise ConfigError("--plot-monitor needs --plot OUT.png")
+    tfile = read_thresholds(thresholds)
+    robot = robot_name(robot, urdf, tfile)
     model = build_robot(robot, urdf, package_dir)
     # each log's plot and MCAP are written where it is analysed (a worker, for several logs), which
     # then keeps only the summary: a batch of long logs does not hold every signal in memory
     job = AnalysisJob(
         robot=robot, urdf=urdf, package_dirs=tuple(package_dir or ()),
         monitors=tuple(monitor) if monitor else None,
-        settings=build_settings(model, k_o, beta_method, variant, stiffness, thresholds),
-        bindings=parse_bindings(signal), time_source=time, thresholds=thresholds, tcp_frame=tcp,
+        settings=build_settings(model, k_o, beta_method, variant, stiffness, tfile),
+        bindings=parse_bindings(signal), time_source=time, thresholds=tfile, tcp_frame=tcp,
         plots=plots, plot_monitor=plot_monitor, mcaps=mcaps, keep_series=False,
     )  # fmt: skip
     failed: list[tuple[str, str]] = []

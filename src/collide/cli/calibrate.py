@@ -40,7 +40,7 @@ from collide.cli.options import (
     KoOpt,
     MonitorOpt,
     PackageDirOpt,
-    RobotOpt,
+    RobotFileOpt,
     SignalOpt,
     StiffnessOpt,
     TimeOpt,
@@ -58,6 +58,7 @@ from collide.monitors.momentum import default_monitor
 from collide.report import cell, write_atomic
 from collide.robot import RobotModel
 from collide.signals import Recording
+from collide.thresholds_file import RECORDED
 
 
 @app.command("calibrate-threshold")
@@ -99,12 +100,12 @@ def calibrate_threshold(
     ] = False,
     monitor: MonitorOpt = None,
     signal: SignalOpt = None,
-    robot: RobotOpt = "panda",
+    robot: RobotFileOpt = None,
     urdf: UrdfOpt = None,
     package_dir: PackageDirOpt = None,
-    k_o: KoOpt = 50.0,
-    beta_method: BetaOpt = "rnea",
-    variant: VariantOpt = "raw",
+    k_o: KoOpt = None,
+    beta_method: BetaOpt = None,
+    variant: VariantOpt = None,
     stiffness: StiffnessOpt = None,
     time: TimeOpt = "log",
     quiet: QuietOpt = False,
@@ -118,7 +119,7 @@ def calibrate_threshold(
     if bias not in BIAS_MODES:
         raise ConfigError(f"--bias '{bias}' unknown (known: {', '.join(BIAS_MODES)})")
     margins = _margins(roc_margins, margin)
-    model = build_robot(robot, urdf, package_dir)
+    model = build_robot(robot or "panda", urdf, package_dir)
     settings = build_settings(model, k_o, beta_method, variant, stiffness)
     bindings = parse_bindings(signal)
     recs = [read_recording(path, model, bindings, time) for path in logs]
@@ -138,7 +139,7 @@ def calibrate_threshold(
     if not runs:
         raise ConfigError("no monitor could run on these logs; check --signal and --monitor")
     cals = [calibrate(name, units[name], rs, margin, margin_rel, bias) for name, rs in runs.items()]
-    record = {"k_o": settings.k_o, "beta_method": settings.beta_method, "variant": settings.variant}
+    record = {r.key: getattr(settings, r.key) for r in RECORDED}  # what analyze and compare apply
     write_atomic(out, thresholds_toml(model.name, cals, record, friction_toml))
     console.print(_thresholds_table(cals))
     console.print(_samples_table(cals))

@@ -19,7 +19,7 @@ from collide.cli.options import (
     KoOpt,
     MonitorOpt,
     PackageDirOpt,
-    RobotOpt,
+    RobotFileOpt,
     SignalOpt,
     StiffnessOpt,
     ThresholdsOpt,
@@ -30,7 +30,9 @@ from collide.cli.options import (
     build_settings,
     parse_bindings,
     read_recording,
+    read_thresholds,
     resolve_monitors,
+    robot_name,
 )
 from collide.compare import CompareRow, Comparison, compare_monitors, comparison_csv_rows
 from collide.errors import ConfigError
@@ -160,12 +162,12 @@ def compare(
     monitor: MonitorOpt = None,
     signal: SignalOpt = None,
     thresholds: ThresholdsOpt = None,
-    robot: RobotOpt = "panda",
+    robot: RobotFileOpt = None,
     urdf: UrdfOpt = None,
     package_dir: PackageDirOpt = None,
-    k_o: KoOpt = 50.0,
-    beta_method: BetaOpt = "rnea",
-    variant: VariantOpt = "raw",
+    k_o: KoOpt = None,
+    beta_method: BetaOpt = None,
+    variant: VariantOpt = None,
     stiffness: StiffnessOpt = None,
     reference: Annotated[
         list[Path] | None,
@@ -223,8 +225,9 @@ def compare(
         plot_paths(plot, [])  # a bad --plot path fails before the work
     elif plot_event != 1:
         raise ConfigError("--plot-event needs --plot OUT.png")
-    model = build_robot(robot, urdf, package_dir)
-    settings = build_settings(model, k_o, beta_method, variant, stiffness, thresholds)
+    tfile = read_thresholds(thresholds)
+    model = build_robot(robot_name(robot, urdf, tfile), urdf, package_dir)
+    settings = build_settings(model, k_o, beta_method, variant, stiffness, tfile)
     bindings = parse_bindings(signal)
     if option:
         settings = replace(settings, options=parse_options(option))
@@ -236,7 +239,7 @@ def compare(
         runs = tuple(read_recording(p, model, bindings, time) for p in reference)
         settings = replace(settings, reference_runs=runs)
     names = resolve_monitors(monitor, "all")
-    result = compare_monitors(recordings, model, names, settings, thresholds, keep_analyses=plot is not None)
+    result = compare_monitors(recordings, model, names, settings, tfile, keep_analyses=plot is not None)
     console.print(comparison_table(result, console.width))
     if json_out is not None:
         write_atomic(json_out, comparison_json(result))

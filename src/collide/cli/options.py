@@ -16,8 +16,16 @@ from collide.monitors.common import VARIANTS
 from collide.monitors.momentum import BETA_METHODS
 from collide.robot import ROBOT_NAMES, RobotModel, load_robot, load_urdf
 from collide.signals import SIGNAL_NAMES, Recording
+from collide.thresholds_file import ThresholdsFile, load_thresholds_file
 
 RobotOpt = Annotated[str, typer.Option("--robot", help=f"Built-in robot model: {', '.join(ROBOT_NAMES)}.")]
+RobotFileOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--robot",
+        help=f"Built-in robot model: {', '.join(ROBOT_NAMES)} (default: the --thresholds file's, else panda).",
+    ),
+]
 UrdfOpt = Annotated[
     Path | None, typer.Option("--urdf", help="URDF of another arm (joints matched to the log by name).")
 ]
@@ -37,10 +45,20 @@ MonitorOpt = Annotated[
     typer.Option("--monitor", "-m", help="Monitor to run (repeatable); 'all' for every one."),
 ]
 ThresholdsOpt = Annotated[Path | None, typer.Option("--thresholds", help="TOML thresholds (from calibrate-threshold).")]
-KoOpt = Annotated[float, typer.Option("--k-o", help="Observer gain K_O [1/s], every joint.")]
-BetaOpt = Annotated[str, typer.Option("--beta-method", help="How beta = g - C^T dq is computed (Section III-F).")]
+_FILE = "the --thresholds file's, else"
+KoOpt = Annotated[
+    float | None, typer.Option("--k-o", help=f"Observer gain K_O [1/s], every joint (default: {_FILE} 50).")
+]
+BetaOpt = Annotated[
+    str | None,
+    typer.Option("--beta-method", help=f"How beta = g - C^T dq is computed (Section III-F; default: {_FILE} rnea)."),
+]
 VariantOpt = Annotated[
-    str, typer.Option("--variant", help="Monitoring signal: raw, highpass (eq. 55), difference (eq. 56).")
+    str | None,
+    typer.Option(
+        "--variant",
+        help=f"Monitoring signal: raw, highpass (eq. 55), difference (eq. 56) (default: {_FILE} raw).",
+    ),
 ]
 StiffnessOpt = Annotated[
     str | None,
@@ -88,6 +106,28 @@ def build_robot(robot: str, urdf: Path | None, package_dir: list[Path] | None) -
     return load_robot(robot)
 
 
+def read_thresholds(path: Path | None) -> ThresholdsFile | None:
+    """The --thresholds file, read once (None without one).
+
+    Raises:
+        ConfigError: missing, unreadable or malformed file.
+    """
+    return ThresholdsFile.load(path) if path is not None else None
+
+
+def robot_name(robot: str | None, urdf: Path | None, thresholds: ThresholdsFile | None) -> str:
+    """--robot, else the built-in robot the thresholds file was calibrated on, else panda.
+
+    With --urdf the name does not matter (build_robot); build_settings checks the model's name
+    against the file.
+    """
+    if robot is not None:
+        return robot
+    if urdf is None and thresholds is not None and thresholds.robot in ROBOT_NAMES:
+        return str(thresholds.robot)
+    return "panda"
+
+
 def read_recording(path: Path | str, model: RobotModel, bindings: dict[str, str], time: str) -> Recording:
     """read_log with the model's joint order and limits (the degrees check), warnings printed."""
     from collide.io import read_log  # imported here: io pulls in every reader
@@ -106,22 +146,30 @@ def read_recording(path: Path | str, model: RobotModel, bindings: dict[str, str]
 
 def build_settings(
     robot: RobotModel,
-    k_o: float,
-    beta_method: str,
-    variant: str,
+    k_o: float | None,
+    beta_method: str | None,
+    variant: str | None,
     stiffness: str | None,
-    thresholds: Path | None = None,
+    thresholds: ThresholdsFile | Path | None = None,
 ) -> MonitorSettings:
     """MonitorSettings from CLI options; a single stiffness value applies to every joint.
 
-    thresholds: a --thresholds file; its [friction] table (calibrate-threshold --friction), when
-    present, switches friction compensation on, so thresholds and the compensation they were
-    calibrated with stay together.
+    k_o, beta_method, variant: None for the value the thresholds file was calibrated with (its
+    recorded settings), else the default. thresholds: a --thresholds file (or its path); the
+    robot it was calibrated on must be this model; its [friction] table (calibrate-threshold
+    --friction), when present, switches friction compensation on, so thresholds and the
+    compensation they were calibrated with stay together.
 
     Raises:
         ConfigError: a gain that is not a positive number, an unknown beta method or variant,
-        a stiffness of the wrong length, or a malformed [friction] table.
+        a stiffness of the wrong length, an option or robot that contradicts the thresholds
+        file, or a malformed [friction] table.
     """
+    tfile = load_thresholds_file(thresholds) or ThresholdsFile()
+    tfile.check_robot(robot.name)
+    k_o = float(tfile.resolve("k_o", k_o))
+    beta_method = str(tfile.resolve("beta_method", beta_method))
+    variant = str(tfile.resolve("variant", variant))
     if not 0 < k_o < math.inf:
         raise ConfigError(f"--k-o {k_o}: the observer gain must be > 0 s^-1 and finite")
     if beta_method not in BETA_METHODS:
@@ -135,14 +183,11 @@ def build_settings(
         if len(k_j) != robot.n:
             raise ConfigError(f"--stiffness: expected 1 or {robot.n} values, got {len(k_j)}")
     friction = None
-    if thresholds is not None:
-        from collide.calibration import friction_table
+    if tfile.friction is not None:
         from collide.friction import FrictionModel
 
-        table = friction_table(thresholds)
-        if table is not None:
-            try:
-                friction = FrictionModel.from_toml(table, robot.n)
-            except ConfigError as err:  # say which file: the model's own message does not know it
-                raise ConfigError(f"thresholds file '{thresholds}': {err}") from None
+        try:
+            friction = FrictionModel.from_toml(dict(tfile.friction), robot.n)
+        except ConfigError as err:  # say which file: the model's own message does not know it
+            raise ConfigError(f"{tfile.name}: {err}") from None
     return MonitorSettings(k_o=k_o, beta_method=beta_method, variant=variant, joint_stiffness=k_j, friction=friction)

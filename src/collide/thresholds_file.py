@@ -1,0 +1,320 @@
+"""The thresholds file (calibrate-threshold writes it, analyze and compare read it): one owner.
+
+A `ThresholdsFile` is read once (`ThresholdsFile.load`) and written once (`ThresholdsFile.dumps`);
+nothing else parses or formats the TOML. It holds
+
+- per monitor, the thresholds of eq. 54 (`threshold`, optional `center` and `settle_s`, read
+  back by `thresholds`) and what the calibration recorded beside them (mu_max, margin, peaks...);
+- a top-level `threshold` for every monitor not listed (hand-written files);
+- the settings the thresholds were calibrated with (`robot` and the keys of RECORDED: k_o,
+  beta_method, variant), which `resolve` applies when the user passes none and which an option
+  that contradicts them turns into a one-line error: thresholds calibrated at one K_O are wrong
+  at another (the residual's noise and its response to a contact, eq. 48, both change);
+- an optional [friction] table (calibrate-threshold --friction), the compensation calibrated with.
+
+Old files (no settings, `epsilon_safe` a number, `[monitors.name]` without quotes, a flat
+`threshold = 2.0`) load as before. A new recorded setting is one more `Recorded` in RECORDED:
+the calibration writes it, analyze and compare apply and check it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from collide.detect import Thresholds, auto_thresholds_for
+from collide.errors import ConfigError
+
+FloatArray = npt.NDArray[np.float64]
+TomlValue = str | int | float | bool | Sequence[str] | Sequence[float] | Sequence[int]
+
+
+@dataclass(frozen=True)
+class Recorded:
+    """A monitor setting the file records: its top-level key, the option that sets it, its default."""
+
+    key: str
+    option: str
+    default: float | str
+
+
+# The settings a calibration depends on, written at the top of the file and applied on reading.
+RECORDED: tuple[Recorded, ...] = (
+    Recorded("k_o", "--k-o", 50.0),
+    Recorded("beta_method", "--beta-method", "rnea"),
+    Recorded("variant", "--variant", "raw"),
+)
+
+
+@dataclass(frozen=True)
+class MonitorEntry:
+    """One `[monitors."<name>"]` section: its keys in file order, and the comment lines above it.
+
+    Keys read back: threshold (one number or one per column), center, settle_s; the others are
+    the calibration's record (mu_max, epsilon_safe, margin, bias, unit, peak_*, samples).
+    """
+
+    values: Mapping[str, object]
+    comments: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class ThresholdsFile:
+    """A thresholds file, parsed: robot, recorded settings, per-monitor thresholds, friction.
+
+    path: where it was read (None for one built in memory); it names the file in messages and
+    in Thresholds.source. settings: RECORDED keys present in the file (absent in old files).
+    default: a top-level `threshold` for monitors without a section (None: none).
+    """
+
+    path: Path | None = None
+    robot: str | None = None
+    settings: Mapping[str, float | str] = field(default_factory=dict)
+    monitors: Mapping[str, MonitorEntry] = field(default_factory=dict)
+    default: object | None = None
+    friction: Mapping[str, object] | None = None
+    header: tuple[str, ...] = ()
+
+    # ---- reading ----
+
+    @classmethod
+    def load(cls, path: str | Path) -> ThresholdsFile:
+        """Read and check a thresholds file.
+
+        Raises:
+            ConfigError: missing, unreadable, not TOML, or a section / setting of the wrong type.
+        """
+        path = Path(path)
+        try:
+            doc = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"thresholds file '{path}' not found") from None
+        except OSError as err:
+            raise ConfigError(f"thresholds file '{path}' cannot be read ({err.strerror}); pass a TOML file") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+            raise ConfigError(f"thresholds file '{path}' is not valid TOML: {err}") from err
+        return cls.from_dict(doc, path)
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, object], path: Path | None = None) -> ThresholdsFile:
+        """The file from its parsed TOML (see load)."""
+        where = f"thresholds file '{path}'"
+        tables = doc.get("monitors", {})
+        if not isinstance(tables, dict):
+            raise ConfigError(
+                f"{where}: 'monitors' must be a table of [monitors.<name>] sections; "
+                "write it as collide calibrate-threshold does"
+            )
+        monitors: dict[str, MonitorEntry] = {}
+        for name, section in tables.items():
+            if not isinstance(section, dict):
+                raise ConfigError(
+                    f"{where}: 'monitors.{name}' is not a table; write [monitors.{name}] threshold = [...]"
+                )
+            monitors[name] = MonitorEntry(dict(section))
+        friction = doc.get("friction")
+        if friction is not None and not isinstance(friction, dict):
+            raise ConfigError(
+                f"{where}: 'friction' must be a [friction] table of viscous / coulomb / velocity "
+                "lists; write it with collide calibrate-threshold --friction"
+            )
+        robot = doc.get("robot")
+        if robot is not None and not isinstance(robot, str):
+            raise ConfigError(f'{where}: robot must be a name in quotes, e.g. robot = "panda", got {robot!r}')
+        settings: dict[str, float | str] = {}
+        for rec in RECORDED:
+            value = doc.get(rec.key)
+            if value is None:
+                continue
+            if isinstance(rec.default, float):
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                    raise ConfigError(f"{where}: {rec.key} must be a number, got {value!r}")
+                settings[rec.key] = float(value)
+            elif isinstance(value, str):
+                settings[rec.key] = value
+            else:
+                raise ConfigError(f"{where}: {rec.key} must be a name in quotes, got {value!r}")
+        return cls(
+            path=path,
+            robot=robot,
+            settings=settings,
+            monitors=monitors,
+            default=doc.get("threshold"),
+            friction=dict(friction) if friction is not None else None,
+        )
+
+    @property
+    def name(self) -> str:
+        """How messages name the file."""
+        return f"thresholds file '{self.path}'" if self.path is not None else "thresholds file"
+
+    def has(self, monitor: str) -> bool:
+        """Whether the file gives thresholds for this monitor (a section, or a top-level threshold)."""
+        return self.default is not None or monitor in self.monitors
+
+    def thresholds(self, monitor: str, n_columns: int) -> Thresholds:
+        """The monitor's thresholds for a residual of n_columns: its section, else the top-level one.
+
+        A single number applies to every column.
+
+        Raises:
+            ConfigError: no threshold for this monitor, or values of the wrong size or sign.
+        """
+        where = f"thresholds file '{self.path}'"
+        entry = self.monitors.get(monitor)
+        section = entry.values if entry is not None else {}
+        raw = section.get("threshold", self.default)
+        if raw is None:
+            raise ConfigError(
+                f"{where} has no threshold for monitor '{monitor}'; add "
+                f"[monitors.{monitor}] threshold = [...] (collide calibrate-threshold writes one)"
+            )
+        expected = f"expected {n_columns} positive values"
+        try:
+            values = np.atleast_1d(np.asarray(raw, dtype=np.float64))
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}, monitor '{monitor}': {expected}, got {raw!r}") from None
+        if values.size == 1:
+            values = np.full(n_columns, float(values.flat[0]))
+        if values.shape != (n_columns,) or not np.all(values > 0):
+            raise ConfigError(f"{where}, monitor '{monitor}': {expected}, got {values.tolist()}")
+        center = self._center(monitor, section.get("center"), n_columns)
+        settle = section.get("settle_s", 0.0)
+        if isinstance(settle, bool) or not isinstance(settle, (int, float)) or not 0 <= settle < np.inf:
+            raise ConfigError(
+                f"{where}, monitor '{monitor}': settle_s must be a number of seconds >= 0, got {settle!r}"
+            )
+        return Thresholds(values=values, source=f"file: {self.path}", center=center, settle_s=float(settle))
+
+    def _center(self, monitor: str, raw: object, n_columns: int) -> FloatArray | None:
+        """The optional ``center = [...]`` (static bias) of a monitor's section, (m,) or None."""
+        if raw is None:
+            return None
+        where = f"thresholds file '{self.path}'"
+        expected = f"center must be {n_columns} finite values"
+        try:
+            center = np.atleast_1d(np.asarray(raw, dtype=np.float64))
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}, monitor '{monitor}': {expected}, got {raw!r}") from None
+        if center.size == 1:
+            center = np.full(n_columns, float(center.flat[0]))
+        if center.shape != (n_columns,) or not np.all(np.isfinite(center)):
+            raise ConfigError(f"{where}, monitor '{monitor}': {expected}, got {center.tolist()}")
+        return center
+
+    def thresholds_for(
+        self,
+        name: str,
+        mu: FloatArray,
+        unit: str,
+        floor: float,
+        effort_limit: FloatArray | None = None,
+        required: bool = True,
+    ) -> Thresholds:
+        """The file's thresholds for monitor `name`, else the automatic rule (detect.auto_thresholds_for).
+
+        required: a file that does not list this monitor is a ConfigError (what analyze asks
+        for); otherwise the automatic rule fills in (compare, and the robot's own estimate).
+        """
+        if required or self.has(name):
+            return self.thresholds(name, mu.shape[1])
+        return auto_thresholds_for(mu, unit, floor, effort_limit)
+
+    # ---- the recorded settings ----
+
+    def resolve(self, key: str, given: float | str | None) -> float | str:
+        """The value of RECORDED setting `key`: the option given, else the file's, else the default.
+
+        Raises:
+            ConfigError: the option given contradicts the value the file was calibrated with.
+        """
+        rec = next(r for r in RECORDED if r.key == key)
+        recorded = self.settings.get(key)
+        if given is None:
+            return recorded if recorded is not None else rec.default
+        if recorded is not None and not _same(given, recorded):
+            raise ConfigError(
+                f"{rec.option} {_text(given)} contradicts {self.name}, calibrated at {key} = {_text(recorded)}: "
+                f"drop {rec.option} to use {_text(recorded)}, or calibrate again with {rec.option} {_text(given)}"
+            )
+        return given
+
+    def check_robot(self, model_name: str) -> None:
+        """ConfigError when the file was calibrated on another robot than model_name."""
+        if self.robot is not None and self.robot != model_name:
+            raise ConfigError(
+                f"{self.name} was calibrated on robot '{self.robot}', the model is '{model_name}': "
+                f"pass --robot {self.robot} (or its --urdf), or calibrate again for '{model_name}'"
+            )
+
+    # ---- writing ----
+
+    def dumps(self) -> str:
+        """The file as TOML text; ThresholdsFile.load reads it back (comments aside)."""
+        lines = list(self.header)
+        if self.robot is not None:
+            lines.append(f"robot = {_toml_str(self.robot)}")
+        for key, setting in self.settings.items():
+            lines.append(f"{key} = {_toml_str(setting) if isinstance(setting, str) else repr(setting)}")
+        if self.default is not None:
+            lines.append(f"threshold = {_toml_value(self.default)}")
+        lines.append("")
+        for name, entry in self.monitors.items():
+            lines += entry.comments
+            lines.append(f"[monitors.{_toml_str(name)}]")
+            unit = entry.values.get("unit")
+            for key, item in entry.values.items():
+                tail = f"  # {unit}" if key == "threshold" and isinstance(unit, str) else ""
+                lines.append(f"{key} = {_toml_value(item)}{tail}")
+            lines.append("")
+        if self.friction:
+            lines += ["# friction compensation the thresholds were calibrated with (collide.friction)", "[friction]"]
+            lines += [f"{key} = {_toml_value(values)}" for key, values in self.friction.items()]
+            lines.append("")
+        return "\n".join(lines)
+
+
+def load_thresholds_file(path: str | Path | ThresholdsFile | None) -> ThresholdsFile | None:
+    """A ThresholdsFile from a path (read), or the file itself, or None."""
+    if path is None or isinstance(path, ThresholdsFile):
+        return path
+    return ThresholdsFile.load(path)
+
+
+def _same(a: float | str, b: float | str) -> bool:
+    if isinstance(a, str) or isinstance(b, str):
+        return a == b
+    return math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=0.0)
+
+
+def _text(value: float | str) -> str:
+    return value if isinstance(value, str) else f"{value:g}"
+
+
+def _toml_str(text: str) -> str:
+    return json.dumps(text)  # a JSON string is a valid TOML basic string (ASCII, same escapes)
+
+
+def _toml_value(value: object) -> str:
+    """One value in the file's style: numbers to 6 significant digits, strings quoted."""
+    if isinstance(value, str):
+        return _toml_str(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        return f"{float(value):.6g}"
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise ConfigError(f"thresholds file: cannot write {value!r} ({type(value).__name__})")
+
+
+__all__ = ["RECORDED", "MonitorEntry", "Recorded", "ThresholdsFile", "load_thresholds_file"]
