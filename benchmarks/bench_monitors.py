@@ -13,6 +13,7 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 import pinocchio as pin
@@ -72,14 +73,14 @@ def main() -> None:
         monitor = get_monitor(name)
         # the rigid log where the monitor can run on it (Table I), else the flexible one (Table II)
         log, kind = (rigid, "rigid, tau_m") if monitor.missing(rigid, base) is None else (rec, "flexible, tau_J")
-        rows.append((name, kind, cost_us(lambda: monitor.run(log, robot, base), n)))
+        rows.append((name, kind, cost_us(partial(monitor.run, log, robot, base), n)))
     for method in ("ne-fd", "coriolis"):
         s = replace(base, beta_method=method)
         rows.append(
             (
                 f"momentum, beta {method}",
                 "rigid, tau_m",
-                cost_us(lambda: get_monitor("momentum").run(rigid, robot, s), n),
+                cost_us(partial(get_monitor("momentum").run, rigid, robot, s), n),
             )
         )
     for variant in ("highpass", "difference"):
@@ -88,7 +89,7 @@ def main() -> None:
             (
                 f"momentum, variant {variant}",
                 "rigid, tau_m",
-                cost_us(lambda: get_monitor("momentum").run(rigid, robot, s), n),
+                cost_us(partial(get_monitor("momentum").run, rigid, robot, s), n),
             )
         )
     s = replace(base, options={"energy_form": "kinetic"})

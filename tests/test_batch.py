@@ -140,6 +140,7 @@ def _comparable(o: LogOutcome) -> object:
     return doc
 
 
+@pytest.mark.slow
 def test_jobs_2_gives_the_results_of_jobs_1_in_input_order(batch) -> None:  # type: ignore[no-untyped-def]
     paths, serial, parallel = batch
     assert [o.path for o in serial] == [o.path for o in parallel] == paths
@@ -149,6 +150,7 @@ def test_jobs_2_gives_the_results_of_jobs_1_in_input_order(batch) -> None:  # ty
     ]
 
 
+@pytest.mark.slow
 def test_lean_outcomes_keep_the_report_and_drop_the_arrays(batch) -> None:  # type: ignore[no-untyped-def]
     paths, serial, parallel = batch
     full, lean = serial[3].analysis, parallel[3].analysis
@@ -161,6 +163,7 @@ def test_lean_outcomes_keep_the_report_and_drop_the_arrays(batch) -> None:  # ty
     assert all(o.written == () for o in serial + parallel[:3])
 
 
+@pytest.mark.slow
 def test_one_broken_log_fails_alone(batch) -> None:  # type: ignore[no-untyped-def]
     paths, serial, parallel = batch
     for outcomes in (serial, parallel):
@@ -177,6 +180,7 @@ def test_one_broken_log_fails_alone(batch) -> None:  # type: ignore[no-untyped-d
         assert outcomes[0].analysis.recording.n_samples == 801 and outcomes[3].analysis.recording.n_samples == 401
 
 
+@pytest.mark.slow
 def test_json_layouts_one_log_and_several(batch) -> None:  # type: ignore[no-untyped-def]
     paths, serial, _ = batch
     good = [o.analysis for o in serial if o.analysis is not None]
@@ -191,6 +195,7 @@ def test_json_layouts_one_log_and_several(batch) -> None:  # type: ignore[no-unt
     assert set(json.loads(analyses_json(good[:1], failed))) == {"logs", "failed"}
 
 
+@pytest.mark.slow
 def test_summary_table_one_row_per_log_and_monitor(batch) -> None:  # type: ignore[no-untyped-def]
     _, serial, _ = batch
     good = [o.analysis for o in serial if o.analysis is not None]

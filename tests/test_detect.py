@@ -31,7 +31,7 @@ def _residual(n=3000, seed=0):
 
 
 def test_auto_thresholds_ignore_contacts_and_sit_above_noise():
-    t, mu = _residual()
+    _, mu = _residual()
     th = auto_thresholds(mu, floor=0.5)
     # 6 sigma of 0.05 Nm noise plus the 0.5 Nm floor; contacts (10 % of samples) barely move it
     assert np.all(th.values > 0.5 + 5 * 0.05) and np.all(th.values < 0.5 + 7.5 * 0.05)

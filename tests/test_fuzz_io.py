@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -38,6 +40,7 @@ mutation = st.tuples(
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(m=mutation)
+@pytest.mark.slow
 def test_mutated_mcap_only_collide_errors(tmp_path: Path, m: tuple) -> None:
     compression, flips, cut = m
     data = bytearray(_seed_log(tmp_path, compression))
@@ -56,10 +59,8 @@ def test_mutated_mcap_only_collide_errors(tmp_path: Path, m: tuple) -> None:
         assert np.all(np.diff(rec.t_ns) > 0)
         for v in rec.signals.values():
             assert np.isfinite(v).all()
-    try:
+    with contextlib.suppress(CollideError):
         inspect_log(p)
-    except CollideError:
-        pass
 
 
 def test_seed_log_reads(tmp_path: Path) -> None:

@@ -103,7 +103,7 @@ def _franka_ros1_msgs(ts: object, n: int = 100, rate: float = 1000.0) -> list:
     out = []
     for i in range(n):
         t = T0 + int(i * 1e9 / rate)
-        a = lambda k, off=0.0: np.full(k, float(i) + off)  # noqa: E731
+        a = lambda k, off=0.0, i=i: np.full(k, float(i) + off)  # noqa: E731
         coll = np.zeros(7)
         if i >= 50:
             coll[3] = 1.0

@@ -47,9 +47,10 @@ def results(tmp_path_factory: pytest.TempPathFactory, panda) -> dict[str, Path]:
 
 def _log_docs(path: Path) -> list[dict]:
     doc = json.loads(path.read_text())
-    return doc["logs"] if "logs" in doc else [doc]
+    return doc.get("logs", [doc])
 
 
+@pytest.mark.slow
 def test_merge_is_the_sum_of_the_parts(results):
     docs = _log_docs(results["one"]) + _log_docs(results["two"])
     assert "logs" in json.loads(results["two"].read_text())  # the several-log layout
@@ -81,6 +82,7 @@ def test_merge_is_the_sum_of_the_parts(results):
     assert any("given more than once" in n for n in twice.notes)
 
 
+@pytest.mark.slow
 def test_exports_csv_json_markdown(results):
     merged = merge_files([results["one"], results["two"]], monitors=["momentum"])
     assert [r.monitor for r in merged.rows] == ["momentum"]
@@ -102,6 +104,7 @@ def test_exports_csv_json_markdown(results):
         assert f"{i}. `{log}`" in md
 
 
+@pytest.mark.slow
 def test_compare_cli_on_result_files(tmp_path, results):
     outs = {k: tmp_path / f"m.{k}" for k in ("json", "csv", "md")}
     r = runner.invoke(app, ["compare", str(results["one"]), str(results["two"]),
@@ -149,6 +152,7 @@ def test_bad_result_files_are_one_line_config_errors(tmp_path, text, message):
     assert r.exit_code == 1 and r.output.count("\n") == 1 and r.output.startswith("error:")
 
 
+@pytest.mark.slow
 def test_failed_logs_are_named_not_merged(tmp_path, results):
     only_failed = tmp_path / "failed.json"
     only_failed.write_text(json.dumps({"logs": [], "failed": [{"log": "broken.mcap", "error": "damaged"}]}))

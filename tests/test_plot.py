@@ -169,6 +169,7 @@ def test_save_figure_into_a_missing_folder_is_a_config_error(hit, tmp_path):
         save_figure(fig, tmp_path / "nope" / "a.png")
 
 
+@pytest.mark.slow
 def test_analyze_and_compare_write_their_plots_end_to_end(tmp_path):
     from typer.testing import CliRunner
 
@@ -201,6 +202,7 @@ def test_analyze_and_compare_write_their_plots_end_to_end(tmp_path):
     assert not list(tmp_path.glob(".*")), "a temporary file was left behind"
 
 
+@pytest.mark.slow
 def test_analyze_plot_monitor_chooses_what_the_plot_draws(tmp_path):
     from typer.testing import CliRunner
 

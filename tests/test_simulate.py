@@ -298,7 +298,7 @@ def test_motor_friction_acts_on_the_motor_only(panda):
     """tau_F,theta enters eq. 17 (B theta'' + tau_J = tau_m - tau_F,theta), not the link equation 16."""
     res = simulate(Scenario(flexible=True, duration_s=1.2, effects=Effects(motor_friction_nm=1.0)))
     rec = res.recording
-    K, B = res.scenario.flexible_parameters()
+    _, B = res.scenario.flexible_parameters()
     dt, mid = rec.dt_s, slice(1, -1)
     ddq = (rec["dq"][2:] - rec["dq"][:-2]) / (2 * dt)
     ddth = (rec["dtheta"][2:] - rec["dtheta"][:-2]) / (2 * dt)

@@ -16,6 +16,7 @@ commanded joint speed is below REST_JOINT_SPEED_RAD_S, and never classed orthogo
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -389,10 +390,8 @@ def _warm_up(recordings: Sequence[Recording], robot: RobotModel, monitors: Seque
     head = replace(rec, t_ns=rec.t_ns[:k], signals={n: v[:k] for n, v in rec.signals.items()}, ground_truth=None)
     for monitor in monitors:
         if monitor.missing(head, settings) is None:
-            try:
+            with contextlib.suppress(MonitorError):  # reported by the real run
                 monitor.run(head, robot, settings)
-            except MonitorError:
-                pass  # reported by the real run
 
 
 def compare_monitors(

@@ -264,7 +264,7 @@ def load_urdf(
         raise ModelError(f"cannot parse URDF '{urdf}': {err}") from err
     try:
         collision = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION, package_dirs=dirs)
-    except Exception:
+    except (ValueError, RuntimeError):  # pinocchio: a mesh not found (ValueError) or not loadable by assimp
         collision = None  # meshes not resolvable: dynamics still work, contact points do not
     if locked_joints:
         unknown = [j for j in locked_joints if not model.existJointName(j)]

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from collide.errors import LogReadError
+from collide.io.damage import bag_errors
 from collide.io.messages import Series, extract, read_per_topic, restamp
 from collide.io.paths import MessagePath
 from collide.io.source import TopicInfo
@@ -44,7 +45,7 @@ class BagSource:
         try:
             reader = AnyReader([Path(self.path)], default_typestore=get_typestore(Stores.LATEST))
             reader.open()
-        except Exception as err:
+        except bag_errors() as err:
             fix = "re-copy it (rosbag reindex may repair a ROS 1 bag)" if self.is_ros1 else "re-copy the folder"
             raise LogReadError(
                 f"{self.path}: cannot open the {'ROS 1 bag' if self.is_ros1 else 'rosbag2 folder'} "
@@ -79,7 +80,7 @@ class BagSource:
                     out[name] = TopicInfo(ti.name, ti.type, ti.encoding, ti.count, firsts.get(name), lasts.get(name))
             except LogReadError:
                 raise
-            except Exception as err:
+            except bag_errors() as err:
                 raise LogReadError(
                     f"{self.path}: cannot read the bag's messages ({type(err).__name__}: {err}); "
                     "the file is damaged: re-copy it (rosbag reindex may repair a ROS 1 bag)"
@@ -100,14 +101,14 @@ class BagSource:
             for conn, t, raw in reader.messages(connections=conns):
                 try:
                     out.append((t, reader.deserialize(raw, conn.msgtype)))
-                except Exception as err:
+                except bag_errors() as err:
                     raise LogReadError(
                         f"{self.path}: a message on '{topic}' ({conn.msgtype}) does not decode "
                         f"({type(err).__name__}: {err}); the bag is damaged or its definition is missing"
                     ) from None
         except LogReadError:
             raise
-        except Exception as err:
+        except bag_errors() as err:
             raise LogReadError(
                 f"{self.path}: cannot read '{topic}' ({type(err).__name__}: {err}); the bag is damaged"
             ) from None

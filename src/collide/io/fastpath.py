@@ -37,6 +37,7 @@ uses the exact reader, which also produces the precise error message.
 
 from __future__ import annotations
 
+import gc
 import os
 import struct
 import zlib
@@ -853,6 +854,11 @@ def scan(path: str, keep: Callable[[str, str, str], bool]) -> FastScan:
                 failed = f"{type(err).__name__}: {err}"
             finally:
                 sc.close()
+            if failed:
+                # an error raised in the prefetch worker keeps a reference cycle (future, exception,
+                # traceback, frames holding views of the mapping): without a collection, closing the
+                # mapping raised BufferError in place of the Fallback
+                gc.collect()
             buf.release()  # out of the handler: the traceback, whose frames hold views of the mapping, is gone
     if failed:
         raise Fallback(failed)

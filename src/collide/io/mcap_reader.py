@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from collide.errors import LogReadError
 from collide.io import fastpath
+from collide.io.damage import mcap_errors, rosbags_types_errors
 from collide.io.fastpath import FIELDS, ChannelScan
 from collide.io.franka import FRANKA_ROS1, FRANKA_ROS2, IIWA
 from collide.io.messages import Series, extract, read_per_topic, restamp, select_columns, stamp_ns
@@ -84,7 +85,7 @@ class McapSource:
         if fastpath.ENABLED:
             try:
                 fs = fastpath.scan(self.path, keep)
-            except Exception:  # fastpath.Fallback, or a decompressor's error: the exact pass decides
+            except fastpath.Fallback:  # anything the scanner does not handle: the exact pass decides
                 pass
             else:
                 self.metadata = fs.metadata
@@ -141,7 +142,7 @@ class McapSource:
                         metadata[rec.name] = dict(rec.metadata)
         except LogReadError:
             raise
-        except Exception as err:  # mcap raises many types on damaged input; name the damage
+        except mcap_errors() as err:  # mcap raises many types on damaged input; name the damage
             kind = type(err).__name__
             # a record longer than the file (RecordLengthLimitExceeded, limit = file size) is cut off too
             truncated = kind in ("EndOfFile", "error", "RecordLengthLimitExceeded") or "unpack requires" in str(err)
@@ -220,7 +221,7 @@ class McapSource:
         try:
             with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                 dec = self._make_decoder(enc, ch, schema)
-        except Exception as err:
+        except Exception as err:  # noqa: BLE001 - mcap_ros1/2 parse definitions with vendored parsers whose error classes are private (genmsg InvalidMsgSpec, rosidl InvalidSpecification; also NameError, UnicodeDecodeError): whatever they raise, the definition is at fault
             raise LogReadError(
                 f"{self.path}: the message definition of '{ch.topic}' ({ch.schema_name}) cannot be parsed "
                 f"({type(err).__name__}: {err}); re-record with a valid schema"
@@ -259,7 +260,7 @@ class McapSource:
         def decode(data: bytes) -> Any:
             try:
                 return fast(data)
-            except Exception:  # rosbags is stricter (e.g. a 0-length empty string): ask mcap's decoder
+            except rosbags_types_errors():  # rosbags is stricter (e.g. a 0-length empty string): ask mcap's decoder
                 return exact(data)
 
         return decode
@@ -289,7 +290,7 @@ class McapSource:
     def _decode_one(self, dec: Callable[[bytes], Any], data: bytes, topic: str, ch: ChannelScan, i: int) -> Any:
         try:
             return dec(data)
-        except Exception as err:
+        except Exception as err:  # noqa: BLE001 - the decoders (rosbags, mcap_ros2, mcap_ros1's vendored genpy DeserializationError, json) raise their own types on bad bytes, some private; the try holds the decode call only
             raise LogReadError(
                 f"{self.path}: message {i} on '{topic}' ({ch.schema_name}) does not decode "
                 f"({type(err).__name__}: {err}); the file is damaged or its schema is wrong"
@@ -382,7 +383,7 @@ def _rosbags_decoder(enc: str, ch: ChannelScan) -> Callable[[bytes], Any] | None
         ts.register(get_types_from_msg(ch.schema_data.decode("utf-8"), typename))
         if typename not in ts.types:
             return None
-    except Exception:  # rosbags refuses the text: let mcap's own parsers decide
+    except rosbags_types_errors():  # rosbags refuses the text: let mcap's own parsers decide
         return None
     if enc == "cdr":
         return lambda data: ts.deserialize_cdr(data, typename)

@@ -248,7 +248,7 @@ def _estimate_batch(
     settings: IsolationSettings,
     search_surface: bool = True,
 ) -> _Batch:
-    B, n = q.shape
+    B = q.shape[0]
     # Samples with NaN (gaps in a log) give NaN results and confidence 0, not an SVD failure.
     valid = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(mu), axis=1)
     if not np.all(valid):
