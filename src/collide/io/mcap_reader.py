@@ -250,7 +250,7 @@ class McapSource:
                 from mcap_ros1.decoder import DecoderFactory as Ros1Factory
 
                 exact = Ros1Factory().decoder_for(enc, schema)
-        except Exception:  # noqa: BLE001 (mcap_ros2 raises NameError, ValueError, ...): rosbags decides
+        except Exception:  # mcap_ros2 raises NameError, ValueError, ...: rosbags decides (re-raised without it)
             if fast is None:
                 raise
             return fast
