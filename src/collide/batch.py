@@ -329,6 +329,7 @@ def analyze_logs(
     jobs: int = 1,
     model: RobotModel | None = None,
     on_result: Callable[[int, LogOutcome], None] | None = None,
+    cluster: str | None = None,
 ) -> list[LogOutcome]:
     """Analyse every log, in `jobs` worker processes (1: in this process), results in input order.
 
@@ -339,10 +340,14 @@ def analyze_logs(
 
     Args:
         model: the robot model for jobs=1 (built from the job when None).
+        cluster: a Dask scheduler address (tcp://host:8786) or "local" (a LocalCluster of `jobs`
+            worker processes, 0: one per CPU) to run the logs on instead (see analyze_on_cluster).
 
     Raises:
-        ConfigError: a negative jobs.
+        ConfigError: a negative jobs; the cluster cannot be reached or distributed is missing.
     """
+    if cluster is not None:
+        return analyze_on_cluster(paths, job, cluster, jobs, on_result)
     n_workers = worker_count(jobs, len(paths))
     out: list[LogOutcome] = []
     if n_workers == 1:
@@ -368,3 +373,86 @@ def analyze_logs(
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
     return out
+
+
+# ---- a Dask distributed cluster ----
+
+_CLUSTER_MODELS: dict[tuple[str, str, tuple[str, ...]], RobotModel | CollideError] = {}  # per worker process
+_CLUSTER_LOADS = 0  # robot models built in this process by _cluster_work (one per model, per worker)
+
+
+def _cluster_model(job: AnalysisJob) -> RobotModel | CollideError:
+    """The job's robot model in this worker, built once and kept for every later log of the same model."""
+    global _CLUSTER_LOADS
+    key = (job.robot, str(job.urdf or ""), tuple(map(str, job.package_dirs)))
+    if key not in _CLUSTER_MODELS:
+        if not _CLUSTER_MODELS:
+            from collide.robot import set_threads
+
+            set_threads(1)  # one RNEA thread per worker process, as for --jobs
+        try:
+            _CLUSTER_MODELS[key] = load_model(job)
+        except CollideError as err:
+            _CLUSTER_MODELS[key] = err
+        _CLUSTER_LOADS += 1
+    return _CLUSTER_MODELS[key]
+
+
+def _cluster_work(path: LogPath, job: AnalysisJob) -> LogOutcome:
+    """One log on a Dask worker."""
+    return analyze_log(path, _cluster_model(job), job)
+
+
+def cluster_model_loads() -> int:
+    """How many robot models this process built for cluster tasks (Client.run(cluster_model_loads))."""
+    return _CLUSTER_LOADS
+
+
+def analyze_on_cluster(
+    paths: Sequence[LogPath],
+    job: AnalysisJob,
+    cluster: str,
+    jobs: int = 0,
+    on_result: Callable[[int, LogOutcome], None] | None = None,
+    connect_timeout_s: float = 20.0,
+) -> list[LogOutcome]:
+    """Analyse every log as one task on a Dask distributed cluster; outcomes in input order.
+
+    cluster: a scheduler address, or "local" for a LocalCluster on this machine with `jobs`
+    worker processes (0: one per CPU) of one thread each. The job is sent to every worker once;
+    each worker builds the robot model on its first log and keeps it. Workers read the logs
+    themselves, so on a remote cluster pass paths the workers see (URLs: s3://...), and the same
+    for --plot / --out-mcap outputs, which the workers write.
+
+    Raises:
+        ConfigError: distributed is not installed, or the scheduler cannot be reached.
+    """
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as err:
+        raise ConfigError('--cluster needs Dask distributed: pip install "collide[cluster]"') from err
+    with contextlib.ExitStack() as stack:
+        if cluster == "local":
+            n = worker_count(jobs, len(paths)) if jobs else (os.cpu_count() or 1)
+            with _pinned_threads():  # the workers are spawned here and read the environment
+                local = stack.enter_context(
+                    LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+                )
+            address = str(local.scheduler_address)
+        else:
+            address = cluster
+        try:
+            client = stack.enter_context(Client(address, timeout=f"{connect_timeout_s}s"))
+        except (OSError, TimeoutError) as err:
+            raise ConfigError(
+                f"--cluster {cluster}: cannot reach a Dask scheduler there ({type(err).__name__}: {err}); "
+                "pass tcp://HOST:PORT of a running scheduler, or 'local'"
+            ) from None
+        shared = client.scatter(job, broadcast=True)
+        futures = client.map(_cluster_work, list(paths), job=shared, pure=False)
+        out: list[LogOutcome] = []
+        for i, f in enumerate(futures):
+            out.append(f.result())
+            if on_result is not None:
+                on_result(i, out[-1])
+        return out

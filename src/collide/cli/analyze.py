@@ -58,7 +58,7 @@ from collide.cli.options import (
     read_thresholds,
     robot_name,
 )
-from collide.errors import ConfigError
+from collide.errors import ConfigError, LogReadError
 from collide.io.remote import url_child, url_of
 from collide.outfile import numbered
 from collide.plot import plot_paths
@@ -106,6 +106,14 @@ def analyze(
         typer.Option("--track-csv", help="Write the contact point and force over each event, per sample."),
     ] = None,
     jobs: Annotated[int, typer.Option("--jobs", "-j", help="Worker processes for several logs (0: one per CPU).")] = 1,
+    cluster: Annotated[
+        str | None,
+        typer.Option(
+            "--cluster",
+            help="Run the logs on a Dask distributed cluster: a scheduler address (tcp://host:8786), or "
+            "'local' for a LocalCluster of --jobs worker processes on this machine (pip install \".[cluster]\").",
+        ),
+    ] = None,
     details: Annotated[
         bool, typer.Option("--details", help="With several logs, print each log's tables after the summary.")
     ] = False,
@@ -167,22 +175,27 @@ def analyze(
     )  # fmt: skip
     failed: list[tuple[str, str]] = []
     outcomes: list[LogOutcome] = []
-    if len(paths) == 1:  # one log: its tables; an error stops the command
+    if len(paths) == 1 and cluster is None:  # one log: its tables; an error stops the command
         rec = read_recording(paths[0], model, job.bindings, time)
         analyses = [analyze_recording(rec, model, job)]
         print_details(analyses[0])
         outcomes = [LogOutcome(paths[0], analyses[0], written=write_log_outputs(paths[0], analyses[0], model, job))]
     else:
         job.check()  # an unknown monitor or a bad thresholds file: one error, not one per log
-        outcomes = run_batch(paths, job, jobs, model)
+        outcomes = run_batch(paths, job, jobs, model, cluster)
         analyses = [o.analysis for o in outcomes if o.analysis is not None]
         failed = [(str(o.path), o.error) for o in outcomes if o.error is not None]
-        console.print(summary_table(analyses, failed))
-        for a in analyses:
-            if details:
-                print_details(a)
-            else:
-                verbose_details(a)
+        if len(paths) == 1:  # --cluster with one log: its tables, and its error is the command's
+            if failed:
+                raise LogReadError(failed[0][1])
+            print_details(analyses[0])
+        else:
+            console.print(summary_table(analyses, failed))
+            for a in analyses:
+                if details:
+                    print_details(a)
+                else:
+                    verbose_details(a)
     several = len(paths) > 1
     if json_out is not None:
         write_atomic(json_out, analyses_json(analyses, failed, several=several))
@@ -263,7 +276,9 @@ def print_details(a: Analysis) -> None:
             console.print(extra)
 
 
-def run_batch(paths: list[LogPath], job: AnalysisJob, jobs: int, model: RobotModel) -> list[LogOutcome]:
+def run_batch(
+    paths: list[LogPath], job: AnalysisJob, jobs: int, model: RobotModel, cluster: str | None = None
+) -> list[LogOutcome]:
     """analyze_logs with a transient progress bar on a terminal's stderr; warnings and errors as they come."""
     names = short_names([str(p) for p in paths])
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
@@ -279,4 +294,4 @@ def run_batch(paths: list[LogPath], job: AnalysisJob, jobs: int, model: RobotMod
                 err_console.print(f"[bold red]error:[/] {escape(outcome.error)}", highlight=False, soft_wrap=True)
             bar.update(task, advance=1, description=f"analysed {names[i]}")
 
-        return analyze_logs(paths, job, jobs, model=model, on_result=on_result)
+        return analyze_logs(paths, job, jobs, model=model, on_result=on_result, cluster=cluster)
