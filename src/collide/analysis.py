@@ -19,6 +19,7 @@ from collide.detect import (
     score_events,
 )
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
+from collide.monitors.base import CHUNK_SAMPLES, run_monitor
 from collide.robot import RobotModel
 from collide.signals import Recording
 from collide.thresholds_file import ThresholdsFile, load_thresholds_file
@@ -70,6 +71,7 @@ def run_analysis(
     tcp_frame: str | None = None,
     isolate_contacts: bool = True,
     include_reference: bool = True,
+    chunk_samples: int | None = CHUNK_SAMPLES,
 ) -> Analysis:
     """Run each named monitor on rec, detect and isolate events, and score them when rec has ground truth.
 
@@ -79,6 +81,8 @@ def run_analysis(
 
     thresholds_file: the file (or its path, read here) whose thresholds every monitor must find
     (the robot's own estimate takes them only where the file gives some); None: the automatic rule.
+    chunk_samples: monitors that stream (momentum, link-momentum; monitors.base.ChunkedMonitor)
+    run in time chunks of this many samples, their state carried exactly; None: whole log.
     """
     from collide.monitors.base import link_state
 
@@ -98,7 +102,7 @@ def run_analysis(
             if reason is not None:
                 reports.append(MonitorReport(name, None, None, (), None, 0.0, skipped=reason))
                 continue
-            result = monitor.run(rec, robot, settings)
+            result = run_monitor(monitor, rec, robot, settings, chunk_samples)
         seconds = time.perf_counter() - start
         mu = result.residual
         # the robot's own estimate takes the file's thresholds only where the file gives some

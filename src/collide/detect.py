@@ -154,9 +154,13 @@ def auto_thresholds(mu: FloatArray, floor: float | FloatArray = 0.5, sigmas: flo
     residual's units: one value or (m,).
     """
     floor_arr = np.broadcast_to(np.asarray(floor, dtype=np.float64), mu.shape[1:])
-    finite = np.where(np.isfinite(mu), mu, np.nan)
-    center = np.nan_to_num(np.nanmedian(finite, axis=0))
-    spread = 1.4826 * np.nanmedian(np.abs(finite - center), axis=0)
+    center = np.zeros(mu.shape[1:])
+    spread = np.zeros(mu.shape[1:])
+    for j in range(mu.shape[1]):  # one column at a time: temporaries of N values, not N x m
+        col = np.array(mu[:, j], dtype=np.float64)
+        col[~np.isfinite(col)] = np.nan
+        center[j] = np.nan_to_num(np.nanmedian(col)) if np.isfinite(col).any() else 0.0
+        spread[j] = 1.4826 * np.nanmedian(np.abs(col - center[j])) if np.isfinite(col).any() else np.nan
     values = sigmas * spread + floor_arr
     floors = " ".join(f"{v:.3g}" for v in floor_arr)
     return Thresholds(
@@ -201,10 +205,18 @@ def detect_events(
     """
     eps = thresholds.values
     offset = thresholds.center if thresholds.center is not None else 0.0
-    over = np.abs(np.nan_to_num(mu) - offset) > eps  # (N, m), eq. 54
-    if thresholds.settle_s > 0:
-        over[t_s < thresholds.settle_s] = False  # the observer's start-up (eq. 46) is not tested
-    hit = over.any(axis=1)
+
+    def over_at(a: int, b: int) -> npt.NDArray[np.bool_]:
+        """|mu_i - center_i| > epsilon_i on samples a..b-1, (b - a, m), eq. 54."""
+        o: npt.NDArray[np.bool_] = np.abs(np.nan_to_num(mu[a:b]) - offset) > eps
+        if thresholds.settle_s > 0:
+            o[t_s[a:b] < thresholds.settle_s] = False  # the observer's start-up (eq. 46) is not tested
+        return o
+
+    # in blocks: the (N, m) temporaries of a long log would be several times the residual itself
+    hit = np.concatenate(
+        [over_at(a, a + DETECT_BLOCK).any(axis=1) for a in range(0, len(t_s), DETECT_BLOCK)] or [np.zeros(0, bool)]
+    )
     if not hit.any():
         return []
     edges = np.diff(np.concatenate(([0], hit.astype(np.int8), [0])))
@@ -220,7 +232,7 @@ def detect_events(
     n = len(t_s)
     events = []
     for s, e in merged:
-        cols = np.flatnonzero(over[s : e + 1].any(axis=0))
+        cols = np.flatnonzero(over_at(s, e + 1).any(axis=0))
         joints = tuple(int(c) + 1 for c in cols)
         peak = np.max(np.abs(mu[s : e + 1]), axis=0)
         link = max(joints) if (isolates and joints) else 0  # eq. 58

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, ClassVar, Protocol, TypeVar
 
 import numpy as np
@@ -77,6 +77,102 @@ class Monitor(Protocol):
         ...
 
 
+@dataclass
+class ChunkState:
+    """What a streaming monitor carries from one time chunk of a log to the next.
+
+    dt: the whole log's sample period (a chunk's own t_ns rounds it differently, which would
+    shift a = exp(-k_o dt) by ~1e-6); carry: the monitor's own state, e.g. the last residual,
+    momentum and modelled rate of a first-order observer (exact: its recursion is linear).
+    """
+
+    dt: float
+    carry: dict[str, FloatArray] = field(default_factory=dict)
+
+
+class ChunkedMonitor(Monitor, Protocol):
+    """A monitor that can run on a log in time chunks with its state carried exactly (docs/architecture.md).
+
+    streams(rec, settings) says whether run_chunk applies with these signals and settings (else
+    the driver runs run() on the whole log). run_chunk(chunk, robot, settings, state) gets
+    consecutive slices of the log (chunk: a Recording of samples i0..i1), the same state object
+    each time (empty carry at the first chunk), and returns the MonitorResult of that slice:
+    residual and extras (N_chunk, m) each, the same unit / notes / flags on every chunk. The
+    concatenated residuals equal run()'s to round-off (1e-9 is tested).
+    """
+
+    def streams(self, rec: Recording, settings: MonitorSettings) -> bool: ...
+
+    def run_chunk(
+        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
+    ) -> MonitorResult: ...
+
+
+def can_stream(monitor: Monitor, rec: Recording, settings: MonitorSettings) -> bool:
+    """True when monitor implements ChunkedMonitor and streams rec with these settings."""
+    streams = getattr(monitor, "streams", None)
+    return callable(getattr(monitor, "run_chunk", None)) and callable(streams) and bool(streams(rec, settings))
+
+
+CHUNK_SAMPLES = 1 << 16  # samples per time chunk of a streamed monitor (~65 s at 1 kHz, ~90 MB of temporaries)
+SPILL_BYTES = 256 << 20  # a streamed series larger than this lives in a temporary file (np.memmap), not in RAM
+
+
+def series_buffer(n: int, m: int) -> FloatArray:
+    """An (n, m) float64 array to fill: in memory, or above SPILL_BYTES a memory-mapped temporary
+    file (its pages are file-backed, written back under memory pressure; the file is unlinked at
+    once and goes with the array)."""
+    if n * m * 8 <= SPILL_BYTES:
+        return np.empty((n, m))
+    import tempfile
+
+    with tempfile.TemporaryFile(prefix="collide-series-") as f:
+        f.truncate(n * m * 8)
+        return np.memmap(f, dtype=np.float64, mode="w+", shape=(n, m))
+
+
+def chunk_of(rec: Recording, i0: int, i1: int) -> Recording:
+    """Samples i0..i1-1 of rec as a Recording (views, no copy; no ground truth)."""
+    return replace(rec, t_ns=rec.t_ns[i0:i1], signals={k: v[i0:i1] for k, v in rec.signals.items()}, ground_truth=None)
+
+
+def run_monitor(
+    monitor: Monitor,
+    rec: Recording,
+    robot: RobotModel,
+    settings: MonitorSettings,
+    chunk_samples: int | None = CHUNK_SAMPLES,
+) -> MonitorResult:
+    """monitor.run(rec), or for a streaming monitor on a log longer than chunk_samples, its
+    run_chunk over consecutive chunks with the state carried (ChunkedMonitor): the same result,
+    with the temporaries of one chunk instead of the whole log's (the per-sample dynamics terms
+    M dq, beta, ... are most of the memory). chunk_samples None: always whole.
+    """
+    n = rec.n_samples
+    if chunk_samples is None or n <= chunk_samples or not can_stream(monitor, rec, settings):
+        return monitor.run(rec, robot, settings)
+    chunked: ChunkedMonitor = monitor  # type: ignore[assignment]  # can_stream checked the methods
+    state = ChunkState(dt=rec.dt_s)
+    first: MonitorResult | None = None
+    series: dict[str, FloatArray] = {}
+    for i0 in range(0, n, chunk_samples):
+        i1 = min(n, i0 + chunk_samples)
+        part = chunked.run_chunk(chunk_of(rec, i0, i1), robot, settings, state)
+        if first is None:
+            first = part
+            shared = {k: v for k, v in part.extras.items() if v is part.residual}  # raw: extras["residual"] is mu
+            series = {"": series_buffer(n, part.residual.shape[1])}
+            series.update({k: series_buffer(n, v.shape[1]) for k, v in part.extras.items() if k not in shared})
+            series.update(dict.fromkeys(shared, series[""]))
+        series[""][i0:i1] = part.residual
+        for k, v in part.extras.items():
+            if series[k] is not series[""]:
+                series[k][i0:i1] = v
+    if first is None:  # n > chunk_samples > 0: at least one chunk ran
+        raise MonitorError(f"monitor '{monitor.name}': no samples to stream")
+    return replace(first, residual=series.pop(""), extras=series)
+
+
 MONITORS: dict[str, Monitor] = {}
 M = TypeVar("M", bound=Monitor)
 
@@ -134,6 +230,32 @@ def first_order_observer(p: FloatArray, u: FloatArray, dt: float, k_o: float) ->
     drive[1:] -= mean_u
     del mean_u
     return first_order_filter(drive, a)
+
+
+def first_order_observer_chunk(p: FloatArray, u: FloatArray, k_o: float, state: ChunkState) -> FloatArray:
+    """first_order_observer on one time chunk, continuing from state (and updating it).
+
+    The first chunk (empty carry) is first_order_observer itself (r_0 = 0). A later chunk's
+    first drive uses the previous chunk's last p and u, and the filter starts from its last r:
+    r_k = a^(k+1) r_prev + filter(drive)_k, the same recursion as over the whole log.
+    """
+    dt = state.dt
+    if not state.carry:
+        r = first_order_observer(p, u, dt, k_o)
+    else:
+        if k_o <= 0:
+            raise MonitorError(f"observer gain k_o must be > 0 s^-1, got {k_o}")
+        a = float(np.exp(-k_o * dt))
+        p_all = np.concatenate([state.carry["p"][None], p])
+        u_all = np.concatenate([state.carry["u"][None], u])
+        drive = np.diff(p_all, axis=0)
+        drive /= dt
+        drive -= 0.5 * (u_all[1:] + u_all[:-1])
+        r = first_order_filter(drive, a)
+        r += np.power(a, np.arange(1, p.shape[0] + 1, dtype=np.float64))[:, None] * state.carry["r"]
+    if p.shape[0]:
+        state.carry = {"r": r[-1].copy(), "p": p[-1].copy(), "u": u[-1].copy()}
+    return r
 
 
 FILTER_SEGMENT = 1 << 16  # samples per pass of first_order_filter (whole blocks)

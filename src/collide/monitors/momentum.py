@@ -14,10 +14,12 @@ import pinocchio as pin
 
 from collide.errors import MonitorError
 from collide.monitors.base import (
+    ChunkState,
     FloatArray,
     MonitorResult,
     MonitorSettings,
     first_order_observer,
+    first_order_observer_chunk,
     link_state,
     missing_signals,
     register,
@@ -117,13 +119,34 @@ def momentum_residual(
     return first_order_observer(p, tau - beta, dt, settings.k_o)
 
 
+STREAMING_BETA = ("rnea", "coriolis")  # per-sample beta methods (ne-fd differences M along the log)
+
+
+def streams_momentum(rec: Recording, settings: MonitorSettings) -> bool:
+    """True when the momentum observers run chunk by chunk exactly: measured q and dq (link_state
+    is then per sample), a per-sample beta method, and the raw variant (mu = r)."""
+    return rec.has("q", "dq") and settings.beta_method in STREAMING_BETA and settings.variant == "raw"
+
+
 def _observe(
-    name: str, torque: str, rec: Recording, robot: RobotModel, settings: MonitorSettings
+    name: str,
+    torque: str,
+    rec: Recording,
+    robot: RobotModel,
+    settings: MonitorSettings,
+    state: ChunkState | None = None,
 ) -> tuple[FloatArray, dict[str, FloatArray], tuple[str, ...]]:
-    """(mu, extras, notes) of the momentum observer driven by rec[torque] (eq. 46 or 67)."""
+    """(mu, extras, notes) of the momentum observer driven by rec[torque] (eq. 46 or 67).
+
+    state: rec is one time chunk of a log; the observer continues from state (streams_momentum).
+    """
     q, dq, how = link_state(rec, settings)
     tau, friction_note = friction_compensated(rec[torque], dq, settings)  # tau - tau_F_hat (eq. 1)
-    r = momentum_residual(robot, q, dq, tau, rec.dt_s, settings)
+    if state is None:
+        r = momentum_residual(robot, q, dq, tau, rec.dt_s, settings)
+    else:
+        p, beta = momentum_and_beta(robot, q, dq, state.dt, settings.beta_method)  # eqs. 9, 43
+        r = first_order_observer_chunk(p, tau - beta, settings.k_o, state)  # eq. 46 / 67, state carried
     mu, extras, notes = apply_variant(name, r, rec, robot, settings, tau)
     frictions = (friction_note,) if friction_note else ()
     return mu, extras, (how, f"beta: {settings.beta_method} (Section III-F)", *frictions, *notes)
@@ -140,8 +163,20 @@ class MomentumObserver:
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
         return missing_signals(rec, ("tau_m", "q")) or missing_variant(rec, settings, self.name)
 
+    def streams(self, rec: Recording, settings: MonitorSettings) -> bool:
+        return streams_momentum(rec, settings)
+
+    def run_chunk(
+        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
+    ) -> MonitorResult:
+        return self._result(chunk, *_observe(self.name, "tau_m", chunk, robot, settings, state))
+
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        mu, extras, notes = _observe(self.name, "tau_m", rec, robot, settings)
+        return self._result(rec, *_observe(self.name, "tau_m", rec, robot, settings))
+
+    def _result(
+        self, rec: Recording, mu: FloatArray, extras: dict[str, FloatArray], notes: tuple[str, ...]
+    ) -> MonitorResult:
         if rec.has("tau_J") or rec.has("theta"):
             notes = (
                 *notes,
@@ -165,6 +200,15 @@ class LinkMomentumObserver:
             or missing_link_state(rec, settings)
             or missing_variant(rec, settings, self.name)
         )
+
+    def streams(self, rec: Recording, settings: MonitorSettings) -> bool:
+        return streams_momentum(rec, settings)
+
+    def run_chunk(
+        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
+    ) -> MonitorResult:
+        mu, extras, notes = _observe(self.name, "tau_J", chunk, robot, settings, state)
+        return MonitorResult(self.name, mu, notes=notes, extras=extras)
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
         mu, extras, notes = _observe(self.name, "tau_J", rec, robot, settings)
