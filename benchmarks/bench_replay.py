@@ -170,14 +170,22 @@ def cached_log(cache: Path, n_samples: int, seed: int = 0) -> tuple[Path, dict[s
 
 
 _CHILD = """
-import atexit, sys
-def _peak():
+import atexit, sys, threading, time
+_anon = [0]
+def _status(key):
     with open('/proc/self/status') as f:
-        kb = next((line.split()[1] for line in f if line.startswith('VmHWM:')), '0')
+        return int(next((line.split()[1] for line in f if line.startswith(key)), '0'))
+def _sample():
+    while True:
+        _anon[0] = max(_anon[0], _status('RssAnon:'))
+        time.sleep(0.02)
+def _peak():
+    _anon[0] = max(_anon[0], _status('RssAnon:'))
     with open(out, 'w') as f:
-        f.write(kb)
+        f.write(f"{_status('VmHWM:')} {_anon[0]}")
 out = sys.argv[1]
 atexit.register(_peak)
+threading.Thread(target=_sample, daemon=True).start()
 sys.argv = ['collide', *sys.argv[2:]]
 from collide.cli import main
 main()
@@ -207,21 +215,24 @@ def run_replay(path: Path, monitor: str) -> tuple[float, float]:
     return read_s, monitor_s
 
 
-def run_cli(args: list[str]) -> tuple[float, float, int]:
-    """(wall s, peak RSS MB, exit code) of `collide ARGS` in a child Python (imports included).
+def run_cli(args: list[str]) -> tuple[float, float, int, float]:
+    """(wall s, peak RSS MB, exit code, peak RssAnon MB) of `collide ARGS` in a child Python (imports included).
 
     Peak RSS is the child's VmHWM (/proc/self/status at exit): the high-water mark of its own
-    address space. (ru_maxrss from wait4 would also count the parent's pages at fork.)
+    address space. (ru_maxrss from wait4 would also count the parent's pages at fork.) Peak
+    RssAnon (anonymous memory: not the file pages of memory-mapped logs or spilled series) is
+    sampled every 20 ms by a thread of the child.
     """
     with tempfile.NamedTemporaryFile("r", suffix=".rss") as rss_file:
         cmd = [sys.executable, "-c", _CHILD, rss_file.name, *args]
         start = time.perf_counter()
         proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, check=False)
         wall = time.perf_counter() - start
-        text = Path(rss_file.name).read_text().strip()
+        text = Path(rss_file.name).read_text().split()
     if proc.returncode != 0:
         print(proc.stderr.decode()[-2000:], file=sys.stderr)
-    return wall, (float(text) / 1024.0 if text else float("nan")), proc.returncode
+    hwm, anon = (float(v) / 1024.0 for v in text) if len(text) == 2 else (float("nan"), float("nan"))
+    return wall, hwm, proc.returncode, anon
 
 
 def analyze_events(json_path: Path) -> int:
@@ -296,6 +307,8 @@ def main() -> None:
                     help="samples of the naive replay (default: all up to 600k), extrapolated")  # fmt: skip
     ap.add_argument("--linearity", action="store_true", help="also analyze 60k and 600k samples end to end")
     ap.add_argument("--huge", action="store_true", help="with --linearity: 3.6M samples as well (slow to write once)")
+    ap.add_argument("--huge10", action="store_true",
+                    help="with --linearity: 36M samples as well (10 h of log: ~19 GB, over 2 h to write once)")  # fmt: skip
     ap.add_argument("--no-monitors", action="store_true", help="skip the per-monitor table")
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "collide-bench")
     args = ap.parse_args()
@@ -317,18 +330,20 @@ def main() -> None:
     # -- end to end, one child process each (imports included)
     e2e = Table(title=f"collide analyze end to end, {n_main:,} samples (1 kHz, 7-DoF Panda, flexible)",
                 title_justify="left")  # fmt: skip
-    for col in ("command", "wall s", "samples/s", "peak RSS MB", "events"):
+    for col in ("command", "wall s", "samples/s", "peak RSS MB", "peak RssAnon MB", "events"):
         e2e.add_column(col, justify="left" if col == "command" else "right")
-    wall_imports, rss_imports, _ = run_cli(["--help"])
-    e2e.add_row("collide --help (imports only)", f"{wall_imports:.2f}", "", f"{rss_imports:.0f}", "")
+    wall_imports, rss_imports, _, anon_imports = run_cli(["--help"])
+    e2e.add_row(
+        "collide --help (imports only)", f"{wall_imports:.2f}", "", f"{rss_imports:.0f}", f"{anon_imports:.0f}", ""
+    )
     e2e_rows: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for label, extra in (("analyze LOG (default: link-momentum, eq. 67)", []),
                              ("analyze LOG --monitor momentum (eq. 46)", ["--monitor", "momentum"])):  # fmt: skip
             out = Path(tmp) / "a.json"
-            wall, rss, code = run_cli(["analyze", str(path), "--json", str(out), *extra])
+            wall, rss, code, anon = run_cli(["analyze", str(path), "--json", str(out), *extra])
             events = str(analyze_events(out)) if code == 0 else f"exit {code}"
-            e2e.add_row(label, f"{wall:.2f}", _rate(n_main, wall), f"{rss:.0f}", events)
+            e2e.add_row(label, f"{wall:.2f}", _rate(n_main, wall), f"{rss:.0f}", f"{anon:.0f}", events)
             e2e_rows[label] = wall
     console.print(e2e)
 
@@ -421,10 +436,11 @@ def main() -> None:
 
     # -- linearity
     if args.linearity:
-        sizes = [60_000, 600_000] + ([3_600_000] if args.huge else [])
+        sizes = [60_000, 600_000] + ([3_600_000] if args.huge else []) + ([36_000_000] if args.huge10 else [])
         lt = Table(title=f"cost against log length: collide analyze LOG end to end; read_log + {default} in a child",
                    title_justify="left")  # fmt: skip
-        for col in ("samples", "wall s", "samples/s", "µs/sample", "µs/sample - imports", "peak RSS MB", "events",
+        for col in ("samples", "wall s", "samples/s", "µs/sample", "µs/sample - imports", "peak RSS MB",
+                    "peak RssAnon MB", "events",
                     "read_log s", "monitor s", "replay µs/sample"):  # fmt: skip
             lt.add_column(col, justify="right")
         for size in sizes:
@@ -434,11 +450,11 @@ def main() -> None:
                              f"tile/write {lmade['write_s']:.1f} s")  # fmt: skip
             with tempfile.TemporaryDirectory() as tmp:
                 out = Path(tmp) / "a.json"
-                wall, rss, code = run_cli(["analyze", str(lpath), "--json", str(out)])
+                wall, rss, code, anon = run_cli(["analyze", str(lpath), "--json", str(out)])
                 events = str(analyze_events(out)) if code == 0 else f"exit {code}"
             read_s, monitor_s = run_replay(lpath, default)
             lt.add_row(f"{size:,}", f"{wall:.2f}", _rate(size, wall), f"{wall / size * 1e6:.2f}",
-                       f"{(wall - wall_imports) / size * 1e6:.2f}", f"{rss:.0f}", events,
+                       f"{(wall - wall_imports) / size * 1e6:.2f}", f"{rss:.0f}", f"{anon:.0f}", events,
                        f"{read_s:.2f}", f"{monitor_s:.2f}", f"{(read_s + monitor_s) / size * 1e6:.2f}")  # fmt: skip
         console.print(lt)
     for line in notes:
