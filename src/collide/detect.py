@@ -192,6 +192,9 @@ def calibrate_thresholds(mus: Sequence[FloatArray], epsilon_safe: float) -> tupl
     return mu_max, mu_max + epsilon_safe
 
 
+DETECT_BLOCK = 1 << 16  # samples per block of detect_events' threshold test
+
+
 def detect_events(
     t_s: FloatArray,
     mu: FloatArray,
