@@ -185,3 +185,156 @@ def test_franka_short_definition_still_reads(tmp_path: Path) -> None:
     bag = write_bag(tmp_path / "a.bag", {"/franka_states": _franka_ros1_msgs(ts)}, ts)
     convert([bag], tmp_path / "b2", "mcap", 9, None, "file", get_typestore(Stores.ROS2_HUMBLE), None, [], [], [], [])
     assert "tau_J" in read_log(tmp_path / "b2").signals
+
+
+# ---- a URDF with two prismatic fingers; joint names of another lab ----
+
+REPO = Path(__file__).resolve().parents[1]
+HIT = REPO / "sample_logs" / "hit-link6.mcap"  # a 25 N hit on link 6 at 1.2 s (collide simulate)
+
+
+@pytest.fixture(scope="module")
+def hit() -> Any:
+    """q, dq and the motor torque of the link-6 hit, to re-record in other labs' layouts."""
+    return read_log(HIT)
+
+
+def fr3_urdf(tmp_path: Path) -> tuple[Path, Path]:
+    """(URDF, package dir): example-robot-data's Panda with its two prismatic fingers, renamed fr3_*
+    as franka_description names the FR3 (the meshes stay where the package:// URIs point)."""
+    import re
+
+    from collide.robot import example_robot_data_share
+
+    share = example_robot_data_share()
+    text = (share / "example-robot-data/robots/panda_description/urdf/panda.urdf").read_text()
+    text = re.sub(r'"panda_', '"fr3_', text)
+    assert text.count('type="prismatic"') == 2
+    out = tmp_path / "fr3.urdf"
+    out.write_text(text)
+    return out, share
+
+
+def write_js_mcap(path: Path, hit: Any, names: tuple[str, ...]) -> Path:
+    from test_io_helpers import js_msg, write_ros2_mcap
+
+    msgs = [
+        (T0 + int(t), js_msg(T0 + int(t), names, q, dq, tau))
+        for t, q, dq, tau in zip(hit.t_ns - hit.t_ns[0], hit["q"], hit["dq"], hit["tau_m"])
+    ]
+    return write_ros2_mcap(path, {"/joint_states": msgs})
+
+
+def _events(out: Path) -> list[dict[str, Any]]:
+    import json
+
+    doc = json.loads(out.read_text())
+    return [e for m in doc["monitors"] for e in m["events"]]
+
+
+def _cli(*args: str) -> Any:
+    from typer.testing import CliRunner
+
+    from collide.cli import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+def _hit_found(out: Path) -> None:
+    ev = _events(out)
+    assert len(ev) == 1 and ev[0]["link_index"] == 6, ev
+    assert 1.2 <= ev[0]["t_detect_s"] <= 1.23
+
+
+def test_urdf_fingers_locked_for_a_nameless_franka_state(tmp_path: Path, hit: Any) -> None:
+    """FrankaState carries 7 nameless values; the FR3 URDF has 9 joints: the fingers are locked at 0."""
+    ts = typestore(True, FRANKA_TYPES)
+    State = ts.types["franka_msgs/msg/FrankaState"]
+    base = franka_full_msgs(ts, True, n=1)[0][1]
+    msgs = []
+    for dt, q, dq, tau in zip(hit.t_ns - hit.t_ns[0], hit["q"], hit["dq"], hit["tau_m"]):
+        t = T0 + int(dt)
+        stamp = ts.types["builtin_interfaces/msg/Time"](sec=int(t) // 10**9, nanosec=int(t) % 10**9)
+        hdr = ts.types["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="")
+        fields = {k: getattr(base, k) for k in State.__dataclass_fields__}
+        fields.update(header=hdr, q=q, dq=dq, tau_J=tau, theta=q, dtheta=dq)
+        msgs.append((int(t), State(**fields), "franka_msgs/msg/FrankaState"))
+    bag = write_bag(tmp_path / "fr3.bag", {"/franka_state_controller/franka_states": msgs}, ts)
+    urdf, share = fr3_urdf(tmp_path)
+    out = tmp_path / "a.json"
+    args = ["analyze", str(bag), "--urdf", str(urdf), "--package-dir", str(share), "--json", str(out)]
+    r = _cli(*args)
+    assert r.exit_code == 0, r.output
+    assert "fr3_finger_joint1, fr3_finger_joint2" in r.output and "locked at 0" in r.output
+    _hit_found(out)
+
+
+def test_urdf_fingers_locked_for_named_joint_states(tmp_path: Path, hit: Any) -> None:
+    log = write_js_mcap(tmp_path / "fr3.mcap", hit, tuple(f"fr3_joint{i}" for i in range(1, 8)))
+    urdf, share = fr3_urdf(tmp_path)
+    out = tmp_path / "a.json"
+    r = _cli("analyze", str(log), "--urdf", str(urdf), "--package-dir", str(share), "--json", str(out))
+    assert r.exit_code == 0, r.output
+    assert "locked at 0" in r.output
+    _hit_found(out)
+
+
+def test_lock_joint_value_moves_the_finger(tmp_path: Path) -> None:
+    """--lock-joint NAME=VALUE: the finger link sits VALUE further out, and the model keeps 7 joints."""
+    import pinocchio as pin
+
+    from collide.robot import load_urdf
+
+    urdf, share = fr3_urdf(tmp_path)
+    full = load_urdf(urdf, package_dirs=[share])
+    assert full.n == 9
+    at0 = full.with_locked({"fr3_finger_joint1": 0.0, "fr3_finger_joint2": 0.0})
+    open4 = full.with_locked({"fr3_finger_joint1": 0.04, "fr3_finger_joint2": 0.0})
+    assert at0.n == open4.n == 7 and at0.collision_model is not None
+    q = np.zeros(7)
+    placements = []
+    for m in (at0, open4):
+        d = m.model.createData()
+        pin.framesForwardKinematics(m.model, d, q)
+        placements.append(d.oMf[m.model.getFrameId("fr3_leftfinger")].translation.copy())
+    assert np.linalg.norm(placements[1] - placements[0]) == pytest.approx(0.04, abs=1e-9)
+    r = _cli("analyze", str(HIT), "--urdf", str(urdf), "--lock-joint", "nope=1")
+    assert r.exit_code == 1 and "nope" in r.output
+    r = _cli("analyze", str(HIT), "--urdf", str(urdf), "--lock-joint", "fr3_finger_joint1")
+    assert r.exit_code == 1 and "NAME=VALUE" in r.output
+
+
+def test_joint_names_with_another_prefix_map_with_a_warning(tmp_path: Path, hit: Any) -> None:
+    log = write_js_mcap(tmp_path / "fr3.mcap", hit, tuple(f"fr3_joint{i}" for i in range(1, 8)))
+    out = tmp_path / "a.json"
+    r = _cli("analyze", str(log), "--robot", "panda", "--json", str(out))
+    assert r.exit_code == 0, r.output
+    assert "fr3_joint1 -> panda_joint1, ..., fr3_joint7 -> panda_joint7" in r.output
+    _hit_found(out)
+
+
+def test_joint_names_renames_the_log_joints(tmp_path: Path, hit: Any) -> None:
+    """joint_0..6 do not map by prefix (only digits in common): refused, then --joint-names renames them."""
+    log = write_js_mcap(tmp_path / "j.mcap", hit, tuple(f"joint_{i}" for i in range(7)))
+    r = _cli("analyze", str(log))
+    assert r.exit_code == 1 and "--joint-names" in r.output
+    out = tmp_path / "a.json"
+    names = ",".join(f"panda_joint{i}" for i in range(1, 8))
+    r = _cli("analyze", str(log), "--joint-names", names, "--json", str(out))
+    assert r.exit_code == 0, r.output
+    _hit_found(out)
+    r = _cli("analyze", str(log), "--joint-names", "a,b")
+    assert r.exit_code == 1 and "gives 2 names but" in r.output
+
+
+def test_prefix_map_rules() -> None:
+    from collide.io.read import prefix_map
+
+    panda = [f"panda_joint{i}" for i in range(1, 8)]
+    assert prefix_map([f"fr3_joint{i}" for i in range(1, 8)], panda) == {
+        f"fr3_joint{i}": f"panda_joint{i}" for i in range(1, 8)
+    }
+    assert prefix_map([f"joint{i}" for i in range(1, 8)], panda) is not None  # the model's prefix only
+    assert prefix_map([f"left_panda_joint{i}" for i in range(1, 8)], panda) is not None
+    assert prefix_map([f"joint_{i}" for i in range(7)], panda) is None  # digits only
+    assert prefix_map([f"fr3_joint{i}" for i in range(1, 7)], panda) is None  # joint 7 missing

@@ -12,7 +12,7 @@ import os
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -151,6 +151,8 @@ class AnalysisJob:
     plot_monitor: str | None = None  # the monitor the plot draws (None: the first that ran)
     mcaps: Mapping[str, Path | str] = field(default_factory=dict)  # input log path -> MCAP (--out-mcap)
     keep_series: bool = True  # False: outcomes drop the per-sample arrays (analysis.without_series)
+    lock_joints: Mapping[str, float] = field(default_factory=dict)  # --lock-joint NAME=VALUE
+    log_joint_names: tuple[str, ...] | None = None  # --joint-names: the log's joints renamed, in its order
 
     def check(self) -> None:
         """Raise the error every log would give, once: unknown monitor, unreadable thresholds file.
@@ -170,8 +172,10 @@ def load_model(job: AnalysisJob) -> RobotModel:
     from collide.robot import load_robot, load_urdf
 
     if job.urdf is not None:
-        return load_urdf(job.urdf, package_dirs=list(job.package_dirs) or [job.urdf.parent])
-    return load_robot(job.robot)
+        model = load_urdf(job.urdf, package_dirs=list(job.package_dirs) or [job.urdf.parent])
+    else:
+        model = load_robot(job.robot)
+    return model.with_locked(job.lock_joints)
 
 
 def recording_warnings(path: LogPath, rec: Recording, model_name: str) -> list[str]:
@@ -184,17 +188,51 @@ def recording_warnings(path: LogPath, rec: Recording, model_name: str) -> list[s
     return out
 
 
-def read_for(path: LogPath, model: RobotModel, job: AnalysisJob) -> Recording:
-    """read_log with the model's joint order and limits (the degrees check) and the job's bindings."""
+def read_fitting(
+    path: LogPath,
+    model: RobotModel,
+    bindings: Mapping[str, str] | None,
+    time_source: str,
+    log_joint_names: Sequence[str] | None = None,
+) -> Recording:
+    """read_log with the model's joint order and limits (the degrees check); when a URDF model has
+    joints the log does not carry (a gripper's fingers), they are locked at 0 in the model, in
+    place, with a warning in the Recording, and the log is read again.
+
+    Raises:
+        JointMismatchError: the log does not fit the model and locking joints would not help.
+    """
+    from collide.errors import JointMismatchError
     from collide.io import read_log  # imported here: io pulls in every reader
 
-    return read_log(
-        path,
-        bindings=job.bindings or None,
-        joint_names=model.joint_names,
-        time_source=job.time_source,
-        joint_limits=(model.lower_limit, model.upper_limit),
+    def read() -> Recording:
+        return read_log(
+            path,
+            bindings=bindings or None,
+            joint_names=model.joint_names,
+            time_source=time_source,
+            joint_limits=(model.lower_limit, model.upper_limit),
+            log_joint_names=log_joint_names,
+        )
+
+    try:
+        return read()
+    except JointMismatchError as err:
+        lock = model.joints_to_lock(err.log_names, err.n_values)
+        if lock is None:
+            raise
+        model.become(model.with_locked(dict.fromkeys(lock, 0.0)))
+        rec = read()
+    note = (
+        f"joints {', '.join(lock)} of '{model.urdf}' are not in the log: locked at 0 "
+        "(pass --lock-joint NAME=VALUE to lock them elsewhere)"
     )
+    return replace(rec, warnings=(note, *rec.warnings))
+
+
+def read_for(path: LogPath, model: RobotModel, job: AnalysisJob) -> Recording:
+    """read_fitting with the job's bindings, time source and joint names."""
+    return read_fitting(path, model, job.bindings, job.time_source, job.log_joint_names)
 
 
 @dataclass(frozen=True)

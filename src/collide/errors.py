@@ -28,3 +28,17 @@ class ConfigError(CollideError):
 
 class MonitorError(CollideError):
     """A monitor cannot run on the signals it was given."""
+
+
+class JointMismatchError(ModelError):
+    """The log's joints do not cover the model's: model joints missing from the log's names, or a
+    nameless array with another number of values than the model has joints.
+
+    log_names: the log's joint names (None for nameless arrays); n_values: values per sample.
+    A caller with a URDF may lock the joints the log lacks and read again (collide.batch).
+    """
+
+    def __init__(self, message: str, log_names: tuple[str, ...] | None = None, n_values: int = 0) -> None:
+        super().__init__(message)
+        self.log_names = log_names
+        self.n_values = n_values

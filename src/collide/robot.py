@@ -12,7 +12,7 @@ parallel RNEA and the identities
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import metadata
@@ -72,6 +72,8 @@ class RobotModel:
     collision_model: pin.GeometryModel | None
     joint_names: tuple[str, ...]
     link_frames: tuple[str, ...]
+    urdf: Path | None = None  # the --urdf file the model came from (None: built-in)
+    locked: dict[str, float] = field(default_factory=dict)  # joints locked out of the model, at these values
     _pool: pin.ModelPool | None = field(default=None, repr=False)
     _pool_free: pin.ModelPool | None = field(default=None, repr=False)
 
@@ -113,6 +115,56 @@ class RobotModel:
                 "pass the matching --robot or --urdf"
             )
         return np.array([names.index(j) for j in self.joint_names], dtype=np.int64)
+
+    def with_locked(self, values: Mapping[str, float]) -> RobotModel:
+        """A copy with these joints locked at values (rad or m): removed from the dynamics, their links
+        rigidly attached at that pose (pin.buildReducedModel), meshes kept.
+
+        Raises:
+            ModelError: a joint not in the model.
+        """
+        unknown = [j for j in values if j not in self.joint_names]
+        if unknown:
+            raise ModelError(
+                f"joints to lock {unknown} not in robot '{self.name}' (joints: {', '.join(self.joint_names)})"
+            )
+        if not values:
+            return self
+        model, collision = _reduce(self.model, self.collision_model, values)
+        return RobotModel(
+            name=self.name,
+            model=model,
+            collision_model=collision,
+            joint_names=tuple(model.names[1:]),
+            link_frames=_link_frames(model),
+            urdf=self.urdf,
+            locked={**self.locked, **values},
+        )
+
+    def become(self, other: RobotModel) -> None:
+        """Take other's model in place (the same object serves every later log of a command)."""
+        self.model, self.collision_model = other.model, other.collision_model
+        self.joint_names, self.link_frames, self.locked = other.joint_names, other.link_frames, dict(other.locked)
+        self.data = self.model.createData()
+        self._pool = self._pool_free = None
+
+    def joints_to_lock(self, log_names: Sequence[str] | None, n_values: int) -> list[str] | None:
+        """The joints of a URDF model that a log does not carry (to lock them), None when there are none
+        or the log does not fit in another way (no model joint among its names, more values than joints).
+
+        Named logs: the model joints missing from the names. Nameless arrays of k < n values: the last
+        n - k joints in model order (a gripper's fingers come after the arm's joints in a URDF's tree).
+        """
+        if self.urdf is None:
+            return None  # a built-in model is what it is: a log that does not fit is the wrong --robot
+        if log_names is not None:
+            missing = [j for j in self.joint_names if j not in log_names]
+            if not missing or len(missing) == self.n:
+                return None
+            return missing
+        if 0 < n_values < self.n:
+            return list(self.joint_names[n_values:])
+        return None
 
     # ---- batch dynamics, inputs and outputs (N, n) ----
 
@@ -243,13 +295,29 @@ def _link_frames(model: pin.Model) -> tuple[str, ...]:
     return tuple(frames)
 
 
+def _reduce(
+    model: pin.Model, collision: pin.GeometryModel | None, values: Mapping[str, float]
+) -> tuple[pin.Model, pin.GeometryModel | None]:
+    """model (and its collision meshes) with the joints of values locked at those positions."""
+    q0 = pin.neutral(model)
+    for j, value in values.items():
+        q0[model.joints[model.getJointId(j)].idx_q] = value
+    ids = [model.getJointId(j) for j in values]
+    if collision is not None:
+        reduced, geom = pin.buildReducedModel(model, collision, ids, q0)
+        return reduced, geom
+    return pin.buildReducedModel(model, ids, q0), None
+
+
 def load_urdf(
     urdf: str | Path,
     package_dirs: Sequence[str | Path] = (),
-    locked_joints: Sequence[str] = (),
+    locked_joints: Sequence[str] | Mapping[str, float] = (),
     name: str | None = None,
 ) -> RobotModel:
     """Load any fixed-base arm from a URDF, with its collision meshes when they resolve.
+
+    locked_joints: joints removed from the model, at their neutral position, or {name: value}.
 
     Raises:
         ModelError: the file cannot be read or a locked joint does not exist.
@@ -270,12 +338,12 @@ def load_urdf(
         unknown = [j for j in locked_joints if not model.existJointName(j)]
         if unknown:
             raise ModelError(f"joints to lock {unknown} not in '{urdf}'")
-        ids = [model.getJointId(j) for j in locked_joints]
-        q0 = pin.neutral(model)
-        if collision is not None:
-            model, collision = pin.buildReducedModel(model, collision, ids, q0)
+        if isinstance(locked_joints, Mapping):
+            values = {j: float(v) for j, v in locked_joints.items()}
         else:
-            model = pin.buildReducedModel(model, ids, q0)
+            neutral = pin.neutral(model)
+            values = {j: float(neutral[model.joints[model.getJointId(j)].idx_q]) for j in locked_joints}
+        model, collision = _reduce(model, collision, values)
     joint_names = tuple(model.names[1:])
     return RobotModel(
         name=name or urdf.stem,
@@ -283,6 +351,7 @@ def load_urdf(
         collision_model=collision,
         joint_names=joint_names,
         link_frames=_link_frames(model),
+        urdf=urdf,
     )
 
 

@@ -41,7 +41,9 @@ from collide.cli.app import (
 )
 from collide.cli.options import (
     BetaOpt,
+    JointNamesOpt,
     KoOpt,
+    LockJointOpt,
     MonitorOpt,
     PackageDirOpt,
     RobotFileOpt,
@@ -54,6 +56,8 @@ from collide.cli.options import (
     build_robot,
     build_settings,
     parse_bindings,
+    parse_joint_names,
+    parse_locks,
     read_recording,
     read_thresholds,
     robot_name,
@@ -93,6 +97,8 @@ def analyze(
     robot: RobotFileOpt = None,
     urdf: UrdfOpt = None,
     package_dir: PackageDirOpt = None,
+    lock_joint: LockJointOpt = None,
+    joint_names: JointNamesOpt = None,
     k_o: KoOpt = None,
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
@@ -163,7 +169,7 @@ def analyze(
         raise ConfigError("--plot-monitor needs --plot OUT.png")
     tfile = read_thresholds(thresholds)
     robot = robot_name(robot, urdf, tfile)
-    model = build_robot(robot, urdf, package_dir)
+    model = build_robot(robot, urdf, package_dir, lock_joint)
     # each log's plot and MCAP are written where it is analysed (a worker, for several logs), which
     # then keeps only the summary: a batch of long logs does not hold every signal in memory
     job = AnalysisJob(
@@ -172,11 +178,12 @@ def analyze(
         settings=build_settings(model, k_o, beta_method, variant, stiffness, tfile),
         bindings=parse_bindings(signal), time_source=time, thresholds=tfile, tcp_frame=tcp,
         plots=plots, plot_monitor=plot_monitor, mcaps=mcaps, keep_series=False,
+        lock_joints=parse_locks(lock_joint), log_joint_names=parse_joint_names(joint_names),
     )  # fmt: skip
     failed: list[tuple[str, str]] = []
     outcomes: list[LogOutcome] = []
     if len(paths) == 1 and cluster is None:  # one log: its tables; an error stops the command
-        rec = read_recording(paths[0], model, job.bindings, time)
+        rec = read_recording(paths[0], model, job.bindings, time, job.log_joint_names)
         analyses = [analyze_recording(rec, model, job)]
         print_details(analyses[0])
         outcomes = [LogOutcome(paths[0], analyses[0], written=write_log_outputs(paths[0], analyses[0], model, job))]

@@ -37,7 +37,9 @@ from collide.calibration import (
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, handles_errors, set_verbosity, warn
 from collide.cli.options import (
     BetaOpt,
+    JointNamesOpt,
     KoOpt,
+    LockJointOpt,
     MonitorOpt,
     PackageDirOpt,
     RobotFileOpt,
@@ -49,6 +51,7 @@ from collide.cli.options import (
     build_robot,
     build_settings,
     parse_bindings,
+    parse_joint_names,
     read_recording,
     resolve_monitors,
 )
@@ -103,6 +106,8 @@ def calibrate_threshold(
     robot: RobotFileOpt = None,
     urdf: UrdfOpt = None,
     package_dir: PackageDirOpt = None,
+    lock_joint: LockJointOpt = None,
+    joint_names: JointNamesOpt = None,
     k_o: KoOpt = None,
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
@@ -119,10 +124,10 @@ def calibrate_threshold(
     if bias not in BIAS_MODES:
         raise ConfigError(f"--bias '{bias}' unknown (known: {', '.join(BIAS_MODES)})")
     margins = _margins(roc_margins, margin)
-    model = build_robot(robot or "panda", urdf, package_dir)
+    model = build_robot(robot or "panda", urdf, package_dir, lock_joint)
     settings = build_settings(model, k_o, beta_method, variant, stiffness)
     bindings = parse_bindings(signal)
-    recs = [read_recording(path, model, bindings, time) for path in logs]
+    recs = [read_recording(path, model, bindings, time, parse_joint_names(joint_names)) for path in logs]
     names = resolve_monitors(monitor, default_monitor(recs[0]))
     uncompensated: list[Calibration] = []
     friction_toml: dict[str, list[float]] | None = None

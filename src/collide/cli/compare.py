@@ -16,7 +16,9 @@ from rich.table import Table
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity
 from collide.cli.options import (
     BetaOpt,
+    JointNamesOpt,
     KoOpt,
+    LockJointOpt,
     MonitorOpt,
     PackageDirOpt,
     RobotFileOpt,
@@ -29,6 +31,7 @@ from collide.cli.options import (
     build_robot,
     build_settings,
     parse_bindings,
+    parse_joint_names,
     read_recording,
     read_thresholds,
     resolve_monitors,
@@ -165,6 +168,8 @@ def compare(
     robot: RobotFileOpt = None,
     urdf: UrdfOpt = None,
     package_dir: PackageDirOpt = None,
+    lock_joint: LockJointOpt = None,
+    joint_names: JointNamesOpt = None,
     k_o: KoOpt = None,
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
@@ -226,17 +231,17 @@ def compare(
     elif plot_event != 1:
         raise ConfigError("--plot-event needs --plot OUT.png")
     tfile = read_thresholds(thresholds)
-    model = build_robot(robot_name(robot, urdf, tfile), urdf, package_dir)
+    model = build_robot(robot_name(robot, urdf, tfile), urdf, package_dir, lock_joint)
     settings = build_settings(model, k_o, beta_method, variant, stiffness, tfile)
     bindings = parse_bindings(signal)
     if option:
         settings = replace(settings, options=parse_options(option))
 
-    recordings = [read_recording(p, model, bindings, time) for p in logs]
+    recordings = [read_recording(p, model, bindings, time, parse_joint_names(joint_names)) for p in logs]
     for rec in recordings:
         detail(f"{rec.path}: " + ", ".join(f"{k} <- {v}" for k, v in rec.sources.items()))
     if reference:
-        runs = tuple(read_recording(p, model, bindings, time) for p in reference)
+        runs = tuple(read_recording(p, model, bindings, time, parse_joint_names(joint_names)) for p in reference)
         settings = replace(settings, reference_runs=runs)
     names = resolve_monitors(monitor, "all")
     result = compare_monitors(recordings, model, names, settings, tfile, keep_analyses=plot is not None)

@@ -99,11 +99,18 @@ def parse_floats(text: str | None, option: str) -> tuple[float, ...] | None:
     return values
 
 
-def build_robot(robot: str, urdf: Path | None, package_dir: list[Path] | None) -> RobotModel:
-    """The robot model the options name: --urdf wins over --robot."""
-    if urdf is not None:
-        return load_urdf(urdf, package_dirs=package_dir or [urdf.parent])
-    return load_robot(robot)
+LockJointOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--lock-joint",
+        help="Lock a model joint at a position, NAME=VALUE [rad or m] (repeatable); joints of a --urdf "
+        "that the log lacks are locked at 0.",
+    ),
+]
+JointNamesOpt = Annotated[
+    str | None,
+    typer.Option("--joint-names", help="Names for the log's joints, in the log's order: NAME,NAME,..."),
+]
 
 
 def read_thresholds(path: Path | None) -> ThresholdsFile | None:
@@ -128,17 +135,55 @@ def robot_name(robot: str | None, urdf: Path | None, thresholds: ThresholdsFile 
     return "panda"
 
 
-def read_recording(path: Path | str, model: RobotModel, bindings: dict[str, str], time: str) -> Recording:
-    """read_log with the model's joint order and limits (the degrees check), warnings printed."""
-    from collide.io import read_log  # imported here: io pulls in every reader
+def parse_locks(items: list[str] | None) -> dict[str, float]:
+    """--lock-joint NAME=VALUE items as {name: value}.
 
-    rec = read_log(
-        path,
-        bindings=bindings or None,
-        joint_names=model.joint_names,
-        time_source=time,
-        joint_limits=(model.lower_limit, model.upper_limit),
-    )
+    Raises:
+        ConfigError: an item without '=' or with a value that is not a finite number.
+    """
+    out: dict[str, float] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        try:
+            v = float(value)
+        except ValueError:
+            v = math.nan
+        if not sep or not name.strip() or not math.isfinite(v):
+            raise ConfigError(f"--lock-joint '{item}': expected NAME=VALUE, e.g. --lock-joint fr3_finger_joint1=0.04")
+        out[name.strip()] = v
+    return out
+
+
+def parse_joint_names(text: str | None) -> tuple[str, ...] | None:
+    """--joint-names 'a,b,c' as a tuple; None when not given.
+
+    Raises:
+        ConfigError: empty or repeated names.
+    """
+    if text is None:
+        return None
+    names = tuple(n.strip() for n in text.split(","))
+    if not all(names) or len(set(names)) != len(names):
+        raise ConfigError(f"--joint-names '{text}': expected distinct names separated by commas")
+    return names
+
+
+def build_robot(
+    robot: str, urdf: Path | None, package_dir: list[Path] | None, lock_joint: list[str] | None = None
+) -> RobotModel:
+    """The robot model the options name: --urdf wins over --robot; --lock-joint locks joints of it."""
+    model = load_urdf(urdf, package_dirs=package_dir or [urdf.parent]) if urdf is not None else load_robot(robot)
+    return model.with_locked(parse_locks(lock_joint))
+
+
+def read_recording(
+    path: Path | str, model: RobotModel, bindings: dict[str, str], time: str, joint_names: tuple[str, ...] | None = None
+) -> Recording:
+    """read_log with the model's joint order and limits (the degrees check), warnings printed;
+    joints of a URDF that the log lacks are locked in model (collide.batch.read_fitting)."""
+    from collide.batch import read_fitting
+
+    rec = read_fitting(path, model, bindings, time, joint_names)
     for w in recording_warnings(path, rec, model.name):
         warn(w)
     return rec

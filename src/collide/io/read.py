@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from collide.errors import CollideError, ConfigError, LogReadError, ModelError, SignalError
+from collide.errors import CollideError, ConfigError, JointMismatchError, LogReadError, SignalError
 from collide.io import align
 from collide.io.franka import franka_bindings, iiwa_bindings
 from collide.io.messages import Series
@@ -255,11 +255,13 @@ def _order(file: str, signal: str, s: Series, target: tuple[str, ...] | None, n:
             hint = (
                 f"these are the joints of {' / '.join(matching)}: pass --robot {matching[0]}"
                 if matching
-                else "pass the matching --robot/--urdf or fix the log"
+                else "pass the matching --robot/--urdf, or name the log's joints with --joint-names NAME,..."
             )
-            raise ModelError(
+            raise JointMismatchError(
                 f"{file}: joints {missing} of the robot model are not in '{s.path}' "
-                f"(log joint names: {list(s.names)}); {hint}"
+                f"(log joint names: {list(s.names)}); {hint}",
+                log_names=tuple(s.names),
+                n_values=v.shape[1],
             )
         idx = [s.names.index(j) for j in target]
         if idx == list(range(v.shape[1])):
@@ -271,9 +273,10 @@ def _order(file: str, signal: str, s: Series, target: tuple[str, ...] | None, n:
             per, fix = "row", f"bind {n} columns, e.g. --signal {signal}={signal}0..{signal}{n - 1}"
         else:
             per, fix = "message", f"bind a slice such as {s.path}[0:{n}]"
-        raise ModelError(
+        raise JointMismatchError(
             f"{file}: '{s.path}' ({signal}) has {v.shape[1]} values per {per} but the robot has "
-            f"{n} joints{names}; {fix} or pass the matching --robot"
+            f"{n} joints{names}; {fix} or pass the matching --robot",
+            n_values=v.shape[1],
         )
     return v
 
@@ -374,6 +377,7 @@ def read_log(
     time_source: str = "log",
     rate_hz: float | None = None,
     joint_limits: JointLimits | None = None,
+    log_joint_names: Sequence[str] | None = None,
 ) -> Recording:
     """Read a log into a Recording on one uniform clock (see collide.io.align for the rule).
 
@@ -387,6 +391,8 @@ def read_log(
         rate_hz: clock rate; default the primary topic's median rate (the topic of q, else of the
             first bound signal in SIGNAL_NAMES order).
         joint_limits: (lower, upper) (n,) radians, model order, for the degrees check (a warning).
+        log_joint_names: names for the log's joints, in the log's order (--joint-names): they
+            replace the names the messages carry, and name nameless arrays of as many values.
 
     Raises:
         LogReadError: the file cannot be read or lacks what was asked.
@@ -396,12 +402,18 @@ def read_log(
     url = url_of(path)
     if url is None:
         with one_line_errors():
-            return read_source(open_source(local_of(path)), bindings, joint_names, time_source, rate_hz, joint_limits)
+            return read_source(
+                open_source(local_of(path)), bindings, joint_names, time_source, rate_hz, joint_limits, log_joint_names
+            )
     with one_line_errors(), local_copy(url) as local:  # a URL: read a local copy with the same readers
         try:
-            rec = read_source(open_source(local), bindings, joint_names, time_source, rate_hz, joint_limits)
+            rec = read_source(
+                open_source(local), bindings, joint_names, time_source, rate_hz, joint_limits, log_joint_names
+            )
         except CollideError as err:
-            raise type(err)(str(err).replace(str(local), url)) from None
+            new = type(err)(str(err).replace(str(local), url))
+            new.__dict__.update(err.__dict__)  # JointMismatchError's log_names / n_values
+            raise new from None
     return replace(
         rec, path=rec.path.replace(str(local), url), warnings=tuple(w.replace(str(local), url) for w in rec.warnings)
     )
@@ -425,7 +437,9 @@ def one_line_errors() -> Iterator[None]:
         clean = one_line(text)
         if clean == text:
             raise
-        raise type(err)(clean) from None
+        new = type(err)(clean)
+        new.__dict__.update(err.__dict__)  # JointMismatchError's log_names / n_values
+        raise new from None
 
 
 def read_source(
@@ -435,6 +449,7 @@ def read_source(
     time_source: str = "log",
     rate_hz: float | None = None,
     joint_limits: JointLimits | None = None,
+    log_joint_names: Sequence[str] | None = None,
 ) -> Recording:
     """read_log on an opened source (see read_log)."""
     if time_source not in TIME_SOURCES:
@@ -442,7 +457,7 @@ def read_source(
     from collide.io.tables import TableSource, read_table
 
     if isinstance(source, TableSource):
-        return read_table(source, bindings, joint_names, time_source, rate_hz, joint_limits)
+        return read_table(source, bindings, joint_names, time_source, rate_hz, joint_limits, log_joint_names)
     warnings: list[str] = []
     topics = source.topics()
     warnings.extend(source.warnings)
@@ -464,7 +479,75 @@ def read_source(
         warnings,
         gt=lambda t, target: _ground_truth(source, topics, t, target, time_source, warnings),
         meta=_collide_meta(source),
+        log_joint_names=log_joint_names,
     )
+
+
+def prefix_map(log_names: Sequence[str], model_names: Sequence[str]) -> dict[str, str] | None:
+    """{log name: model name} when the names differ only by a common prefix (fr3_joint1 ->
+    panda_joint1, joint_1 -> ur_joint_1), else None. Every model joint must be matched."""
+    logs = list(log_names)
+    first = model_names[0]
+    for cand in logs:
+        k = 0  # length of the common suffix of cand and the model's first joint
+        while k < min(len(cand), len(first)) and cand[-1 - k] == first[-1 - k]:
+            k += 1
+        if k == 0 or not any(ch.isalpha() for ch in cand[len(cand) - k :] + first[: len(first) - k]):
+            continue  # a shared digit alone, or identical names, is no prefix rule
+        p_log, p_model = cand[: len(cand) - k], first[: len(first) - k]
+        if p_log == p_model or not all(m.startswith(p_model) for m in model_names):
+            continue
+        out = {p_log + m[len(p_model) :]: m for m in model_names}
+        if all(name in logs for name in out):
+            return out
+    return None
+
+
+def rename_joints(
+    file: str,
+    raw: Mapping[str, Series],
+    model_names: Sequence[str] | None,
+    log_joint_names: Sequence[str] | None,
+    warnings: list[str],
+) -> dict[str, Series]:
+    """The series with the log's joint names replaced: by --joint-names (in the log's order), or,
+    when the model's names are missing but differ only by a common prefix, by the model's (a warning).
+
+    Raises:
+        ConfigError: --joint-names of another length than a named series.
+    """
+    out = dict(raw)
+    if log_joint_names:
+        given = tuple(log_joint_names)
+        for s, r in raw.items():
+            k = r.values.shape[1]
+            if r.names is not None and len(r.names) != len(given):
+                raise ConfigError(
+                    f"{file}: --joint-names gives {len(given)} names but '{r.path}' has {len(r.names)} joints "
+                    f"{list(r.names)}; give one name per joint of the log, in the log's order"
+                )
+            if r.names is not None or k == len(given):
+                out[s] = Series(r.path, r.topic, r.t_ns, r.values, given, r.notes)
+        return out
+    if not model_names:
+        return out
+    target = tuple(model_names)
+    named = [r for r in raw.values() if r.names is not None]
+    if not named or all(j in named[0].names for j in target):  # type: ignore[operator]
+        return out
+    mapping = prefix_map(named[0].names or (), target)
+    if mapping is None:
+        return out
+    for s, r in raw.items():
+        if r.names is not None:
+            out[s] = Series(r.path, r.topic, r.t_ns, r.values, tuple(mapping.get(j, j) for j in r.names), r.notes)
+    pairs = [f"{a} -> {b}" for a, b in mapping.items()]
+    shown = ", ".join(pairs) if len(pairs) <= 2 else f"{pairs[0]}, ..., {pairs[-1]}"
+    warnings.append(
+        f"the log's joint names differ from the model's by a prefix: mapped {shown}; "
+        "pass --joint-names NAME,... if that is not the order"
+    )
+    return out
 
 
 def assemble(
@@ -478,8 +561,10 @@ def assemble(
     warnings: list[str],
     gt: Any = None,
     meta: Mapping[str, Any] | None = None,
+    log_joint_names: Sequence[str] | None = None,
 ) -> Recording:
     """Clean, order, and align raw series into a Recording (shared by every reader)."""
+    raw = rename_joints(file, raw, joint_names, log_joint_names, warnings)
     order = [s for s in SIGNAL_NAMES if s in raw]
     primary = "q" if "q" in raw else order[0]
     cleaned: dict[str, tuple[np.ndarray, np.ndarray]] = {}

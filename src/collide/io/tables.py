@@ -161,6 +161,7 @@ def read_table(
     time_source: str,
     rate_hz: float | None,
     joint_limits: JointLimits | None,
+    log_joint_names: Sequence[str] | None = None,
 ) -> Recording:
     """A CSV table -> Recording; same cleaning and alignment as the message readers."""
     from collide.io.read import Binding, assemble, user_bindings
@@ -209,7 +210,18 @@ def read_table(
             return None, {}
         return _label_contacts(t_ns, label, clock), {"ground_truth": "label column (link unknown)"}
 
-    return assemble(source.path, raw, chosen, joint_names, time_source, rate_hz, joint_limits, warnings, gt=gt)
+    return assemble(
+        source.path,
+        raw,
+        chosen,
+        joint_names,
+        time_source,
+        rate_hz,
+        joint_limits,
+        warnings,
+        gt=gt,
+        log_joint_names=log_joint_names,
+    )
 
 
 def _label_contacts(t_ns: np.ndarray, label: np.ndarray, clock: np.ndarray) -> GroundTruth:
