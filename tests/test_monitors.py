@@ -93,7 +93,7 @@ def test_monitor_runs_on_a_full_flexible_log(name, panda, flexible_push, rigid_f
     assert res.per_joint == (name != "energy")
 
 
-@pytest.mark.parametrize("variant", ["highpass", "difference"])
+@pytest.mark.parametrize("variant", ["highpass", "difference", "bandpass"])
 @pytest.mark.parametrize("name", sorted(MONITORS))
 def test_monitor_variants_run_or_skip_with_a_reason(name, variant, panda, flexible_push):
     """Every monitor either supports a variant (eqs. 55, 56) or says so in missing(); no crash."""
@@ -107,7 +107,8 @@ def test_monitor_variants_run_or_skip_with_a_reason(name, variant, panda, flexib
     res = monitor.run(rec, panda, settings)
     assert np.all(np.isfinite(res.residual))
     if name in ("momentum", "link-momentum", "velocity", "total-momentum", "energy"):
-        assert any(("eq. 55" if variant == "highpass" else "eq. 56") in n for n in res.notes)
+        cite = {"highpass": "eq. 55", "difference": "eq. 56", "bandpass": "Section IV-A"}[variant]
+        assert any(cite in n for n in res.notes)
     if variant == "highpass" and "residual" in res.extras:  # mu' = T_O d(r)/dt, eq. 55
         r = res.extras["residual"]
         assert np.allclose(res.residual[1:], np.diff(r, axis=0) / (50.0 * rec.dt_s))
@@ -349,6 +350,38 @@ def test_difference_variant_is_high_pass(panda):
 
 
 # ---- industrial schemes ----
+
+
+def _stiff_hold(panda, tau_ext: np.ndarray, dt: float = 1e-3) -> Recording:
+    """q constant, dq = 0, tau_m = g - tau_ext: every observer sees tau_ext alone."""
+    q = np.tile(Q_READY, (tau_ext.shape[0], 1))
+    t = np.arange(tau_ext.shape[0]) * dt
+    return _rec(t, panda.joint_names, q=q, dq=np.zeros_like(q), tau_m=panda.gravity(q) - tau_ext)
+
+
+def test_bandpass_variant_tells_an_impact_from_a_slow_push(panda):
+    """Section IV-A's filter bank: the same 5 Nm on joint 2 as a 40 ms hit and as a 0.8 s ramp to a hold."""
+    n, dt = 2000, 1e-3
+    t = np.arange(n) * dt
+    hit = np.where((t >= 0.5) & (t <= 0.54), np.sin(np.pi * (t - 0.5) / 0.04), 0.0)
+    push = 0.5 * (1 - np.cos(np.pi * np.clip((t - 0.5) / 0.8, 0.0, 1.0)))
+    ratios = []
+    for profile in (hit, push):
+        tau_ext = np.zeros((n, 7))
+        tau_ext[:, 1] = 5.0 * profile
+        res = get_monitor("momentum").run(_stiff_hold(panda, tau_ext), panda, MonitorSettings(variant="bandpass"))
+        r, band, low = res.extras["residual"], res.residual, res.extras["band_low"]
+        assert np.abs(band + low - r).max() < 1e-12  # the bank's bands add up to the residual
+        assert np.abs(res.extras["band_high"] + r - tau_ext).max() < 0.25  # and with eq. 55's to tau_ext
+        ratios.append(np.abs(band[:, 1]).max() / np.abs(r[:, 1]).max())
+    assert ratios[0] > 0.7  # the hit passes the band
+    assert ratios[1] < 0.25  # the slow push stays below it
+    # a higher corner keeps less of the slow push
+    tau_ext = np.zeros((n, 7))
+    tau_ext[:, 1] = 5.0 * push
+    high = MonitorSettings(variant="bandpass", options={"bandpass_hz": 5.0})
+    band5 = get_monitor("momentum").run(_stiff_hold(panda, tau_ext), panda, high).residual
+    assert np.abs(band5[:, 1]).max() < 0.5 * ratios[1] * 5.0
 
 
 def test_torque_tube_estimates_tau_ext_from_a_reference_run(panda, rigid_push, rigid_free):

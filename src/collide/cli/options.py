@@ -57,7 +57,8 @@ VariantOpt = Annotated[
     str | None,
     typer.Option(
         "--variant",
-        help=f"Monitoring signal: raw, highpass (eq. 55), difference (eq. 56) (default: {_FILE} raw).",
+        help="Monitoring signal: raw, highpass (eq. 55), difference (eq. 56), bandpass (Section IV-A filter "
+        f"bank; compare --option bandpass_hz=F1) (default: {_FILE} raw).",
     ),
 ]
 StiffnessOpt = Annotated[

@@ -307,6 +307,31 @@ def high_pass(mu: FloatArray, dt: float, k_o: float) -> FloatArray:
     return out
 
 
+BANDPASS_HZ = 2.0  # default lower corner f_1 of the band-pass variant [Hz]
+
+
+def band_pass(mu: FloatArray, dt: float, low_hz: float) -> tuple[FloatArray, FloatArray]:
+    """(band, low): the filter bank of Section IV-A on mu = r = k_o / (s + k_o) tau_ext, (N, m) each.
+
+    low = w_1 / (s + w_1) mu, w_1 = 2 pi low_hz: slow content (an intended push, model errors);
+    band = mu - low = s / (s + w_1) mu = s k_o / ((s + w_1)(s + k_o)) tau_ext: the band w_1..k_o
+    where an impact's content lies. With eq. 55's high band mu' = s / (s + k_o) tau_ext,
+    low + band + high = tau_ext under ideal conditions (three complementary first-order bands).
+    The low-pass is discretized exactly on the interval mean and starts settled on mu_0.
+
+    Raises:
+        MonitorError: low_hz not > 0.
+    """
+    if not low_hz > 0 or not np.isfinite(low_hz):
+        raise MonitorError(f"band-pass corner must be a finite frequency > 0 Hz, got {low_hz}")
+    a = float(np.exp(-2.0 * np.pi * low_hz * dt))
+    mid = np.empty_like(mu)
+    mid[:1] = 0.0
+    mid[1:] = 0.5 * (mu[1:] + mu[:-1]) - mu[:1]
+    low = first_order_filter(mid, a) + mu[:1] if mu.shape[0] else np.zeros_like(mu)
+    return mu - low, low
+
+
 def derivative(x: FloatArray, dt: float) -> FloatArray:
     """Time derivative of (N, m) samples by central differences (one-sided at the ends)."""
     if x.shape[0] < 2:

@@ -18,8 +18,10 @@ import numpy as np
 
 from collide.errors import MonitorError
 from collide.monitors.base import (
+    BANDPASS_HZ,
     FloatArray,
     MonitorSettings,
+    band_pass,
     derivative,
     high_pass,
     link_state,
@@ -29,7 +31,8 @@ from collide.robot import RobotModel
 from collide.signals import Recording
 
 TORQUE_SIGNALS = ("tau_J", "tau_m")
-VARIANTS = ("raw", "highpass", "difference")
+VARIANTS = ("raw", "highpass", "difference", "bandpass")
+BANDPASS_OPTION = "bandpass_hz"  # lower corner f_1 [Hz] of the band-pass variant
 
 
 def torque_name(rec: Recording, settings: MonitorSettings) -> str | None:
@@ -170,7 +173,8 @@ def apply_variant(
 ) -> tuple[FloatArray, dict[str, FloatArray], tuple[str, ...]]:
     """Return (mu, extras, notes) for settings.variant.
 
-    raw: mu = r. highpass: mu' = s/(s+k_O) tau_ext (eq. 55). difference: mu'' = tau_ext_hat - r
+    raw: mu = r. highpass: mu' = s/(s+k_O) tau_ext (eq. 55). bandpass: the band s/(s+w_1) r of
+    base.band_pass (Section IV-A's filter bank; extras band_low, band_high). difference: mu'' = tau_ext_hat - r
     with tau_ext_hat from inverse dynamics (eqs. 34, 56; needs q_d, valid while q ~ q_d, eq. 32).
     tau: the torque the observer used (needed for "difference").
 
@@ -182,6 +186,8 @@ def apply_variant(
         return r, extras, ()
     if settings.variant == "highpass":
         return high_pass(r, rec.dt_s, settings.k_o), extras, ("mu' = s/(s+k_O) tau_ext (eq. 55)",)
+    if settings.variant == "bandpass":
+        return bandpass_variant(r, rec.dt_s, settings, extras)
     if settings.variant == "difference":
         if tau is None:
             raise MonitorError(f"monitor '{name}' has no variant 'difference' (known: raw, highpass)")
@@ -190,6 +196,28 @@ def apply_variant(
         mu = tau_hat - r  # eq. 56
         return mu, extras, ("mu'' = tau_ext_invdyn - r ~ s/(s+k_O) tau_ext (eq. 56), while q ~ q_d",)
     raise MonitorError(f"monitor '{name}' has no variant '{settings.variant}' (known: {', '.join(VARIANTS)})")
+
+
+def bandpass_variant(
+    r: FloatArray, dt: float, settings: MonitorSettings, extras: dict[str, FloatArray] | None = None
+) -> tuple[FloatArray, dict[str, FloatArray], tuple[str, ...]]:
+    """(mu, extras, notes) of the band-pass variant: mu = s/(s+w_1) r, the bank's other bands in extras.
+
+    f_1 = settings.options["bandpass_hz"] (default base.BANDPASS_HZ). extras: band_low = w_1/(s+w_1) r
+    (what an intended, slow contact leaves), band_high = mu' of eq. 55.
+
+    Raises:
+        MonitorError: bandpass_hz is not a number > 0.
+    """
+    from collide.monitors.options import option_float
+
+    low_hz = option_float(settings, BANDPASS_OPTION, BANDPASS_HZ)
+    band, low = band_pass(r, dt, low_hz)
+    out = dict(extras or {"residual": r})
+    out["band_low"] = low
+    out["band_high"] = high_pass(r, dt, settings.k_o)
+    note = f"band-pass s/(s+w_1) mu, f_1 = {low_hz:g} Hz ({BANDPASS_OPTION}), up to K_O (Section IV-A filter bank)"
+    return band, out, (note,)
 
 
 def mass_matrices(robot: RobotModel, q: FloatArray, chunk: int = 20_000) -> FloatArray:
@@ -216,9 +244,11 @@ def lowpass_first_order(x: FloatArray, dt: float, k: float) -> FloatArray:
 
 
 __all__ = [
+    "BANDPASS_OPTION",
     "TORQUE_SIGNALS",
     "VARIANTS",
     "apply_variant",
+    "bandpass_variant",
     "desired_trajectory",
     "friction_compensated",
     "inverse_dynamics_estimate",

@@ -27,7 +27,7 @@ from collide.monitors.base import (
     link_state,
     register,
 )
-from collide.monitors.common import missing_link_state, missing_torque, missing_variant, torque_signal
+from collide.monitors.common import bandpass_variant, missing_link_state, missing_torque, missing_variant, torque_signal
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -94,8 +94,11 @@ class EnergyObserver:
         if settings.variant == "highpass":
             mu = high_pass(r, rec.dt_s, settings.k_o)
             notes.append("mu' = s/(s+k_O) P_ext (eq. 55)")
+        elif settings.variant == "bandpass":
+            mu, _, bnotes = bandpass_variant(r, rec.dt_s, settings)
+            notes.extend(bnotes)
         elif settings.variant != "raw":
-            raise MonitorError(f"monitor 'energy' has no variant '{settings.variant}' (known: raw, highpass)")
+            raise MonitorError(f"monitor 'energy' has no variant '{settings.variant}' (known: raw, highpass, bandpass)")
         notes.append("blind when dq = 0 or F_ext orthogonal to the contact velocity (eq. 30)")
         return MonitorResult(
             self.name,

@@ -27,7 +27,7 @@ from collide.monitors.base import (
     missing_signals,
     register,
 )
-from collide.monitors.common import missing_link_state
+from collide.monitors.common import bandpass_variant, missing_link_state
 from collide.monitors.momentum import momentum_and_beta
 from collide.robot import RobotModel
 from collide.signals import Recording
@@ -55,7 +55,10 @@ def _variant(name: str, r: FloatArray, dt: float, settings: MonitorSettings) -> 
         return r, ()
     if settings.variant == "highpass":
         return high_pass(r, dt, settings.k_o), ("mu' = s/(s+k_O) (eq. 55)",)
-    raise MonitorError(f"monitor '{name}' has no variant '{settings.variant}' (known: raw, highpass)")
+    if settings.variant == "bandpass":
+        mu, _, notes = bandpass_variant(r, dt, settings)
+        return mu, notes
+    raise MonitorError(f"monitor '{name}' has no variant '{settings.variant}' (known: raw, highpass, bandpass)")
 
 
 def _missing_b(rec: Recording, settings: MonitorSettings) -> str | None:
@@ -73,8 +76,8 @@ class TotalMomentumObserver:
     summary: ClassVar[str] = "total momentum observer, eq. 70: no torque sensor, sees motor friction"
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        if settings.variant not in ("raw", "highpass"):
-            return f"variant '{settings.variant}' not available for {self.name} (raw, highpass)"
+        if settings.variant not in ("raw", "highpass", "bandpass"):
+            return f"variant '{settings.variant}' not available for {self.name} (raw, highpass, bandpass)"
         return (
             missing_signals(rec, ("tau_m", "theta")) or missing_link_state(rec, settings) or _missing_b(rec, settings)
         )
@@ -105,8 +108,8 @@ class MotorFrictionObserver:
     summary: ClassVar[str] = "motor-side residual, eq. 17: estimates tau_F,theta, blind to tau_ext"
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        if settings.variant not in ("raw", "highpass"):
-            return f"variant '{settings.variant}' not available for {self.name} (raw, highpass)"
+        if settings.variant not in ("raw", "highpass", "bandpass"):
+            return f"variant '{settings.variant}' not available for {self.name} (raw, highpass, bandpass)"
         return missing_signals(rec, ("tau_m", "tau_J", "theta")) or _missing_b(rec, settings)
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
