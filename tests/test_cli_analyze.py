@@ -94,6 +94,7 @@ def test_calibrated_thresholds_detect_the_hit_and_stay_quiet_on_free_motion(tmp_
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--k-o", "-1"], "must be > 0"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--robot", "kuka"], "unknown robot 'kuka'"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--k-o", "nan"], "must be > 0"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--k-o", "50,50"], "expected 1 or 7 values"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--variant", "nope"], "--variant 'nope' unknown"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--stiffness", "nan"], "finite and > 0"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--thresholds", str(SAMPLES)], "cannot be read"),
@@ -171,3 +172,30 @@ def test_a_log_of_another_arm_names_the_robot_to_pass(tmp_path):
     r = runner.invoke(app, ["analyze", str(log), "--robot", "ur5", "--json", str(tmp_path / "a.json")])
     assert r.exit_code == 0, r.output
     assert json.loads((tmp_path / "a.json").read_text())["monitors"][0]["events"] == []
+
+
+def test_per_joint_k_o(tmp_path):
+    out = tmp_path / "r.json"
+    r = runner.invoke(app, ["analyze", str(SAMPLES / "hit-link6.mcap"), "--k-o", "50,50,50,50,100,100,100",
+                            "-m", "momentum", "-m", "energy", "--json", str(out)])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    res = json.loads(out.read_text())
+    mom, energy = res["monitors"]
+    assert [e["link_index"] for e in mom["events"]] == [6]
+    assert "per-joint K_O" in energy["skipped"]
+
+
+def test_per_joint_k_o_is_recorded_and_applied_by_the_thresholds_file(tmp_path):
+    th = tmp_path / "th.toml"
+    gains = "50,50,50,50,100,100,100"
+    r = runner.invoke(app, ["calibrate-threshold", str(SAMPLES / "free-motion.mcap"), "-m", "momentum",
+                            "--k-o", gains, "-o", str(th), "-q"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert f'k_o = "{gains}"' in th.read_text()
+    out = tmp_path / "r.json"
+    r = runner.invoke(app, ["analyze", str(SAMPLES / "hit-link6.mcap"), "-m", "momentum", "--thresholds", str(th),
+                            "--json", str(out)])  # fmt: skip
+    assert r.exit_code == 0, r.output  # the file's per-joint K_O applies without --k-o
+    r = runner.invoke(app, ["analyze", str(SAMPLES / "hit-link6.mcap"), "-m", "momentum", "--thresholds", str(th),
+                            "--k-o", "50"])  # fmt: skip
+    assert r.exit_code == 1 and "contradicts" in r.output

@@ -466,3 +466,26 @@ def test_flexible_monitors_use_q_hat_without_link_encoders(panda, flexible_push)
     assert np.abs(res.residual - filtered(truth, rec.dt_s, 50.0)).max() < 0.05 * np.abs(truth).max()
     energy = get_monitor("energy").run(rec, panda, MonitorSettings())
     assert any("tau_J" in n for n in energy.notes)  # Table II: tau_J replaces tau_m
+
+
+def test_velocity_observer_with_per_joint_gains(panda):
+    """K_O = diag(k_i): at a stiff hold r = (I - exp(-K_O M^-1 t)) tau_ext (eq. 41), still exact."""
+    n, dt = 300, 1e-3
+    tau_ext = np.zeros((n, 7))
+    tau_ext[50:] = [1.0, -2.0, 1.5, 3.0, 0.5, -0.5, 0.2]
+    rec = _stiff_hold(panda, tau_ext, dt)
+    gains = np.array([20.0, 20.0, 40.0, 40.0, 80.0, 80.0, 80.0])
+    settings = MonitorSettings(k_o=20.0, k_o_joints=tuple(gains))
+    r = get_monitor("velocity").run(rec, panda, settings).residual
+    a = np.diag(gains) @ np.linalg.inv(panda.mass_matrices(rec["q"][:1])[0])
+    # the step enters between samples 49 and 50 as the interval mean (half of it), then fully
+    half = expm(-a * dt)
+    expected = np.zeros((n, 7))
+    expected[50] = (np.eye(7) - half) @ (0.5 * tau_ext[50])
+    for k in range(51, n):
+        expected[k] = half @ expected[k - 1] + (np.eye(7) - half) @ tau_ext[k]
+    assert np.abs(r - expected).max() < 1e-9
+    same = MonitorSettings(k_o=40.0, k_o_joints=(40.0,) * 7)  # equal gains: the scalar observer
+    assert np.allclose(get_monitor("velocity").run(rec, panda, same).residual,
+                       get_monitor("velocity").run(rec, panda, MonitorSettings(k_o=40.0)).residual, atol=1e-10)  # fmt: skip
+    assert "per-joint" in get_monitor("energy").missing(rec, settings)  # scalar: one gain only

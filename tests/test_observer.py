@@ -11,6 +11,7 @@ import pinocchio as pin
 import pytest
 from scipy.signal import lfilter
 
+from collide.errors import MonitorError
 from collide.monitors import MonitorSettings, get_monitor
 from collide.monitors.base import first_order_filter, first_order_observer
 from collide.signals import Recording
@@ -98,3 +99,22 @@ def test_observer_is_stable_for_any_gain_step():
 def test_vectorised_first_order_filter_equals_lfilter(a, n):
     x = np.random.default_rng(n).normal(size=(n, 3))
     assert np.allclose(first_order_filter(x, a), lfilter([1 - a], [1, -a], x, axis=0), rtol=1e-9, atol=1e-12)
+
+
+def test_per_joint_gains_filter_each_joint_with_its_own_k_o(panda, moving_log):
+    """eq. 55's k_O,i: r_i = k_O,i / (s + k_O,i) tau_ext,i, each joint as with that gain for all."""
+    rec, _ = moving_log
+    gains = (25.0, 25.0, 50.0, 150.0, 100.0, 100.0, 100.0)
+    r = get_monitor("momentum").run(rec, panda, MonitorSettings(k_o=25.0, k_o_joints=gains)).residual
+    for k_o in set(gains):
+        same = get_monitor("momentum").run(rec, panda, MonitorSettings(k_o=k_o)).residual
+        cols = [i for i, g in enumerate(gains) if g == k_o]
+        assert np.abs(r[:, cols] - same[:, cols]).max() < 1e-12
+    # streamed in time chunks (monitors.base.run_monitor), the per-joint poles carry across
+    from collide.monitors.base import run_monitor
+
+    settings = MonitorSettings(k_o=25.0, k_o_joints=gains)
+    streamed = run_monitor(get_monitor("momentum"), rec, panda, settings, chunk_samples=123).residual
+    assert np.abs(streamed - r).max() < 1e-9
+    with pytest.raises(MonitorError, match="7 joints"):
+        get_monitor("momentum").run(rec, panda, MonitorSettings(k_o_joints=(50.0, 50.0)))

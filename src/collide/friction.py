@@ -42,7 +42,7 @@ import numpy.typing as npt
 
 from collide.detect import contact_free_mask
 from collide.errors import ConfigError
-from collide.monitors.base import MonitorSettings, first_order_filter, link_state
+from collide.monitors.base import MonitorSettings, first_order_filter, joint_gains, link_state
 from collide.monitors.common import torque_name
 from collide.monitors.momentum import momentum_residual
 from collide.robot import RobotModel
@@ -167,17 +167,25 @@ def friction_regressors(dq: FloatArray, velocity: float | FloatArray) -> FloatAr
     return np.stack([dq, np.tanh(dq / velocity)], axis=-1)
 
 
-def observed_regressors(phi: FloatArray, dt: float, k_o: float) -> FloatArray:
+def observed_regressors(phi: FloatArray, dt: float, k_o: float | FloatArray) -> FloatArray:
     """Phi through the momentum observer's input path: r(tau - Phi theta) = r(tau) + result @ theta.
 
     phi: (N, ...) regressors; returns the same shape. Mirrors base.first_order_observer: drive
-    = trapezoid mean of the input (0 at the first sample), filtered by a = exp(-k_O dt).
+    = trapezoid mean of the input (0 at the first sample), filtered by a = exp(-k_O dt). k_o: one
+    gain, or (n,) per joint (axis 1 of phi).
     """
     drive = np.zeros_like(phi)
     if phi.shape[0] < 2:
         return drive
     drive[1:] = 0.5 * (phi[1:] + phi[:-1])
-    return first_order_filter(drive, float(np.exp(-k_o * dt)))
+    gains = np.asarray(k_o, dtype=np.float64)
+    if gains.ndim == 0:
+        return first_order_filter(drive, float(np.exp(-float(gains) * dt)))
+    out = np.empty_like(drive)
+    for gain in np.unique(gains):
+        cols = np.flatnonzero(gains == gain)
+        out[:, cols] = first_order_filter(drive[:, cols], float(np.exp(-gain * dt)))
+    return out
 
 
 @dataclass(frozen=True)
@@ -342,7 +350,8 @@ def identify_friction(recordings: Sequence[Recording], robot: RobotModel, settin
     a_best = np.zeros((y.shape[0], n, 2))  # unfiltered observed regressors at each joint's v_s
     best_sse = np.full(n, np.inf)
     for v_s in grid:
-        observed = [observed_regressors(friction_regressors(d.dq, v_s), d.dt, settings.k_o) for d in data]
+        gains = joint_gains(settings, n)
+        observed = [observed_regressors(friction_regressors(d.dq, v_s), d.dt, gains) for d in data]
         a = np.concatenate([o[d.keep] for o, d in zip(observed, data)])
         a_hp = a  # without high-pass keep_hp is keep: the fit's regressors are a itself
         if cutoff > 0:

@@ -133,7 +133,9 @@ class ThresholdsFile:
             value = doc.get(rec.key)
             if value is None:
                 continue
-            if isinstance(rec.default, float):
+            if isinstance(rec.default, float) and isinstance(value, str):  # per-joint K_O: "k_1,...,k_n"
+                settings[rec.key] = _numbers_text(value, rec.key, where)
+            elif isinstance(rec.default, float):
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                     raise ConfigError(f"{where}: {rec.key} must be a number, got {value!r}")
                 settings[rec.key] = float(value)
@@ -286,6 +288,17 @@ def load_thresholds_file(path: str | Path | ThresholdsFile | None) -> Thresholds
     if path is None or isinstance(path, ThresholdsFile):
         return path
     return ThresholdsFile.load(path)
+
+
+def _numbers_text(value: str, key: str, where: str) -> str:
+    """A recorded per-joint setting "k_1,...,k_n", normalized to %g (how the CLI writes and compares it)."""
+    try:
+        numbers = [float(v) for v in value.split(",")]
+    except ValueError:
+        numbers = []
+    if not numbers or not all(math.isfinite(v) for v in numbers):
+        raise ConfigError(f"{where}: {key} must be a number or comma-separated numbers in quotes, got {value!r}")
+    return ",".join(f"{v:g}" for v in numbers)
 
 
 def _same(a: float | str, b: float | str) -> bool:

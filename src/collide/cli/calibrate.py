@@ -50,6 +50,7 @@ from collide.cli.options import (
     VariantOpt,
     build_robot,
     build_settings,
+    gains_record,
     parse_bindings,
     parse_joint_names,
     read_recording,
@@ -145,6 +146,7 @@ def calibrate_threshold(
         raise ConfigError("no monitor could run on these logs; check --signal and --monitor")
     cals = [calibrate(name, units[name], rs, margin, margin_rel, bias) for name, rs in runs.items()]
     record = {r.key: getattr(settings, r.key) for r in RECORDED}  # what analyze and compare apply
+    record["k_o"] = gains_record(settings)  # one gain, or "k_1,...,k_n" for per-joint K_O
     write_atomic(out, thresholds_toml(model.name, cals, record, friction_toml))
     console.print(_thresholds_table(cals))
     console.print(_samples_table(cals))

@@ -46,8 +46,29 @@ MonitorOpt = Annotated[
 ]
 ThresholdsOpt = Annotated[Path | None, typer.Option("--thresholds", help="TOML thresholds (from calibrate-threshold).")]
 _FILE = "the --thresholds file's, else"
+
+
+def _gains_callback(value: str | None) -> str | None:
+    """--k-o must be numbers (one, or one per joint): anything else is a usage error (exit 2)."""
+    if value is None:
+        return None
+    try:
+        [float(v) for v in value.split(",")]
+    except ValueError:
+        raise typer.BadParameter(
+            f"'{value}': expected a number or one per joint, e.g. 50 or 50,50,50,50,100,100,100"
+        ) from None
+    return value
+
+
 KoOpt = Annotated[
-    float | None, typer.Option("--k-o", help=f"Observer gain K_O [1/s], every joint (default: {_FILE} 50).")
+    str | None,
+    typer.Option(
+        "--k-o",
+        help="Observer gain K_O [1/s]: one value for every joint, or one per joint (50,50,50,50,100,100,100) "
+        f"(default: {_FILE} 50).",
+        callback=_gains_callback,
+    ),
 ]
 BetaOpt = Annotated[
     str | None,
@@ -190,9 +211,25 @@ def read_recording(
     return rec
 
 
+def _gains_value(text: str) -> float | str:
+    """--k-o text as the thresholds file records it: one number, or "k_1,...,k_n" (numbers as %g)."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"--k-o {text}: expected a number or one per joint") from None
+    return values[0] if len(values) == 1 else ",".join(f"{v:g}" for v in values)
+
+
+def gains_record(settings: MonitorSettings) -> float | str:
+    """K_O as calibrate-threshold records it: settings.k_o, or "k_1,...,k_n" with per-joint gains."""
+    if settings.k_o_joints is None:
+        return settings.k_o
+    return ",".join(f"{v:g}" for v in settings.k_o_joints)
+
+
 def build_settings(
     robot: RobotModel,
-    k_o: float | None,
+    k_o: str | float | None,
     beta_method: str | None,
     variant: str | None,
     stiffness: str | None,
@@ -213,11 +250,19 @@ def build_settings(
     """
     tfile = load_thresholds_file(thresholds) or ThresholdsFile()
     tfile.check_robot(robot.name)
-    k_o = float(tfile.resolve("k_o", k_o))
+    given = None if k_o is None else _gains_value(str(k_o))
+    k_o = tfile.resolve("k_o", given)
     beta_method = str(tfile.resolve("beta_method", beta_method))
     variant = str(tfile.resolve("variant", variant))
-    if not 0 < k_o < math.inf:
+    try:
+        gains = [float(v) for v in str(k_o).split(",")]
+    except ValueError:
+        raise ConfigError(f"--k-o {k_o}: expected a number or one per joint") from None
+    if not all(0 < g < math.inf for g in gains):
         raise ConfigError(f"--k-o {k_o}: the observer gain must be > 0 s^-1 and finite")
+    if len(gains) not in (1, robot.n):
+        raise ConfigError(f"--k-o {k_o}: expected 1 or {robot.n} values (one per joint), got {len(gains)}")
+    k_o_joints = tuple(gains) if len(gains) > 1 else None
     if beta_method not in BETA_METHODS:
         raise ConfigError(f"--beta-method '{beta_method}' unknown (known: {', '.join(BETA_METHODS)})")
     if variant not in VARIANTS:
@@ -236,4 +281,7 @@ def build_settings(
             friction = FrictionModel.from_toml(dict(tfile.friction), robot.n)
         except ConfigError as err:  # say which file: the model's own message does not know it
             raise ConfigError(f"{tfile.name}: {err}") from None
-    return MonitorSettings(k_o=k_o, beta_method=beta_method, variant=variant, joint_stiffness=k_j, friction=friction)
+    return MonitorSettings(
+        k_o=min(gains), k_o_joints=k_o_joints, beta_method=beta_method, variant=variant,
+        joint_stiffness=k_j, friction=friction,
+    )  # fmt: skip

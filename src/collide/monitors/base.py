@@ -23,9 +23,13 @@ FloatArray = npt.NDArray[np.float64]
 class MonitorSettings:
     """Tuning shared by all monitors; each reads what it needs.
 
-    k_o: observer gain [1/s], the same for every joint (the survey's real robots: 25-75).
+    k_o: observer gain [1/s], the same for every joint (the survey's real robots: 25-75); with
+        k_o_joints, the smallest of them (what settling times and scalar observers use).
+    k_o_joints: K_O per joint [1/s] (eq. 55's k_O,i), or None: k_o for every joint. Read through
+        joint_gains(settings, n).
     beta_method: how beta = g - C^T dq is computed (Section III-F), see momentum.BETA_METHODS.
-    variant: "raw" (mu = r), "highpass" (mu' of eq. 55) or "difference" (mu'' of eq. 56).
+    variant: "raw" (mu = r), "highpass" (mu' of eq. 55), "difference" (mu'' of eq. 56) or
+        "bandpass" (Section IV-A's filter bank, common.bandpass_variant).
     joint_stiffness: K_J estimate [Nm/rad] per joint, for q_hat = theta - K_J^-1 tau_J (eq. 25).
     motor_inertia: B [kg m^2] per joint, reflected through the gear (total momentum, eq. 69).
     reference_runs: earlier runs of the same trajectory (torque tube).
@@ -41,6 +45,26 @@ class MonitorSettings:
     reference_runs: tuple[Recording, ...] = ()
     options: Mapping[str, object] = field(default_factory=dict)
     friction: FrictionModel | None = None
+    k_o_joints: tuple[float, ...] | None = None
+
+
+def joint_gains(settings: MonitorSettings, n: int) -> FloatArray:
+    """K_O per joint, (n,): settings.k_o_joints when given, else settings.k_o for every joint.
+
+    Raises:
+        MonitorError: k_o_joints has another length than n.
+    """
+    if settings.k_o_joints is None:
+        return np.full(n, float(settings.k_o))
+    out = np.asarray(settings.k_o_joints, dtype=np.float64)
+    if out.shape != (n,):
+        raise MonitorError(f"per-joint K_O has {out.size} values, the robot {n} joints; give {n} values or one")
+    return out
+
+
+def uniform_gain(settings: MonitorSettings) -> bool:
+    """True when every joint has the same K_O (k_o_joints unset or all equal)."""
+    return settings.k_o_joints is None or len(set(settings.k_o_joints)) <= 1
 
 
 @dataclass(frozen=True)
@@ -207,20 +231,21 @@ def missing_signals(rec: Recording, needs: Sequence[str]) -> str | None:
 # ---- shared discretizations ----
 
 
-def first_order_observer(p: FloatArray, u: FloatArray, dt: float, k_o: float) -> FloatArray:
+def first_order_observer(p: FloatArray, u: FloatArray, dt: float, k_o: float | FloatArray) -> FloatArray:
     """Residual of a momentum-type observer, r = k_o / (s + k_o) (dp/dt - u), eqs. 44-48.
 
     p: (N, m) the observed momentum (or energy); u: (N, m) its modelled rate of change
     without contact (tau - beta for the momentum observer). The first-order filter is
     discretized exactly (zero-order hold on the interval's mean input), so it is stable for
     any k_o * dt: r_k = a r_{k-1} + (1 - a) [(p_k - p_{k-1}) / dt - (u_{k-1} + u_k) / 2],
-    a = exp(-k_o dt), r_0 = 0 (the observer starts at the first sample, eq. 46).
+    a = exp(-k_o dt), r_0 = 0 (the observer starts at the first sample, eq. 46). k_o: one gain,
+    or (m,) one per column (eq. 55's k_O,i), filtered column group by column group.
     """
-    if k_o <= 0:
+    gains = np.asarray(k_o, dtype=np.float64)
+    if np.any(gains <= 0) or not np.all(np.isfinite(gains)):
         raise MonitorError(f"observer gain k_o must be > 0 s^-1, got {k_o}")
     if p.shape[0] < 2:
         return np.zeros_like(p)
-    a = float(np.exp(-k_o * dt))
     drive = np.empty_like(p)  # built in place: the same operations as diff(p) / dt - (u_{k-1} + u_k) / 2
     drive[0] = 0.0
     np.subtract(p[1:], p[:-1], out=drive[1:])
@@ -229,10 +254,21 @@ def first_order_observer(p: FloatArray, u: FloatArray, dt: float, k_o: float) ->
     mean_u *= 0.5
     drive[1:] -= mean_u
     del mean_u
-    return first_order_filter(drive, a)
+    return _filter_per_gain(drive, gains, dt)
 
 
-def first_order_observer_chunk(p: FloatArray, u: FloatArray, k_o: float, state: ChunkState) -> FloatArray:
+def _filter_per_gain(drive: FloatArray, gains: FloatArray, dt: float) -> FloatArray:
+    """first_order_filter of (N, m) drive with a = exp(-k_o dt): one gain, or (m,) one per column."""
+    if gains.ndim == 0:
+        return first_order_filter(drive, float(np.exp(-float(gains) * dt)))
+    out = np.empty_like(drive)
+    for gain in np.unique(gains):
+        cols = np.flatnonzero(gains == gain)
+        out[:, cols] = first_order_filter(drive[:, cols], float(np.exp(-gain * dt)))
+    return out
+
+
+def first_order_observer_chunk(p: FloatArray, u: FloatArray, k_o: float | FloatArray, state: ChunkState) -> FloatArray:
     """first_order_observer on one time chunk, continuing from state (and updating it).
 
     The first chunk (empty carry) is first_order_observer itself (r_0 = 0). A later chunk's
@@ -243,16 +279,17 @@ def first_order_observer_chunk(p: FloatArray, u: FloatArray, k_o: float, state: 
     if not state.carry:
         r = first_order_observer(p, u, dt, k_o)
     else:
-        if k_o <= 0:
+        gains = np.asarray(k_o, dtype=np.float64)
+        if np.any(gains <= 0) or not np.all(np.isfinite(gains)):
             raise MonitorError(f"observer gain k_o must be > 0 s^-1, got {k_o}")
-        a = float(np.exp(-k_o * dt))
+        a = np.exp(-gains * dt)  # one pole, or (m,) per column
         p_all = np.concatenate([state.carry["p"][None], p])
         u_all = np.concatenate([state.carry["u"][None], u])
         drive = np.diff(p_all, axis=0)
         drive /= dt
         drive -= 0.5 * (u_all[1:] + u_all[:-1])
-        r = first_order_filter(drive, a)
-        r += np.power(a, np.arange(1, p.shape[0] + 1, dtype=np.float64))[:, None] * state.carry["r"]
+        r = _filter_per_gain(drive, gains, dt)
+        r += np.power(a, np.arange(1, p.shape[0] + 1, dtype=np.float64)[:, None]) * state.carry["r"]
     if p.shape[0]:
         state.carry = {"r": r[-1].copy(), "p": p[-1].copy(), "u": u[-1].copy()}
     return r
@@ -297,10 +334,11 @@ def first_order_filter(x: FloatArray, a: float, b: float | None = None) -> Float
     return out
 
 
-def high_pass(mu: FloatArray, dt: float, k_o: float) -> FloatArray:
+def high_pass(mu: FloatArray, dt: float, k_o: float | FloatArray) -> FloatArray:
     """High-pass monitoring signal mu' = T_O s mu = s / (s + k_o) tau_ext (eq. 55).
 
     With mu = k_o / (s + k_o) tau_ext, mu' is (1 / k_o) dmu/dt: a backward difference of mu.
+    k_o: one gain, or (m,) one per column.
     """
     out = np.zeros_like(mu)
     out[1:] = np.diff(mu, axis=0) / (k_o * dt)

@@ -24,6 +24,7 @@ from collide.monitors.base import (
     band_pass,
     derivative,
     high_pass,
+    joint_gains,
     link_state,
     missing_signals,
 )
@@ -185,7 +186,8 @@ def apply_variant(
     if settings.variant == "raw":
         return r, extras, ()
     if settings.variant == "highpass":
-        return high_pass(r, rec.dt_s, settings.k_o), extras, ("mu' = s/(s+k_O) tau_ext (eq. 55)",)
+        gains = joint_gains(settings, r.shape[1])
+        return high_pass(r, rec.dt_s, gains), extras, ("mu' = s/(s+k_O) tau_ext (eq. 55)",)
     if settings.variant == "bandpass":
         return bandpass_variant(r, rec.dt_s, settings, extras)
     if settings.variant == "difference":
@@ -215,7 +217,7 @@ def bandpass_variant(
     band, low = band_pass(r, dt, low_hz)
     out = dict(extras or {"residual": r})
     out["band_low"] = low
-    out["band_high"] = high_pass(r, dt, settings.k_o)
+    out["band_high"] = high_pass(r, dt, joint_gains(settings, r.shape[1]) if r.shape[1] > 1 else settings.k_o)
     note = f"band-pass s/(s+w_1) mu, f_1 = {low_hz:g} Hz ({BANDPASS_OPTION}), up to K_O (Section IV-A filter bank)"
     return band, out, (note,)
 
@@ -225,22 +227,27 @@ def mass_matrices(robot: RobotModel, q: FloatArray, chunk: int = 20_000) -> Floa
     return robot.mass_matrices(q, chunk)
 
 
-def lowpass_first_order(x: FloatArray, dt: float, k: float) -> FloatArray:
+def lowpass_first_order(x: FloatArray, dt: float, k: float | FloatArray) -> FloatArray:
     """y = k / (s + k) x, discretized exactly for a zero-order hold on the interval mean.
 
-    x: (N, m). y_0 = x_0 (the filter starts settled on the first sample).
+    x: (N, m); k one gain or (m,) per column. y_0 = x_0 (the filter starts settled on the first sample).
     """
     from scipy.signal import lfilter
 
     if x.shape[0] < 2:
         return x.copy()
-    a = float(np.exp(-k * dt))
     u = np.empty_like(x)
     u[0] = x[0]
     u[1:] = 0.5 * (x[1:] + x[:-1])
-    zi = (a * x[0])[None, :]
-    y: FloatArray = lfilter([1.0 - a], [1.0, -a], u[1:], axis=0, zi=zi)[0]
-    return np.vstack([x[:1], y])
+    gains = np.broadcast_to(np.asarray(k, dtype=np.float64), x.shape[1:])
+    out = np.empty_like(x)
+    out[0] = x[0]
+    for gain in np.unique(gains):
+        cols = np.flatnonzero(gains == gain)
+        a = float(np.exp(-gain * dt))
+        zi = (a * x[0, cols])[None, :]
+        out[1:, cols] = lfilter([1.0 - a], [1.0, -a], u[1:, cols], axis=0, zi=zi)[0]
+    return out
 
 
 __all__ = [

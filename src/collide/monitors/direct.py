@@ -24,6 +24,7 @@ from collide.monitors.base import (
     MonitorSettings,
     backward_derivative,
     derivative,
+    joint_gains,
     link_state,
     register,
 )
@@ -75,8 +76,11 @@ class DirectEstimation:
         filt = str(settings.options.get("direct_filter", "observer"))
         notes = [how, note, f"ddq: {method} difference of dq"]
         if filt == "observer":
-            mu = lowpass_first_order(raw, rec.dt_s, settings.k_o)
-            notes.append(f"estimate low-passed by k_O/(s+k_O), k_O = {settings.k_o:g} 1/s")
+            gains = joint_gains(settings, raw.shape[1])
+            mu = lowpass_first_order(raw, rec.dt_s, gains)
+            notes.append(
+                f"estimate low-passed by k_O/(s+k_O), k_O = {', '.join(f'{g:g}' for g in np.unique(gains))} 1/s"
+            )
         elif filt == "none":
             mu = raw
             notes.append("unfiltered")

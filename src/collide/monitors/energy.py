@@ -26,6 +26,7 @@ from collide.monitors.base import (
     high_pass,
     link_state,
     register,
+    uniform_gain,
 )
 from collide.monitors.common import bandpass_variant, missing_link_state, missing_torque, missing_variant, torque_signal
 from collide.robot import RobotModel
@@ -78,6 +79,8 @@ class EnergyObserver:
     summary: ClassVar[str] = "energy observer, eq. 26: r = k_O/(s+k_O) dq^T tau_ext, blind at rest"
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
+        if not uniform_gain(settings):
+            return "per-joint K_O does not apply to the scalar energy observer (eq. 26); give one --k-o value"
         return (
             missing_variant(rec, settings, self.name, supports_difference=False)
             or missing_torque(rec, settings)

@@ -23,6 +23,7 @@ from collide.monitors.base import (
     derivative,
     first_order_observer,
     high_pass,
+    joint_gains,
     link_state,
     missing_signals,
     register,
@@ -54,7 +55,7 @@ def _variant(name: str, r: FloatArray, dt: float, settings: MonitorSettings) -> 
     if settings.variant == "raw":
         return r, ()
     if settings.variant == "highpass":
-        return high_pass(r, dt, settings.k_o), ("mu' = s/(s+k_O) (eq. 55)",)
+        return high_pass(r, dt, joint_gains(settings, r.shape[1])), ("mu' = s/(s+k_O) (eq. 55)",)
     if settings.variant == "bandpass":
         mu, _, notes = bandpass_variant(r, dt, settings)
         return mu, notes
@@ -89,7 +90,7 @@ class TotalMomentumObserver:
         assert b is not None  # missing() checked
         p, beta = momentum_and_beta(robot, q, dq, rec.dt_s, settings.beta_method)  # eqs. 9, 43
         p_tot = p + b * dtheta  # eq. 69
-        r = first_order_observer(p_tot, rec["tau_m"] - beta, rec.dt_s, settings.k_o)  # eq. 70
+        r = first_order_observer(p_tot, rec["tau_m"] - beta, rec.dt_s, joint_gains(settings, robot.n))  # eq. 70
         mu, notes = _variant(self.name, r, rec.dt_s, settings)
         return MonitorResult(
             self.name,
@@ -118,7 +119,7 @@ class MotorFrictionObserver:
         assert b is not None
         p_theta = b * dtheta  # eq. 21
         # dp_theta/dt = tau_m - tau_J - tau_F,theta (eq. 24): observe -p_theta so r -> +tau_F,theta
-        r = first_order_observer(-p_theta, rec["tau_J"] - rec["tau_m"], rec.dt_s, settings.k_o)
+        r = first_order_observer(-p_theta, rec["tau_J"] - rec["tau_m"], rec.dt_s, joint_gains(settings, robot.n))
         mu, notes = _variant(self.name, r, rec.dt_s, settings)
         return MonitorResult(
             self.name,

@@ -20,6 +20,7 @@ from collide.monitors.base import (
     MonitorSettings,
     first_order_observer,
     first_order_observer_chunk,
+    joint_gains,
     link_state,
     missing_signals,
     register,
@@ -116,7 +117,7 @@ def momentum_residual(
 ) -> FloatArray:
     """r of eq. 46 (tau = tau_m) or eq. 67 (tau = tau_J), (N, n)."""
     p, beta = momentum_and_beta(robot, q, dq, dt, settings.beta_method)  # eqs. 9, 43
-    return first_order_observer(p, tau - beta, dt, settings.k_o)
+    return first_order_observer(p, tau - beta, dt, joint_gains(settings, p.shape[1]))
 
 
 STREAMING_BETA = ("rnea", "coriolis")  # per-sample beta methods (ne-fd differences M along the log)
@@ -146,7 +147,9 @@ def _observe(
         r = momentum_residual(robot, q, dq, tau, rec.dt_s, settings)
     else:
         p, beta = momentum_and_beta(robot, q, dq, state.dt, settings.beta_method)  # eqs. 9, 43
-        r = first_order_observer_chunk(p, tau - beta, settings.k_o, state)  # eq. 46 / 67, state carried
+        r = first_order_observer_chunk(
+            p, tau - beta, joint_gains(settings, p.shape[1]), state
+        )  # eq. 46 / 67, state carried
     mu, extras, notes = apply_variant(name, r, rec, robot, settings, tau)
     frictions = (friction_note,) if friction_note else ()
     return mu, extras, (how, f"beta: {settings.beta_method} (Section III-F)", *frictions, *notes)

@@ -11,18 +11,12 @@ from collections.abc import Sequence
 import numpy as np
 
 from collide.errors import MonitorError
-from collide.monitors.base import FloatArray, MonitorSettings
+from collide.monitors.base import FloatArray, MonitorSettings, joint_gains
 
 
 def observer_gains(settings: MonitorSettings, n: int) -> FloatArray:
-    """K_O per joint, (n,): settings.k_o_joints when given, else settings.k_o for every joint."""
-    gains = getattr(settings, "k_o_joints", None)
-    if gains is None:
-        return np.full(n, float(settings.k_o))
-    out = np.asarray(gains, dtype=np.float64)
-    if out.shape != (n,):
-        raise MonitorError(f"per-joint K_O has {out.size} values, the robot {n} joints; give {n} values or one")
-    return out
+    """K_O per joint, (n,) (base.joint_gains)."""
+    return joint_gains(settings, n)
 
 
 def _as_values(key: str, value: object) -> list[float]:

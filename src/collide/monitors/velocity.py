@@ -26,6 +26,7 @@ from collide.monitors.base import (
     FloatArray,
     MonitorResult,
     MonitorSettings,
+    joint_gains,
     link_state,
     register,
 )
@@ -89,10 +90,13 @@ def velocity_residual(
     dq: FloatArray,
     tau: FloatArray,
     dt: float,
-    k_o: float,
+    k_o: float | FloatArray,
     chunk: int | None = None,
 ) -> FloatArray:
     """r of eq. 38, discretized exactly per sample (module docstring), (N, n).
+
+    k_o: one gain or (n,) per joint, K_O = diag(k_o): exp(-K_O M^-1 dt) = K^1/2 exp(-S^-1 dt) K^-1/2
+    with the symmetric S = K^-1/2 M K^-1/2 (similar matrices), so the eigendecomposition stays symmetric.
 
     Computed in chunks of `chunk` (default VELOCITY_CHUNK) intervals, the state r carried from one to the next, so the
     (chunk, n, n) arrays of M, its eigenvectors and E stay small whatever the log's length.
@@ -102,14 +106,16 @@ def velocity_residual(
     if n_samples < 2:
         return r
     u = tau - robot.inverse_dynamics(q, dq, np.zeros_like(q))  # tau - n(q, dq)
+    root = np.sqrt(np.broadcast_to(np.asarray(k_o, dtype=np.float64), (q.shape[1],)))  # K^1/2
     chunk = chunk or VELOCITY_CHUNK
     for start in range(1, n_samples, chunk):  # intervals [k-1, k], k = start..stop-1
         stop = min(start + chunk, n_samples)
         mass = robot.mass_matrices(q[start - 1 : stop])  # (k + 1, n, n)
         m_mid = 0.5 * (mass[1:] + mass[:-1])  # interval mean M_k
-        lam, vec = np.linalg.eigh(m_mid)  # M_k = V diag(lam) V^T, lam > 0
-        decay = np.exp(-k_o * dt / lam)  # eigenvalues of E_k = exp(-K_O M_k^-1 dt)
-        e = (vec * decay[:, None, :]) @ vec.transpose(0, 2, 1)  # V diag(decay) V^T
+        s_mat = m_mid / root[None, :, None] / root[None, None, :]  # S_k = K^-1/2 M_k K^-1/2
+        lam, vec = np.linalg.eigh(s_mat)  # S_k = V diag(lam) V^T, lam > 0
+        decay = np.exp(-dt / lam)  # eigenvalues of E_k = exp(-K_O M_k^-1 dt)
+        e = root[None, :, None] * ((vec * decay[:, None, :]) @ vec.transpose(0, 2, 1)) / root[None, None, :]
         ddq_mean = np.diff(dq[start - 1 : stop], axis=0) / dt
         d = (m_mid @ ddq_mean[..., None])[..., 0] - 0.5 * (u[start:stop] + u[start - 1 : stop - 1])
         b = d - (e @ d[..., None])[..., 0]  # (I - E_k) d_k
@@ -135,7 +141,7 @@ class VelocityObserver:
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
         q, dq, how = link_state(rec, settings)
         tau, note = torque_signal(rec, settings)
-        r = velocity_residual(robot, q, dq, tau, rec.dt_s, settings.k_o)
+        r = velocity_residual(robot, q, dq, tau, rec.dt_s, joint_gains(settings, robot.n))
         mu, extras, notes = apply_variant(self.name, r, rec, robot, settings, tau)
         return MonitorResult(
             self.name,
