@@ -338,3 +338,91 @@ def test_prefix_map_rules() -> None:
     assert prefix_map([f"left_panda_joint{i}" for i in range(1, 8)], panda) is not None
     assert prefix_map([f"joint_{i}" for i in range(7)], panda) is None  # digits only
     assert prefix_map([f"fr3_joint{i}" for i in range(1, 7)], panda) is None  # joint 7 missing
+
+
+# ---- degenerate logs, missing meshes, --version ----
+
+
+def test_urdf_without_package_dir_warns_about_the_meshes(tmp_path: Path) -> None:
+    urdf, share = fr3_urdf(tmp_path)
+    r = _cli("analyze", str(HIT), "--urdf", str(urdf), "--joint-names", ",".join(f"fr3_joint{i}" for i in range(1, 8)))
+    assert r.exit_code == 0, r.output
+    assert "package://example-robot-data/robots/panda_description/meshes/collision/link0.stl" in r.output
+    assert "--package-dir" in r.output
+    r = _cli("analyze", str(HIT), "--urdf", str(urdf), "--package-dir", str(share), "--quiet")
+    assert "collision mesh" not in r.output
+
+
+def _zero_effort_mcap(tmp_path: Path, hit: Any) -> Path:
+    from test_io_helpers import PANDA_JOINTS, js_msg, write_ros2_mcap
+
+    msgs = [
+        (T0 + int(t), js_msg(T0 + int(t), PANDA_JOINTS, q, dq, np.zeros(7)))
+        for t, q, dq in zip(hit.t_ns - hit.t_ns[0], hit["q"], hit["dq"])
+    ]
+    return write_ros2_mcap(tmp_path / "fake.mcap", {"/joint_states": msgs})
+
+
+def test_all_zero_effort_is_no_collision(tmp_path: Path, hit: Any) -> None:
+    """Fake hardware publishes effort 0: no '0.0 Nm collision' (the residual would be g(q)); a refusal."""
+    log = _zero_effort_mcap(tmp_path, hit)
+    r = _cli("analyze", str(log))
+    assert r.exit_code == 1
+    assert "zero in every sample" in r.output and "Traceback" not in r.output
+    r = _cli("info", str(log))
+    assert r.exit_code == 0, r.output
+    assert "zero in every sample" in r.output
+    rec = read_log(log)
+    assert "tau_m" not in rec.signals and rec.meta["zero_signals"] == {"tau_m": "/joint_states.effort"}
+
+
+def test_all_zero_header_stamps_say_so(tmp_path: Path) -> None:
+    from collide.errors import SignalError
+    from test_io_helpers import PANDA_JOINTS, rosbags_js
+
+    ts = typestore(True)
+    msgs = []
+    for i in range(50):
+        m = rosbags_js(ts, 0, PANDA_JOINTS, np.full(7, 0.01 * i), np.zeros(7), np.ones(7), True)
+        msgs.append((T0 + i * 1_000_000, m, "sensor_msgs/msg/JointState"))
+    bag = write_bag(tmp_path / "a.bag", {"/joint_states": msgs}, ts)
+    with pytest.raises(SignalError, match=r"stamps are all identical \(0 ns\).*--time log"):
+        read_log(bag, time_source="header")
+    assert read_log(bag).n_samples == 50
+
+
+def test_info_span_is_the_robot_signals_not_a_latched_topic(tmp_path: Path) -> None:
+    from test_io_helpers import PANDA_JOINTS, rosbags_js
+
+    ts = typestore(False)
+    js = [
+        (T0 + i * 1_000_000, rosbags_js(ts, T0 + i * 1_000_000, PANDA_JOINTS, np.zeros(7), np.zeros(7), np.ones(7), False),
+         "sensor_msgs/msg/JointState")
+        for i in range(1001)
+    ]  # fmt: skip
+    latched = [(0, ts.types["std_msgs/msg/String"](data="<robot/>"), "std_msgs/msg/String")]
+    bag = write_bag(tmp_path / "b2", {"/joint_states": js, "/robot_description": latched}, ts, "mcap")
+    from collide.io import inspect_log
+
+    li = inspect_log(bag)
+    assert li.duration_s == pytest.approx(1.0)
+    r = _cli("info", str(bag))
+    assert r.exit_code == 0, r.output
+    assert "1.000 s" in r.output
+
+
+def test_every_monitor_skipped_exits_1(tmp_path: Path) -> None:
+    """hit-link6 has tau_m, no tau_J / theta: link-momentum and motor-friction cannot run."""
+    for cmd in ("analyze", "compare"):
+        r = _cli(cmd, str(HIT), "-m", "link-momentum", "-m", "motor-friction")
+        assert r.exit_code == 1, (cmd, r.output)
+        assert "no monitor could run" in r.output and "needs tau_J" in r.output
+    r = _cli("compare", str(HIT), "-m", "link-momentum", "-m", "momentum")
+    assert r.exit_code == 0, r.output
+
+
+def test_version() -> None:
+    import collide
+
+    r = _cli("--version")
+    assert r.exit_code == 0 and r.output.strip() == f"collide {collide.__version__}"

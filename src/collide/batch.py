@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from collide.errors import CollideError, ConfigError, LogReadError
+from collide.errors import CollideError, ConfigError, LogReadError, MonitorError
 from collide.monitors import MONITORS, MonitorSettings, get_monitor
 from collide.thresholds_file import ThresholdsFile, load_thresholds_file
 
@@ -258,7 +258,16 @@ def analyze_recording(rec: Recording, model: RobotModel, job: AnalysisJob) -> An
 
     names = list(job.monitors) if job.monitors else [default_monitor(rec)]
     names = sorted(MONITORS) if "all" in names else list(dict.fromkeys(names))
-    return run_analysis(rec, model, names, job.settings, job.thresholds, tcp_frame=job.tcp_frame)
+    analysis = run_analysis(rec, model, names, job.settings, job.thresholds, tcp_frame=job.tcp_frame)
+    if analysis.monitors and all(m.skipped is not None for m in analysis.monitors):
+        raise MonitorError(no_monitor_ran([(m.name, m.skipped or "") for m in analysis.monitors]))
+    return analysis
+
+
+def no_monitor_ran(skipped: Sequence[tuple[str, str]]) -> str:
+    """The one-line error when every monitor asked for was skipped: each one's reason."""
+    reasons = "; ".join(f"{name}: {why}" for name, why in skipped)
+    return f"no monitor could run ({reasons}); bind the signals they need with --signal or pick other --monitor"
 
 
 def analyze_log(path: LogPath, model: RobotModel | CollideError, job: AnalysisJob) -> LogOutcome:

@@ -74,6 +74,7 @@ class RobotModel:
     link_frames: tuple[str, ...]
     urdf: Path | None = None  # the --urdf file the model came from (None: built-in)
     locked: dict[str, float] = field(default_factory=dict)  # joints locked out of the model, at these values
+    warnings: tuple[str, ...] = ()  # what loading lost (collision meshes not found), for the CLI to print
     _pool: pin.ModelPool | None = field(default=None, repr=False)
     _pool_free: pin.ModelPool | None = field(default=None, repr=False)
 
@@ -139,6 +140,7 @@ class RobotModel:
             link_frames=_link_frames(model),
             urdf=self.urdf,
             locked={**self.locked, **values},
+            warnings=self.warnings,
         )
 
     def become(self, other: RobotModel) -> None:
@@ -330,10 +332,12 @@ def load_urdf(
         model = pin.buildModelFromUrdf(str(urdf))
     except Exception as err:  # pinocchio raises plain RuntimeError/ValueError
         raise ModelError(f"cannot parse URDF '{urdf}': {err}") from err
+    warnings: list[str] = []
     try:
         collision = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION, package_dirs=dirs)
-    except (ValueError, RuntimeError):  # pinocchio: a mesh not found (ValueError) or not loadable by assimp
+    except (ValueError, RuntimeError) as err:  # pinocchio: a mesh not found (ValueError) or not loadable by assimp
         collision = None  # meshes not resolvable: dynamics still work, contact points do not
+        warnings.append(_mesh_warning(urdf, dirs, err))
     if locked_joints:
         unknown = [j for j in locked_joints if not model.existJointName(j)]
         if unknown:
@@ -352,7 +356,46 @@ def load_urdf(
         joint_names=joint_names,
         link_frames=_link_frames(model),
         urdf=urdf,
+        warnings=tuple(warnings),
     )
+
+
+def _resolves(uri: str, urdf: Path, dirs: Sequence[str]) -> bool:
+    """Whether a URDF mesh filename resolves as Pinocchio resolves it (package:// in dirs, else a path)."""
+    if uri.startswith("package://"):
+        rest = uri[len("package://") :]
+        return any((Path(d) / rest).is_file() for d in dirs)
+    path = Path(uri[len("file://") :] if uri.startswith("file://") else uri)
+    return (path if path.is_absolute() else urdf.parent / path).is_file()
+
+
+def _mesh_warning(urdf: Path, dirs: Sequence[str], err: Exception) -> str:
+    """One line: which collision mesh of the URDF was not found, and the option that fixes it."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(urdf).getroot()
+        uris = [m.get("filename", "") for c in root.iter("collision") for m in c.iter("mesh")]
+    except (ET.ParseError, OSError):
+        uris = []
+    missing = [u for u in uris if u and not _resolves(u, urdf, dirs)]
+    searched = ", ".join(dirs) or str(urdf.parent)
+    if missing:
+        first = missing[0]
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        fix = (
+            f"pass --package-dir DIR, the folder that holds '{first[len('package://') :].split('/')[0]}'"
+            if first.startswith("package://")
+            else "fix the mesh path in the URDF"
+        )
+        what = f"collision mesh '{first}'{more} not found (searched {searched})"
+    else:
+        what, fix = f"its collision meshes cannot be loaded ({_one_line(str(err))})", "check the mesh files"
+    return f"URDF '{urdf}': {what}; the model has no collision meshes, so contact points show '-': {fix}"
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())[:200]
 
 
 @lru_cache(maxsize=4)

@@ -108,8 +108,28 @@ def detail(message: str) -> None:
         err_console.print(f"[dim]{escape(message)}[/]", highlight=False, soft_wrap=True)
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from importlib import metadata
+
+        import collide
+
+        try:
+            version = metadata.version("collide")
+        except metadata.PackageNotFoundError:  # run from a source tree (PYTHONPATH=src)
+            version = collide.__version__
+        console.print(f"collide {version}", highlight=False)
+        raise typer.Exit()
+
+
+VersionOpt = Annotated[
+    bool,
+    typer.Option("--version", callback=_print_version, is_eager=True, help="Print collide's version and exit."),
+]
+
+
 @app.callback()
-def _options(quiet: QuietOpt = False, verbose: VerboseOpt = False) -> None:
+def _options(quiet: QuietOpt = False, verbose: VerboseOpt = False, version: VersionOpt = False) -> None:
     """Replay robot logs through the collision monitors of Haddadin et al. (T-RO 2017)."""
     # runs before every command: reset what an earlier invocation in this process set
     _verbosity.global_quiet, _verbosity.global_verbose = quiet, verbose

@@ -38,7 +38,7 @@ from collide.cli.options import (
     robot_name,
 )
 from collide.compare import CompareRow, Comparison, compare_monitors, comparison_csv_rows
-from collide.errors import ConfigError
+from collide.errors import ConfigError, MonitorError
 from collide.merge import MergedResults, is_result_file
 from collide.plot import plot_paths, write_comparison_plot
 from collide.report import cell, write_atomic
@@ -257,6 +257,11 @@ def compare(
         write_atomic(md_out, title + markdown_table(comparison_csv_rows(result)))
     if plot is not None:
         write_comparison_plot(result.analyses, plot, event=plot_event)
+    ran = [r for r in result.rows if not r.reference]
+    if ran and all(r.skipped is not None for r in ran):  # as analyze: nothing measured is a failure
+        from collide.batch import no_monitor_ran
+
+        raise MonitorError(no_monitor_ran([(r.name, r.skipped or "") for r in ran]))
 
 
 def merge_results(paths: list[Path], monitor: list[str] | None, json_out: Path | None,

@@ -195,6 +195,8 @@ def build_robot(
 ) -> RobotModel:
     """The robot model the options name: --urdf wins over --robot; --lock-joint locks joints of it."""
     model = load_urdf(urdf, package_dirs=package_dir or [urdf.parent]) if urdf is not None else load_robot(robot)
+    for w in model.warnings:
+        warn(w)
     return model.with_locked(parse_locks(lock_joint))
 
 

@@ -69,6 +69,12 @@ def clean(
         keep = np.concatenate(([True], ~dup))
         t_ns, values = t_ns[keep], values[keep]
         notes.append(("stamps", f"dropped {n_dup} samples with a duplicate stamp (kept the first of each)"))
+    if t_ns.shape[0] < 2 and m >= 2 and int(finite.sum()) >= 2:
+        raise SignalError(
+            f"{file}: signal '{signal}' ({source}) has {int(finite.sum())} samples but their stamps are all "
+            f"identical ({int(t_ns[0])} ns): the recorder did not stamp them (header stamps left at 0?); "
+            "read them by log time with --time log"
+        )
     if t_ns.shape[0] < 2:
         raise SignalError(
             f"{file}: signal '{signal}' ({source}) has {t_ns.shape[0]} usable samples; "

@@ -117,6 +117,12 @@ def _inspect(path: str | Path, bindings: Mapping[str, str] | None, time_source: 
                 "by default): detection delays cannot be judged from it; record at >= 1 kHz"
             )
     gaps = tuple(w for w in warnings if "gaps longer than" in w)
+    # the span is the robot's signals': latched topics (robot_description, tf_static) recorded at
+    # log time 0, or long before, would stretch it to decades
+    bound = [t for t in topics.values() if t.name in bound_topics and t.first_ns is not None]
+    if bound:
+        firsts = [t.first_ns for t in bound if t.first_ns is not None]
+        lasts = [t.last_ns for t in bound if t.last_ns is not None]
     return LogInfo(
         path=str(path),
         format=source.format,

@@ -24,6 +24,7 @@ from collide.signals import SIGNAL_NAMES, Contact, GroundTruth, Recording
 GT_TAU = "/collide/ground_truth/tau_ext"
 GT_CONTACTS = "/collide/ground_truth/contacts"
 HOLD_SIGNALS = ("collision_ref",)
+ZERO_CHECKED = ("tau_m", "tau_J")  # torque signals that are dropped when zero in every sample
 SLOW_RATE_HZ = 100.0
 TIME_SOURCES = ("log", "header")
 
@@ -288,6 +289,7 @@ def _ground_truth(
     target: tuple[str, ...],
     time_source: str,
     warnings: list[str],
+    log_joint_names: Sequence[str] | None = None,
 ) -> tuple[GroundTruth | None, dict[str, Any]]:
     meta: dict[str, Any] = {}
     if GT_TAU not in topics and GT_CONTACTS not in topics:
@@ -299,9 +301,10 @@ def _ground_truth(
             notes: list[tuple[str, str]] = []
             tt, vv = align.clean(source.path, "ground_truth.tau_ext", s.path, s.t_ns, s.values, notes)
             warnings.extend(f"signal 'ground_truth.tau_ext' ({s.path}): {note}" for _, note in notes)
-            vv = _order(
-                source.path, "ground_truth.tau_ext", Series(s.path, s.topic, tt, vv, s.names), target, len(target)
-            )
+            named = rename_joints(
+                source.path, {"gt": Series(s.path, s.topic, tt, vv, s.names)}, target, log_joint_names, []
+            )["gt"]  # the log's joint names as the robot signals' (--joint-names, a prefix)
+            vv = _order(source.path, "ground_truth.tau_ext", named, target, len(target))
             if tt[0] > t_ns[0] or tt[-1] < t_ns[-1]:
                 warnings.append("ground-truth tau_ext does not cover the whole clock; held at its ends")
             tau = align.interpolate(tt, vv, t_ns)
@@ -477,7 +480,7 @@ def read_source(
         rate_hz,
         joint_limits,
         warnings,
-        gt=lambda t, target: _ground_truth(source, topics, t, target, time_source, warnings),
+        gt=lambda t, target: _ground_truth(source, topics, t, target, time_source, warnings, log_joint_names),
         meta=_collide_meta(source),
         log_joint_names=log_joint_names,
     )
@@ -565,6 +568,17 @@ def assemble(
 ) -> Recording:
     """Clean, order, and align raw series into a Recording (shared by every reader)."""
     raw = rename_joints(file, raw, joint_names, log_joint_names, warnings)
+    # a torque read-out that is zero in every sample (fake hardware, a driver without torque sensing)
+    # would read as a collision-free 0 Nm log, or as collisions of g(q): it is dropped, with a warning
+    zero = {s: raw[s].path for s in ZERO_CHECKED if s in raw and raw[s].values.size and not raw[s].values.any()}
+    for s, path in zero.items():
+        warnings.append(
+            f"signal '{s}' ({path}) is zero in every sample (fake hardware, or a driver without a torque "
+            "read-out): not used, so no monitor reads collisions from it; bind a torque field that is filled"
+        )
+    raw = {s: r for s, r in raw.items() if s not in zero}
+    if not raw:
+        raise SignalError(f"{file}: every bound signal is zero in every sample ({', '.join(zero)}); nothing to analyse")
     order = [s for s in SIGNAL_NAMES if s in raw]
     primary = "q" if "q" in raw else order[0]
     cleaned: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -613,6 +627,8 @@ def assemble(
             full_meta[k] = v
     full_meta.update(gt_meta)
     full_meta["bindings_how"] = {s: how[s].how for s in order}
+    if zero:
+        full_meta["zero_signals"] = zero
     return Recording(
         t_ns=t_ns,
         signals=signals,

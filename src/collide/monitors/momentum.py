@@ -224,6 +224,13 @@ def default_monitor(rec: Recording) -> str:
         return "link-momentum"
     if rec.has("tau_m"):
         return "momentum"
+    zero = rec.meta.get("zero_signals")
+    if isinstance(zero, dict) and zero:
+        what = ", ".join(f"{s} ({p})" for s, p in zero.items())
+        raise MonitorError(
+            f"{rec.path or 'log'}: its torque {what} is zero in every sample, so there is no torque to analyse "
+            "(fake hardware, or a driver without a torque read-out); bind a filled field with --signal tau_m=/topic.field"
+        )
     raise MonitorError(f"{rec.path or 'log'} has neither tau_m nor tau_J; bind one with --signal tau_m=/topic.field")
 
 
