@@ -261,3 +261,32 @@ def test_disturbance_observer_is_the_velocity_observers_filter_while_moving(pand
         d = get_monitor("disturbance").run(rec, panda, MonitorSettings(k_o=k_o)).residual
         v = get_monitor("velocity").run(rec, panda, MonitorSettings(k_o=k_o)).residual
         assert np.abs(d - v).max() < 0.03 * np.abs(tau_ext).max()
+
+
+def test_kalman_gain_by_doubling_is_the_dare_solution():
+    from scipy.linalg import solve_discrete_are
+
+    from collide.monitors.kalman import random_walk_gain
+
+    dt, q, r, q_p = 1e-3, np.array([50.0**4, 20.0**4]), np.array([1.0, 0.3]), np.array([0.0, 0.5])
+    gains = random_walk_gain(q, r, q_p, dt)
+    a, c = np.array([[1.0, dt], [0.0, 1.0]]), np.array([[1.0], [0.0]])
+    for j in range(2):
+        qd = np.array([[q_p[j] * dt + q[j] * dt**3 / 3, q[j] * dt**2 / 2], [q[j] * dt**2 / 2, q[j] * dt]])
+        p = solve_discrete_are(a.T, c, qd, np.array([[r[j] / dt]]))
+        np.testing.assert_allclose(gains[j], p[:, 0] / (p[0, 0] + r[j] / dt), rtol=1e-9)
+
+
+@pytest.mark.parametrize("name", NEW)
+def test_streamed_in_time_chunks_equals_the_whole_log(panda, moving, name):
+    """The chunk protocol (monitors.base.run_monitor): state carried across chunks, the same residual."""
+    from collide.monitors.base import can_stream, run_monitor
+
+    rec, _ = moving
+    monitor, settings = get_monitor(name), MonitorSettings()
+    assert can_stream(monitor, rec, settings)
+    whole = monitor.run(rec, panda, settings).residual
+    assert np.abs(whole).max() > 1.0  # not a vacuous comparison
+    for chunk in (17, 300):
+        streamed = run_monitor(monitor, rec, panda, settings, chunk_samples=chunk).residual
+        assert np.abs(streamed - whole).max() < 1e-9, chunk

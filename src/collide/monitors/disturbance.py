@@ -25,7 +25,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from collide.monitors.base import FloatArray, MonitorResult, MonitorSettings, link_state, register
+from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, link_state, register
 from collide.monitors.common import (
     apply_variant,
     missing_link_state,
@@ -33,7 +33,7 @@ from collide.monitors.common import (
     missing_variant,
     torque_signal,
 )
-from collide.monitors.extobs import observer_gains, option_gains
+from collide.monitors.extobs import Carry, observer_gains, option_gains
 from collide.monitors.velocity import ISOLATION_CAVEAT, VELOCITY_CHUNK, linear_recursion
 from collide.robot import RobotModel
 from collide.signals import Recording
@@ -49,28 +49,38 @@ def disturbance_estimate(
     dt: float,
     gain: FloatArray,
     chunk: int | None = None,
+    carry: Carry | None = None,
 ) -> FloatArray:
     """tau_ext_hat of the disturbance observer, implicit Euler (module docstring), (N, n).
 
     gain: Y per joint (n,). In chunks of `chunk` samples (default VELOCITY_CHUNK), d carried across.
+    carry: a time chunk's state (ChunkState.carry: the last dq and d), continued and updated.
     """
     n_samples, n = q.shape
     d = np.zeros_like(q)
-    if n_samples < 2:
+    if n_samples == 0:
         return d
+    # samples before the first computed one: a log's first sample (d_0 = 0), or the previous chunk's last
+    dq_all = np.concatenate([carry["dq"][None], dq]) if carry else dq
+    d_all = np.concatenate([carry["d"][None], d]) if carry else d
+    skip = 1 if carry else 0  # index offset of q, tau in dq_all / d_all
     nle = robot.inverse_dynamics(q, dq, np.zeros_like(q))  # n = C dq + g
     eye = np.eye(n)
     chunk = chunk or VELOCITY_CHUNK
-    for start in range(1, n_samples, chunk):
-        stop = min(start + chunk, n_samples)
-        mass = robot.mass_matrices(q[start:stop])  # M_k at the sample's q (ext_observer)
+    for start in range(1, n_samples + skip, chunk):  # rows of dq_all / d_all
+        stop = min(start + chunk, n_samples + skip)
+        rows = slice(start - skip, stop - skip)  # the same samples in q, tau
+        mass = robot.mass_matrices(q[rows])  # M_k at the sample's q (ext_observer)
         m_y = mass / gain[None, None, :]  # M_k Y^-1 (columns scaled)
         e = np.asarray(np.linalg.solve(m_y + dt * eye, m_y), dtype=np.float64)  # E_k = (M_k Y^-1 + T_s I)^-1 M_k Y^-1
-        acc = np.diff(dq[start - 1 : stop], axis=0) / dt
-        delta = (mass @ acc[..., None])[..., 0] + nle[start:stop] - tau[start:stop]  # eq. 31, backward ddq
+        acc = np.diff(dq_all[start - 1 : stop], axis=0) / dt
+        delta = (mass @ acc[..., None])[..., 0] + nle[rows] - tau[rows]  # eq. 31, backward ddq
         b = delta - (e @ delta[..., None])[..., 0]  # (I - E_k) delta_k
-        d[start:stop] = linear_recursion(e, b, d[start - 1])
-    return d
+        d_all[start:stop] = linear_recursion(e, b, d_all[start - 1])
+    out = d_all[skip:]
+    if carry is not None:
+        carry.update(dq=dq[-1].copy(), d=out[-1].copy())
+    return out
 
 
 @register
@@ -88,11 +98,24 @@ class DisturbanceObserver:
             or missing_variant(rec, settings, self.name)
         )
 
+    def streams(self, rec: Recording, settings: MonitorSettings) -> bool:
+        return rec.has("q", "dq") and settings.variant == "raw"  # per-sample link state and terms
+
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
+        return self._run(rec, robot, settings, rec.dt_s, None)
+
+    def run_chunk(
+        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
+    ) -> MonitorResult:
+        return self._run(chunk, robot, settings, state.dt, state.carry)
+
+    def _run(
+        self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None
+    ) -> MonitorResult:
         q, dq, how = link_state(rec, settings)
         tau, note = torque_signal(rec, settings)
         gain = option_gains(settings, GAIN_OPTION, observer_gains(settings, robot.n))
-        r = disturbance_estimate(robot, q, dq, tau, rec.dt_s, gain)
+        r = disturbance_estimate(robot, q, dq, tau, dt, gain, carry=carry)
         mu, extras, vnotes = apply_variant(self.name, r, rec, robot, settings, tau)
         ys = ", ".join(f"{y:g}" for y in np.unique(gain))
         return MonitorResult(

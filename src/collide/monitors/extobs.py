@@ -20,10 +20,12 @@ import numpy as np
 
 from collide.monitors.base import FloatArray, MonitorSettings, link_state
 from collide.monitors.common import torque_signal
-from collide.monitors.momentum import momentum_and_beta
+from collide.monitors.momentum import momentum_and_beta, streams_momentum
 from collide.monitors.options import observer_gains, option_choice, option_float, option_gains
 from collide.robot import RobotModel
 from collide.signals import Recording
+
+Carry = dict[str, FloatArray]  # what a streamed monitor carries between time chunks (ChunkState.carry)
 
 
 def momentum_inputs(
@@ -39,33 +41,44 @@ def momentum_inputs(
     return p, tau - beta, tau, (how, note, f"beta: {settings.beta_method} (Section III-F)")
 
 
-def momentum_drive(p: FloatArray, u: FloatArray, dt: float) -> FloatArray:
+def momentum_drive(p: FloatArray, u: FloatArray, dt: float, carry: Carry | None = None) -> FloatArray:
     """w_k = (p_k - p_{k-1}) / T_s - (u_{k-1} + u_k) / 2, w_0 = 0, (N, n).
 
     The momentum observer's input (base.first_order_observer): without noise, the interval's
-    mean tau_ext, since dp/dt = u + tau_ext.
+    mean tau_ext, since dp/dt = u + tau_ext. carry: a time chunk after the first (its "p", "u" the
+    previous chunk's last samples): w_0 continues from them.
     """
     w = np.zeros_like(p)
     if p.shape[0] > 1:
         w[1:] = np.diff(p, axis=0) / dt - 0.5 * (u[1:] + u[:-1])
+    if carry and p.shape[0]:
+        w[0] = (p[0] - carry["p"]) / dt - 0.5 * (u[0] + carry["u"])
     return w
 
 
-def pole_filter(v: FloatArray, a: FloatArray) -> FloatArray:
-    """y_k = a_j y_{k-1} + v_k per column j of (N, n) v, y_{-1} = 0; a (n,) poles in (-1, 1).
+def pole_filter(v: FloatArray, a: FloatArray, y_prev: FloatArray | None = None) -> FloatArray:
+    """y_k = a_j y_{k-1} + v_k per column j of (N, n) v, y_{-1} = y_prev (zero by default); a (n,) poles in (-1, 1).
 
     One scipy lfilter call per distinct pole (one call when every joint has the same gain).
     """
     from scipy.signal import lfilter
 
     out = np.empty_like(v)
+    start = np.zeros(v.shape[1]) if y_prev is None else y_prev
     for pole in np.unique(a):
         cols = np.flatnonzero(a == pole)
-        out[:, cols] = lfilter([1.0], [1.0, -float(pole)], v[:, cols], axis=0)
+        zi = (float(pole) * start[cols])[None, :]
+        out[:, cols] = lfilter([1.0], [1.0, -float(pole)], v[:, cols], axis=0, zi=zi)[0]
     return out
 
 
+def streams_momentum_inputs(rec: Recording, settings: MonitorSettings) -> bool:
+    """True when momentum_inputs is per sample (chunks give the whole log's values): momentum.streams_momentum."""
+    return streams_momentum(rec, settings)
+
+
 __all__ = [
+    "Carry",
     "momentum_drive",
     "momentum_inputs",
     "observer_gains",
@@ -73,4 +86,5 @@ __all__ = [
     "option_float",
     "option_gains",
     "pole_filter",
+    "streams_momentum_inputs",
 ]

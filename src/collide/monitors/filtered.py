@@ -20,22 +20,32 @@ from typing import ClassVar
 
 import numpy as np
 
-from collide.monitors.base import FloatArray, MonitorResult, MonitorSettings, register
+from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, register
 from collide.monitors.common import apply_variant, missing_link_state, missing_torque, missing_variant
-from collide.monitors.extobs import momentum_inputs, observer_gains, option_gains, pole_filter
+from collide.monitors.extobs import (
+    Carry,
+    momentum_inputs,
+    observer_gains,
+    option_gains,
+    pole_filter,
+    streams_momentum_inputs,
+)
 from collide.robot import RobotModel
 from collide.signals import Recording
 
 CUTOFF_OPTION = "filtered_dynamics_cutoff"  # w [rad/s] per joint; default K_O
 
 
-def filtered_dynamics(p: FloatArray, u: FloatArray, dt: float, cutoff: FloatArray) -> FloatArray:
+def filtered_dynamics(
+    p: FloatArray, u: FloatArray, dt: float, cutoff: FloatArray, carry: Carry | None = None
+) -> FloatArray:
     """tau_ext_hat of the filtered dynamics (module docstring), (N, n).
 
-    p: (N, n) momentum; u: (N, n) tau - beta; cutoff: (n,) w [rad/s] per joint.
+    p: (N, n) momentum; u: (N, n) tau - beta; cutoff: (n,) w [rad/s] per joint. carry: a time
+    chunk's state (ChunkState.carry: the last p, u and filter output y), continued and updated.
     """
     out = np.zeros_like(p)
-    if p.shape[0] < 2:
+    if p.shape[0] == 0:
         return out
     w_t = np.tan(0.5 * cutoff * dt)  # prewarped corner, W
     a = (1.0 - w_t) / (1.0 + w_t)
@@ -44,10 +54,17 @@ def filtered_dynamics(p: FloatArray, u: FloatArray, dt: float, cutoff: FloatArra
     w_c = (2.0 / dt) * w_t
     # both filters share the pole a: one recursion on the sum of their inputs, y_k = a y_{k-1} + v_k
     v = np.empty_like(p)
-    v[0] = -u[0] - w_c * p[0]  # F_1 settled on -u_0, F_2 on p_0 (their steady outputs)
     v[1:] = k_1 * -(u[1:] + u[:-1]) + k_2 * (p[1:] + p[:-1])
-    y = pole_filter(v, a)
-    out[1:] = y[1:] + w_c * p[1:]
+    if carry:  # a later chunk: the recursion continues from the previous chunk's last sample
+        v[0] = k_1 * -(u[0] + carry["u"]) + k_2 * (p[0] + carry["p"])
+        y = pole_filter(v, a, carry["y"])
+        out[:] = y + w_c * p
+    else:
+        v[0] = -u[0] - w_c * p[0]  # F_1 settled on -u_0, F_2 on p_0 (their steady outputs)
+        y = pole_filter(v, a)
+        out[1:] = y[1:] + w_c * p[1:]  # the estimate is 0 at the first sample
+    if carry is not None:
+        carry.update(p=p[-1].copy(), u=u[-1].copy(), y=y[-1].copy())
     return out
 
 
@@ -66,10 +83,23 @@ class FilteredDynamicsObserver:
             or missing_variant(rec, settings, self.name)
         )
 
+    def streams(self, rec: Recording, settings: MonitorSettings) -> bool:
+        return streams_momentum_inputs(rec, settings)
+
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
+        return self._run(rec, robot, settings, rec.dt_s, None)
+
+    def run_chunk(
+        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
+    ) -> MonitorResult:
+        return self._run(chunk, robot, settings, state.dt, state.carry)
+
+    def _run(
+        self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None
+    ) -> MonitorResult:
         p, u, tau, notes = momentum_inputs(rec, robot, settings)
         cutoff = option_gains(settings, CUTOFF_OPTION, observer_gains(settings, robot.n))
-        r = filtered_dynamics(p, u, rec.dt_s, cutoff)
+        r = filtered_dynamics(p, u, dt, cutoff, carry)
         mu, extras, vnotes = apply_variant(self.name, r, rec, robot, settings, tau)
         cut = ", ".join(f"{c:g}" for c in np.unique(cutoff))
         return MonitorResult(

@@ -28,18 +28,18 @@ from __future__ import annotations
 from typing import ClassVar
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
 from collide.errors import MonitorError
-from collide.monitors.base import FloatArray, MonitorResult, MonitorSettings, register
+from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, register
 from collide.monitors.common import apply_variant, missing_link_state, missing_torque, missing_variant
 from collide.monitors.extobs import (
+    Carry,
     momentum_drive,
     momentum_inputs,
     observer_gains,
     option_choice,
     option_gains,
-    pole_filter,
+    streams_momentum_inputs,
 )
 from collide.robot import RobotModel
 from collide.signals import Recording
@@ -59,38 +59,76 @@ def white_gain(q: FloatArray, r: FloatArray, dt: float) -> FloatArray:
     return gain
 
 
+SDA_STEPS = 60  # doubling steps at most; each squares the contraction, ~10-20 reach round-off
+
+
 def random_walk_gain(q: FloatArray, r: FloatArray, q_p: FloatArray, dt: float) -> FloatArray:
     """Steady Kalman gains (n, 2), (k_1 on p, k_2 on d), of the (p, d) model (module docstring).
 
+    The a priori covariance P solves the filter DARE P = A P A^T - A P C^T (C P C^T + R)^-1 C P A^T + Q;
+    here by the structured doubling algorithm, all joints' 2x2 equations at once (batched):
+    A_0 = A^T, G_0 = C^T R^-1 C, H_0 = Q; W = (I + G H)^-1; A <- A W A, G <- G + A W G A^T,
+    H <- H + A^T H W A; H -> P quadratically (scipy's solve_discrete_are gives the same P, one
+    joint at a time, 50-100 ms per joint on this machine).
+
     Raises:
-        MonitorError: the Riccati equation has no stabilizing solution for these noises.
+        MonitorError: no converged, positive solution for these noises.
     """
-    a = np.array([[1.0, dt], [0.0, 1.0]])
-    c = np.array([[1.0], [0.0]])  # C^T
-    out = np.empty((q.shape[0], 2))
-    for j in range(q.shape[0]):  # n 2x2 Riccati equations
-        qd = np.array([[q_p[j] * dt + q[j] * dt**3 / 3.0, q[j] * dt**2 / 2.0], [q[j] * dt**2 / 2.0, q[j] * dt]])
-        try:
-            p = solve_discrete_are(a.T, c, qd, np.array([[r[j] / dt]]))
-        except (ValueError, np.linalg.LinAlgError) as err:
-            raise MonitorError(
-                f"kalman: no steady state for joint {j + 1} with q={q[j]:g}, r={r[j]:g}: {err}"
-            ) from None
-        out[j] = p[:, 0] / (p[0, 0] + r[j] / dt)
-    return out
+    n = q.shape[0]
+    a = np.broadcast_to(np.array([[1.0, 0.0], [dt, 1.0]]), (n, 2, 2)).copy()  # A^T of A = [[1, dt], [0, 1]]
+    g = np.zeros((n, 2, 2))
+    g[:, 0, 0] = dt / r  # C^T R^-1 C with R = r / T_s
+    h = np.empty((n, 2, 2))  # Q: white noise of densities q_p, q through A over T_s
+    h[:, 0, 0] = q_p * dt + q * dt**3 / 3.0
+    h[:, 0, 1] = h[:, 1, 0] = q * dt**2 / 2.0
+    h[:, 1, 1] = q * dt
+    eye = np.eye(2)
+    done = False
+    for _ in range(SDA_STEPS):
+        w = np.linalg.inv(eye + g @ h)
+        a_t = a.transpose(0, 2, 1)
+        h_next = h + a_t @ h @ w @ a
+        g = g + a @ w @ g @ a_t
+        a = a @ w @ a
+        done = bool(np.abs(h_next - h).max() <= 1e-14 * np.abs(h_next).max())
+        h = h_next
+        if done:
+            break
+    if not (done and np.all(np.isfinite(h)) and np.all(h[:, 0, 0] > 0)):
+        raise MonitorError(f"kalman: no steady state for q={q.tolist()}, r={r.tolist()}; give positive, finite noises")
+    gains: FloatArray = h[:, :, 0] / (h[:, 0, 0] + r / dt)[:, None]
+    return gains
 
 
-def kalman_estimate(w: FloatArray, dt: float, model: str, q: FloatArray, r: FloatArray, q_p: FloatArray) -> FloatArray:
-    """d_hat (N, n) of the steady-state filter on the drive w (N, n) (module docstring)."""
+def kalman_estimate(
+    w: FloatArray,
+    dt: float,
+    model: str,
+    q: FloatArray,
+    r: FloatArray,
+    q_p: FloatArray,
+    carry: Carry | None = None,
+) -> FloatArray:
+    """d_hat (N, n) of the steady-state filter on the drive w (N, n) (module docstring).
+
+    carry: a time chunk's state (ChunkState.carry "zi": each joint's filter state), continued and updated.
+    """
     from scipy.signal import lfilter
 
     if model == "white":
         gain = white_gain(q, r, dt)
-        return pole_filter(gain * w, 1.0 - gain)  # d_k = (1 - K) d_{k-1} + K w_k
-    gains = random_walk_gain(q, r, q_p, dt)
+        num, den = gain[:, None], np.stack([np.ones_like(gain), gain - 1.0], axis=1)  # d_k = (1 - K) d_k-1 + K w_k
+    else:
+        k_1, k_2 = random_walk_gain(q, r, q_p, dt).T
+        num = (k_2 * dt)[:, None]
+        den = np.stack([np.ones_like(k_1), k_1 + k_2 * dt - 2.0, 1.0 - k_1], axis=1)
     out = np.empty_like(w)
-    for j, (k_1, k_2) in enumerate(gains):
-        out[:, j] = lfilter([k_2 * dt], [1.0, k_1 + k_2 * dt - 2.0, 1.0 - k_1], w[:, j])
+    zi = carry["zi"] if carry else np.zeros((w.shape[1], den.shape[1] - 1))
+    zf = np.empty_like(zi)
+    for j in range(w.shape[1]):  # n IIR filters, each over all samples
+        out[:, j], zf[j] = lfilter(num[j], den[j], w[:, j], zi=zi[j])
+    if carry is not None:
+        carry["zi"] = zf
     return out
 
 
@@ -109,14 +147,30 @@ class KalmanObserver:
             or missing_variant(rec, settings, self.name)
         )
 
+    def streams(self, rec: Recording, settings: MonitorSettings) -> bool:
+        return streams_momentum_inputs(rec, settings)
+
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
+        return self._run(rec, robot, settings, rec.dt_s, None)
+
+    def run_chunk(
+        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
+    ) -> MonitorResult:
+        return self._run(chunk, robot, settings, state.dt, state.carry)
+
+    def _run(
+        self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None
+    ) -> MonitorResult:
         model = option_choice(settings, MODEL_OPTION, MODELS)
         k_o = observer_gains(settings, robot.n)
         r = option_gains(settings, R_OPTION, np.ones(robot.n))
         q = option_gains(settings, Q_OPTION, r * k_o ** (4 if model == "random-walk" else 2))
         q_p = option_gains(settings, QP_OPTION, np.zeros(robot.n), strict=False)
         p, u, tau, notes = momentum_inputs(rec, robot, settings)
-        d_hat = kalman_estimate(momentum_drive(p, u, rec.dt_s), rec.dt_s, model, q, r, q_p)
+        w = momentum_drive(p, u, dt, carry)
+        d_hat = kalman_estimate(w, dt, model, q, r, q_p, carry)
+        if carry is not None and p.shape[0]:
+            carry.update(p=p[-1].copy(), u=u[-1].copy())
         mu, extras, vnotes = apply_variant(self.name, d_hat, rec, robot, settings, tau)
         if model == "white":
             how = "white disturbance: the first-order momentum observer with K_O = -ln(1 - K)/T_s ~ sqrt(q/r)"

@@ -27,9 +27,16 @@ from typing import ClassVar
 
 import numpy as np
 
-from collide.monitors.base import FloatArray, MonitorResult, MonitorSettings, register
+from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, register
 from collide.monitors.common import apply_variant, missing_link_state, missing_torque, missing_variant
-from collide.monitors.extobs import momentum_inputs, observer_gains, option_float, option_gains
+from collide.monitors.extobs import (
+    Carry,
+    momentum_inputs,
+    observer_gains,
+    option_float,
+    option_gains,
+    streams_momentum_inputs,
+)
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -46,10 +53,12 @@ def sliding_mode(
     dt: float,
     gains: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
     boundary: float,
+    carry: Carry | None = None,
 ) -> FloatArray:
     """sigma (N, n) of the super-twisting observer (module docstring); p, u = tau - beta (N, n).
 
-    gains: (T_1, S_1, T_2, S_2), each (n,).
+    gains: (T_1, S_1, T_2, S_2), each (n,). carry: a time chunk's state (ChunkState.carry: p_hat
+    and sigma after the previous chunk's last sample), continued and updated.
     """
     t_1, s_1, t_2, s_2 = (np.asarray(g, dtype=np.float64) * dt for g in gains)  # times T_s once
     n_samples, n = p.shape
@@ -60,9 +69,13 @@ def sliding_mode(
     # drive_k = u_k T_s - (p_k+1 - p_k); e_0 = 0 (ext_observer starts p_hat = p), sigma_0 = 0
     drive = u * dt
     drive[:-1] -= np.diff(p, axis=0)
+    drive[-1] += p[-1]  # the last step leaves p_hat itself in e (the next p is the next chunk's)
     keep = 1.0 - t_2
     inv_b = 1.0 / boundary if boundary > 0 else 0.0
     e, sigma, s, w, e_next = (np.zeros(n) for _ in range(5))
+    if carry:
+        e = carry["p_hat"] - p[0]
+        sigma = carry["sigma"].copy()
     for k in range(n_samples):  # nonlinear: one step per sample, vectorised over joints, no temporaries
         out[k] = sigma
         if boundary > 0:
@@ -84,6 +97,8 @@ def sliding_mode(
         np.multiply(s, s_1, out=w)
         sigma -= w
         e, e_next = e_next, e
+    if carry is not None:
+        carry.update(p_hat=e.copy(), sigma=sigma.copy())  # e holds p_hat after the last step
     return out
 
 
@@ -102,7 +117,20 @@ class SlidingModeObserver:
             or missing_variant(rec, settings, self.name)
         )
 
+    def streams(self, rec: Recording, settings: MonitorSettings) -> bool:
+        return streams_momentum_inputs(rec, settings)
+
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
+        return self._run(rec, robot, settings, rec.dt_s, None)
+
+    def run_chunk(
+        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
+    ) -> MonitorResult:
+        return self._run(chunk, robot, settings, state.dt, state.carry)
+
+    def _run(
+        self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None
+    ) -> MonitorResult:
         n = robot.n
         k_o = observer_gains(settings, n)
         s_1 = option_gains(settings, S1_OPTION, np.full(n, DEFAULT_S1), strict=False)
@@ -111,7 +139,7 @@ class SlidingModeObserver:
         t_2 = option_gains(settings, T2_OPTION, 2.0 * k_o, strict=False)
         boundary = option_float(settings, BOUNDARY_OPTION, DEFAULT_BOUNDARY, strict=False)
         p, u, tau, notes = momentum_inputs(rec, robot, settings)
-        sigma = sliding_mode(p, u, rec.dt_s, (t_1, s_1, t_2, s_2), boundary)
+        sigma = sliding_mode(p, u, dt, (t_1, s_1, t_2, s_2), boundary, carry)
         mu, extras, vnotes = apply_variant(self.name, sigma, rec, robot, settings, tau)
         layer = f"tanh(e/{boundary:g})" if boundary > 0 else "sign(e)"
         return MonitorResult(
