@@ -90,3 +90,17 @@ def test_monitors_that_cannot_stream_run_whole(logs: dict[str, Path], panda) -> 
     assert not can_stream(get_monitor("momentum"), rec, MonitorSettings(beta_method="ne-fd"))
     a = run_monitor(get_monitor("momentum"), rec, panda, hp, chunk_samples=37)
     np.testing.assert_array_equal(a.residual, get_monitor("momentum").run(rec, panda, hp).residual)
+
+
+def test_a_topic_read_again_after_its_blocks_were_released_gives_the_same_series(logs: dict[str, Path]) -> None:
+    from collide.io.mcap_reader import McapSource
+    from collide.io.paths import parse_path
+
+    src = McapSource(str(logs["flexible"]))
+    topic = next(t for t, info in src.topics().items() if info.is_joint_state)
+    assert all(c.blocks for c in src._ensure({topic}).values() if c.topic == topic)  # the fast path's arrays
+    both = src.read([parse_path(f"{topic}.position"), parse_path(f"{topic}.velocity")], "log")
+    assert all(c.blocks == [] for c in src._channels.values() if c.topic == topic)  # released
+    again = src.read([parse_path(f"{topic}.velocity")], "log")  # scans the file again
+    assert again[0].values.shape == both[1].values.shape and np.array_equal(again[0].values, both[1].values)
+    assert np.array_equal(again[0].t_ns, both[1].t_ns) and np.abs(both[1].values).max() > 0

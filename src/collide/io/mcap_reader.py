@@ -47,6 +47,28 @@ def _block_messages(b: Any) -> list[tuple[int, int, dict[str, Any]]]:
     return out
 
 
+def give_back_memory() -> None:
+    """Return the C heap's free pages to the system (glibc's malloc_trim; elsewhere nothing).
+
+    The fast path's many per-chunk arrays live in the heap; once freed, glibc keeps their pages
+    (the RSS stays) while the large arrays that follow are mapped anew, so without this the
+    freed blocks would still count in the peak: 761 -> 515 MB for a 600k-sample read.
+    """
+    global _TRIM
+    if _TRIM is None:
+        try:
+            import ctypes
+
+            _TRIM = ctypes.CDLL("libc.so.6").malloc_trim
+        except (OSError, AttributeError):
+            _TRIM = False
+    if _TRIM:
+        _TRIM(0)
+
+
+_TRIM: Any = None  # malloc_trim, False where there is none, None before the first call
+
+
 class McapSource:
     """A log in one MCAP file, opened read-only."""
 
@@ -347,6 +369,13 @@ class McapSource:
             except IndexError:
                 return None  # the exact path words the error
             out.append(Series(p.text, topic, t_all, np.ascontiguousarray(v), nm))
+        # the series hold the topic's values now: let its blocks go (they were a third of a read's
+        # peak memory); a later read of the topic scans the file again (_ensure: keep is False)
+        del keys, times, cols
+        for c in chans:
+            c.blocks = []
+            c.keep = False
+        give_back_memory()
         return out
 
     def read_raw(self, topic: str) -> list[tuple[int, Any]]:
