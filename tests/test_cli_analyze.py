@@ -31,7 +31,10 @@ def _check_contract(doc: dict, n_joints: int = 7) -> None:
             assert e["t_end_s"] is None or e["t_end_s"] >= e["t_detect_s"]
             assert all(isinstance(j, int) and 1 <= j <= n_joints for j in e["joints"])
             assert isinstance(e["link"], str) and isinstance(e["link_index"], int)
-            assert e["link_index"] == max(e["joints"])  # eq. 58
+            # eq. 58: the highest joint the contact changed (baseline rule) or that crossed its threshold
+            assert e["isolation_rule"] in ("baseline", "threshold")
+            assert all(isinstance(j, int) and 1 <= j <= n_joints for j in e["joints_changed"])
+            assert e["link_index"] == max(e["joints"] + e["joints_changed"])
             assert len(e["peak_residual_nm"]) == n_joints
             for key in ("force_world_n", "contact_point_world_m"):
                 assert e[key] is None or (len(e[key]) == 3 and all(isinstance(v, float) for v in e[key]))

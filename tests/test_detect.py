@@ -6,12 +6,17 @@ import numpy as np
 import pytest
 
 from collide.detect import (
+    AUTO_MIN_NM,
     Thresholds,
     auto_thresholds,
+    auto_thresholds_for,
     detect_events,
+    isolate_link,
     score_events,
+    startup_s,
 )
 from collide.signals import Contact, GroundTruth
+from collide.thresholds_file import ThresholdsFile
 
 DT = 1e-3
 
@@ -33,8 +38,8 @@ def _residual(n=3000, seed=0):
 def test_auto_thresholds_ignore_contacts_and_sit_above_noise():
     _, mu = _residual()
     th = auto_thresholds(mu, floor=0.5)
-    # 6 sigma of 0.05 Nm noise plus the 0.5 Nm floor; contacts (10 % of samples) barely move it
-    assert np.all(th.values > 0.5 + 5 * 0.05) and np.all(th.values < 0.5 + 7.5 * 0.05)
+    # AUTO_SIGMAS (7) sigma of 0.05 Nm noise plus the 0.5 Nm floor; contacts (10 % of samples) barely move it
+    assert np.all(th.values > 0.5 + 6 * 0.05) and np.all(th.values < 0.5 + 8.5 * 0.05)
 
 
 def test_events_isolate_the_colliding_link_eq58():
@@ -119,3 +124,126 @@ def test_lag_counts_from_when_the_true_torque_exceeds_the_threshold():
     assert score.delay_ms_median == pytest.approx(50.0, abs=1.5)  # 1 Nm of 5 reached at 40 ms, +10
     assert score.lag_ms_median == pytest.approx(10.0, abs=1.5)
     assert score.contacts[0].visible is True
+
+
+# ---- start-up, per-joint floors, hysteresis, minimum duration, baseline isolation ----
+
+
+def test_observer_start_up_raises_no_event_with_the_automatic_thresholds():
+    """r(0) = 0 (eq. 46) against a band around the log's offset: the first 5/K_O are left out."""
+    k_o, rng = 50.0, np.random.default_rng(1)
+    t = np.arange(2000) * DT
+    offset = np.array([2.0, -1.5, 0.8, 1.0, 0.4, -0.3, 0.2])
+    mu = offset * (1.0 - np.exp(-k_o * t))[:, None] + rng.normal(0, 0.02, (2000, 7))
+    plain = detect_events(t, mu, auto_thresholds_for(mu, "Nm", 0.5))
+    assert plain and plain[0].t_detect_s == 0.0  # what the rule without a start-up reported
+    th = auto_thresholds_for(mu, "Nm", 0.5, t_s=t, k_o=k_o)
+    assert th.settle_s == pytest.approx(5.0 / k_o)
+    assert detect_events(t, mu, th, k_o=k_o) == []
+
+
+def test_start_up_is_at_least_a_few_samples_on_a_slow_log():
+    assert startup_s(50.0, 1e-3) == pytest.approx(0.1)
+    assert startup_s(50.0, 0.1) == pytest.approx(0.5)  # 10 Hz: five samples, not half of one
+
+
+def test_a_file_without_start_up_still_leaves_it_out(tmp_path):
+    path = tmp_path / "th.toml"
+    path.write_text('[monitors."momentum"]\nthreshold = [1, 1, 1, 1, 1, 1, 1]\n')
+    t = np.arange(500) * DT
+    tfile = ThresholdsFile.load(path)
+    th = tfile.thresholds_for("momentum", np.zeros((500, 7)), "Nm", 0.5, t_s=t, k_o=25.0)
+    assert th.settle_s == pytest.approx(0.2)
+
+
+def test_each_joint_gets_its_own_floor_and_a_noise_free_log_does_not_alarm():
+    rng = np.random.default_rng(2)
+    mu = rng.normal(0, 1.0, (3000, 7)) * np.array([0.5, 0.5, 0.2, 0.2, 0.02, 0.02, 0.0])
+    mu[:, 6] = 1e-13 * rng.standard_normal(3000)  # round-off only
+    th = auto_thresholds_for(mu, "Nm", 0.5, np.full(7, 87.0))
+    assert th.values[6] == pytest.approx(AUTO_MIN_NM, rel=1e-6)  # the absolute minimum
+    assert th.values[4] < 0.3 < th.values[0]  # from each joint's spread, not 1.74 Nm on all
+    t = np.arange(3000) * DT
+    assert detect_events(t, mu, th) == []
+    old = auto_thresholds_for(mu, "Nm", 0.5, np.full(7, 87.0), per_joint_floor=False)
+    assert np.all(old.values >= 1.74)
+
+
+def _chattering(n=3000):
+    """A push whose residual dips below epsilon = 1 three times for 60 ms, staying above 0.5."""
+    t = np.arange(n) * DT
+    mu = np.zeros((n, 7))
+    push = (t >= 1.0) & (t < 1.8)
+    mu[push, 0] = 1.5
+    for t0 in (1.15, 1.35, 1.55):
+        mu[(t >= t0) & (t < t0 + 0.06), 0] = 0.7
+    return t, mu
+
+
+def test_hysteresis_keeps_a_chattering_push_one_event_from_its_first_crossing():
+    t, mu = _chattering()
+    th = Thresholds(np.ones(7), "test")
+    plain = detect_events(t, mu, th, release_fraction=1.0, hold_s=0.0, min_duration_s=0.0)
+    assert len(plain) == 4
+    (one,) = detect_events(t, mu, th)
+    assert one.t_detect_s == plain[0].t_detect_s == pytest.approx(1.0)
+    assert one.t_end_s == pytest.approx(1.799)
+
+
+def test_release_needs_the_hold_time_below_the_release_level():
+    t = np.arange(3000) * DT
+    mu = np.zeros((3000, 7))
+    mu[(t >= 1.0) & (t < 1.2), 0] = 2.0
+    mu[(t >= 1.2) & (t < 1.26), 0] = 0.2  # below release for 60 ms > HOLD_S: released
+    mu[(t >= 1.26) & (t < 1.4), 0] = 2.0  # over threshold again (merging off)
+    events = detect_events(t, mu, Thresholds(np.ones(7), "test"), merge_gap_s=0.0)
+    assert len(events) == 2
+    events = detect_events(t, mu, Thresholds(np.ones(7), "test"), merge_gap_s=0.0, hold_s=0.1)
+    assert len(events) == 1
+
+
+def test_events_shorter_than_the_minimum_duration_are_dropped():
+    t = np.arange(1000) * DT
+    mu = np.zeros((1000, 7))
+    mu[500:503, 2] = 5.0  # 3 ms spike
+    th = Thresholds(np.ones(7), "test")
+    assert detect_events(t, mu, th) == []
+    (spike,) = detect_events(t, mu, th, min_duration_s=0.0)
+    assert spike.t_detect_s == pytest.approx(0.5)
+    mu[600:610, 2] = 5.0  # 10 ms: kept
+    assert [e.i_detect for e in detect_events(t, mu, th)] == [600]
+
+
+def _model_error_and_a_distal_push(n=3000, seed=3):
+    """A slowly varying model error of +-3 Nm on joints 1-4 (thresholds must cover it), noise
+    0.02 Nm, and a push on link 7 at 1.5 s changing joints 1-4 by 4 Nm and joints 5-7 by 0.6 Nm."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * DT
+    mu = rng.normal(0, 0.02, (n, 7))
+    mu[:, :4] += 3.0 * np.sin(2 * np.pi * 0.3 * t)[:, None]
+    mu[:, 4:] += 0.4 * np.sin(2 * np.pi * 0.2 * t)[:, None]  # friction-like: with the push still under 1.2 Nm
+    rise = np.clip((t - 1.5) / 0.05, 0, 1) * (t < 1.9)
+    mu += rise[:, None] * np.array([4.0, -4.0, 4.0, 4.0, 0.6, -0.6, 0.6])
+    return t, mu
+
+
+def test_isolation_from_the_change_finds_a_distal_link_that_the_thresholds_miss():
+    t, mu = _model_error_and_a_distal_push()
+    th = Thresholds(np.array([4.0, 4.0, 4.0, 4.0, 1.2, 1.2, 1.2]), "test")
+    (by_threshold,) = detect_events(t, mu, th, isolation="threshold")
+    assert by_threshold.link_index == 4 and by_threshold.isolation == "threshold"  # eq. 58 on the raw mu
+    (ev,) = detect_events(t, mu, th)
+    assert ev.link_index == 7 and ev.isolation == "baseline" and ev.joints_changed == (1, 2, 3, 4, 5, 6, 7)
+    assert ev.t_detect_s == by_threshold.t_detect_s  # isolation does not move the detection
+
+
+def test_joints_above_the_contact_stay_unchanged_eq57():
+    t, mu = _model_error_and_a_distal_push()
+    mu[:, 4:] -= np.clip((t - 1.5) / 0.05, 0, 1)[:, None] * (t < 1.9)[:, None] * np.array([0.6, -0.6, 0.6])
+    changed = isolate_link(t, mu, 1520, 1850, 50.0)
+    assert changed == (1, 2, 3, 4)
+
+
+def test_isolation_without_a_baseline_falls_back_to_the_thresholds():
+    t = np.arange(1000) * DT
+    assert isolate_link(t, np.zeros((1000, 7)), 40, 200, 50.0) is None  # 3/K_O = 60 samples before it

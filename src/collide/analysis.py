@@ -107,13 +107,16 @@ def run_analysis(
         mu = result.residual
         # the robot's own estimate takes the file's thresholds only where the file gives some
         if tfile is None:
-            thresholds = auto_thresholds_for(mu, result.unit, result.threshold_floor, robot.effort_limit)
+            thresholds = auto_thresholds_for(
+                mu, result.unit, result.threshold_floor, robot.effort_limit, t_s=t_s, k_o=settings.k_o
+            )
         else:
             thresholds = tfile.thresholds_for(
-                name, mu, result.unit, result.threshold_floor, robot.effort_limit, required=name != REFERENCE
-            )
+                name, mu, result.unit, result.threshold_floor, robot.effort_limit,
+                required=name != REFERENCE, t_s=t_s, k_o=settings.k_o,
+            )  # fmt: skip
         isolates = result.isolates and result.per_joint
-        events = detect_events(t_s, mu, thresholds, isolates=isolates)
+        events = detect_events(t_s, mu, thresholds, isolates=isolates, k_o=settings.k_o)
         contacts: list[EventEstimate | None] = [None] * len(events)
         if isolate_contacts and isolates and events:
             # contact point and force of each isolated event (Sections IV-B, IV-C)

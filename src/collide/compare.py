@@ -277,12 +277,14 @@ def classify_contact(robot: RobotModel, rec: Recording, contact: Contact) -> Con
 # ---- running ----
 
 
-def _thresholds(tfile: ThresholdsFile | None, name: str, result: MonitorResult, robot: RobotModel) -> Thresholds:
-    """The file's thresholds for this monitor when it lists them, else the automatic rule."""
+def _thresholds(
+    tfile: ThresholdsFile | None, name: str, result: MonitorResult, robot: RobotModel, rec: Recording, k_o: float
+) -> Thresholds:
+    """The file's thresholds for this monitor when it lists them, else the automatic rule (start-up left out)."""
     mu, unit, floor = result.residual, result.unit, result.threshold_floor
     if tfile is None:
-        return auto_thresholds_for(mu, unit, floor, robot.effort_limit)
-    return tfile.thresholds_for(name, mu, unit, floor, robot.effort_limit, required=False)
+        return auto_thresholds_for(mu, unit, floor, robot.effort_limit, t_s=rec.t_s, k_o=k_o)
+    return tfile.thresholds_for(name, mu, unit, floor, robot.effort_limit, required=False, t_s=rec.t_s, k_o=k_o)
 
 
 @dataclass
@@ -303,7 +305,7 @@ class _Acc:
     notes: list[str] = field(default_factory=list)
 
     def add_result(self, rec: Recording, result: MonitorResult, thr: Thresholds,
-                   classes: Sequence[ContactClass]) -> tuple[list[Event], Score | None]:  # fmt: skip
+                   classes: Sequence[ContactClass], k_o: float = 50.0) -> tuple[list[Event], Score | None]:  # fmt: skip
         """Count one log's run: its samples, thresholds, events, and their score against ground truth.
 
         Returns the events and the score (None without ground truth)."""
@@ -313,7 +315,7 @@ class _Acc:
         self.isolates = result.isolates and result.per_joint
         self.notes.extend(result.notes)
         self.thresholds.add(thr.source)
-        events = detect_events(rec.t_s, result.residual, thr, isolates=self.isolates)
+        events = detect_events(rec.t_s, result.residual, thr, isolates=self.isolates, k_o=k_o)
         self.events += len(events)
         score = None
         if rec.ground_truth is not None:
@@ -444,14 +446,14 @@ def compare_monitors(
                 continue
             seconds = time.perf_counter() - start
             acc.seconds += seconds
-            thr = _thresholds(tfile, monitor.name, result, robot)
-            events, score = acc.add_result(rec, result, thr, classes)
+            thr = _thresholds(tfile, monitor.name, result, robot, rec, settings.k_o)
+            events, score = acc.add_result(rec, result, thr, classes, settings.k_o)
             reports.append(_report(monitor.name, result, thr, events, score, seconds, robot))
         if rec.has(REFERENCE_ROW):
             note = f"from {rec.sources.get(REFERENCE_ROW, 'the log')}"
             result = MonitorResult(REFERENCE_ROW, rec[REFERENCE_ROW], notes=(note,))
-            thr = _thresholds(tfile, REFERENCE_ROW, result, robot)
-            events, score = ref_acc.add_result(rec, result, thr, classes)
+            thr = _thresholds(tfile, REFERENCE_ROW, result, robot, rec, settings.k_o)
+            events, score = ref_acc.add_result(rec, result, thr, classes, settings.k_o)
             reports.append(_report(REFERENCE_ROW, result, thr, events, score, 0.0, robot))
         if keep_analyses:
             analyses.append(Analysis(recording=rec, robot=robot.name, monitors=tuple(reports)))

@@ -4,12 +4,31 @@ Thresholds are per residual column. They come from a TOML file (calibrated on co
 motion, eq. 54: epsilon = mu_max + epsilon_safe; collide.thresholds_file reads and writes it),
 or, without one, from the log itself by a robust rule that the contacts cannot inflate (see
 auto_thresholds).
+
+Start-up. Every observer starts at r(0) = 0 (eq. 46) and reaches the residual's offset after a
+few 1/K_O; the first startup_s(k_o, dt) = max(5 / K_O, 5 samples) of a log are never tested,
+whatever the thresholds' origin, so no event starts there.
+
+Events (detect_events). An event starts at the first sample where some |mu_i - c_i| > eps_i
+(t_detect_s: the first crossing, eq. 54). It ends only once every |mu_i - c_i| has stayed below
+the release level RELEASE_FRACTION * eps_i for HOLD_S (hysteresis), and events shorter than
+MIN_EVENT_S are dropped (a noise spike). Neither moves t_detect_s.
+
+Isolation (eq. 58, isolate_link). i_c = max{i : joint i changed, or over its threshold during
+the event (a second contact)}, where "changed" compares the
+residual with its own pre-event baseline: |mu_i - b_i| > ISOLATION_SIGMAS * s_i + ISOLATION_MIN,
+with b_i the median and s_i = 1.4826 MAD of mu_i over BASELINE_S before the rise (ending 3/K_O
+before the detection), the change taken over the event's first 3/K_O + ISOLATION_WINDOW_S.
+A model error (friction, a heavier hand) shifts mu_i by a slowly varying offset that the
+baseline removes, while the thresholds have to stay above it; a push on link 6 or 7 changes
+mu_5..7 by 0.5-1 Nm, below the thresholds but far above those joints' noise.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -20,10 +39,28 @@ FloatArray = npt.NDArray[np.float64]
 
 # Auto thresholds: |mu - median| > AUTO_SIGMAS * 1.4826 * MAD + epsilon_safe, per column, with
 # epsilon_safe = max(the monitor's floor, AUTO_EFFORT_FRACTION * effort limit) for joint torques.
-AUTO_SIGMAS = 6.0
+AUTO_SIGMAS = 7.0
 AUTO_EFFORT_FRACTION = 0.02
+# The absolute minimum of the automatic rule's epsilon_safe for Nm residuals: a noise-free log
+# must not alarm on round-off (the per-joint spread, from the log, sits above it).
+AUTO_MIN_NM = 0.05
+# The observer start-up left out of every log: max(STARTUP_TIME_CONSTANTS / k_O, STARTUP_MIN_SAMPLES).
+STARTUP_TIME_CONSTANTS = 5.0
+STARTUP_MIN_SAMPLES = 5
 # Events closer than this are one event (a residual hovering at the threshold).
 MERGE_GAP_S = 0.05
+# Hysteresis: an event ends when every |mu_i - c_i| < RELEASE_FRACTION * eps_i for HOLD_S.
+RELEASE_FRACTION = 0.5
+HOLD_S = 0.02
+# Events shorter than this (samples from the first crossing to the last above the release
+# level, times the period) are dropped.
+MIN_EVENT_S = 0.005
+# Baseline-relative isolation (eq. 58), see the module docstring.
+ISOLATION_SIGMAS = 6.0
+ISOLATION_MIN = 0.2
+BASELINE_S = 0.1
+ISOLATION_WINDOW_S = 0.0
+MIN_BASELINE_SAMPLES = 10
 # A detection may precede the true onset by this much (interpolation of the log clock).
 ONSET_TOLERANCE_S = 0.002
 # A detection still counts for a contact this long after the contact ended (decay 1/k_O).
@@ -53,9 +90,12 @@ class Event:
     """One detected collision: samples i_detect..i_end (inclusive) over threshold (merged).
 
     joints: 1-based joints whose |mu_i| exceeded epsilon_i during the event.
-    link_index: colliding link i_c = max{i : |mu_i| > epsilon_i} (eq. 58); 0 if not isolable.
+    link_index: colliding link i_c (eq. 58) by isolate_link; 0 if not isolable.
     peak_residual: max |mu_i| over the event, one value per column.
     t_end_s is None when the log ends during the event.
+    joints_changed: 1-based joints whose residual left its pre-event baseline (isolate_link).
+    isolation: the rule that gave link_index: "baseline" or "threshold" (no baseline before
+        the event: i_c = max joints, eq. 58 as written).
     """
 
     t_detect_s: float
@@ -65,6 +105,8 @@ class Event:
     joints: tuple[int, ...]
     link_index: int
     peak_residual: tuple[float, ...]
+    joints_changed: tuple[int, ...] = ()
+    isolation: str = "threshold"
 
 
 @dataclass(frozen=True)
@@ -144,20 +186,36 @@ def p90_ms(seconds: Sequence[float]) -> float | None:
     return float(np.percentile(seconds, 90.0) * 1e3) if len(seconds) else None
 
 
-def auto_thresholds(mu: FloatArray, floor: float | FloatArray = 0.5, sigmas: float = AUTO_SIGMAS) -> Thresholds:
+def startup_s(k_o: float, dt_s: float) -> float:
+    """Seconds at a log's start that are not tested: max(5 / K_O, 5 samples) (eq. 46: r(0) = 0)."""
+    by_gain = STARTUP_TIME_CONSTANTS / k_o if k_o > 0 else 0.0
+    return max(by_gain, STARTUP_MIN_SAMPLES * max(dt_s, 0.0))
+
+
+def auto_thresholds(
+    mu: FloatArray,
+    floor: float | FloatArray = 0.5,
+    sigmas: float = AUTO_SIGMAS,
+    t_s: FloatArray | None = None,
+    settle_s: float = 0.0,
+) -> Thresholds:
     """Thresholds from the log itself: |mu_i - median_i| > sigmas * 1.4826 * MAD_i + floor_i.
 
     mu: (N, m). The median is the collision-free offset (model errors at the poses the log
     holds, eqs. 52-53) and 1.4826 * MAD a robust standard deviation; neither moves with the
     contacts as long as they cover less than half the log, so collision-free stretches set
     the level (a robust stand-in for mu_max of eq. 54). floor is epsilon_safe, in the
-    residual's units: one value or (m,).
+    residual's units: one value or (m,). With t_s, the samples before settle_s (the start-up)
+    neither set the level nor are tested.
     """
     floor_arr = np.broadcast_to(np.asarray(floor, dtype=np.float64), mu.shape[1:])
+    tested = np.ones(mu.shape[0], dtype=bool)
+    if t_s is not None and settle_s > 0 and np.count_nonzero(t_s >= settle_s) >= 2:
+        tested = t_s >= settle_s
     center = np.zeros(mu.shape[1:])
     spread = np.zeros(mu.shape[1:])
     for j in range(mu.shape[1]):  # one column at a time: temporaries of N values, not N x m
-        col = np.array(mu[:, j], dtype=np.float64)
+        col = np.array(mu[tested, j], dtype=np.float64)
         col[~np.isfinite(col)] = np.nan
         center[j] = np.nan_to_num(np.nanmedian(col)) if np.isfinite(col).any() else 0.0
         spread[j] = 1.4826 * np.nanmedian(np.abs(col - center[j])) if np.isfinite(col).any() else np.nan
@@ -167,20 +225,49 @@ def auto_thresholds(mu: FloatArray, floor: float | FloatArray = 0.5, sigmas: flo
         values=np.where(np.isfinite(values), values, floor_arr),
         source=f"auto: |mu - median| > {sigmas:g}*1.4826*MAD + [{floors}]",
         center=center,
+        settle_s=settle_s if t_s is not None else 0.0,
     )
 
 
-def auto_thresholds_for(mu: FloatArray, unit: str, floor: float, effort_limit: FloatArray | None = None) -> Thresholds:
-    """auto_thresholds with epsilon_safe scaled to each joint's torque range for Nm residuals.
+def auto_thresholds_for(
+    mu: FloatArray,
+    unit: str,
+    floor: float,
+    effort_limit: FloatArray | None = None,
+    t_s: FloatArray | None = None,
+    settle_s: float = 0.0,
+    per_joint_floor: bool = True,
+    k_o: float = 0.0,
+) -> Thresholds:
+    """auto_thresholds with epsilon_safe per joint for Nm residuals.
 
-    Model errors grow with the torques a joint carries (the survey's own rule, VII-E, is
-    0.05 * tau_max), so a joint-torque residual gets epsilon_safe_i = max(floor,
-    AUTO_EFFORT_FRACTION * effort_limit_i); other units (W, Nm/s) keep the monitor's floor.
+    per_joint_floor (the default): epsilon_safe_i = AUTO_MIN_NM for Nm residuals, so each
+    joint's level is set by its own measured spread (AUTO_SIGMAS * 1.4826 * MAD_i) and a noise-free log
+    still does not alarm on round-off. Otherwise the former rule: epsilon_safe_i = max(floor,
+    AUTO_EFFORT_FRACTION * effort_limit_i), model errors growing with the torques a joint
+    carries (the survey's VII-E uses 0.05 * tau_max). Other units (W, Nm/s) keep the monitor's
+    floor either way. With t_s, the start-up is left out: settle_s, or with k_o at least
+    startup_s(k_o, dt).
     """
+    if t_s is not None and k_o > 0 and t_s.shape[0] > 1:
+        settle_s = max(settle_s, startup_s(k_o, float(t_s[1] - t_s[0])))
     floors = np.full(mu.shape[1], floor)
-    if unit == "Nm" and effort_limit is not None and effort_limit.shape == floors.shape:
+    if unit == "Nm" and per_joint_floor:
+        floors = np.full(mu.shape[1], AUTO_MIN_NM)
+    elif unit == "Nm" and effort_limit is not None and effort_limit.shape == floors.shape:
         floors = np.maximum(floors, AUTO_EFFORT_FRACTION * np.nan_to_num(effort_limit))
-    return auto_thresholds(mu, floor=floors)
+    return auto_thresholds(mu, floor=floors, t_s=t_s, settle_s=settle_s)
+
+
+def with_startup(thresholds: Thresholds, t_s: FloatArray, k_o: float) -> Thresholds:
+    """The thresholds with at least the start-up startup_s(k_o, dt) of the log t_s left out.
+
+    A file may record a longer settle_s (calibrate-threshold's 5 / K_O at its own K_O), and
+    an older one none: either way no event starts during the observer's start-up (eq. 46).
+    """
+    dt = float(t_s[1] - t_s[0]) if t_s.shape[0] > 1 else 0.0
+    settle = startup_s(k_o, dt)
+    return thresholds if thresholds.settle_s >= settle else replace(thresholds, settle_s=settle)
 
 
 def calibrate_thresholds(mus: Sequence[FloatArray], epsilon_safe: float) -> tuple[FloatArray, FloatArray]:
@@ -201,44 +288,82 @@ def detect_events(
     thresholds: Thresholds,
     isolates: bool = True,
     merge_gap_s: float = MERGE_GAP_S,
+    k_o: float = 50.0,
+    release_fraction: float = RELEASE_FRACTION,
+    hold_s: float = HOLD_S,
+    min_duration_s: float = MIN_EVENT_S,
+    isolation: str = "baseline",
 ) -> list[Event]:
     """Find the intervals where any |mu_i - center_i| > epsilon_i (eq. 54), isolate each (eq. 58).
 
     t_s: (N,) seconds from the first sample; mu: (N, m). peak_residual is max |mu_i| (raw).
+    An event starts at the first crossing of epsilon and ends once every column has stayed
+    below release_fraction * epsilon for hold_s; events shorter than min_duration_s are
+    dropped; events closer than merge_gap_s are merged. release_fraction = 1, hold_s = 0 and
+    min_duration_s = 0 give the plain intervals over threshold. isolation: "baseline"
+    (isolate_link, the default) or "threshold" (i_c = the highest joint over epsilon_i).
+    k_o: the residual's gain (where its baseline ends before the event).
     """
     eps = thresholds.values
     offset = thresholds.center if thresholds.center is not None else 0.0
 
-    def over_at(a: int, b: int) -> npt.NDArray[np.bool_]:
-        """|mu_i - center_i| > epsilon_i on samples a..b-1, (b - a, m), eq. 54."""
-        o: npt.NDArray[np.bool_] = np.abs(np.nan_to_num(mu[a:b]) - offset) > eps
+    def levels_at(a: int, b: int) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+        """On samples a..b-1: (over epsilon (b - a, m), eq. 54; any column over the release level (b - a,))."""
+        dev = np.abs(np.nan_to_num(mu[a:b]) - offset)
+        o: npt.NDArray[np.bool_] = dev > eps
+        r: npt.NDArray[np.bool_] = np.asarray((dev > release_fraction * eps).any(axis=1) | o.any(axis=1))
         if thresholds.settle_s > 0:
-            o[t_s[a:b] < thresholds.settle_s] = False  # the observer's start-up (eq. 46) is not tested
-        return o
+            startup = t_s[a:b] < thresholds.settle_s  # the observer's start-up (eq. 46) is not tested
+            o[startup] = False
+            r[startup] = False
+        return o, r
 
     # in blocks: the (N, m) temporaries of a long log would be several times the residual itself
-    hit = np.concatenate(
-        [over_at(a, a + DETECT_BLOCK).any(axis=1) for a in range(0, len(t_s), DETECT_BLOCK)] or [np.zeros(0, bool)]
-    )
+    hits: list[npt.NDArray[np.bool_]] = [np.zeros(0, bool)]
+    releases: list[npt.NDArray[np.bool_]] = [np.zeros(0, bool)]
+    for a in range(0, len(t_s), DETECT_BLOCK):
+        o, r = levels_at(a, a + DETECT_BLOCK)
+        hits.append(np.asarray(o.any(axis=1)))
+        releases.append(r)
+    hit, above_release = np.concatenate(hits), np.concatenate(releases)
     if not hit.any():
         return []
-    edges = np.diff(np.concatenate(([0], hit.astype(np.int8), [0])))
-    starts = np.flatnonzero(edges == 1)
-    ends = np.flatnonzero(edges == -1) - 1  # inclusive
-    # merge intervals separated by less than merge_gap_s
-    merged: list[list[int]] = [[int(starts[0]), int(ends[0])]]
-    for s, e in zip(starts[1:], ends[1:]):
-        if t_s[s] - t_s[merged[-1][1]] < merge_gap_s:
-            merged[-1][1] = int(e)
-        else:
-            merged.append([int(s), int(e)])
     n = len(t_s)
+    runs = _runs(above_release, t_s, hold_s)
+    # each run above the release level that holds a crossing is an event from its first crossing
+    first_hit = np.flatnonzero(hit)
+    spans: list[list[int]] = []
+    for s, e in runs:
+        k = int(np.searchsorted(first_hit, s))
+        if k < first_hit.size and first_hit[k] <= e:
+            spans.append([int(first_hit[k]), e])
+    # an event's duration: the samples it covers times the period (a one-sample event lasts dt)
+    dt = float(t_s[1] - t_s[0]) if n > 1 else 0.0
+    spans = [[s, e] for s, e in spans if e == n - 1 or (e - s + 1) * dt >= min_duration_s * (1 - 1e-9)]
+    if not spans:
+        return []
+    merged: list[list[int]] = [spans[0]]
+    for s, e in spans[1:]:
+        if t_s[s] - t_s[merged[-1][1]] < merge_gap_s:
+            merged[-1][1] = e
+        else:
+            merged.append([s, e])
     events = []
     for s, e in merged:
-        cols = np.flatnonzero(over_at(s, e + 1).any(axis=0))
+        cols = np.flatnonzero(levels_at(s, e + 1)[0].any(axis=0))
         joints = tuple(int(c) + 1 for c in cols)
         peak = np.max(np.abs(mu[s : e + 1]), axis=0)
-        link = max(joints) if (isolates and joints) else 0  # eq. 58
+        link, rule = 0, "threshold"
+        changed: tuple[int, ...] = ()
+        if isolates and joints:
+            link = max(joints)  # eq. 58 on the thresholds
+            if isolation == "baseline":
+                found = isolate_link(t_s, mu, s, e, k_o)
+                if found is not None:
+                    # a joint over its threshold later in the event also counts (a second contact
+                    # starting during the event: eq. 58 takes the highest contacted link)
+                    changed, rule = found, "baseline"
+                    link = max(changed + joints)
         events.append(
             Event(
                 t_detect_s=float(t_s[s]),
@@ -248,9 +373,53 @@ def detect_events(
                 joints=joints,
                 link_index=link,
                 peak_residual=tuple(float(v) for v in peak),
+                joints_changed=changed,
+                isolation=rule,
             )
         )
     return events
+
+
+def _runs(active: npt.NDArray[np.bool_], t_s: FloatArray, hold_s: float) -> list[tuple[int, int]]:
+    """(first, last) inclusive of the runs of active samples, runs less than hold_s apart joined."""
+    edges = np.diff(np.concatenate(([0], active.astype(np.int8), [0])))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1
+    if starts.size == 0:
+        return []
+    # a pause below the release level shorter than hold_s does not end the event
+    joined = np.ones(starts.size, dtype=bool)
+    if starts.size > 1:
+        joined[1:] = t_s[starts[1:]] - t_s[ends[:-1]] >= hold_s
+    first = starts[joined]
+    last = ends[np.concatenate((np.flatnonzero(joined)[1:] - 1, [starts.size - 1]))]
+    return [(int(a), int(b)) for a, b in zip(first, last)]
+
+
+def isolate_link(t_s: FloatArray, mu: FloatArray, i_detect: int, i_end: int, k_o: float) -> tuple[int, ...] | None:
+    """The joints whose residual the contact changed, 1-based (eq. 58: i_c is the largest).
+
+    Baseline b_i: median of mu_i over BASELINE_S ending 3/K_O before i_detect (before the
+    residual's rise, eq. 47); noise s_i = 1.4826 MAD of mu_i there. Joint i changed when
+    max |mu_i - b_i| over [i_detect, i_detect + 3/K_O + ISOLATION_WINDOW_S] (within the event)
+    exceeds ISOLATION_SIGMAS * s_i + ISOLATION_MIN. None when fewer than MIN_BASELINE_SAMPLES
+    precede the event (the caller falls back to the thresholds).
+    """
+    if t_s.shape[0] < 2 or k_o <= 0:
+        return None
+    dt = float(t_s[1] - t_s[0])
+    gap = int(math.ceil(3.0 / (k_o * dt)))
+    stop = i_detect - gap
+    start = max(0, stop - int(round(BASELINE_S / dt)))
+    if stop - start < MIN_BASELINE_SAMPLES:
+        return None
+    base_mu = mu[start:stop]
+    base = np.nanmedian(base_mu, axis=0)
+    noise = 1.4826 * np.nanmedian(np.abs(base_mu - base), axis=0)
+    last = min(i_end, i_detect + gap + int(round(ISOLATION_WINDOW_S / dt)))
+    change = np.nanmax(np.abs(mu[i_detect : last + 1] - base), axis=0)
+    changed = np.flatnonzero(np.nan_to_num(change) > ISOLATION_SIGMAS * np.nan_to_num(noise) + ISOLATION_MIN)
+    return tuple(int(c) + 1 for c in changed)
 
 
 def score_events(

@@ -56,6 +56,8 @@ def event_dict(report: EventReport) -> dict[str, Any]:
         "link": report.link,
         "link_index": ev.link_index,
         "peak_residual_nm": list(ev.peak_residual),
+        "joints_changed": list(ev.joints_changed),
+        "isolation_rule": ev.isolation,
         "force_world_n": force,
         "contact_point_world_m": point,
         "confidence": confidence,

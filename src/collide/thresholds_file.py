@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from collide.detect import Thresholds, auto_thresholds_for
+from collide.detect import Thresholds, auto_thresholds_for, with_startup
 from collide.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
@@ -219,15 +219,20 @@ class ThresholdsFile:
         floor: float,
         effort_limit: FloatArray | None = None,
         required: bool = True,
+        t_s: FloatArray | None = None,
+        k_o: float = 0.0,
     ) -> Thresholds:
         """The file's thresholds for monitor `name`, else the automatic rule (detect.auto_thresholds_for).
 
         required: a file that does not list this monitor is a ConfigError (what analyze asks
         for); otherwise the automatic rule fills in (compare, and the robot's own estimate).
+        With the log's clock t_s and the gain k_o, at least the observer's start-up
+        (detect.startup_s) is left out either way.
         """
         if required or self.has(name):
-            return self.thresholds(name, mu.shape[1])
-        return auto_thresholds_for(mu, unit, floor, effort_limit)
+            th = self.thresholds(name, mu.shape[1])
+            return with_startup(th, t_s, k_o) if t_s is not None else th
+        return auto_thresholds_for(mu, unit, floor, effort_limit, t_s=t_s, k_o=k_o)
 
     # ---- the recorded settings ----
 
