@@ -426,3 +426,74 @@ def test_version() -> None:
 
     r = _cli("--version")
     assert r.exit_code == 0 and r.output.strip() == f"collide {collide.__version__}"
+
+
+# ---- motor currents (a UR driver's effort) ----
+
+UR10E_GAINS = (10.0, 10.7, 8.46, 9.0, 9.48, 10.12)  # Nm/A, joints 1-6 (practical.md)
+
+
+def write_ur_current_csv(path: Path, tau_ext_joint: int = 2, tau_ext_nm: float = 20.0) -> Path:
+    """A UR10 moving slowly, hit at 2.0-2.2 s by tau_ext on one joint; effort = motor current i = tau_m / K.
+
+    tau_m = M ddq + C dq + g - tau_ext (eq. 16 rearranged), from the model's inverse dynamics.
+    """
+    import csv
+
+    from collide.robot import load_robot
+
+    ur = load_robot("ur10")
+    t = np.arange(0.0, 4.0, 0.002)
+    q0 = np.array([0.0, -1.2, 1.3, -1.6, -1.5, 0.0])
+    w = 0.5
+    q = q0 + 0.2 * np.sin(w * t)[:, None]
+    dq = 0.2 * w * np.cos(w * t)[:, None] * np.ones(6)
+    ddq = -0.2 * w * w * np.sin(w * t)[:, None] * np.ones(6)
+    tau = ur.inverse_dynamics(q, dq, ddq)
+    hit = (t >= 2.0) & (t < 2.2)
+    tau[hit, tau_ext_joint] -= tau_ext_nm
+    current = tau / np.asarray(UR10E_GAINS)
+    with open(path, "w", newline="") as f:
+        w_ = csv.writer(f)
+        w_.writerow(["time"] + [f"q{i}" for i in range(6)] + [f"dq{i}" for i in range(6)] + [f"i{i}" for i in range(6)])
+        for k in range(t.size):
+            w_.writerow(
+                [
+                    f"{t[k]:.6f}",
+                    *(f"{x:.9g}" for x in q[k]),
+                    *(f"{x:.9g}" for x in dq[k]),
+                    *(f"{x:.9g}" for x in current[k]),
+                ]
+            )
+    return path
+
+
+def test_motor_current_warns_and_torque_constant_scales_it(tmp_path: Path) -> None:
+    log = write_ur_current_csv(tmp_path / "ur10e.csv")
+    base = ["analyze", str(log), "--robot", "ur10", "--signal", "tau_m=i0..i5"]
+    r = _cli(*base)
+    assert r.exit_code == 0, r.output
+    assert "below the model's gravity torque g(q) [Nm]" in r.output and "--torque-constant" in r.output
+    out = tmp_path / "a.json"
+    gains = ",".join(str(k) for k in UR10E_GAINS)
+    r = _cli(*base, "--torque-constant", gains, "--json", str(out))
+    assert r.exit_code == 0, r.output
+    assert "gravity torque" not in r.output
+    ev = _events(out)
+    assert len(ev) == 1 and 2.0 <= ev[0]["t_detect_s"] <= 2.02, ev
+    assert ev[0]["link_index"] == 3  # eq. 58: the hit joint is the last one over threshold
+    r = _cli(*base, "--torque-constant", "1,2")
+    assert r.exit_code == 1 and "expected 1 or 6 values" in r.output
+
+
+def test_unit_check_is_quiet_on_torques(panda: Any) -> None:
+    """The link-6 hit's tau_m is in Nm: no unit warning; the same in mNm gets one."""
+    from dataclasses import replace
+
+    from collide.units import gravity_unit_warning
+
+    rec = read_log(HIT)
+    assert gravity_unit_warning(rec, panda) is None
+    milli = replace(rec, signals={**rec.signals, "tau_m": rec["tau_m"] * 1000.0})
+    w = gravity_unit_warning(milli, panda)
+    assert w is not None and "above" in w and "another unit" in w

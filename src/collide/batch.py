@@ -153,6 +153,7 @@ class AnalysisJob:
     keep_series: bool = True  # False: outcomes drop the per-sample arrays (analysis.without_series)
     lock_joints: Mapping[str, float] = field(default_factory=dict)  # --lock-joint NAME=VALUE
     log_joint_names: tuple[str, ...] | None = None  # --joint-names: the log's joints renamed, in its order
+    torque_constant: tuple[float, ...] | None = None  # --torque-constant [Nm/A]: the torque signal is a current
 
     def check(self) -> None:
         """Raise the error every log would give, once: unknown monitor, unreadable thresholds file.
@@ -194,10 +195,13 @@ def read_fitting(
     bindings: Mapping[str, str] | None,
     time_source: str,
     log_joint_names: Sequence[str] | None = None,
+    torque_constant: Sequence[float] | None = None,
 ) -> Recording:
     """read_log with the model's joint order and limits (the degrees check); when a URDF model has
     joints the log does not carry (a gripper's fingers), they are locked at 0 in the model, in
-    place, with a warning in the Recording, and the log is read again.
+    place, with a warning in the Recording, and the log is read again. torque_constant [Nm/A]
+    scales a motor current into tau_m (collide.units); the torque signal is then checked against
+    g(q) (a warning when it is off by a factor >= 3).
 
     Raises:
         JointMismatchError: the log does not fit the model and locking joints would not help.
@@ -215,24 +219,33 @@ def read_fitting(
             log_joint_names=log_joint_names,
         )
 
+    notes: list[str] = []
     try:
-        return read()
+        rec = read()
     except JointMismatchError as err:
         lock = model.joints_to_lock(err.log_names, err.n_values)
         if lock is None:
             raise
         model.become(model.with_locked(dict.fromkeys(lock, 0.0)))
         rec = read()
-    note = (
-        f"joints {', '.join(lock)} of '{model.urdf}' are not in the log: locked at 0 "
-        "(pass --lock-joint NAME=VALUE to lock them elsewhere)"
-    )
-    return replace(rec, warnings=(note, *rec.warnings))
+        notes.append(
+            f"joints {', '.join(lock)} of '{model.urdf}' are not in the log: locked at 0 "
+            "(pass --lock-joint NAME=VALUE to lock them elsewhere)"
+        )
+    from collide.units import apply_torque_constant, gravity_unit_warning
+
+    bound = tuple(bindings or ())
+    if torque_constant:
+        rec = apply_torque_constant(rec, torque_constant, bound)
+    unit = gravity_unit_warning(rec, model, bound)
+    if unit is not None:
+        notes.append(unit)
+    return replace(rec, warnings=(*notes, *rec.warnings)) if notes else rec
 
 
 def read_for(path: LogPath, model: RobotModel, job: AnalysisJob) -> Recording:
     """read_fitting with the job's bindings, time source and joint names."""
-    return read_fitting(path, model, job.bindings, job.time_source, job.log_joint_names)
+    return read_fitting(path, model, job.bindings, job.time_source, job.log_joint_names, job.torque_constant)
 
 
 @dataclass(frozen=True)

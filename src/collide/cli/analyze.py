@@ -51,11 +51,13 @@ from collide.cli.options import (
     StiffnessOpt,
     ThresholdsOpt,
     TimeOpt,
+    TorqueConstantOpt,
     UrdfOpt,
     VariantOpt,
     build_robot,
     build_settings,
     parse_bindings,
+    parse_floats,
     parse_joint_names,
     parse_locks,
     read_recording,
@@ -99,6 +101,7 @@ def analyze(
     package_dir: PackageDirOpt = None,
     lock_joint: LockJointOpt = None,
     joint_names: JointNamesOpt = None,
+    torque_constant: TorqueConstantOpt = None,
     k_o: KoOpt = None,
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
@@ -179,11 +182,12 @@ def analyze(
         bindings=parse_bindings(signal), time_source=time, thresholds=tfile, tcp_frame=tcp,
         plots=plots, plot_monitor=plot_monitor, mcaps=mcaps, keep_series=False,
         lock_joints=parse_locks(lock_joint), log_joint_names=parse_joint_names(joint_names),
+        torque_constant=parse_floats(torque_constant, "--torque-constant"),
     )  # fmt: skip
     failed: list[tuple[str, str]] = []
     outcomes: list[LogOutcome] = []
     if len(paths) == 1 and cluster is None:  # one log: its tables; an error stops the command
-        rec = read_recording(paths[0], model, job.bindings, time, job.log_joint_names)
+        rec = read_recording(paths[0], model, job.bindings, time, job.log_joint_names, job.torque_constant)
         analyses = [analyze_recording(rec, model, job)]
         print_details(analyses[0])
         outcomes = [LogOutcome(paths[0], analyses[0], written=write_log_outputs(paths[0], analyses[0], model, job))]

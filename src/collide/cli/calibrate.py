@@ -46,12 +46,14 @@ from collide.cli.options import (
     SignalOpt,
     StiffnessOpt,
     TimeOpt,
+    TorqueConstantOpt,
     UrdfOpt,
     VariantOpt,
     build_robot,
     build_settings,
     gains_record,
     parse_bindings,
+    parse_floats,
     parse_joint_names,
     read_recording,
     resolve_monitors,
@@ -109,6 +111,7 @@ def calibrate_threshold(
     package_dir: PackageDirOpt = None,
     lock_joint: LockJointOpt = None,
     joint_names: JointNamesOpt = None,
+    torque_constant: TorqueConstantOpt = None,
     k_o: KoOpt = None,
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
@@ -128,7 +131,17 @@ def calibrate_threshold(
     model = build_robot(robot or "panda", urdf, package_dir, lock_joint)
     settings = build_settings(model, k_o, beta_method, variant, stiffness)
     bindings = parse_bindings(signal)
-    recs = [read_recording(path, model, bindings, time, parse_joint_names(joint_names)) for path in logs]
+    recs = [
+        read_recording(
+            path,
+            model,
+            bindings,
+            time,
+            parse_joint_names(joint_names),
+            parse_floats(torque_constant, "--torque-constant"),
+        )
+        for path in logs
+    ]
     names = resolve_monitors(monitor, default_monitor(recs[0]))
     uncompensated: list[Calibration] = []
     friction_toml: dict[str, list[float]] | None = None

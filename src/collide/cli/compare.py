@@ -26,11 +26,13 @@ from collide.cli.options import (
     StiffnessOpt,
     ThresholdsOpt,
     TimeOpt,
+    TorqueConstantOpt,
     UrdfOpt,
     VariantOpt,
     build_robot,
     build_settings,
     parse_bindings,
+    parse_floats,
     parse_joint_names,
     read_recording,
     read_thresholds,
@@ -170,6 +172,7 @@ def compare(
     package_dir: PackageDirOpt = None,
     lock_joint: LockJointOpt = None,
     joint_names: JointNamesOpt = None,
+    torque_constant: TorqueConstantOpt = None,
     k_o: KoOpt = None,
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
@@ -237,11 +240,26 @@ def compare(
     if option:
         settings = replace(settings, options=parse_options(option))
 
-    recordings = [read_recording(p, model, bindings, time, parse_joint_names(joint_names)) for p in logs]
+    recordings = [
+        read_recording(
+            p, model, bindings, time, parse_joint_names(joint_names), parse_floats(torque_constant, "--torque-constant")
+        )
+        for p in logs
+    ]
     for rec in recordings:
         detail(f"{rec.path}: " + ", ".join(f"{k} <- {v}" for k, v in rec.sources.items()))
     if reference:
-        runs = tuple(read_recording(p, model, bindings, time, parse_joint_names(joint_names)) for p in reference)
+        runs = tuple(
+            read_recording(
+                p,
+                model,
+                bindings,
+                time,
+                parse_joint_names(joint_names),
+                parse_floats(torque_constant, "--torque-constant"),
+            )
+            for p in reference
+        )
         settings = replace(settings, reference_runs=runs)
     names = resolve_monitors(monitor, "all")
     result = compare_monitors(recordings, model, names, settings, tfile, keep_analyses=plot is not None)

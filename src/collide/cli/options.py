@@ -129,6 +129,14 @@ LockJointOpt = Annotated[
         "that the log lacks are locked at 0.",
     ),
 ]
+TorqueConstantOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--torque-constant",
+        help="The torque signal is a motor current [A]: drive gains K [Nm/A], one value or one per joint "
+        "(tau_m = K i), e.g. 10,10.7,8.5,9,9.5,10.1.",
+    ),
+]
 JointNamesOpt = Annotated[
     str | None,
     typer.Option("--joint-names", help="Names for the log's joints, in the log's order: NAME,NAME,..."),
@@ -201,13 +209,18 @@ def build_robot(
 
 
 def read_recording(
-    path: Path | str, model: RobotModel, bindings: dict[str, str], time: str, joint_names: tuple[str, ...] | None = None
+    path: Path | str,
+    model: RobotModel,
+    bindings: dict[str, str],
+    time: str,
+    joint_names: tuple[str, ...] | None = None,
+    torque_constant: tuple[float, ...] | None = None,
 ) -> Recording:
     """read_log with the model's joint order and limits (the degrees check), warnings printed;
     joints of a URDF that the log lacks are locked in model (collide.batch.read_fitting)."""
     from collide.batch import read_fitting
 
-    rec = read_fitting(path, model, bindings, time, joint_names)
+    rec = read_fitting(path, model, bindings, time, joint_names, torque_constant)
     for w in recording_warnings(path, rec, model.name):
         warn(w)
     return rec
