@@ -83,7 +83,7 @@ def main() -> None:
                 cost_us(partial(get_monitor("momentum").run, rigid, robot, s), n),
             )
         )
-    for variant in ("highpass", "difference"):
+    for variant in ("highpass", "difference", "bandpass"):
         s = replace(base, variant=variant)
         rows.append(
             (
