@@ -288,6 +288,56 @@ def test_energy_follows_external_power(panda, rigid_push, form):
 # ---- direct estimation (31) and inverse dynamics (33-34) ----
 
 
+@pytest.fixture(scope="module")
+def realistic_free():
+    """Collision-free motion with torque noise, 12 bit, 300 Hz, 1 ms delay and 20-bit encoders."""
+    effects = Effects(encoder_increments=2**20, gear_ratio=1.0, torque_noise_nm=0.3, torque_bits=12,
+                      filter_hz=300.0, delay_s=1e-3)  # fmt: skip
+    return simulate(
+        Scenario(duration_s=0.8, trajectory=Trajectory(t0_s=0.0, T_s=0.8), effects=effects), seed=5
+    ).recording
+
+
+def test_direct_is_filtered_as_the_momentum_observer_by_default(panda, realistic_free):
+    """Fair comparison: the same causal difference and discretisation give the same residual (noise and all)."""
+    rec = realistic_free
+    mom = get_monitor("momentum").run(rec, panda, MonitorSettings()).residual
+    direct = get_monitor("direct").run(rec, panda, MonitorSettings()).residual
+    assert np.abs(direct - mom).max() < 0.02 * np.abs(mom).max()
+    # the former filter (central ddq, then the interval mean) smooths direct's noise beyond momentum's
+    old = get_monitor("direct").run(rec, panda, MonitorSettings(options={"ddq": "central",
+                                                                         "direct_filter": "interval-mean"})).residual  # fmt: skip
+    assert np.abs(old - mom).max() > 5 * np.abs(direct - mom).max()
+
+
+@pytest.mark.parametrize("name", ["direct", "momentum", "inverse-dynamics", "velocity", "energy"])
+def test_default_residuals_are_causal(name, panda, realistic_free):
+    """A robot computes them online: changing the log after sample k does not change mu up to k."""
+    rec = realistic_free
+    k = rec.n_samples // 2
+    later = {s: v.copy() for s, v in rec.signals.items()}
+    for s in later:
+        later[s][k + 1 :] += 0.01  # every signal changes after k
+    cut = Recording(rec.t_ns, later, rec.joint_names, sources=rec.sources, meta=rec.meta)
+    mu = get_monitor(name).run(rec, panda, MonitorSettings()).residual
+    mu_cut = get_monitor(name).run(cut, panda, MonitorSettings()).residual
+    assert np.array_equal(mu[: k + 1], mu_cut[: k + 1])
+
+
+def test_differentiated_velocities_are_causal(panda, realistic_free):
+    """Without dq (and dq_d, ddq_d) in the log, the differences look back only."""
+    rec = realistic_free
+    k = rec.n_samples // 2
+    bare = {s: v for s, v in rec.signals.items() if s not in ("dq", "dq_d", "ddq_d")}
+    later = {s: v.copy() for s, v in bare.items()}
+    for s in later:
+        later[s][k + 1 :] += 0.01
+    for name in ("direct", "inverse-dynamics"):
+        a = get_monitor(name).run(Recording(rec.t_ns, bare, rec.joint_names), panda, MonitorSettings()).residual
+        b = get_monitor(name).run(Recording(rec.t_ns, later, rec.joint_names), panda, MonitorSettings()).residual
+        assert np.array_equal(a[: k + 1], b[: k + 1]), name
+
+
 def test_direct_estimation_exact_on_noise_free_log(panda, rigid_push):
     rec = rigid_push
     raw = get_monitor("direct").run(rec, panda, MonitorSettings(options={"direct_filter": "none"})).residual

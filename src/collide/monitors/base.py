@@ -397,12 +397,13 @@ def link_state(rec: Recording, settings: MonitorSettings) -> tuple[FloatArray, F
     if rec.has("q", "dq"):
         return rec["q"], rec["dq"], "q measured"
     if rec.has("q") and not rec.has("dq"):
-        return rec["q"], derivative(rec["q"], rec.dt_s), "q measured, dq differentiated"
+        return rec["q"], backward_derivative(rec["q"], rec.dt_s), "q measured, dq differentiated (backward, causal)"
     stiffness = settings.joint_stiffness or rec.meta.get("joint_stiffness")
     if rec.has("theta", "tau_J") and stiffness is not None:
         k_j = np.asarray(stiffness, dtype=np.float64)
         q_hat = rec["theta"] - rec["tau_J"] / k_j
-        dtheta = rec["dtheta"] if rec.has("dtheta") else derivative(rec["theta"], rec.dt_s)
-        dq_hat = dtheta - derivative(rec["tau_J"], rec.dt_s) / k_j
+        # causal (backward) differences: what the robot could compute online
+        dtheta = rec["dtheta"] if rec.has("dtheta") else backward_derivative(rec["theta"], rec.dt_s)
+        dq_hat = dtheta - backward_derivative(rec["tau_J"], rec.dt_s) / k_j
         return q_hat, dq_hat, "q_hat = theta - K_J^-1 tau_J (eq. 25)"
     raise MonitorError("needs link position q (and dq), or theta and tau_J with a joint stiffness (--stiffness)")

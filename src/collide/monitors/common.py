@@ -21,8 +21,8 @@ from collide.monitors.base import (
     BANDPASS_HZ,
     FloatArray,
     MonitorSettings,
+    backward_derivative,
     band_pass,
-    derivative,
     high_pass,
     joint_gains,
     link_state,
@@ -130,13 +130,13 @@ def desired_trajectory(rec: Recording) -> tuple[FloatArray, FloatArray, FloatArr
     if rec.has("dq_d"):
         dq_d = rec["dq_d"]
     else:
-        dq_d = derivative(q_d, rec.dt_s)
-        notes.append("dq_d differentiated")
+        dq_d = backward_derivative(q_d, rec.dt_s)
+        notes.append("dq_d differentiated (backward, causal)")
     if rec.has("ddq_d"):
         ddq_d = rec["ddq_d"]
     else:
-        ddq_d = derivative(dq_d, rec.dt_s)
-        notes.append("ddq_d differentiated")
+        ddq_d = backward_derivative(dq_d, rec.dt_s)
+        notes.append("ddq_d differentiated (backward, causal)")
     return q_d, dq_d, ddq_d, ", ".join(notes) or "q_d, dq_d, ddq_d from the log"
 
 

@@ -1,11 +1,19 @@
 """Algebraic estimates of tau_ext: direct estimation (eq. 31) and inverse dynamics (eqs. 33-34).
 
 Direct: tau_ext_hat = M(q) ddq + C(q, dq) dq + g(q) - tau, with ddq by numerical differentiation
-of dq. Filter (documented choice): ddq by central differences of dq (settings.options["ddq"] =
-"central", second order, one sample of look-ahead; or "backward", causal, half a sample late),
-then the whole estimate low-passed by k_O / (s + k_O) (settings.options["direct_filter"] =
-"observer", the default, the same bandwidth as the observers so their delays compare; "none"
-gives eq. 31 unfiltered, exact on noise-free logs up to the O(dt^2) error of the difference).
+of dq. eq. 31 leaves the differentiation and the filter open; by default the direct estimate is
+what a robot could compute online, filtered exactly as the momentum observer is, so that the two
+compare on the physics and not on the filtering (with the former non-causal central ddq and an
+extra two-sample mean, direct's residual on collision-free motion was half of momentum's):
+- ddq: settings.options["ddq"] = "backward" (default, causal: (dq_k - dq_{k-1}) / dt) or "central"
+  (second order, one sample of look-ahead: not online);
+- settings.options["direct_filter"] = "observer" (default): k_O / (s + k_O) discretised as the
+  momentum observer's r_k = a r_{k-1} + (1 - a) d_k, a = exp(-k_O dt) (eqs. 46-48), with
+  d_k = M(q_k) ddq_k + [(n - tau)_k + (n - tau)_{k-1}] / 2, n = C(q, dq) dq + g(q): the same
+  difference of the velocity and the same interval mean of the torques, started at r_0 = 0;
+  "interval-mean" (the former default): the whole estimate's interval mean through that filter,
+  started settled on the first sample; "none": eq. 31 unfiltered, exact on noise-free logs up to
+  the O(dt) error of the difference.
 
 Inverse dynamics: tau_ext_hat = tau_ff - tau, tau_ff = M(q_d) ddq_d + C(q_d, dq_d) dq_d + g(q_d);
 valid only while q ~ q_d (eq. 32), i.e. before the contact has pushed the robot off its path.
@@ -24,6 +32,7 @@ from collide.monitors.base import (
     MonitorSettings,
     backward_derivative,
     derivative,
+    first_order_filter,
     joint_gains,
     link_state,
     register,
@@ -40,7 +49,7 @@ from collide.robot import RobotModel
 from collide.signals import Recording
 
 
-def acceleration(dq: FloatArray, dt: float, method: str = "central") -> FloatArray:
+def acceleration(dq: FloatArray, dt: float, method: str = "backward") -> FloatArray:
     """ddq from dq (N, n): central differences (one-sided at the ends) or backward differences."""
     if method == "central":
         return derivative(dq, dt)
@@ -50,11 +59,31 @@ def acceleration(dq: FloatArray, dt: float, method: str = "central") -> FloatArr
 
 
 def direct_estimate(
-    robot: RobotModel, q: FloatArray, dq: FloatArray, tau: FloatArray, dt: float, ddq_method: str = "central"
+    robot: RobotModel, q: FloatArray, dq: FloatArray, tau: FloatArray, dt: float, ddq_method: str = "backward"
 ) -> FloatArray:
     """eq. 31 unfiltered: M(q) ddq + C(q, dq) dq + g(q) - tau, (N, n)."""
     ddq = acceleration(dq, dt, ddq_method)
     return robot.inverse_dynamics(q, dq, ddq) - tau
+
+
+def observer_filtered(
+    robot: RobotModel, q: FloatArray, dq: FloatArray, tau: FloatArray, raw: FloatArray, dt: float, gains: FloatArray
+) -> FloatArray:
+    """eq. 31 through k_O / (s + k_O) discretised as the momentum observer (module docstring).
+
+    raw: (N, n) the unfiltered estimate M ddq + n - tau; gains: (n,) k_O per joint.
+    """
+    if raw.shape[0] < 2:
+        return np.zeros_like(raw)
+    rest = robot.inverse_dynamics(q, dq, np.zeros_like(dq)) - tau  # n(q, dq) - tau
+    drive = raw - rest  # M(q_k) ddq_k
+    drive[1:] += 0.5 * (rest[1:] + rest[:-1])  # the torques' interval mean, as the observer's (u_k-1 + u_k) / 2
+    drive[0] = 0.0  # r_0 = 0, as the observer (eq. 46)
+    out = np.empty_like(raw)
+    for gain in np.unique(gains):
+        cols = np.flatnonzero(gains == gain)
+        out[:, cols] = first_order_filter(drive[:, cols], float(np.exp(-gain * dt)))
+    return out
 
 
 @register
@@ -71,21 +100,23 @@ class DirectEstimation:
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
         q, dq, how = link_state(rec, settings)
         tau, note = torque_signal(rec, settings)
-        method = str(settings.options.get("ddq", "central"))
+        method = str(settings.options.get("ddq", "backward"))
         raw = direct_estimate(robot, q, dq, tau, rec.dt_s, method)
         filt = str(settings.options.get("direct_filter", "observer"))
         notes = [how, note, f"ddq: {method} difference of dq"]
+        gains = joint_gains(settings, raw.shape[1])
+        k_text = ", ".join(f"{g:g}" for g in np.unique(gains))
         if filt == "observer":
-            gains = joint_gains(settings, raw.shape[1])
+            mu = observer_filtered(robot, q, dq, tau, raw, rec.dt_s, gains)
+            notes.append(f"k_O/(s+k_O) discretised as the momentum observer's, k_O = {k_text} 1/s")
+        elif filt == "interval-mean":
             mu = lowpass_first_order(raw, rec.dt_s, gains)
-            notes.append(
-                f"estimate low-passed by k_O/(s+k_O), k_O = {', '.join(f'{g:g}' for g in np.unique(gains))} 1/s"
-            )
+            notes.append(f"estimate's interval mean low-passed by k_O/(s+k_O), k_O = {k_text} 1/s")
         elif filt == "none":
             mu = raw
             notes.append("unfiltered")
         else:
-            raise MonitorError(f"unknown direct_filter '{filt}' (known: observer, none)")
+            raise MonitorError(f"unknown direct_filter '{filt}' (known: observer, interval-mean, none)")
         return MonitorResult(self.name, mu, notes=tuple(notes), extras={"unfiltered": raw})
 
 
@@ -118,4 +149,4 @@ class InverseDynamics:
         return MonitorResult(self.name, mu, notes=tuple(notes), extras=extras)
 
 
-__all__ = ["acceleration", "direct_estimate"]
+__all__ = ["acceleration", "direct_estimate", "observer_filtered"]

@@ -20,7 +20,7 @@ from collide.monitors.base import (
     FloatArray,
     MonitorResult,
     MonitorSettings,
-    derivative,
+    backward_derivative,
     first_order_observer,
     high_pass,
     joint_gains,
@@ -48,7 +48,7 @@ def motor_inertia(rec: Recording, settings: MonitorSettings) -> FloatArray | Non
 def _motor_velocity(rec: Recording) -> tuple[FloatArray, str]:
     if rec.has("dtheta"):
         return rec["dtheta"], "dtheta measured"
-    return derivative(rec["theta"], rec.dt_s), "dtheta differentiated"
+    return backward_derivative(rec["theta"], rec.dt_s), "dtheta differentiated (backward, causal)"
 
 
 def _variant(name: str, r: FloatArray, dt: float, settings: MonitorSettings) -> tuple[FloatArray, tuple[str, ...]]:
