@@ -14,8 +14,9 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 from collide.batch import AnalysisJob, LogOutcome, analyze_logs, expand_logs, is_rosbag2, worker_count
+from collide.cli.render import summary_table
 from collide.errors import ConfigError, LogReadError, MonitorError
-from collide.report import analyses_json, analysis_dict, event_dict, summary_table
+from collide.report import analyses_json, analysis_dict, event_dict
 from collide.sim.scenario import ContactSpec
 from collide.simulate import PRESETS, Scenario, simulate, write_log
 from test_io_helpers import PANDA_JOINTS, rosbags_js, typestore, write_bag

@@ -328,7 +328,7 @@ def test_joint_names_renames_the_log_joints(tmp_path: Path, hit: Any) -> None:
 
 
 def test_prefix_map_rules() -> None:
-    from collide.io.read import prefix_map
+    from collide.io.assemble import prefix_map
 
     panda = [f"panda_joint{i}" for i in range(1, 8)]
     assert prefix_map([f"fr3_joint{i}" for i in range(1, 8)], panda) == {

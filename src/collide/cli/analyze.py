@@ -64,21 +64,12 @@ from collide.cli.options import (
     read_thresholds,
     robot_name,
 )
+from collide.cli.render import contacts_table, events_table, score_table, summary_table
 from collide.errors import ConfigError, LogReadError
 from collide.io.remote import url_child, url_of
 from collide.outfile import numbered
 from collide.plot import plot_paths
-from collide.report import (
-    analyses_csv,
-    analyses_json,
-    contacts_table,
-    events_table,
-    score_table,
-    short_names,
-    summary_table,
-    tracks_csv,
-    write_atomic,
-)
+from collide.report import analyses_csv, analyses_json, short_names, tracks_csv, write_atomic
 from collide.robot import RobotModel
 
 

@@ -49,6 +49,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from collide.io.decoders import make_decoder
+
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 0x07, 0x0C, 0x0F
@@ -303,7 +305,7 @@ _DECODERS: dict[tuple[str, str, str, bytes], Callable[[bytes], Any] | None] = {}
 
 
 def _exact_decoder(ch: ChannelScan) -> Callable[[bytes], Any] | None:
-    """The exact path's decoder of the channel (collide.io.mcap_reader: rosbags, mcap_ros2 where
+    """The exact path's decoder of the channel (collide.io.decoders: rosbags, mcap_ros2 where
     rosbags refuses), None when it cannot be built (the exact path then raises its error)."""
     key = (ch.encoding, ch.schema_name, ch.schema_encoding, ch.schema_data)
     if key not in _DECODERS:
@@ -312,14 +314,12 @@ def _exact_decoder(ch: ChannelScan) -> Callable[[bytes], Any] | None:
 
         from mcap.records import Schema
 
-        from collide.io.mcap_reader import McapSource
-
         dec = None
         if ch.schema_data:
             schema = Schema(id=1, name=ch.schema_name, encoding=ch.schema_encoding, data=ch.schema_data)
             try:
                 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-                    dec = McapSource._make_decoder(ch.encoding.lower(), ch, schema)
+                    dec = make_decoder(ch.encoding.lower(), ch, schema)
             except Exception:  # noqa: BLE001 - a definition the exact path cannot parse either
                 dec = None
         _DECODERS[key] = dec

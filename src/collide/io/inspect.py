@@ -7,9 +7,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from collide.errors import CollideError
+from collide.io.assemble import SLOW_RATE_HZ, Binding
 from collide.io.read import (
-    SLOW_RATE_HZ,
-    Binding,
     one_line,
     one_line_errors,
     open_source,

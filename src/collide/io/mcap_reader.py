@@ -22,7 +22,8 @@ import numpy.typing as npt
 
 from collide.errors import LogReadError
 from collide.io import fastpath
-from collide.io.damage import mcap_errors, rosbags_types_errors
+from collide.io.damage import mcap_errors
+from collide.io.decoders import make_decoder
 from collide.io.fastpath import FIELDS, ChannelScan
 from collide.io.franka import FRANKA_ROS1, FRANKA_ROS2, IIWA
 from collide.io.messages import Series, extract, read_per_topic, restamp, select_columns, stamp_ns
@@ -242,7 +243,7 @@ class McapSource:
         schema = Schema(id=1, name=ch.schema_name, encoding=ch.schema_encoding, data=ch.schema_data)
         try:
             with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-                dec = self._make_decoder(enc, ch, schema)
+                dec = make_decoder(enc, ch, schema)
         except Exception as err:  # noqa: BLE001 - mcap_ros1/2 parse definitions with vendored parsers whose error classes are private (genmsg InvalidMsgSpec, rosidl InvalidSpecification; also NameError, UnicodeDecodeError): whatever they raise, the definition is at fault
             raise LogReadError(
                 f"{self.path}: the message definition of '{ch.topic}' ({ch.schema_name}) cannot be parsed "
@@ -254,38 +255,6 @@ class McapSource:
                 f"'{ch.schema_encoding}'; collide reads cdr/ros2msg, ros1/ros1msg and json"
             )
         return dec
-
-    @staticmethod
-    def _make_decoder(enc: str, ch: ChannelScan, schema: Any) -> Callable[[bytes], Any] | None:
-        """rosbags' decoder, with mcap_ros2 / mcap_ros1's as the fallback (their parsers print on bad
-        schemas: muted). mcap_ros2 refuses upper-case field names (Franka's tau_J, O_T_EE), which
-        ROS 1 allows and rosbags parses: there rosbags alone decodes, and the refusal is raised only
-        when rosbags cannot parse the definition either."""
-        fast = _rosbags_decoder(enc, ch)
-        exact: Callable[[bytes], Any] | None = None
-        try:
-            if enc == "cdr" and ch.schema_encoding == "ros2msg":
-                from mcap_ros2.decoder import DecoderFactory as Ros2Factory
-
-                exact = Ros2Factory().decoder_for(enc, schema)
-            elif enc == "ros1" and ch.schema_encoding == "ros1msg":
-                from mcap_ros1.decoder import DecoderFactory as Ros1Factory
-
-                exact = Ros1Factory().decoder_for(enc, schema)
-        except Exception:  # mcap_ros2 raises NameError, ValueError, ...: rosbags decides (re-raised without it)
-            if fast is None:
-                raise
-            return fast
-        if fast is None or exact is None:
-            return exact
-
-        def decode(data: bytes) -> Any:
-            try:
-                return fast(data)
-            except rosbags_types_errors():  # rosbags is stricter (e.g. a 0-length empty string): ask mcap's decoder
-                return exact(data)
-
-        return decode
 
     def _decoded(self, topic: str) -> list[tuple[int, Any]]:
         """(log_time_ns, decoded message) of one topic, in file order."""
@@ -391,32 +360,6 @@ class McapSource:
             return got
 
         return read_per_topic(paths, read_topic)
-
-
-def _rosbags_decoder(enc: str, ch: ChannelScan) -> Callable[[bytes], Any] | None:
-    """rosbags' deserializer for the embedded definition (2-3x faster than mcap_ros2/ros1),
-    None when rosbags cannot parse the definition (mcap's decoders are tried then)."""
-    if (enc, ch.schema_encoding) not in (("cdr", "ros2msg"), ("ros1", "ros1msg")):
-        return None
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    parts = ch.schema_name.split("/")
-    if len(parts) == 2:
-        typename = f"{parts[0]}/msg/{parts[1]}"
-    elif len(parts) == 3:
-        typename = ch.schema_name
-    else:
-        return None
-    try:
-        ts = get_typestore(Stores.EMPTY)
-        ts.register(get_types_from_msg(ch.schema_data.decode("utf-8"), typename))
-        if typename not in ts.types:
-            return None
-    except rosbags_types_errors():  # rosbags refuses the text: let mcap's own parsers decide
-        return None
-    if enc == "cdr":
-        return lambda data: ts.deserialize_cdr(data, typename)
-    return lambda data: ts.deserialize_ros1(data, typename)
 
 
 __all__ = ["McapSource"]

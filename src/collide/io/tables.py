@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from collide.errors import LogReadError, SignalError
+from collide.io.assemble import Binding, assemble, user_bindings
 from collide.io.messages import Series
 from collide.io.paths import MessagePath, parse_columns
 from collide.io.source import JointLimits, TopicInfo
@@ -164,8 +165,6 @@ def read_table(
     log_joint_names: Sequence[str] | None = None,
 ) -> Recording:
     """A CSV table -> Recording; same cleaning and alignment as the message readers."""
-    from collide.io.read import Binding, assemble, user_bindings
-
     if time_source != "log":
         raise SignalError(
             f"{source.path}: a table has one time column, so --time {time_source} does not apply; use --time log"

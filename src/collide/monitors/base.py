@@ -13,8 +13,8 @@ from collide.errors import MonitorError
 from collide.robot import RobotModel
 from collide.signals import Recording
 
-if TYPE_CHECKING:  # collide.friction imports the monitors: no runtime import here
-    from collide.friction import FrictionModel
+if TYPE_CHECKING:  # the model is below the monitors; its identification (collide.friction) above
+    from collide.friction_model import FrictionModel
 
 FloatArray = npt.NDArray[np.float64]
 
