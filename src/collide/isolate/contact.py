@@ -239,40 +239,55 @@ def _kinematics(
     return jac, pose, joint_pose
 
 
-def _estimate_batch(
-    robot: RobotModel,
-    q: FloatArray,
-    mu: FloatArray,
-    link_index: int,
-    tcp_frame: str | None,
-    settings: IsolationSettings,
-    search_surface: bool = True,
-) -> _Batch:
-    B = q.shape[0]
-    # Samples with NaN (gaps in a log) give NaN results and confidence 0, not an SVD failure.
-    valid = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(mu), axis=1)
-    if not np.all(valid):
-        q = np.where(valid[:, None], q, 0.0)
-        mu = np.where(valid[:, None], mu, 0.0)
+@dataclass(frozen=True, eq=False)
+class _Frames:
+    """Frame ids of one estimate and the kinematics of every sample (Pinocchio, LOCAL_WORLD_ALIGNED)."""
+
+    link: int  # link i_c's body frame
+    joint: int  # its parent joint (the mesh's frame)
+    sensor: int  # the virtual wrist sensor's frame (eq. 66)
+    tcp: int | None  # the TCP frame of a task contact, or None
+    jac: dict[int, FloatArray]  # frame id -> (B, 6, n)
+    pose: dict[int, FloatArray]  # frame id -> (B, 4, 4)
+    joint_pose: FloatArray  # (B, 4, 4) of the parent joint
+
+
+def _frames(
+    robot: RobotModel, q: FloatArray, link_index: int, tcp_frame: str | None, settings: IsolationSettings
+) -> _Frames:
+    """The frames of link i_c, the virtual sensor and the TCP, and their kinematics at every q (B, n)."""
     fid = robot.link_frame_id(link_index)
     joint_id = int(robot.model.frames[fid].parentJoint)
-    vs_name = settings.vs_frame or robot.link_frames[-1]
-    vs_id = _frame_id(robot, vs_name, "virtual sensor")
-    frame_ids = [fid, vs_id]
-    tcp_id = None
-    if tcp_frame is not None:
-        tcp_id = _frame_id(robot, tcp_frame, "TCP")
-        frame_ids.append(tcp_id)
-    frame_ids = list(dict.fromkeys(frame_ids))
-    # All Jacobians world-aligned; the virtual sensor's wrench is rotated into its axes below.
-    jac, pose, joint_pose = _kinematics(robot, q, frame_ids, joint_id)
-    J = jac[fid]
-    origin = pose[fid][:, :3, 3]
-    rotation = pose[fid][:, :3, :3]
+    vs_id = _frame_id(robot, settings.vs_frame or robot.link_frames[-1], "virtual sensor")
+    tcp_id = _frame_id(robot, tcp_frame, "TCP") if tcp_frame is not None else None
+    ids = list(dict.fromkeys([fid, vs_id] + ([tcp_id] if tcp_id is not None else [])))
+    # All Jacobians world-aligned; the virtual sensor's wrench is rotated into its axes later.
+    jac, pose, joint_pose = _kinematics(robot, q, ids, joint_id)
+    return _Frames(fid, joint_id, vs_id, tcp_id, jac, pose, joint_pose)
 
-    # eq. 61: F̂_i = (J_i^T)# mu, world axes, moment about o_i.
+
+@dataclass(frozen=True, eq=False)
+class _LinkWrench:
+    """eqs. 61, 62, 64 for B samples: the wrench on link i_c and its line of action."""
+
+    pinv: FloatArray  # (B, 6, n) (J_i^T)#
+    rank: IntArray  # (B,)
+    sv: FloatArray  # (B, k) singular values of J_i
+    u: FloatArray  # (B, 6, 6) left singular vectors (wrench space)
+    wrench: FloatArray  # (B, 6) world axes, moment about o_i
+    fnorm: FloatArray  # (B,) |f̂|
+    full: npt.NDArray[np.bool_]  # (B,) J_i of full row rank
+    has_line: npt.NDArray[np.bool_]  # (B,) full rank and |f̂| > min_force_n
+    u_dir: FloatArray  # (B, 3) f̂ / |f̂| (0 where f̂ = 0)
+    line_point: FloatArray  # (B, 3) D of eq. 64, NaN without a line
+    line_dir: FloatArray  # (B, 3) NaN without a line
+    pitch: FloatArray  # (B,) f.m / |f|^2, NaN without a line
+
+
+def _link_wrench(J: FloatArray, origin: FloatArray, mu: FloatArray, settings: IsolationSettings) -> _LinkWrench:
+    """F̂_i = (J_i^T)# mu (eq. 61), its pitch (eq. 62) and the line of action through D (eq. 64)."""
     pinv, rank, sv, U = _pinv_transpose(J, settings.rank_tol)
-    wrench = np.einsum("bij,bj->bi", pinv, mu)
+    wrench = np.einsum("bij,bj->bi", pinv, mu)  # world axes, moment about o_i
     f, m = wrench[:, :3], wrench[:, 3:]
     fnorm = np.linalg.norm(f, axis=1)
     full = rank >= 6
@@ -282,134 +297,222 @@ def _estimate_batch(
     pitch = np.einsum("bk,bk->b", f, m) / safe**2  # 0 for a pure force (eq. 62)
     # eq. 64: r_d = (S^T(f))# m = f x m / |f|^2 (the pseudoinverse of S^T(f) in closed form).
     r_d = np.cross(f, m) / (safe**2)[:, None]
-    line_point = origin + r_d
+    return _LinkWrench(
+        pinv=pinv,
+        rank=rank,
+        sv=sv,
+        u=U,
+        wrench=wrench,
+        fnorm=fnorm,
+        full=full,
+        has_line=has_line,
+        u_dir=u_dir,
+        line_point=np.where(has_line[:, None], origin + r_d, np.nan),
+        line_dir=np.where(has_line[:, None], u_dir, np.nan),
+        pitch=np.where(has_line, pitch, np.nan),
+    )
 
-    nan3 = np.full((B, 3), np.nan)
-    point_a, point_b, nearest, contact = nan3.copy(), nan3.copy(), nan3.copy(), nan3.copy()
-    miss = np.full(B, np.nan)
-    line_point = np.where(has_line[:, None], line_point, np.nan)
-    line_dir = np.where(has_line[:, None], u_dir, np.nan)
-    pitch = np.where(has_line, pitch, np.nan)
+
+@dataclass(frozen=True, eq=False)
+class _LinePoints:
+    """Where the lines of action meet the link's mesh (eq. 64 and the surface), B samples, NaN where none."""
+
+    point_a: FloatArray  # (B, 3) push candidate: the line enters the surface
+    point_b: FloatArray  # (B, 3) pull candidate: the line leaves it
+    nearest: FloatArray  # (B, 3) nearest surface point of a line that misses
+    miss: FloatArray  # (B,) 0 on a hit, else that distance
+    contact: FloatArray  # (B, 3) A, or the nearest point within max_miss_m
+
+    @staticmethod
+    def empty(B: int) -> _LinePoints:
+        nan3 = np.full((B, 3), np.nan)
+        return _LinePoints(nan3.copy(), nan3.copy(), nan3.copy(), np.full(B, np.nan), nan3.copy())
+
+
+def _line_points(
+    surface: LinkSurface, joint_pose: FloatArray, lw: _LinkWrench, settings: IsolationSettings
+) -> _LinePoints:
+    """Intersect each line of action with the link's mesh: the contact point candidates (IV-B)."""
+    out = _LinePoints.empty(joint_pose.shape[0])
+    idx = np.flatnonzero(lw.has_line)
+    Rj = joint_pose[idx, :3, :3]
+    pj = joint_pose[idx, :3, 3]
+    # Lines into the surface's (joint) frame.
+    p_loc = np.einsum("bji,bj->bi", Rj, lw.line_point[idx] - pj)
+    d_loc = np.einsum("bji,bj->bi", Rj, lw.u_dir[idx])
+    hits = intersect(surface, p_loc, d_loc)
+    hit = hits.count > 0
+    # A: the first point along f where the line enters the surface (d . n < 0): a force
+    # pushing there points into the link. B: the last point (leaves): pulling.
+    entering = np.where(np.isfinite(hits.t) & (hits.normal_dot < 0), hits.t, np.inf)
+    t_a = np.min(entering, axis=1)
+    t_first = np.nanmin(np.where(np.isfinite(hits.t), hits.t, np.inf), axis=1)
+    t_a = np.where(np.isfinite(t_a), t_a, t_first)
+    t_b = np.max(np.where(np.isfinite(hits.t), hits.t, -np.inf), axis=1)
+    for arr, tt in ((out.point_a, t_a), (out.point_b, t_b)):
+        vals = lw.line_point[idx] + tt[:, None] * lw.u_dir[idx]
+        arr[idx[hit]] = vals[hit]
+    out.miss[idx[hit]] = 0.0
+    out.contact[idx[hit]] = out.point_a[idx[hit]]
+    if np.any(~hit):
+        jm = np.flatnonzero(~hit)
+        sp, _, dist = nearest_to_lines(surface, p_loc[jm], d_loc[jm])
+        sp_world = np.einsum("bij,bj->bi", Rj[jm], sp) + pj[jm]
+        out.nearest[idx[jm]] = sp_world
+        out.miss[idx[jm]] = dist
+        close = dist <= settings.max_miss_m
+        out.contact[idx[jm[close]]] = sp_world[close]
+    return out
+
+
+def _point_force(
+    J: FloatArray, origin: FloatArray, contact: FloatArray, mu: FloatArray, rank_tol: float
+) -> tuple[FloatArray, FloatArray, IntArray]:
+    """eq. 65 at each contact point: F̂ = (J_c^T)# mu, J_c = J_v - S(x_c - o_i) J_omega (eq. 60).
+
+    Returns (force (B, 3) world axes, fit residual |mu - J_c^T F̂| (B,), rank of J_c (B,)), NaN / 0
+    where there is no point.
+    """
+    B = contact.shape[0]
+    force, fit, jc_rank = np.full((B, 3), np.nan), np.full(B, np.nan), np.zeros(B, dtype=np.int64)
+    ok = np.all(np.isfinite(contact), axis=1)
+    if np.any(ok):
+        Jc = contact_jacobian(J[ok], contact[ok] - origin[ok])
+        pinv_c, rk, _, _ = _pinv_transpose(Jc, rank_tol)
+        fc = np.einsum("bij,bj->bi", pinv_c, mu[ok])
+        force[ok] = fc
+        jc_rank[ok] = rk
+        fit[ok] = np.linalg.norm(mu[ok] - np.einsum("bji,bj->bi", Jc, fc), axis=1)
+    return force, fit, jc_rank
+
+
+def _tcp_wrench(Jt: FloatArray, mu: FloatArray, rank_tol: float) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
+    """The task wrench at the TCP (IV-C, 1): (J_TCP^T)# mu; (force, moment, fit residual, rank of J_TCP)."""
+    B = mu.shape[0]
+    pinv_t, jc_rank, _, _ = _pinv_transpose(Jt, rank_tol)
+    w_t = np.einsum("bij,bj->bi", pinv_t, mu)
+    ok = jc_rank >= 6
+    force, moment = np.full((B, 3), np.nan), np.full((B, 3), np.nan)
+    force[ok], moment[ok] = w_t[ok, :3], w_t[ok, 3:]
+    fit = np.linalg.norm(mu - np.einsum("bji,bj->bi", Jt, w_t), axis=1)
+    return force, moment, fit, jc_rank
+
+
+def _virtual_sensor(Jvs: FloatArray, pose_vs: FloatArray, mu: FloatArray, rank_tol: float) -> FloatArray:
+    """eq. 66: the wrench a wrist sensor would read, in its own axes (moment about its origin), (B, 6)."""
+    pinv_v, rk_v, _, _ = _pinv_transpose(Jvs, rank_tol)
+    w_v = np.einsum("bij,bj->bi", pinv_v, mu)
+    Rv = pose_vs[:, :3, :3]
+    local = np.concatenate([np.einsum("bji,bj->bi", Rv, w_v[:, :3]), np.einsum("bji,bj->bi", Rv, w_v[:, 3:])], axis=1)
+    out = np.full((mu.shape[0], 6), np.nan)
+    out[rk_v >= 6] = local[rk_v >= 6]
+    return out
+
+
+def _surface(robot: RobotModel, link_index: int) -> tuple[LinkSurface | None, str | None]:
+    """The link's collision surface, or None with the reason (no mesh: the wrench and its force still hold)."""
+    try:
+        return link_surface(robot, link_index), None
+    except ModelError as err:
+        return None, str(err)
+
+
+def _estimate_batch(
+    robot: RobotModel,
+    q: FloatArray,
+    mu: FloatArray,
+    link_index: int,
+    tcp_frame: str | None,
+    settings: IsolationSettings,
+    search_surface: bool = True,
+) -> _Batch:
+    """Isolation and identification of a contact on link i_c for B samples at once (Sections IV-B, IV-C).
+
+    q, mu: (B, n) joint positions and residual (the tau_ext estimate). The steps, by equation:
+    the wrench on link i_c, F̂_i = (J_i^T)# mu (eq. 61), its pitch (eq. 62) and line of action
+    (eq. 64) where J_i has full row rank (_link_wrench); the line's entry point into the link's
+    mesh as the contact point (_line_points); the contact force at that point by eq. 65 with
+    J_c of eq. 60 (_point_force), or with tcp_frame the TCP wrench (_tcp_wrench); the virtual
+    wrist sensor's wrench when i_c is the last link (eq. 66, _virtual_sensor); the confidence
+    (_confidence); and, where J_i lacks rank and search_surface, the surface points whose pure
+    force explains mu (_surface_search). Samples with NaN in q or mu (gaps in a log) give NaN
+    results and confidence 0, not an SVD failure.
+    """
+    B = q.shape[0]
+    valid = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(mu), axis=1)
+    if not np.all(valid):
+        q = np.where(valid[:, None], q, 0.0)
+        mu = np.where(valid[:, None], mu, 0.0)
+    fr = _frames(robot, q, link_index, tcp_frame, settings)
+    J = fr.jac[fr.link]
+    origin = fr.pose[fr.link][:, :3, 3]
+    rotation = fr.pose[fr.link][:, :3, :3]
+    lw = _link_wrench(J, origin, mu, settings)
 
     surface: LinkSurface | None = None
     no_mesh: str | None = None
-    if tcp_id is None and np.any(has_line):
-        try:
-            surface = link_surface(robot, link_index)
-        except ModelError as err:  # no mesh: the wrench and its force still hold
-            no_mesh = str(err)
-    if surface is not None:
-        idx = np.flatnonzero(has_line)
-        Rj = joint_pose[idx, :3, :3]
-        pj = joint_pose[idx, :3, 3]
-        # Lines into the surface's (joint) frame.
-        p_loc = np.einsum("bji,bj->bi", Rj, line_point[idx] - pj)
-        d_loc = np.einsum("bji,bj->bi", Rj, u_dir[idx])
-        hits = intersect(surface, p_loc, d_loc)
-        count = hits.count
-        hit = count > 0
-        # A: the first point along f where the line enters the surface (d . n < 0): a force
-        # pushing there points into the link. B: the last point (leaves): pulling.
-        entering = np.where(np.isfinite(hits.t) & (hits.normal_dot < 0), hits.t, np.inf)
-        t_a = np.min(entering, axis=1)
-        t_first = np.nanmin(np.where(np.isfinite(hits.t), hits.t, np.inf), axis=1)
-        t_a = np.where(np.isfinite(t_a), t_a, t_first)
-        t_b = np.max(np.where(np.isfinite(hits.t), hits.t, -np.inf), axis=1)
-        for arr, tt in ((point_a, t_a), (point_b, t_b)):
-            vals = line_point[idx] + tt[:, None] * u_dir[idx]
-            arr[idx[hit]] = vals[hit]
-        miss[idx[hit]] = 0.0
-        contact[idx[hit]] = point_a[idx[hit]]
-        if np.any(~hit):
-            jm = np.flatnonzero(~hit)
-            sp, _, dist = nearest_to_lines(surface, p_loc[jm], d_loc[jm])
-            sp_world = np.einsum("bij,bj->bi", Rj[jm], sp) + pj[jm]
-            nearest[idx[jm]] = sp_world
-            miss[idx[jm]] = dist
-            close = dist <= settings.max_miss_m
-            contact[idx[jm[close]]] = sp_world[close]
-
-    # eq. 65 at the contact point, with J_c = J_v - S(x_c - o_i) J_omega (eq. 60; 3 x n, world axes).
-    force, moment = nan3.copy(), nan3.copy()
-    fit = np.full(B, np.nan)
-    jc_rank = np.zeros(B, dtype=np.int64)
-    if tcp_id is not None:
-        Jt = jac[tcp_id]
-        pinv_t, jc_rank, _, _ = _pinv_transpose(Jt, settings.rank_tol)
-        w_t = np.einsum("bij,bj->bi", pinv_t, mu)
-        ok = jc_rank >= 6
-        force[ok], moment[ok] = w_t[ok, :3], w_t[ok, 3:]
-        contact = pose[tcp_id][:, :3, 3].copy()
-        fit = np.linalg.norm(mu - np.einsum("bji,bj->bi", Jt, w_t), axis=1)
+    if fr.tcp is None and np.any(lw.has_line):
+        surface, no_mesh = _surface(robot, link_index)
+    pts = _line_points(surface, fr.joint_pose, lw, settings) if surface is not None else _LinePoints.empty(B)
+    contact = pts.contact
+    moment = np.full((B, 3), np.nan)
+    if fr.tcp is not None:
+        force, moment, fit, jc_rank = _tcp_wrench(fr.jac[fr.tcp], mu, settings.rank_tol)
+        contact = fr.pose[fr.tcp][:, :3, 3].copy()
     else:
-        ok = np.all(np.isfinite(contact), axis=1)
-        if np.any(ok):
-            r = contact[ok] - origin[ok]
-            Jc = contact_jacobian(J[ok], r)
-            pinv_c, rk, _, _ = _pinv_transpose(Jc, settings.rank_tol)
-            fc = np.einsum("bij,bj->bi", pinv_c, mu[ok])
-            force[ok] = fc
-            jc_rank[ok] = rk
-            fit[ok] = np.linalg.norm(mu[ok] - np.einsum("bji,bj->bi", Jc, fc), axis=1)
+        force, fit, jc_rank = _point_force(J, origin, contact, mu, settings.rank_tol)
         # A line missing the surface by more than max_miss_m contradicts "a pure force on link
         # i_c": the force of eq. 61 is then not trusted either (force None). Without a mesh
         # there is no such evidence, and the force of eq. 61 is the contact force.
         if no_mesh is not None:
-            force[has_line] = f[has_line]
+            force[lw.has_line] = lw.wrench[lw.has_line, :3]
 
-    # eq. 66: the virtual wrist sensor, in its own axes (moment about its origin).
     vs_wrench = np.full((B, 6), np.nan)
     if link_index == robot.n:
-        Jvs_lwa = jac[vs_id]
-        pinv_v, rk_v, _, _ = _pinv_transpose(Jvs_lwa, settings.rank_tol)
-        w_v = np.einsum("bij,bj->bi", pinv_v, mu)
-        Rv = pose[vs_id][:, :3, :3]
-        local = np.concatenate(
-            [np.einsum("bji,bj->bi", Rv, w_v[:, :3]), np.einsum("bji,bj->bi", Rv, w_v[:, 3:])], axis=1
-        )
-        vs_wrench[rk_v >= 6] = local[rk_v >= 6]
+        vs_wrench = _virtual_sensor(fr.jac[fr.sensor], fr.pose[fr.sensor], mu, settings.rank_tol)
 
+    miss = pts.miss
     confidence = _confidence(
-        settings, J, pinv, rank, fnorm, pitch, miss, contact, fit, mu, tcp=tcp_id is not None, jc_rank=jc_rank
-    )
+        settings, J, lw.pinv, lw.rank, lw.fnorm, lw.pitch, miss, contact, fit, mu,
+        tcp=fr.tcp is not None, jc_rank=jc_rank,
+    )  # fmt: skip
 
     # Rank-deficient J_i: search the surface for pure-force points that explain mu.
     n_cols = int(np.sum(np.linalg.norm(J[0], axis=0) > 1e-12)) if B else 0
     search = _SearchResult.empty(B)
-    todo = np.flatnonzero(~full & (np.linalg.norm(mu, axis=1) > 0))
-    wants_search = search_surface and tcp_id is None and n_cols > 3 and todo.size > 0
+    todo = np.flatnonzero(~lw.full & (np.linalg.norm(mu, axis=1) > 0))
+    wants_search = search_surface and fr.tcp is None and n_cols > 3 and todo.size > 0
     if wants_search and surface is None and no_mesh is None:
-        try:
-            surface = link_surface(robot, link_index)
-        except ModelError as err:
-            no_mesh = str(err)
+        surface, no_mesh = _surface(robot, link_index)
     if wants_search and surface is not None:
-        search = _surface_search(surface, J, origin, joint_pose, mu, todo, n_cols, settings)
+        search = _surface_search(surface, J, origin, fr.joint_pose, mu, todo, n_cols, settings)
         ok = search.searched & (search.ambiguity <= settings.max_ambiguity_m)
         contact[ok] = search.best[ok]
         force[ok] = search.force[ok]
         miss[ok] = 0.0
         fit[ok] = search.residual[ok]
         confidence[ok] = search.confidence[ok]
+    wrench, line_point, line_dir, pitch = lw.wrench, lw.line_point, lw.line_dir, lw.pitch
     if not np.all(valid):
         bad = ~valid
-        for arr in (wrench, line_point, line_dir, point_a, point_b, nearest, contact, force, moment, vs_wrench):
+        for arr in (wrench, line_point, line_dir, pts.point_a, pts.point_b, pts.nearest, contact, force, moment):
             arr[bad] = np.nan
+        vs_wrench[bad] = np.nan
         pitch[bad] = miss[bad] = fit[bad] = np.nan
         confidence[bad] = 0.0
     return _Batch(
-        rank=rank,
-        sv=sv,
-        u=U,
+        rank=lw.rank,
+        sv=lw.sv,
+        u=lw.u,
         wrench_lwa=wrench,
         origin=origin,
         rotation=rotation,
         pitch=pitch,
         line_point=line_point,
         line_dir=line_dir,
-        point_a=point_a,
-        point_b=point_b,
-        nearest=nearest,
+        point_a=pts.point_a,
+        point_b=pts.point_b,
+        nearest=pts.nearest,
         miss=miss,
         contact=contact,
         force=force,
