@@ -104,3 +104,16 @@ def test_a_topic_read_again_after_its_blocks_were_released_gives_the_same_series
     again = src.read([parse_path(f"{topic}.velocity")], "log")  # scans the file again
     assert again[0].values.shape == both[1].values.shape and np.array_equal(again[0].values, both[1].values)
     assert np.array_equal(again[0].t_ns, both[1].t_ns) and np.abs(both[1].values).max() > 0
+
+
+def test_the_link_surfaces_built_in_the_background_are_the_ones_isolation_uses(panda) -> None:  # type: ignore[no-untyped-def]
+    from collide.isolate import meshes
+
+    join = meshes.prefetch_surfaces(panda)
+    join()
+    key = meshes._geometry_key(panda)
+    assert key in meshes._SURFACES and {1, 2, 3, 4, 5, 6, 7} <= set(
+        meshes._SURFACES[key]
+    )  # every link/joint of the Panda
+    assert meshes.link_surface(panda, 4) is meshes._SURFACES[key][meshes.link_surface(panda, 4).joint_id]
+    assert meshes.prefetch_surfaces(panda)() is None  # built already: nothing started

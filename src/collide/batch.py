@@ -293,7 +293,13 @@ def analyze_log(path: LogPath, model: RobotModel | CollideError, job: AnalysisJo
     try:
         if isinstance(model, CollideError):
             raise model
+        from collide.isolate.meshes import prefetch_surfaces
+
+        # a built-in model's meshes for isolation (once per process) while the log is read; a URDF
+        # model may have joints locked by read_for, so its surfaces wait for the read
+        surfaces = prefetch_surfaces(model) if job.urdf is None else (lambda: None)
         rec = read_for(path, model, job)
+        surfaces()
         warnings = tuple(recording_warnings(path, rec, model.name))
         analysis = analyze_recording(rec, model, job)
         written = write_log_outputs(path, analysis, model, job)

@@ -178,7 +178,13 @@ def analyze(
     failed: list[tuple[str, str]] = []
     outcomes: list[LogOutcome] = []
     if len(paths) == 1 and cluster is None:  # one log: its tables; an error stops the command
+        # a built-in model's meshes for isolation, sampled while the log is read (a URDF model may
+        # have joints locked by the read, so its surfaces wait for it)
+        from collide.isolate.meshes import prefetch_surfaces
+
+        surfaces = prefetch_surfaces(model) if urdf is None else (lambda: None)
         rec = read_recording(paths[0], model, job.bindings, time, job.log_joint_names, job.torque_constant)
+        surfaces()
         analyses = [analyze_recording(rec, model, job)]
         print_details(analyses[0])
         outcomes = [LogOutcome(paths[0], analyses[0], written=write_log_outputs(paths[0], analyses[0], model, job))]

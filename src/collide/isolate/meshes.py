@@ -15,6 +15,8 @@ attained on the triangle's boundary).
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, cast
@@ -23,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from collide.errors import ModelError
+from collide.errors import CollideError, ModelError
 from collide.robot import RobotModel
 
 if TYPE_CHECKING:  # trimesh is imported lazily at run time (import cost)
@@ -176,6 +178,28 @@ def _build_surfaces(robot: RobotModel) -> dict[int, LinkSurface]:
             mesh=trimesh.Trimesh(vertices, faces, process=False),
         )
     return surfaces
+
+
+def prefetch_surfaces(robot: RobotModel) -> Callable[[], None]:
+    """Build the link surfaces (and import trimesh) in a background thread; returns its join.
+
+    For a fresh process that will isolate events: started before the log is read, the imports
+    and the mesh sampling (1-3 s) overlap the read. Join it before the first isolation, and do
+    not change the model meanwhile. Errors are left to the real call (link_surface raises them
+    then); a model without meshes, or whose surfaces are built already, starts nothing.
+    """
+    import threading
+
+    if robot.collision_model is None or _geometry_key(robot) in _SURFACES:
+        return lambda: None
+
+    def build() -> None:
+        with contextlib.suppress(CollideError):
+            link_surface(robot, 1)
+
+    thread = threading.Thread(target=build, name="collide-surfaces", daemon=True)
+    thread.start()
+    return thread.join
 
 
 def link_surface(robot: RobotModel, link_index: int) -> LinkSurface:
