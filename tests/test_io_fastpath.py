@@ -538,3 +538,39 @@ def test_random_patterns_decode_the_same(tmp_path: Path, seed: int, monkeypatch:
     assert st.periodic + st.single == len(ev) and st.periodic > 0.5 * len(ev)
     for topic in topics:
         _decoded_same(p, topic, monkeypatch)
+
+
+SAMPLE_LOGS = Path(__file__).resolve().parents[1] / "sample_logs"
+
+
+def test_sample_logs_take_the_fast_path_with_no_fallback() -> None:
+    """The fast path's fallback is counted (mcap_reader.FALLBACKS): 0 on every shipped sample log."""
+    from collide.io import mcap_reader
+
+    logs = sorted(SAMPLE_LOGS.glob("*.mcap"))
+    assert len(logs) >= 7
+    mcap_reader.FALLBACKS.clear()
+    for log in logs:
+        rec = read_log(log)
+        assert rec.meta["read_path"] == "MCAP fast path", log.name
+    assert sum(mcap_reader.FALLBACKS.values()) == 0, dict(mcap_reader.FALLBACKS)
+
+
+def test_a_fallback_is_counted_and_verbose_says_why(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from collide.cli import app
+    from collide.io import mcap_reader
+
+    data = (SAMPLE_LOGS / "hit-link6.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 3 // 4])  # a recording that ends early: the exact reader keeps the rest
+    mcap_reader.FALLBACKS.clear()
+    rec = read_log(cut)
+    assert sum(mcap_reader.FALLBACKS.values()) == 1
+    assert rec.meta["read_path"].startswith("MCAP exact reader (the fast path fell back: ")
+    r = CliRunner().invoke(app, ["analyze", str(cut), "-m", "momentum", "--verbose"])
+    assert r.exit_code == 0, r.output
+    assert "read by: MCAP exact reader (the fast path fell back: " in r.stderr
+    r = CliRunner().invoke(app, ["analyze", str(SAMPLE_LOGS / "hit-link6.mcap"), "-m", "momentum", "--verbose"])
+    assert "read by: MCAP fast path" in r.stderr

@@ -263,6 +263,8 @@ def verbose_details(a: Analysis) -> None:
     """--verbose: where each signal came from, and per monitor its thresholds and compute time."""
     rec = a.recording
     detail(f"{rec.path}: {rec.n_samples} samples at {rec.rate_hz:.1f} Hz, {rec.time_source} time")
+    if rec.meta.get("read_path"):
+        detail(f"  read by: {rec.meta['read_path']}")
     for name, source in rec.sources.items():
         detail(f"  {name} <- {source}")
     for m in a.monitors:

@@ -14,6 +14,7 @@ import contextlib
 import io
 import json
 import os
+from collections import Counter
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -32,6 +33,9 @@ from collide.io.source import JOINT_STATE_TYPES, TopicInfo
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 KEEP_TYPES = JOINT_STATE_TYPES + FRANKA_ROS1 + FRANKA_ROS2 + tuple(IIWA)
+# Scans the fast path handed to the exact reader since the process started, by reason: a bug in the
+# fast path would otherwise be an invisible ~50x slowdown (tests count them; --verbose names them).
+FALLBACKS: Counter[str] = Counter()
 
 
 def _block_messages(b: Any) -> list[tuple[int, int, dict[str, Any]]]:
@@ -82,6 +86,7 @@ class McapSource:
         self._channels: dict[int, ChannelScan] | None = None
         self._loaded: set[str] = set()
         self._cache: dict[str, list[tuple[int, Any]]] = {}
+        self.read_path = ""  # how the records were read, set by the scan (for --verbose)
         self._size = os.path.getsize(path)
         if self._size == 0:
             raise LogReadError(f"{path}: empty file (0 bytes), expected an MCAP log; re-record or re-copy it")
@@ -108,13 +113,17 @@ class McapSource:
         if fastpath.ENABLED:
             try:
                 fs = fastpath.scan(self.path, keep)
-            except fastpath.Fallback:  # anything the scanner does not handle: the exact pass decides
-                pass
+            except fastpath.Fallback as err:  # anything the scanner does not handle: the exact pass decides
+                FALLBACKS[str(err)] += 1
+                self.read_path = f"MCAP exact reader (the fast path fell back: {err})"
             else:
+                self.read_path = "MCAP fast path"
                 self.metadata = fs.metadata
                 for c in fs.channels.values():
                     c.keep = keep(c.topic, c.schema_name, c.encoding)  # also where no message came
                 return fs.channels
+        else:
+            self.read_path = "MCAP exact reader (fast path off)"
         return self._scan_exact(keep)
 
     def _scan_exact(self, keep: Callable[[str, str, str], bool]) -> dict[int, ChannelScan]:

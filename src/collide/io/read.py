@@ -386,6 +386,6 @@ def read_source(
         joint_limits,
         warnings,
         gt=lambda t, target: _ground_truth(source, topics, t, target, time_source, warnings, log_joint_names),
-        meta=_collide_meta(source),
+        meta={**_collide_meta(source), "read_path": getattr(source, "read_path", "") or source.format},
         log_joint_names=log_joint_names,
     )
