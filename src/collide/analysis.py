@@ -26,6 +26,7 @@ from collide.thresholds_file import ThresholdsFile, load_thresholds_file
 
 if TYPE_CHECKING:
     from collide.isolate import EventEstimate
+    from collide.isolate.contact import IsolationSettings
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,7 @@ def run_analysis(
     isolate_contacts: bool = True,
     include_reference: bool = True,
     chunk_samples: int | None = CHUNK_SAMPLES,
+    isolation: IsolationSettings | None = None,
 ) -> Analysis:
     """Run each named monitor on rec, detect and isolate events, and score them when rec has ground truth.
 
@@ -83,6 +85,7 @@ def run_analysis(
     (the robot's own estimate takes them only where the file gives some); None: the automatic rule.
     chunk_samples: monitors that stream (momentum, link-momentum; monitors.base.ChunkedMonitor)
     run in time chunks of this many samples, their state carried exactly; None: whole log.
+    isolation: the tolerances and virtual sensor frame of contact estimation (isolate.contact).
     """
     from collide.monitors.base import link_state
 
@@ -125,7 +128,7 @@ def run_analysis(
             q, _, _ = link_state(rec, settings)
             contacts = [
                 estimate_event(robot, q, mu, t_s, ev.i_detect, ev.i_end, ev.link_index, settings.k_o,
-                               tcp_frame=tcp_frame)
+                               tcp_frame=tcp_frame, settings=isolation)
                 if ev.link_index > 0 else None
                 for ev in events
             ]  # fmt: skip

@@ -147,6 +147,7 @@ class AnalysisJob:
     time_source: str = "log"
     thresholds: ThresholdsFile | Path | None = None
     tcp_frame: str | None = None
+    sensor_frame: str | None = None  # the virtual wrist sensor's frame (eq. 66); None: the last link's
     plots: Mapping[str, Path | str] = field(default_factory=dict)  # input log path -> PNG (--plot)
     plot_monitor: str | None = None  # the monitor the plot draws (None: the first that ran)
     mcaps: Mapping[str, Path | str] = field(default_factory=dict)  # input log path -> MCAP (--out-mcap)
@@ -267,11 +268,15 @@ class LogOutcome:
 def analyze_recording(rec: Recording, model: RobotModel, job: AnalysisJob) -> Analysis:
     """run_analysis with the job's monitors (None: the log's default; 'all': every one), thresholds, TCP."""
     from collide.analysis import run_analysis
+    from collide.isolate.contact import IsolationSettings
     from collide.monitors.momentum import default_monitor
 
     names = list(job.monitors) if job.monitors else [default_monitor(rec)]
     names = sorted(MONITORS) if "all" in names else list(dict.fromkeys(names))
-    analysis = run_analysis(rec, model, names, job.settings, job.thresholds, tcp_frame=job.tcp_frame)
+    isolation = IsolationSettings(vs_frame=job.sensor_frame) if job.sensor_frame is not None else None
+    analysis = run_analysis(
+        rec, model, names, job.settings, job.thresholds, tcp_frame=job.tcp_frame, isolation=isolation
+    )
     if analysis.monitors and all(m.skipped is not None for m in analysis.monitors):
         raise MonitorError(no_monitor_ran([(m.name, m.skipped or "") for m in analysis.monitors]))
     return analysis

@@ -46,6 +46,7 @@ from collide.friction_model import VELOCITY_GRID, FrictionModel, friction_regres
 from collide.monitors.base import MonitorSettings, first_order_filter, joint_gains, link_state
 from collide.monitors.common import torque_name
 from collide.monitors.momentum import momentum_residual
+from collide.monitors.optiontypes import FrictionOptions
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -96,7 +97,7 @@ class _Samples:
 
 
 def _samples(rec: Recording, robot: RobotModel, settings: MonitorSettings, highpass_hz: float) -> _Samples:
-    name = torque_name(rec, settings)
+    name = torque_name(rec, settings, "friction")
     if name is None:
         raise ConfigError(
             f"{rec.path or 'log'} has neither tau_J nor tau_m: friction is identified against the "
@@ -113,21 +114,6 @@ def _samples(rec: Recording, robot: RobotModel, settings: MonitorSettings, highp
         near = np.convolve(np.pad(~keep, m, constant_values=True).astype(np.float64), np.ones(2 * m + 1), "valid")
         keep_hp = near == 0
     return _Samples(dq=dq, r=r, keep=keep, keep_hp=keep_hp, dt=rec.dt_s)
-
-
-def _option(settings: MonitorSettings, key: str, default: float | None, positive: bool) -> float | None:
-    """settings.options[key] as a float (None when absent and no default); ConfigError if malformed."""
-    raw = settings.options.get(key, default)
-    if raw is None:
-        return None
-    try:
-        value = float(str(raw))
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and (value > 0 if positive else value >= 0)):
-        need = "> 0" if positive else ">= 0 (0 = off)"
-        raise ConfigError(f"option {key}={raw!r} must be a number {need}")
-    return value
 
 
 def _highpass(x: FloatArray, dt: float, cutoff_hz: float) -> FloatArray:
@@ -200,9 +186,9 @@ def identify_friction(recordings: Sequence[Recording], robot: RobotModel, settin
     method from settings) on the observer-filtered regressors [dq, tanh(dq / v_s)], over the
     contact-free samples of every log (detect.contact_free_mask: ground-truth or labelled
     contacts and their decay are left out), F_v, F_c >= 0. v_s: the best of VELOCITY_GRID per
-    joint, or settings.options["friction_velocity"] for all.
+    joint, or option friction_velocity for all.
 
-    By default (settings.options["friction_highpass_hz"] = HIGHPASS_HZ = 0) one fit of F_v and
+    By default (option friction_highpass_hz = HIGHPASS_HZ = 0) one fit of F_v and
     F_c: accurate when the rigid-body model is right, whatever the motion. With a cutoff > 0
     (RECOMMENDED_HIGHPASS_HZ = 8 Hz) two stages, for logs with a payload or model error and
     motion that reverses briskly:
@@ -226,8 +212,9 @@ def identify_friction(recordings: Sequence[Recording], robot: RobotModel, settin
     """
     if not recordings:
         raise ConfigError("friction identification needs at least one collision-free log")
-    cutoff = _option(settings, "friction_highpass_hz", HIGHPASS_HZ, positive=False) or 0.0
-    fixed = _option(settings, "friction_velocity", None, positive=True)
+    fopts = settings.options_of(FrictionOptions, "friction")  # checked when the settings were made
+    cutoff = fopts.friction_highpass_hz
+    fixed = fopts.friction_velocity
     data = [_samples(rec, robot, settings, cutoff) for rec in recordings]
     dq_free = np.concatenate([d.dq[d.keep] for d in data])
     _check_excitation(dq_free, recordings[0].joint_names, dq_free.shape[0], settings.k_o, data[0].dt)

@@ -45,7 +45,10 @@ from collide.cli.options import (
     KoOpt,
     LockJointOpt,
     MonitorOpt,
+    MotorInertiaOpt,
+    OptionOpt,
     PackageDirOpt,
+    ReferenceOpt,
     RobotFileOpt,
     SignalOpt,
     StiffnessOpt,
@@ -60,6 +63,7 @@ from collide.cli.options import (
     parse_floats,
     parse_joint_names,
     parse_locks,
+    parse_option_items,
     read_recording,
     read_thresholds,
     robot_name,
@@ -97,7 +101,17 @@ def analyze(
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
     stiffness: StiffnessOpt = None,
+    reference: ReferenceOpt = None,
+    option: OptionOpt = None,
+    motor_inertia: MotorInertiaOpt = None,
     tcp: Annotated[str | None, typer.Option("--tcp", help="Frame of a task contact (J_c = J_TCP, eq. 65).")] = None,
+    sensor_frame: Annotated[
+        str | None,
+        typer.Option(
+            "--sensor-frame",
+            help="Frame of the virtual wrist sensor (eq. 66) whose wrench --json reports (default: the last link's).",
+        ),
+    ] = None,
     time: TimeOpt = "log",
     json_out: Annotated[Path | None, typer.Option("--json", help="Write the JSON report here.")] = None,
     csv_out: Annotated[Path | None, typer.Option("--csv", help="Write one CSV row per event here.")] = None,
@@ -164,16 +178,24 @@ def analyze(
     tfile = read_thresholds(thresholds)
     robot = robot_name(robot, urdf, tfile)
     model = build_robot(robot, urdf, package_dir, lock_joint)
+    for frame, what in ((tcp, "--tcp"), (sensor_frame, "--sensor-frame")):
+        if frame is not None and not model.model.existFrame(frame):
+            raise ConfigError(f"{what} '{frame}': no such frame in robot '{model.name}' "
+                              f"(its links: {', '.join(model.link_frames)}); pass one of its frames")  # fmt: skip
+    bindings = parse_bindings(signal)
+    kt = parse_floats(torque_constant, "--torque-constant")
+    runs = tuple(read_recording(p, model, bindings, time, parse_joint_names(joint_names), kt) for p in reference or ())
     # each log's plot and MCAP are written where it is analysed (a worker, for several logs), which
     # then keeps only the summary: a batch of long logs does not hold every signal in memory
     job = AnalysisJob(
         robot=robot, urdf=urdf, package_dirs=tuple(package_dir or ()),
         monitors=tuple(monitor) if monitor else None,
-        settings=build_settings(model, k_o, beta_method, variant, stiffness, tfile),
-        bindings=parse_bindings(signal), time_source=time, thresholds=tfile, tcp_frame=tcp,
+        settings=build_settings(model, k_o, beta_method, variant, stiffness, tfile, parse_option_items(option),
+                                motor_inertia, runs),
+        bindings=bindings, time_source=time, thresholds=tfile, tcp_frame=tcp, sensor_frame=sensor_frame,
         plots=plots, plot_monitor=plot_monitor, mcaps=mcaps, keep_series=False,
         lock_joints=parse_locks(lock_joint), log_joint_names=parse_joint_names(joint_names),
-        torque_constant=parse_floats(torque_constant, "--torque-constant"),
+        torque_constant=kt,
     )  # fmt: skip
     failed: list[tuple[str, str]] = []
     outcomes: list[LogOutcome] = []

@@ -41,7 +41,10 @@ from collide.cli.options import (
     KoOpt,
     LockJointOpt,
     MonitorOpt,
+    MotorInertiaOpt,
+    OptionOpt,
     PackageDirOpt,
+    ReferenceOpt,
     RobotFileOpt,
     SignalOpt,
     StiffnessOpt,
@@ -55,6 +58,7 @@ from collide.cli.options import (
     parse_bindings,
     parse_floats,
     parse_joint_names,
+    parse_option_items,
     read_recording,
     resolve_monitors,
 )
@@ -116,32 +120,30 @@ def calibrate_threshold(
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
     stiffness: StiffnessOpt = None,
+    reference: ReferenceOpt = None,
+    option: OptionOpt = None,
+    motor_inertia: MotorInertiaOpt = None,
     time: TimeOpt = "log",
     quiet: QuietOpt = False,
     verbose: VerboseOpt = False,
 ) -> None:
     """Write thresholds = max |mu - centre| over collision-free samples + margin (eq. 54), and validate them."""
     set_verbosity(quiet, verbose)
-    for value, option in ((margin, "--margin"), (margin_rel, "--margin-rel")):
+    for value, flag in ((margin, "--margin"), (margin_rel, "--margin-rel")):
         if not 0 <= value < math.inf:
-            raise ConfigError(f"{option} {value}: must be a finite number >= 0")
+            raise ConfigError(f"{flag} {value}: must be a finite number >= 0")
     if bias not in BIAS_MODES:
         raise ConfigError(f"--bias '{bias}' unknown (known: {', '.join(BIAS_MODES)})")
     margins = _margins(roc_margins, margin)
     model = build_robot(robot or "panda", urdf, package_dir, lock_joint)
-    settings = build_settings(model, k_o, beta_method, variant, stiffness)
     bindings = parse_bindings(signal)
-    recs = [
-        read_recording(
-            path,
-            model,
-            bindings,
-            time,
-            parse_joint_names(joint_names),
-            parse_floats(torque_constant, "--torque-constant"),
-        )
-        for path in logs
-    ]
+    kt = parse_floats(torque_constant, "--torque-constant")
+    references = tuple(
+        read_recording(p, model, bindings, time, parse_joint_names(joint_names), kt) for p in reference or ()
+    )
+    settings = build_settings(model, k_o, beta_method, variant, stiffness, None, parse_option_items(option),
+                              motor_inertia, references)  # fmt: skip
+    recs = [read_recording(path, model, bindings, time, parse_joint_names(joint_names), kt) for path in logs]
     names = resolve_monitors(monitor, default_monitor(recs[0]))
     uncompensated: list[Calibration] = []
     friction_toml: dict[str, list[float]] | None = None

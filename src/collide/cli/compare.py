@@ -20,7 +20,10 @@ from collide.cli.options import (
     KoOpt,
     LockJointOpt,
     MonitorOpt,
+    MotorInertiaOpt,
+    OptionOpt,
     PackageDirOpt,
+    ReferenceOpt,
     RobotFileOpt,
     SignalOpt,
     StiffnessOpt,
@@ -34,6 +37,7 @@ from collide.cli.options import (
     parse_bindings,
     parse_floats,
     parse_joint_names,
+    parse_option_items,
     read_recording,
     read_thresholds,
     resolve_monitors,
@@ -124,24 +128,6 @@ def _cells(r: CompareRow, wide: bool = False) -> list[str]:
     ]  # fmt: skip
 
 
-def parse_options(items: list[str]) -> dict[str, object]:
-    """['energy_form=kinetic', 'torque_change_cutoff_hz=0'] -> {'energy_form': 'kinetic', ...: 0.0}.
-
-    Raises:
-        ConfigError: an item without '='.
-    """
-    out: dict[str, object] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"--option '{item}': expected KEY=VALUE, e.g. energy_form=kinetic")
-        try:
-            out[key.strip()] = float(value)
-        except ValueError:
-            out[key.strip()] = value.strip()
-    return out
-
-
 def comparison_json(c: Comparison) -> str:
     """The compare --json text."""
     return json.dumps(c.as_dict(), indent=2) + "\n"
@@ -177,18 +163,9 @@ def compare(
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
     stiffness: StiffnessOpt = None,
-    reference: Annotated[
-        list[Path] | None,
-        typer.Option("--reference", help="Earlier run of the same trajectory, for torque-tube (repeatable)."),
-    ] = None,
-    option: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--option",
-            help="Monitor option KEY=VALUE (repeatable): energy_form=kinetic, direct_filter=none, "
-            "ddq=backward, torque_change_cutoff_hz=0, torque=tau_m.",
-        ),
-    ] = None,
+    reference: ReferenceOpt = None,
+    option: OptionOpt = None,
+    motor_inertia: MotorInertiaOpt = None,
     time: TimeOpt = "log",
     json_out: Annotated[Path | None, typer.Option("--json", help="Write the comparison as JSON here.")] = None,
     csv_out: Annotated[Path | None, typer.Option("--csv", help="Write one CSV row per monitor here.")] = None,
@@ -223,7 +200,7 @@ def compare(
                 "--json OUT.json on the logs first, then compare the .json files"
             )
         log_only = {"--signal": signal, "--thresholds": thresholds, "--reference": reference,
-                    "--option": option, "--plot": plot}  # fmt: skip
+                    "--option": option, "--motor-inertia": motor_inertia, "--plot": plot}  # fmt: skip
         given = [name for name, value in log_only.items() if value]
         if given:
             raise ConfigError(f"{', '.join(given)}: for logs only; result files are merged as analyze wrote them")
@@ -235,10 +212,9 @@ def compare(
         raise ConfigError("--plot-event needs --plot OUT.png")
     tfile = read_thresholds(thresholds)
     model = build_robot(robot_name(robot, urdf, tfile), urdf, package_dir, lock_joint)
-    settings = build_settings(model, k_o, beta_method, variant, stiffness, tfile)
+    settings = build_settings(model, k_o, beta_method, variant, stiffness, tfile, parse_option_items(option),
+                              motor_inertia)  # fmt: skip
     bindings = parse_bindings(signal)
-    if option:
-        settings = replace(settings, options=parse_options(option))
 
     recordings = [
         read_recording(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated
 
@@ -87,6 +88,27 @@ StiffnessOpt = Annotated[
     typer.Option("--stiffness", help="Joint stiffness K_J [Nm/rad]: one value or n comma-separated."),
 ]
 TimeOpt = Annotated[str, typer.Option("--time", help="Time stamps: log (receive) or header.")]
+OptionOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--option",
+        help="Monitor option KEY=VALUE, for every monitor that has KEY, or NAME.KEY=VALUE for monitor NAME "
+        "(repeatable): energy_form=kinetic, direct_filter=none, ddq=backward, torque_change_cutoff_hz=0, "
+        "torque=tau_m, tube_signal=excess, friction_highpass_hz=8; docs/monitors.md lists them all.",
+    ),
+]
+ReferenceOpt = Annotated[
+    list[Path] | None,
+    typer.Option("--reference", help="Earlier run of the same trajectory, for torque-tube (repeatable)."),
+]
+MotorInertiaOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--motor-inertia",
+        help="Motor inertia B [kg m^2] through the gear, one value or n comma-separated, for total-momentum "
+        "(eq. 69) and motor-friction (eq. 21); default: the log's motor_inertia.",
+    ),
+]
 
 
 def parse_bindings(signals: list[str] | None) -> dict[str, str]:
@@ -98,6 +120,37 @@ def parse_bindings(signals: list[str] | None) -> dict[str, str]:
     from collide.io import parse_bindings as parse  # imported here: io pulls in every reader
 
     return parse(signals or [])
+
+
+def parse_option_items(items: list[str] | None) -> dict[str, object]:
+    """--option items as {KEY or NAME.KEY: text}; MonitorSettings checks the keys and values.
+
+    Raises:
+        ConfigError: an item without '=' or without a key.
+    """
+    out: dict[str, object] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--option '{item}': expected KEY=VALUE or NAME.KEY=VALUE, e.g. energy_form=kinetic")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def per_joint_values(text: str | None, option: str, n: int) -> tuple[float, ...] | None:
+    """'5000' or n comma-separated values -> n finite positive floats (one value: every joint).
+
+    Raises:
+        ConfigError: not numbers, not > 0, or another count than 1 or n.
+    """
+    values = parse_floats(text, option)
+    if values is None:
+        return None
+    if len(values) == 1:
+        values = values * n
+    if len(values) != n:
+        raise ConfigError(f"{option}: expected 1 or {n} values, got {len(values)}")
+    return values
 
 
 def resolve_monitors(names: list[str] | None, default: str) -> list[str]:
@@ -249,19 +302,24 @@ def build_settings(
     variant: str | None,
     stiffness: str | None,
     thresholds: ThresholdsFile | Path | None = None,
+    options: Mapping[str, object] | None = None,
+    motor_inertia: str | None = None,
+    reference_runs: tuple[Recording, ...] = (),
 ) -> MonitorSettings:
     """MonitorSettings from CLI options; a single stiffness value applies to every joint.
 
     k_o, beta_method, variant: None for the value the thresholds file was calibrated with (its
-    recorded settings), else the default. thresholds: a --thresholds file (or its path); the
+    recorded settings), else the default. options: --option (parse_option_items); motor_inertia:
+    --motor-inertia; reference_runs: the --reference logs, read. thresholds: a --thresholds file (or its path); the
     robot it was calibrated on must be this model; its [friction] table (calibrate-threshold
     --friction), when present, switches friction compensation on, so thresholds and the
     compensation they were calibrated with stay together.
 
     Raises:
         ConfigError: a gain that is not a positive number, an unknown beta method or variant,
-        a stiffness of the wrong length, an option or robot that contradicts the thresholds
-        file, or a malformed [friction] table.
+        a stiffness or motor inertia of the wrong length, an option or robot that contradicts
+        the thresholds file, a malformed [friction] table, or an unknown monitor option.
+        MonitorError: a monitor option's value of the wrong type or range.
     """
     tfile = load_thresholds_file(thresholds) or ThresholdsFile()
     tfile.check_robot(robot.name)
@@ -282,12 +340,8 @@ def build_settings(
         raise ConfigError(f"--beta-method '{beta_method}' unknown (known: {', '.join(BETA_METHODS)})")
     if variant not in VARIANTS:
         raise ConfigError(f"--variant '{variant}' unknown (known: {', '.join(VARIANTS)})")
-    k_j = parse_floats(stiffness, "--stiffness")
-    if k_j is not None:
-        if len(k_j) == 1:
-            k_j = k_j * robot.n
-        if len(k_j) != robot.n:
-            raise ConfigError(f"--stiffness: expected 1 or {robot.n} values, got {len(k_j)}")
+    k_j = per_joint_values(stiffness, "--stiffness", robot.n)
+    b = per_joint_values(motor_inertia, "--motor-inertia", robot.n)
     friction = None
     if tfile.friction is not None:
         from collide.friction import FrictionModel
@@ -298,5 +352,6 @@ def build_settings(
             raise ConfigError(f"{tfile.name}: {err}") from None
     return MonitorSettings(
         k_o=min(gains), k_o_joints=k_o_joints, beta_method=beta_method, variant=variant,
-        joint_stiffness=k_j, friction=friction,
+        joint_stiffness=k_j, motor_inertia=b, reference_runs=reference_runs, options=dict(options or {}),
+        friction=friction,
     )  # fmt: skip

@@ -10,6 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from collide.errors import MonitorError
+from collide.monitors.optiontypes import OPTION_TYPES, MonitorOptions, NoOptions, parse_options
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -17,6 +18,7 @@ if TYPE_CHECKING:  # the model is below the monitors; its identification (collid
     from collide.friction_model import FrictionModel
 
 FloatArray = npt.NDArray[np.float64]
+O = TypeVar("O", bound=MonitorOptions)
 
 
 @dataclass(frozen=True)
@@ -33,6 +35,8 @@ class MonitorSettings:
     joint_stiffness: K_J estimate [Nm/rad] per joint, for q_hat = theta - K_J^-1 tau_J (eq. 25).
     motor_inertia: B [kg m^2] per joint, reflected through the gear (total momentum, eq. 69).
     reference_runs: earlier runs of the same trajectory (torque tube).
+    options: the monitors' options, KEY or NAME.KEY -> value (monitors.optiontypes); checked when
+        the settings are made (an unknown key or a bad value raises), read typed by options_of.
     friction: tau_F_hat(dq) to subtract from the input torque of the monitors (collide.friction,
         via common.torque_signal / friction_compensated); None = no compensation.
     """
@@ -46,6 +50,25 @@ class MonitorSettings:
     options: Mapping[str, object] = field(default_factory=dict)
     friction: FrictionModel | None = None
     k_o_joints: tuple[float, ...] | None = None
+    _typed: Mapping[str, MonitorOptions] = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_typed", parse_options(self.options))
+
+    def options_of(self, cls: type[O], owner: str) -> O:
+        """The typed options of owner (a monitor's name, or "friction"): those set, else cls's defaults."""
+        got = self._typed.get(owner)
+        return got if isinstance(got, cls) else cls()
+
+    def option(self, owner: str | None, key: str) -> object:
+        """One option of owner, typed (its default when not set); owner None: the plain KEY's value."""
+        if owner is not None:
+            cls = OPTION_TYPES.get(owner, NoOptions)
+            return getattr(self.options_of(cls, owner), key, None)
+        for name, typed in self._typed.items():
+            if key in OPTION_TYPES[name].names():
+                return getattr(typed, key)
+        return None
 
 
 def joint_gains(settings: MonitorSettings, n: int) -> FloatArray:
@@ -202,9 +225,14 @@ M = TypeVar("M", bound=Monitor)
 
 
 def register(cls: type[M]) -> type[M]:
-    """Class decorator: instantiate the monitor and add it to MONITORS under its name."""
+    """Class decorator: instantiate the monitor and add it to MONITORS under its name.
+
+    The class's `Options` (a MonitorOptions dataclass, monitors.optiontypes) declares its options;
+    without one the monitor has none (an option given for it is an error).
+    """
     instance = cls()
     MONITORS[instance.name] = instance
+    OPTION_TYPES[instance.name] = getattr(cls, "Options", NoOptions)
     return cls
 
 

@@ -14,6 +14,8 @@ method it feeds is relieved of the friction the survey says bounds them all but 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from collide.errors import MonitorError
@@ -28,6 +30,7 @@ from collide.monitors.base import (
     link_state,
     missing_signals,
 )
+from collide.monitors.optiontypes import MonitorOptions, VariantOptions, choice
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -36,15 +39,28 @@ VARIANTS = ("raw", "highpass", "difference", "bandpass")
 BANDPASS_OPTION = "bandpass_hz"  # lower corner f_1 [Hz] of the band-pass variant
 
 
-def torque_name(rec: Recording, settings: MonitorSettings) -> str | None:
-    """Name of the input torque: settings.options["torque"], else tau_J if present, else tau_m.
+@dataclass(frozen=True)
+class TorqueOptions(MonitorOptions):
+    """The option of every monitor that reads torque_signal: which torque."""
 
+    torque: str | None = choice(
+        *TORQUE_SIGNALS, help="input torque (default: tau_J if logged, else tau_m)", optional=True
+    )
+
+
+@dataclass(frozen=True)
+class TorqueVariantOptions(TorqueOptions, VariantOptions):
+    """The options of a monitor that reads torque_signal and has the band-pass variant."""
+
+
+def torque_name(rec: Recording, settings: MonitorSettings, owner: str | None = None) -> str | None:
+    """Name of the input torque: owner's option torque, else tau_J if present, else tau_m.
+
+    owner: the monitor (or "friction") whose options are read; None: the plain option torque.
     Returns None when the log has neither (or not the one asked for).
     """
-    asked = settings.options.get("torque")
+    asked = settings.option(owner, "torque")
     if asked is not None:
-        if asked not in TORQUE_SIGNALS:
-            raise MonitorError(f"option torque='{asked}' must be one of {', '.join(TORQUE_SIGNALS)}")
         return str(asked) if rec.has(str(asked)) else None
     for name in TORQUE_SIGNALS:
         if rec.has(name):
@@ -70,8 +86,10 @@ def friction_compensated(tau: FloatArray, dq: FloatArray, settings: MonitorSetti
     return tau - model.torque(dq), "friction compensated: tau - tau_F_hat(dq) (eq. 1, collide.friction)"
 
 
-def torque_signal(rec: Recording, settings: MonitorSettings, compensate: bool = True) -> tuple[FloatArray, str]:
-    """(tau, note): the input torque (N, n) and a note naming it, for result notes.
+def torque_signal(
+    rec: Recording, settings: MonitorSettings, compensate: bool = True, owner: str | None = None
+) -> tuple[FloatArray, str]:
+    """(tau, note): the input torque (N, n) and a note naming it, for result notes (owner: torque_name).
 
     With settings.friction and compensate, tau - tau_F_hat(dq) (friction_compensated), dq from
     base.link_state; a log without the link state keeps tau and says so in the note.
@@ -79,7 +97,7 @@ def torque_signal(rec: Recording, settings: MonitorSettings, compensate: bool = 
     Raises:
         MonitorError: the log has neither tau_J nor tau_m.
     """
-    name = torque_name(rec, settings)
+    name = torque_name(rec, settings, owner)
     if name is None:
         raise MonitorError(
             f"{rec.path or 'log'} has neither tau_J nor tau_m; bind one with --signal tau_m=/topic.field"
@@ -98,11 +116,11 @@ def torque_signal(rec: Recording, settings: MonitorSettings, compensate: bool = 
     return tau, f"{note}; {fnote}"
 
 
-def missing_torque(rec: Recording, settings: MonitorSettings) -> str | None:
-    """One-line reason when no usable torque signal is present, else None."""
-    if torque_name(rec, settings) is not None:
+def missing_torque(rec: Recording, settings: MonitorSettings, owner: str | None = None) -> str | None:
+    """One-line reason when no usable torque signal is present, else None (owner: torque_name)."""
+    if torque_name(rec, settings, owner) is not None:
         return None
-    asked = settings.options.get("torque")
+    asked = settings.option(owner, "torque")
     if asked is not None:
         return missing_signals(rec, (str(asked),))
     return f"needs tau_J or tau_m (log has {', '.join(sorted(rec.signals)) or 'none'})"
@@ -189,7 +207,7 @@ def apply_variant(
         gains = joint_gains(settings, r.shape[1])
         return high_pass(r, rec.dt_s, gains), extras, ("mu' = s/(s+k_O) tau_ext (eq. 55)",)
     if settings.variant == "bandpass":
-        return bandpass_variant(r, rec.dt_s, settings, extras)
+        return bandpass_variant(r, rec.dt_s, settings, extras, owner=name)
     if settings.variant == "difference":
         if tau is None:
             raise MonitorError(f"monitor '{name}' has no variant 'difference' (known: raw, highpass)")
@@ -201,7 +219,11 @@ def apply_variant(
 
 
 def bandpass_variant(
-    r: FloatArray, dt: float, settings: MonitorSettings, extras: dict[str, FloatArray] | None = None
+    r: FloatArray,
+    dt: float,
+    settings: MonitorSettings,
+    extras: dict[str, FloatArray] | None = None,
+    owner: str | None = None,
 ) -> tuple[FloatArray, dict[str, FloatArray], tuple[str, ...]]:
     """(mu, extras, notes) of the band-pass variant: mu = s/(s+w_1) r, the bank's other bands in extras.
 
@@ -213,7 +235,7 @@ def bandpass_variant(
     """
     from collide.monitors.options import option_float
 
-    low_hz = option_float(settings, BANDPASS_OPTION, BANDPASS_HZ)
+    low_hz = option_float(settings, BANDPASS_OPTION, BANDPASS_HZ, owner=owner)
     band, low = band_pass(r, dt, low_hz)
     out = dict(extras or {"residual": r})
     out["band_low"] = low
@@ -254,6 +276,8 @@ __all__ = [
     "BANDPASS_OPTION",
     "TORQUE_SIGNALS",
     "VARIANTS",
+    "TorqueOptions",
+    "TorqueVariantOptions",
     "apply_variant",
     "bandpass_variant",
     "desired_trajectory",

@@ -21,6 +21,7 @@ valid only while q ~ q_d (eq. 32), i.e. before the contact has pushed the robot 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -38,6 +39,7 @@ from collide.monitors.base import (
     register,
 )
 from collide.monitors.common import (
+    TorqueOptions,
     desired_trajectory,
     inverse_dynamics_estimate,
     lowpass_first_order,
@@ -45,8 +47,20 @@ from collide.monitors.common import (
     missing_torque,
     torque_signal,
 )
+from collide.monitors.optiontypes import choice
 from collide.robot import RobotModel
 from collide.signals import Recording
+
+
+@dataclass(frozen=True)
+class DirectOptions(TorqueOptions):
+    ddq: str = choice("backward", "central", help="ddq from dq: backward differences (causal), or central")
+    direct_filter: str = choice(
+        "observer",
+        "interval-mean",
+        "none",
+        help="k_O/(s+k_O) as the momentum observer, the former interval mean, or eq. 31 raw",
+    )
 
 
 def acceleration(dq: FloatArray, dt: float, method: str = "backward") -> FloatArray:
@@ -93,16 +107,18 @@ class DirectEstimation:
     name: ClassVar[str] = "direct"
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q", "dq", "ddq (differentiated)")
     summary: ClassVar[str] = "direct estimation, eq. 31: full dynamics with differentiated ddq"
+    Options: ClassVar[type[DirectOptions]] = DirectOptions
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        return missing_torque(rec, settings) or missing_link_state(rec, settings)
+        return missing_torque(rec, settings, self.name) or missing_link_state(rec, settings)
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
         q, dq, how = link_state(rec, settings)
-        tau, note = torque_signal(rec, settings)
-        method = str(settings.options.get("ddq", "backward"))
+        tau, note = torque_signal(rec, settings, owner=self.name)
+        options = settings.options_of(DirectOptions, self.name)
+        method = options.ddq
         raw = direct_estimate(robot, q, dq, tau, rec.dt_s, method)
-        filt = str(settings.options.get("direct_filter", "observer"))
+        filt = options.direct_filter
         notes = [how, note, f"ddq: {method} difference of dq"]
         gains = joint_gains(settings, raw.shape[1])
         k_text = ", ".join(f"{g:g}" for g in np.unique(gains))
@@ -127,9 +143,10 @@ class InverseDynamics:
     name: ClassVar[str] = "inverse-dynamics"
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q_d", "dq_d", "ddq_d")
     summary: ClassVar[str] = "inverse dynamics, eqs. 33-34: tau_ff(q_d) - tau, valid while q ~ q_d"
+    Options: ClassVar[type[TorqueOptions]] = TorqueOptions
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        reason = missing_torque(rec, settings)
+        reason = missing_torque(rec, settings, self.name)
         if reason is not None:
             return reason
         if not rec.has("q_d"):
@@ -137,7 +154,7 @@ class InverseDynamics:
         return None
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        tau, note = torque_signal(rec, settings)
+        tau, note = torque_signal(rec, settings, owner=self.name)
         *_, how = desired_trajectory(rec)
         mu = inverse_dynamics_estimate(robot, rec, tau)
         notes = [note, how, "valid only while q ~ q_d (eq. 32): a monitor, not an estimator"]
@@ -149,4 +166,4 @@ class InverseDynamics:
         return MonitorResult(self.name, mu, notes=tuple(notes), extras=extras)
 
 
-__all__ = ["acceleration", "direct_estimate", "observer_filtered"]
+__all__ = ["DirectOptions", "acceleration", "direct_estimate", "observer_filtered"]

@@ -21,12 +21,14 @@ d_0 = 0 (ext_observer's z_0 = -p(dq_0)).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
 from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, link_state, register
 from collide.monitors.common import (
+    TorqueVariantOptions,
     apply_variant,
     missing_link_state,
     missing_torque,
@@ -34,11 +36,17 @@ from collide.monitors.common import (
     torque_signal,
 )
 from collide.monitors.extobs import Carry, observer_gains, option_gains
+from collide.monitors.optiontypes import numbers
 from collide.monitors.velocity import ISOLATION_CAVEAT, VELOCITY_CHUNK, linear_recursion
 from collide.robot import RobotModel
 from collide.signals import Recording
 
 GAIN_OPTION = "disturbance_gain"  # Y [N m s] per joint; default K_O
+
+
+@dataclass(frozen=True)
+class DisturbanceOptions(TorqueVariantOptions):
+    disturbance_gain: tuple[float, ...] | None = numbers("gain Y [N m s], one or one per joint (default: K_O)")
 
 
 def disturbance_estimate(
@@ -88,12 +96,13 @@ class DisturbanceObserver:
     """Nonlinear disturbance observer, dd/dt = Y M^-1(q) (tau_ext - d), implicit Euler (ext_observer)."""
 
     name: ClassVar[str] = "disturbance"
+    Options: ClassVar[type[DisturbanceOptions]] = DisturbanceOptions
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q", "dq")
     summary: ClassVar[str] = "disturbance observer (ext_observer, Mohammadi): Q(s) = (sI + Y M^-1)^-1 Y M^-1, Y = K_O"
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
         return (
-            missing_torque(rec, settings)
+            missing_torque(rec, settings, self.name)
             or missing_link_state(rec, settings)
             or missing_variant(rec, settings, self.name)
         )
@@ -113,8 +122,8 @@ class DisturbanceObserver:
         self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None
     ) -> MonitorResult:
         q, dq, how = link_state(rec, settings)
-        tau, note = torque_signal(rec, settings)
-        gain = option_gains(settings, GAIN_OPTION, observer_gains(settings, robot.n))
+        tau, note = torque_signal(rec, settings, owner=self.name)
+        gain = option_gains(settings, GAIN_OPTION, observer_gains(settings, robot.n), owner=self.name)
         r = disturbance_estimate(robot, q, dq, tau, dt, gain, carry=carry)
         mu, extras, vnotes = apply_variant(self.name, r, rec, robot, settings, tau)
         ys = ", ".join(f"{y:g}" for y in np.unique(gain))

@@ -12,6 +12,7 @@ so the consistent sign is minus, which is what makes (28) equal to (26) through 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -28,11 +29,24 @@ from collide.monitors.base import (
     register,
     uniform_gain,
 )
-from collide.monitors.common import bandpass_variant, missing_link_state, missing_torque, missing_variant, torque_signal
+from collide.monitors.common import (
+    TorqueVariantOptions,
+    bandpass_variant,
+    missing_link_state,
+    missing_torque,
+    missing_variant,
+    torque_signal,
+)
+from collide.monitors.optiontypes import choice
 from collide.robot import RobotModel
 from collide.signals import Recording
 
 ENERGY_FORMS = ("total", "kinetic")
+
+
+@dataclass(frozen=True)
+class EnergyOptions(TorqueVariantOptions):
+    energy_form: str = choice(*ENERGY_FORMS, help="E = T + U_g (eq. 26) or T with the integral of dq^T g (eq. 28)")
 
 
 def potential_energy(robot: RobotModel, q: FloatArray) -> FloatArray:
@@ -77,20 +91,21 @@ class EnergyObserver:
     name: ClassVar[str] = "energy"
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q", "dq")
     summary: ClassVar[str] = "energy observer, eq. 26: r = k_O/(s+k_O) dq^T tau_ext, blind at rest"
+    Options: ClassVar[type[EnergyOptions]] = EnergyOptions
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
         if not uniform_gain(settings):
             return "per-joint K_O does not apply to the scalar energy observer (eq. 26); give one --k-o value"
         return (
             missing_variant(rec, settings, self.name, supports_difference=False)
-            or missing_torque(rec, settings)
+            or missing_torque(rec, settings, self.name)
             or missing_link_state(rec, settings)
         )
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        form = str(settings.options.get("energy_form", "total"))
+        form = settings.options_of(EnergyOptions, self.name).energy_form
         q, dq, how = link_state(rec, settings)
-        tau, note = torque_signal(rec, settings)
+        tau, note = torque_signal(rec, settings, owner=self.name)
         r = energy_residual(robot, q, dq, tau, rec.dt_s, settings.k_o, form)
         notes = [how, note, f"form: {'eq. 28 (kinetic energy)' if form == 'kinetic' else 'eq. 26 (T + U_g)'}"]
         mu = r
@@ -98,7 +113,7 @@ class EnergyObserver:
             mu = high_pass(r, rec.dt_s, settings.k_o)
             notes.append("mu' = s/(s+k_O) P_ext (eq. 55)")
         elif settings.variant == "bandpass":
-            mu, _, bnotes = bandpass_variant(r, rec.dt_s, settings)
+            mu, _, bnotes = bandpass_variant(r, rec.dt_s, settings, owner=self.name)
             notes.extend(bnotes)
         elif settings.variant != "raw":
             raise MonitorError(f"monitor 'energy' has no variant '{settings.variant}' (known: raw, highpass, bandpass)")
@@ -114,4 +129,4 @@ class EnergyObserver:
         )
 
 
-__all__ = ["ENERGY_FORMS", "energy_residual", "potential_energy"]
+__all__ = ["ENERGY_FORMS", "EnergyOptions", "energy_residual", "potential_energy"]

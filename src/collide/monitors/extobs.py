@@ -8,8 +8,9 @@ momentum p = M(q) dq (eq. 9) and beta = g - C^T dq (eq. 43), or n = C dq + g, co
 samples at once (robot.py), and the input torque tau (tau_J when logged, else tau_m, minus the
 friction model when one is set: common.torque_signal).
 
-Their tunables are monitor options (MonitorSettings.options, `--option KEY=VALUE`); each is
-read once by `option_gains`/`option_float`, which check type and range and raise MonitorError
+Their tunables are monitor options (each monitor's Options, monitors.optiontypes; `--option KEY=VALUE`
+or NAME.KEY=VALUE), checked when the settings are made, then read by `option_gains`/`option_float`
+(owner: the monitor), which broadcast them to the joints and check the count, raising MonitorError
 with the key, the value and what is expected. Defaults derive from the observer gain K_O
 (`--k-o`), so that with defaults every observer has the bandwidth of the momentum observer.
 """
@@ -29,14 +30,15 @@ Carry = dict[str, FloatArray]  # what a streamed monitor carries between time ch
 
 
 def momentum_inputs(
-    rec: Recording, robot: RobotModel, settings: MonitorSettings
+    rec: Recording, robot: RobotModel, settings: MonitorSettings, owner: str | None = None
 ) -> tuple[FloatArray, FloatArray, FloatArray, tuple[str, ...]]:
     """(p, u, tau, notes): p = M(q) dq (eq. 9), u = tau - beta (eq. 43's momentum rate without contact), (N, n).
 
     dp/dt = u + tau_ext (eqs. 9, 43): what every momentum-based observer of this family reads.
+    owner: the monitor whose option torque picks the torque (common.torque_name).
     """
     q, dq, how = link_state(rec, settings)
-    tau, note = torque_signal(rec, settings)
+    tau, note = torque_signal(rec, settings, owner=owner)
     p, beta = momentum_and_beta(robot, q, dq, rec.dt_s, settings.beta_method)
     return p, tau - beta, tau, (how, note, f"beta: {settings.beta_method} (Section III-F)")
 

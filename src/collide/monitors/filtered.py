@@ -16,24 +16,38 @@ prewarped filters, so that a constant p gives exactly 0 (w and w_c differ by w^3
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
 from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, register
-from collide.monitors.common import apply_variant, missing_link_state, missing_torque, missing_variant
+from collide.monitors.common import (
+    TorqueVariantOptions,
+    apply_variant,
+    missing_link_state,
+    missing_torque,
+    missing_variant,
+)
 from collide.monitors.extobs import (
     Carry,
     momentum_inputs,
     observer_gains,
-    option_gains,
     pole_filter,
     streams_momentum_inputs,
 )
+from collide.monitors.optiontypes import numbers, per_joint
 from collide.robot import RobotModel
 from collide.signals import Recording
 
 CUTOFF_OPTION = "filtered_dynamics_cutoff"  # w [rad/s] per joint; default K_O
+
+
+@dataclass(frozen=True)
+class FilteredDynamicsOptions(TorqueVariantOptions):
+    filtered_dynamics_cutoff: tuple[float, ...] | None = numbers(
+        "cutoff w [rad/s] of the filters, one or one per joint (default: K_O)", minimum=0.0
+    )
 
 
 def filtered_dynamics(
@@ -75,10 +89,11 @@ class FilteredDynamicsObserver:
     name: ClassVar[str] = "filtered-dynamics"
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q", "dq")
     summary: ClassVar[str] = "filtered dynamics (ext_observer): w/(s+w) tau_ext by Tustin filters, w = K_O"
+    Options: ClassVar[type[FilteredDynamicsOptions]] = FilteredDynamicsOptions
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
         return (
-            missing_torque(rec, settings)
+            missing_torque(rec, settings, self.name)
             or missing_link_state(rec, settings)
             or missing_variant(rec, settings, self.name)
         )
@@ -97,8 +112,9 @@ class FilteredDynamicsObserver:
     def _run(
         self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None
     ) -> MonitorResult:
-        p, u, tau, notes = momentum_inputs(rec, robot, settings)
-        cutoff = option_gains(settings, CUTOFF_OPTION, observer_gains(settings, robot.n))
+        p, u, tau, notes = momentum_inputs(rec, robot, settings, owner=self.name)
+        given = settings.options_of(FilteredDynamicsOptions, self.name).filtered_dynamics_cutoff
+        cutoff = observer_gains(settings, robot.n) if given is None else per_joint(given, robot.n, CUTOFF_OPTION)
         r = filtered_dynamics(p, u, dt, cutoff, carry)
         mu, extras, vnotes = apply_variant(self.name, r, rec, robot, settings, tau)
         cut = ", ".join(f"{c:g}" for c in np.unique(cutoff))

@@ -30,6 +30,7 @@ from collide.monitors.base import (
 )
 from collide.monitors.common import bandpass_variant, missing_link_state
 from collide.monitors.momentum import momentum_and_beta
+from collide.monitors.optiontypes import VariantOptions
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -57,14 +58,14 @@ def _variant(name: str, r: FloatArray, dt: float, settings: MonitorSettings) -> 
     if settings.variant == "highpass":
         return high_pass(r, dt, joint_gains(settings, r.shape[1])), ("mu' = s/(s+k_O) (eq. 55)",)
     if settings.variant == "bandpass":
-        mu, _, notes = bandpass_variant(r, dt, settings)
+        mu, _, notes = bandpass_variant(r, dt, settings, owner=name)
         return mu, notes
     raise MonitorError(f"monitor '{name}' has no variant '{settings.variant}' (known: raw, highpass, bandpass)")
 
 
 def _missing_b(rec: Recording, settings: MonitorSettings) -> str | None:
     if settings.motor_inertia is None and rec.meta.get("motor_inertia") is None:
-        return "needs the motor inertia B (MonitorSettings.motor_inertia or the log's motor_inertia)"
+        return "needs the motor inertia B (--motor-inertia, or the log's motor_inertia)"
     return None
 
 
@@ -73,6 +74,7 @@ class TotalMomentumObserver:
     """Total momentum observer, eq. 70: p_tot = M dq + B dtheta, driven by tau_m (no tau_J)."""
 
     name: ClassVar[str] = "total-momentum"
+    Options: ClassVar[type[VariantOptions]] = VariantOptions
     needs: ClassVar[tuple[str, ...]] = ("tau_m", "theta", "dtheta", "q|q_hat", "B")
     summary: ClassVar[str] = "total momentum observer, eq. 70: no torque sensor, sees motor friction"
 
@@ -105,6 +107,7 @@ class MotorFrictionObserver:
     """Residual of the motor dynamics (eq. 17): estimates the motor friction tau_F,theta."""
 
     name: ClassVar[str] = "motor-friction"
+    Options: ClassVar[type[VariantOptions]] = VariantOptions
     needs: ClassVar[tuple[str, ...]] = ("tau_m", "tau_J", "theta", "dtheta", "B")
     summary: ClassVar[str] = "motor-side residual, eq. 17: estimates tau_F,theta, blind to tau_ext"
 

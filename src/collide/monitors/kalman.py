@@ -25,13 +25,20 @@ With e_k the innovation, v = e / T_s and gain (k_1, k_2):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
 from collide.errors import MonitorError
 from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, register
-from collide.monitors.common import apply_variant, missing_link_state, missing_torque, missing_variant
+from collide.monitors.common import (
+    TorqueVariantOptions,
+    apply_variant,
+    missing_link_state,
+    missing_torque,
+    missing_variant,
+)
 from collide.monitors.extobs import (
     Carry,
     momentum_drive,
@@ -41,6 +48,7 @@ from collide.monitors.extobs import (
     option_gains,
     streams_momentum_inputs,
 )
+from collide.monitors.optiontypes import choice, numbers
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -49,6 +57,16 @@ MODEL_OPTION = "kalman_model"
 Q_OPTION = "kalman_q"  # disturbance noise density per joint
 R_OPTION = "kalman_r"  # momentum measurement noise density per joint
 QP_OPTION = "kalman_q_momentum"  # momentum process noise density per joint (random-walk)
+
+
+@dataclass(frozen=True)
+class KalmanOptions(TorqueVariantOptions):
+    kalman_model: str = choice(*MODELS, help="tau_ext a random walk, or white noise")
+    kalman_q: tuple[float, ...] | None = numbers("disturbance noise density, one or one per joint (default from K_O)")
+    kalman_r: tuple[float, ...] | None = numbers("momentum measurement noise density, one or one per joint (default 1)")
+    kalman_q_momentum: tuple[float, ...] | None = numbers(
+        "momentum process noise density (random-walk), one or one per joint (default 0)", strict=False
+    )
 
 
 def white_gain(q: FloatArray, r: FloatArray, dt: float) -> FloatArray:
@@ -137,12 +155,13 @@ class KalmanObserver:
     """Steady-state Kalman filter of (p, tau_ext) per joint (ext_observer's DKalmanObserver)."""
 
     name: ClassVar[str] = "kalman"
+    Options: ClassVar[type[KalmanOptions]] = KalmanOptions
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q", "dq")
     summary: ClassVar[str] = "Kalman filter (ext_observer): p measured, tau_ext a random walk; Butterworth at K_O"
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
         return (
-            missing_torque(rec, settings)
+            missing_torque(rec, settings, self.name)
             or missing_link_state(rec, settings)
             or missing_variant(rec, settings, self.name)
         )
@@ -161,12 +180,12 @@ class KalmanObserver:
     def _run(
         self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None
     ) -> MonitorResult:
-        model = option_choice(settings, MODEL_OPTION, MODELS)
+        model = option_choice(settings, MODEL_OPTION, MODELS, owner=self.name)
         k_o = observer_gains(settings, robot.n)
-        r = option_gains(settings, R_OPTION, np.ones(robot.n))
-        q = option_gains(settings, Q_OPTION, r * k_o ** (4 if model == "random-walk" else 2))
-        q_p = option_gains(settings, QP_OPTION, np.zeros(robot.n), strict=False)
-        p, u, tau, notes = momentum_inputs(rec, robot, settings)
+        r = option_gains(settings, R_OPTION, np.ones(robot.n), owner=self.name)
+        q = option_gains(settings, Q_OPTION, r * k_o ** (4 if model == "random-walk" else 2), owner=self.name)
+        q_p = option_gains(settings, QP_OPTION, np.zeros(robot.n), strict=False, owner=self.name)
+        p, u, tau, notes = momentum_inputs(rec, robot, settings, owner=self.name)
         w = momentum_drive(p, u, dt, carry)
         d_hat = kalman_estimate(w, dt, model, q, r, q_p, carry)
         if carry is not None and p.shape[0]:

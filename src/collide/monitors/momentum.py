@@ -26,6 +26,7 @@ from collide.monitors.base import (
     register,
 )
 from collide.monitors.common import apply_variant, friction_compensated, missing_link_state, missing_variant
+from collide.monitors.optiontypes import VariantOptions
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -160,6 +161,7 @@ class MomentumObserver:
     """Generalized momentum observer for rigid robots with motor torque (eq. 46)."""
 
     name: ClassVar[str] = "momentum"
+    Options: ClassVar[type[VariantOptions]] = VariantOptions
     needs: ClassVar[tuple[str, ...]] = ("tau_m", "q", "dq")
     summary: ClassVar[str] = "momentum observer, eq. 46: r = K_O/(s+K_O) tau_ext"
 
@@ -194,6 +196,7 @@ class LinkMomentumObserver:
     """Link-side momentum observer for flexible joints with joint torque sensing (eq. 67)."""
 
     name: ClassVar[str] = "link-momentum"
+    Options: ClassVar[type[VariantOptions]] = VariantOptions
     needs: ClassVar[tuple[str, ...]] = ("tau_J", "q", "dq")
     summary: ClassVar[str] = "link momentum observer, eq. 67: independent of motor friction"
 

@@ -1,7 +1,9 @@
-"""Typed monitor options: per-joint gains and scalars read from MonitorSettings.options, checked once.
+"""Monitor options at run time: per-joint gains and scalars, broadcast to the joints.
 
-Each helper takes the option's key and default, checks type, count and range, and raises
-MonitorError naming the key, the value given and what is expected (one line).
+The options are declared per monitor and checked when the settings are made (monitors.optiontypes);
+each helper reads the owner's typed value (owner None: the plain KEY), fills in a default that
+depends on the log (K_O, the joint count), checks the count and range, and raises MonitorError
+naming the key, the value given and what is expected (one line).
 """
 
 from __future__ import annotations
@@ -37,7 +39,12 @@ def _as_values(key: str, value: object) -> list[float]:
 
 
 def option_gains(
-    settings: MonitorSettings, key: str, default: FloatArray, minimum: float = 0.0, strict: bool = True
+    settings: MonitorSettings,
+    key: str,
+    default: FloatArray,
+    minimum: float = 0.0,
+    strict: bool = True,
+    owner: str | None = None,
 ) -> FloatArray:
     """Per-joint option `key`: one number for every joint or n comma-separated ones; default (n,).
 
@@ -45,7 +52,7 @@ def option_gains(
         MonitorError: not numbers, the wrong count, not finite, or not > minimum (>= when not strict).
     """
     n = default.shape[0]
-    value = settings.options.get(key)
+    value = settings.option(owner, key)  # checked and typed by the owner's Options (monitors.optiontypes)
     if value is None:
         return default
     values = _as_values(key, value)
@@ -60,14 +67,19 @@ def option_gains(
 
 
 def option_float(
-    settings: MonitorSettings, key: str, default: float, minimum: float = 0.0, strict: bool = True
+    settings: MonitorSettings,
+    key: str,
+    default: float,
+    minimum: float = 0.0,
+    strict: bool = True,
+    owner: str | None = None,
 ) -> float:
     """Scalar option `key` (a number > minimum, >= when not strict), else default.
 
     Raises:
         MonitorError: not one finite number in range.
     """
-    value = settings.options.get(key)
+    value = settings.option(owner, key)  # checked and typed by the owner's Options (monitors.optiontypes)
     if value is None:
         return default
     values = _as_values(key, value)
@@ -80,13 +92,13 @@ def option_float(
     return x
 
 
-def option_choice(settings: MonitorSettings, key: str, choices: tuple[str, ...]) -> str:
+def option_choice(settings: MonitorSettings, key: str, choices: tuple[str, ...], owner: str | None = None) -> str:
     """String option `key`, one of choices (the first is the default).
 
     Raises:
         MonitorError: another value.
     """
-    value = settings.options.get(key)
+    value = settings.option(owner, key)  # checked and typed by the owner's Options (monitors.optiontypes)
     if value is None:
         return choices[0]
     if str(value) not in choices:

@@ -23,12 +23,19 @@ batched p and tau - beta, each step vectorised across the joints.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
 from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, register
-from collide.monitors.common import apply_variant, missing_link_state, missing_torque, missing_variant
+from collide.monitors.common import (
+    TorqueVariantOptions,
+    apply_variant,
+    missing_link_state,
+    missing_torque,
+    missing_variant,
+)
 from collide.monitors.extobs import (
     Carry,
     momentum_inputs,
@@ -37,6 +44,7 @@ from collide.monitors.extobs import (
     option_gains,
     streams_momentum_inputs,
 )
+from collide.monitors.optiontypes import numbers, optional_number
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -45,6 +53,17 @@ S2_OPTION, T2_OPTION = "sliding_s2", "sliding_t2"
 BOUNDARY_OPTION = "sliding_boundary"
 DEFAULT_S1 = 20.0  # N m / s (ext_observer's example)
 DEFAULT_BOUNDARY = 0.02  # N m s: ext_observer's tanh(50 e)
+
+
+@dataclass(frozen=True)
+class SlidingModeOptions(TorqueVariantOptions):
+    sliding_s1: tuple[float, ...] | None = numbers("S_1 [N m / s], one or one per joint (default 20)", strict=False)
+    sliding_t1: tuple[float, ...] | None = numbers("T_1, one or one per joint (default 2 sqrt(S_1))", strict=False)
+    sliding_s2: tuple[float, ...] | None = numbers("S_2, one or one per joint (default K_O^2)", strict=False)
+    sliding_t2: tuple[float, ...] | None = numbers("T_2, one or one per joint (default 2 K_O)", strict=False)
+    sliding_boundary: float | None = optional_number(
+        "boundary layer [N m s] of the sign function (default 0.02)", strict=False
+    )
 
 
 def sliding_mode(
@@ -107,12 +126,13 @@ class SlidingModeObserver:
     """Super-twisting sliding-mode momentum observer (Garofalo et al. 2019, ext_observer)."""
 
     name: ClassVar[str] = "sliding-mode"
+    Options: ClassVar[type[SlidingModeOptions]] = SlidingModeOptions
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q", "dq")
     summary: ClassVar[str] = "sliding-mode observer (ext_observer): super-twisting on p, finite-time convergence"
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
         return (
-            missing_torque(rec, settings)
+            missing_torque(rec, settings, self.name)
             or missing_link_state(rec, settings)
             or missing_variant(rec, settings, self.name)
         )
@@ -133,12 +153,12 @@ class SlidingModeObserver:
     ) -> MonitorResult:
         n = robot.n
         k_o = observer_gains(settings, n)
-        s_1 = option_gains(settings, S1_OPTION, np.full(n, DEFAULT_S1), strict=False)
-        t_1 = option_gains(settings, T1_OPTION, 2.0 * np.sqrt(s_1), strict=False)
-        s_2 = option_gains(settings, S2_OPTION, k_o**2, strict=False)
-        t_2 = option_gains(settings, T2_OPTION, 2.0 * k_o, strict=False)
-        boundary = option_float(settings, BOUNDARY_OPTION, DEFAULT_BOUNDARY, strict=False)
-        p, u, tau, notes = momentum_inputs(rec, robot, settings)
+        s_1 = option_gains(settings, S1_OPTION, np.full(n, DEFAULT_S1), strict=False, owner=self.name)
+        t_1 = option_gains(settings, T1_OPTION, 2.0 * np.sqrt(s_1), strict=False, owner=self.name)
+        s_2 = option_gains(settings, S2_OPTION, k_o**2, strict=False, owner=self.name)
+        t_2 = option_gains(settings, T2_OPTION, 2.0 * k_o, strict=False, owner=self.name)
+        boundary = option_float(settings, BOUNDARY_OPTION, DEFAULT_BOUNDARY, strict=False, owner=self.name)
+        p, u, tau, notes = momentum_inputs(rec, robot, settings, owner=self.name)
         sigma = sliding_mode(p, u, dt, (t_1, s_1, t_2, s_2), boundary, carry)
         mu, extras, vnotes = apply_variant(self.name, sigma, rec, robot, settings, tau)
         layer = f"tanh(e/{boundary:g})" if boundary > 0 else "sign(e)"

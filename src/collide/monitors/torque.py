@@ -7,6 +7,7 @@ identification are possible"); the torque tube coarsely estimates tau_ext = tau_
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -14,11 +15,13 @@ import numpy as np
 from collide.errors import MonitorError
 from collide.monitors.base import FloatArray, MonitorResult, MonitorSettings, register
 from collide.monitors.common import (
+    TorqueOptions,
     lowpass_first_order,
     missing_torque,
     torque_name,
     torque_signal,
 )
+from collide.monitors.optiontypes import choice, number
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -28,6 +31,22 @@ from collide.signals import Recording
 TORQUE_CHANGE_CUTOFF_HZ = 50.0
 
 
+@dataclass(frozen=True)
+class TorqueChangeOptions(TorqueOptions):
+    torque_change_cutoff_hz: float = number(
+        TORQUE_CHANGE_CUTOFF_HZ,
+        "first-order low-pass of tau_dot [Hz] (0 disables it)",
+        what="a number in Hz (0 disables the low-pass)",
+    )
+
+
+@dataclass(frozen=True)
+class TubeOptions(TorqueOptions):
+    tube_signal: str = choice(
+        "estimate", "excess", help="mu = tau_ref - tau, or its part outside the tube tau_ref +- margin"
+    )
+
+
 @register
 class AbsoluteTorque:
     """|tau| >= tau_max (Table I): mu = tau itself, thresholded per joint."""
@@ -35,12 +54,13 @@ class AbsoluteTorque:
     name: ClassVar[str] = "abs-torque"
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J",)
     summary: ClassVar[str] = "absolute torque, |tau| >= tau_max: heuristic, no isolation"
+    Options: ClassVar[type[TorqueOptions]] = TorqueOptions
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        return missing_torque(rec, settings)
+        return missing_torque(rec, settings, self.name)
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        tau, note = torque_signal(rec, settings)
+        tau, note = torque_signal(rec, settings, owner=self.name)
         return MonitorResult(
             self.name,
             tau.copy(),
@@ -56,17 +76,18 @@ class TorqueChange:
     name: ClassVar[str] = "torque-change"
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J",)
     summary: ClassVar[str] = "torque change, |dtau/dt| >= max: fast transients only, no isolation"
+    Options: ClassVar[type[TorqueChangeOptions]] = TorqueChangeOptions
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        return missing_torque(rec, settings)
+        return missing_torque(rec, settings, self.name)
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        tau, note = torque_signal(rec, settings)
+        tau, note = torque_signal(rec, settings, owner=self.name)
         dt = rec.dt_s
         tau_dot = np.zeros_like(tau)
         if tau.shape[0] > 1:
             tau_dot[1:] = np.diff(tau, axis=0) / dt  # causal backward difference
-        cutoff = _cutoff_hz(settings)
+        cutoff = settings.options_of(TorqueChangeOptions, self.name).torque_change_cutoff_hz
         notes = [note]
         if cutoff > 0:
             tau_dot = lowpass_first_order(tau_dot, dt, 2.0 * np.pi * cutoff)
@@ -74,21 +95,6 @@ class TorqueChange:
         else:
             notes.append("tau_dot: backward difference, unfiltered")
         return MonitorResult(self.name, tau_dot, unit="Nm/s", isolates=False, notes=tuple(notes))
-
-
-def _cutoff_hz(settings: MonitorSettings) -> float:
-    """settings.options["torque_change_cutoff_hz"] as a number [Hz], else the default.
-
-    Raises:
-        MonitorError: the option is not a number (e.g. --option torque_change_cutoff_hz=fast).
-    """
-    raw = settings.options.get("torque_change_cutoff_hz", TORQUE_CHANGE_CUTOFF_HZ)
-    if isinstance(raw, (int, float, str)):  # --option gives a float, or the text when not a number
-        try:
-            return float(raw)
-        except ValueError:
-            pass
-    raise MonitorError(f"option torque_change_cutoff_hz='{raw}' must be a number in Hz (0 disables the low-pass)")
 
 
 SAME_TRAJECTORY_RAD = 1e-3
@@ -153,14 +159,15 @@ class TorqueTube:
     name: ClassVar[str] = "torque-tube"
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "reference run")
     summary: ClassVar[str] = "torque tube, tau_ref(t) - tau(t): model free, needs prior runs"
+    Options: ClassVar[type[TubeOptions]] = TubeOptions
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        reason = missing_torque(rec, settings)
+        reason = missing_torque(rec, settings, self.name)
         if reason is not None:
             return reason
         if not settings.reference_runs:
             return "needs an earlier run of the same trajectory (--reference LOG)"
-        signal = torque_name(rec, settings)
+        signal = torque_name(rec, settings, self.name)
         lacking = [r.path or str(k + 1) for k, r in enumerate(settings.reference_runs) if not r.has(str(signal))]
         if lacking:
             return f"reference run(s) {', '.join(lacking)} lack {signal}"
@@ -175,18 +182,15 @@ class TorqueTube:
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
         # raw torque: the reference runs are raw too, and their friction cancels in the difference
-        tau, note = torque_signal(rec, settings, compensate=False)
-        signal = str(torque_name(rec, settings))
+        tau, note = torque_signal(rec, settings, compensate=False, owner=self.name)
+        signal = str(torque_name(rec, settings, self.name))
         ref, margin, ref_notes = tube_reference(rec, settings.reference_runs, signal)
         estimate = ref - tau  # tau_ext ~ tau_ref - tau: same motion, so the difference is external
         excess = np.sign(estimate) * np.maximum(np.abs(estimate) - margin, 0.0)
-        form = str(settings.options.get("tube_signal", "estimate"))
-        if form == "estimate":
+        if settings.options_of(TubeOptions, self.name).tube_signal == "estimate":
             mu, how = estimate, "mu = tau_ref - tau (the tube's margin in extras['margin'])"
-        elif form == "excess":
+        else:  # "excess"
             mu, how = excess, "mu = the part of tau_ref - tau outside the tube (margin = dynamic threshold)"
-        else:
-            raise MonitorError(f"unknown tube_signal '{form}' (known: estimate, excess)")
         return MonitorResult(
             self.name,
             mu,
@@ -201,4 +205,11 @@ class TorqueTube:
         )
 
 
-__all__ = ["SAME_TRAJECTORY_RAD", "TORQUE_CHANGE_CUTOFF_HZ", "trajectory_gap", "tube_reference"]
+__all__ = [
+    "SAME_TRAJECTORY_RAD",
+    "TORQUE_CHANGE_CUTOFF_HZ",
+    "TorqueChangeOptions",
+    "TubeOptions",
+    "trajectory_gap",
+    "tube_reference",
+]

@@ -31,6 +31,7 @@ from collide.monitors.base import (
     register,
 )
 from collide.monitors.common import (
+    TorqueVariantOptions,
     apply_variant,
     missing_link_state,
     missing_torque,
@@ -130,17 +131,18 @@ class VelocityObserver:
     name: ClassVar[str] = "velocity"
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q", "dq")
     summary: ClassVar[str] = "velocity observer, eq. 38: dr/dt = K_O M^-1(q)(tau_ext - r)"
+    Options: ClassVar[type[TorqueVariantOptions]] = TorqueVariantOptions
 
     def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
         return (
-            missing_torque(rec, settings)
+            missing_torque(rec, settings, self.name)
             or missing_link_state(rec, settings)
             or missing_variant(rec, settings, self.name)
         )
 
     def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
         q, dq, how = link_state(rec, settings)
-        tau, note = torque_signal(rec, settings)
+        tau, note = torque_signal(rec, settings, owner=self.name)
         r = velocity_residual(robot, q, dq, tau, rec.dt_s, joint_gains(settings, robot.n))
         mu, extras, notes = apply_variant(self.name, r, rec, robot, settings, tau)
         return MonitorResult(
