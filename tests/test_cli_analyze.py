@@ -94,13 +94,13 @@ def test_calibrated_thresholds_detect_the_hit_and_stay_quiet_on_free_motion(tmp_
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--monitor", "nope"], "unknown monitor 'nope'"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--signal", "tau_m"], "expected NAME=/topic.field"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--signal", "torque=/x.y"], "unknown signal 'torque'"),
-        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--k-o", "-1"], "must be > 0"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--k-o", "-1"], "must be in [0.001, 1e+06]"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--robot", "kuka"], "unknown robot 'kuka'"),
-        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--k-o", "nan"], "must be > 0"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--k-o", "nan"], "must be in [0.001, 1e+06]"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--k-o", "50,50"], "expected 1 or 7 values"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--variant", "nope"], "--variant 'nope' unknown"),
         (["analyze", str(SAMPLES / "hit-moving.mcap"), "--stiffness", "nan"], "finite and > 0"),
-        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--thresholds", str(SAMPLES)], "cannot be read"),
+        (["analyze", str(SAMPLES / "hit-moving.mcap"), "--thresholds", str(SAMPLES)], "is a folder"),
     ],
 )
 def test_bad_input_is_one_error_line_and_exit_1(tmp_path, args, message):

@@ -6,6 +6,7 @@ No printing: the CLI passes a callback to show progress, errors and warnings.
 from __future__ import annotations
 
 import contextlib
+import errno
 import glob
 import multiprocessing
 import os
@@ -30,6 +31,8 @@ ROSBAG2_MARKER = "metadata.yaml"
 _GLOB_CHARS = frozenset("*?[")
 LogPath = Path | str  # a local log, or an fsspec URL (s3://, gs://, https://) as a string
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+MAX_FOLDERS = 100_000  # a search through more folders than this is a mistake (collide analyze /)
+_SYSTEM_FOLDERS = frozenset(("/proc", "/sys", "/dev"))
 _SEARCHED = f"{', '.join(LOG_SUFFIXES)} files and rosbag2 folders (with {ROSBAG2_MARKER})"
 
 
@@ -38,32 +41,67 @@ _SEARCHED = f"{', '.join(LOG_SUFFIXES)} files and rosbag2 folders (with {ROSBAG2
 
 def is_rosbag2(path: Path) -> bool:
     """True for a rosbag2 folder: a folder holding metadata.yaml (one log, never searched inside)."""
-    return path.is_dir() and (path / ROSBAG2_MARKER).is_file()
+    try:
+        return path.is_dir() and (path / ROSBAG2_MARKER).is_file()
+    except OSError:  # an unreadable folder: not known to be a bag
+        return False
+
+
+def _is_file(path: Path) -> bool:
+    try:
+        return path.is_file()
+    except OSError:
+        return False
 
 
 def _is_log_file(path: Path) -> bool:
-    return path.suffix.lower() in LOG_SUFFIXES and path.is_file()
+    return path.suffix.lower() in LOG_SUFFIXES and _is_file(path)
 
 
 def _as_log(path: Path) -> Path | None:
     """A found path as a log: a log file, or the rosbag2 folder a storage file sits in; else None."""
     if is_rosbag2(path):
         return path
-    if path.is_file() and is_rosbag2(path.parent):
+    if _is_file(path) and is_rosbag2(path.parent):
         return path.parent  # a bag's .mcap / .db3 storage file stands for its folder
     return path if _is_log_file(path) else None
 
 
-def _walk(folder: Path) -> Iterator[Path]:
-    """Logs under folder, recursively; rosbag2 folders whole; hidden files and folders skipped."""
-    for root, dirs, files in os.walk(folder, followlinks=False):
+class _Search:
+    """One expansion's bookkeeping: folders visited (links followed at most once), folders skipped."""
+
+    def __init__(self, skipped: list[str] | None) -> None:
+        self.skipped = skipped if skipped is not None else []
+        self.visited = 0
+
+    def skip(self, path: str | Path, why: str) -> None:
+        self.skipped.append(f"skipped folder '{path}': {why}")
+
+    def count(self, where: str | Path) -> None:
+        self.visited += 1
+        if self.visited > MAX_FOLDERS:
+            raise LogReadError(
+                f"'{where}' holds more than {MAX_FOLDERS} folders; pass the folder of the logs or a narrower glob"
+            )
+
+
+def _walk(folder: Path, search: _Search) -> Iterator[Path]:
+    """Logs under folder, recursively; rosbag2 folders whole; hidden files and folders, links to folders and
+    system folders (/proc, /sys, /dev) skipped; unreadable folders noted in search.skipped."""
+
+    def on_error(err: OSError) -> None:
+        search.skip(err.filename, f"{err.strerror}")
+
+    for root, dirs, files in os.walk(folder, onerror=on_error, followlinks=False):
         here = Path(root)
+        search.count(folder)
         kept = []
         for d in sorted(dirs):
-            if d.startswith("."):
+            sub = here / d
+            if d.startswith(".") or str(sub) in _SYSTEM_FOLDERS:
                 continue
-            if is_rosbag2(here / d):
-                yield here / d  # one log: do not descend into it
+            if is_rosbag2(sub):
+                yield sub  # one log: do not descend into it
             else:
                 kept.append(d)
         dirs[:] = kept
@@ -72,21 +110,39 @@ def _walk(folder: Path) -> Iterator[Path]:
                 yield here / f
 
 
-def _expand_one(arg: Path) -> list[Path]:
+def _glob(pattern: str, search: _Search) -> Iterator[Path]:
+    """glob.glob, except that '**' does not follow links to folders (a link loop ends) and skips
+    unreadable folders."""
+    if "**" not in pattern:
+        yield from (Path(m) for m in glob.glob(pattern))
+        return
+    parts = Path(pattern).parts
+    k = next(i for i, part in enumerate(parts) if _GLOB_CHARS.intersection(part))
+    root = Path(*parts[:k]) if k else Path(".")
+    rest = "/".join(parts[k:])
+    try:
+        for m in root.glob(rest):  # pathlib's '**' does not descend into links to folders
+            if not any(part.startswith(".") for part in m.relative_to(root).parts):
+                search.count(pattern)
+                yield m
+    except OSError as err:
+        search.skip(err.filename or root, f"{err.strerror}")
+
+
+def _expand_one(arg: Path, search: _Search) -> list[Path]:
     """One argument as logs: a log file or rosbag2 folder as is, a folder searched, a glob matched."""
     text = str(arg)
-    if arg.is_dir() and not is_rosbag2(arg):
-        found = sorted(set(_walk(arg)))
+    if _is_dir(arg) and not is_rosbag2(arg):
+        found = sorted(set(_walk(arg, search)))
         if not found:
             raise LogReadError(f"folder '{arg}' holds no logs (searched it recursively for {_SEARCHED})")
         return found
-    if arg.exists() or not _GLOB_CHARS.intersection(text):
+    if _exists(arg) or not _GLOB_CHARS.intersection(text):
         return [arg]  # a file, a rosbag2 folder, or a missing path that read_log reports
-    matches = (Path(m) for m in glob.glob(os.path.expanduser(text), recursive=True))
     logs: set[Path] = set()
-    for m in matches:
-        if m.is_dir() and not is_rosbag2(m):
-            logs.update(_walk(m))
+    for m in _glob(os.path.expanduser(text), search):
+        if _is_dir(m) and not is_rosbag2(m):
+            logs.update(_walk(m, search))
         elif (log := _as_log(m)) is not None:
             logs.add(log)
     if not logs:
@@ -97,7 +153,22 @@ def _expand_one(arg: Path) -> list[Path]:
     return sorted(logs)
 
 
-def expand_logs(args: Sequence[str | Path]) -> list[LogPath]:
+def _is_dir(path: Path) -> bool:
+    try:
+        return path.is_dir()
+    except OSError:
+        return False
+
+
+def _exists(path: Path) -> bool:
+    try:
+        os.stat(path)
+    except OSError as err:
+        return err.errno not in (errno.ENOENT, errno.ENOTDIR)  # e.g. EACCES: read_log reports it
+    return True
+
+
+def expand_logs(args: Sequence[str | Path], skipped: list[str] | None = None) -> list[LogPath]:
     """Logs named by files, globs ('logs/*.mcap', 'logs/**/*.bag') and folders, de-duplicated.
 
     A folder is searched recursively for .mcap, .bag and .csv files and rosbag2 folders; a rosbag2
@@ -105,14 +176,18 @@ def expand_logs(args: Sequence[str | Path]) -> list[LogPath]:
     folder's logs are sorted; the arguments keep their order; a log named twice comes once, at
     its first place. A path that exists, or has no glob character, is passed on as given (a missing
     file is reported when it is read). An fsspec URL (s3://bucket/prefix/, gs://..., https://...)
-    is expanded the same way (a prefix ending in '/' is a folder) and stays a URL string.
+    is expanded the same way (a prefix ending in '/' is a folder) and stays a URL string. Links to
+    folders are not followed inside a local search (a link loop ends); unreadable folders are
+    skipped and described in `skipped`, when given.
 
     Raises:
-        LogReadError: a glob or folder matches no log (the message names what was searched for).
+        LogReadError: a glob or folder matches no log (the message names what was searched for),
+        or holds more than MAX_FOLDERS folders.
         ConfigError: a URL whose filesystem package is not installed.
     """
     from collide.io.remote import expand_url, local_of, url_of  # here: collide.io pulls in every reader
 
+    search = _Search(skipped)
     logs: dict[str, LogPath] = {}
     for arg in args:
         url = url_of(arg) if isinstance(arg, str) else None
@@ -120,9 +195,16 @@ def expand_logs(args: Sequence[str | Path]) -> list[LogPath]:
             for u in expand_url(url):
                 logs.setdefault(u, u)
             continue
-        for log in _expand_one(local_of(arg)):
-            logs.setdefault(str(log.resolve()), log)
+        for log in _expand_one(local_of(arg), search):
+            logs.setdefault(str(_resolved(log)), log)
     return list(logs.values())
+
+
+def _resolved(path: Path) -> Path:
+    try:
+        return path.resolve()
+    except (OSError, RuntimeError):  # a link loop: the path as given
+        return path.absolute()
 
 
 # ---- analysing one log ----

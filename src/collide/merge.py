@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from collide.errors import ConfigError
+from collide.infile import read_input_text
 
 RESULT_SUFFIX = ".json"
 _HOW = "write one with: collide analyze LOG --json OUT.json"
@@ -283,16 +284,15 @@ def _load(path: str | Path) -> Any:
         ConfigError: missing, unreadable or not JSON.
     """
     source = str(path)
-    try:
-        text = Path(path).read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"result file '{source}' not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"result file '{source}' cannot be read ({err}); pass an analyze --json file") from None
+    text = read_input_text(path, "result file")
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as err:
         raise ConfigError(f"'{source}' is not JSON ({err.msg}, line {err.lineno}); {_HOW}") from None
+    except RecursionError:
+        raise ConfigError(f"'{source}' is nested too deeply to be an analyze result; {_HOW}") from None
+    except ValueError as err:  # e.g. an integer of more than 4300 digits
+        raise ConfigError(f"'{source}' holds a number out of range ({err}); {_HOW}") from None
     return doc
 
 

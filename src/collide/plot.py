@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from collide.analysis import REFERENCE, Analysis, MonitorReport
 from collide.errors import ConfigError, MonitorError
-from collide.outfile import atomic_output, numbered
+from collide.outfile import atomic_output, is_folder, is_special, numbered
 from collide.signals import Contact
 
 if TYPE_CHECKING:
@@ -78,10 +78,14 @@ def plot_paths(out: str | Path, logs: Sequence[str | Path]) -> list[Path | str]:
 
     url = url_of(out)
     out = Path(out)
+    if is_special(out):  # `-`, a device or a FIFO: written directly, one log only
+        if len(logs) > 1:
+            raise ConfigError(f"--plot '{out}': with {len(logs)} logs, pass a file name (one PNG per log)")
+        return [out]
     if out.suffix.lower() != ".png":
         raise ConfigError(f"--plot '{url or out}': expected a file name ending in .png, e.g. --plot residuals.png")
     folder = out.parent if str(out.parent) else Path(".")
-    if url is None and not folder.is_dir():
+    if url is None and not is_folder(folder):
         raise ConfigError(f"cannot write '{out}': folder '{folder}' does not exist")
     if len(logs) <= 1:
         return [url or out]

@@ -31,8 +31,11 @@ import numpy.typing as npt
 
 from collide.detect import Thresholds, auto_thresholds_for, with_startup
 from collide.errors import ConfigError
+from collide.infile import read_input_text
 
 FloatArray = npt.NDArray[np.float64]
+# a settle_s (the start-up left out) above this is a mistake, not a settling time
+MAX_SETTLE_S = 3600.0
 TomlValue = str | int | float | bool | Sequence[str] | Sequence[float] | Sequence[int]
 
 
@@ -92,14 +95,15 @@ class ThresholdsFile:
             ConfigError: missing, unreadable, not TOML, or a section / setting of the wrong type.
         """
         path = Path(path)
+        text = read_input_text(path, "thresholds file")  # a FIFO or a device is refused unopened
         try:
-            doc = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"thresholds file '{path}' not found") from None
-        except OSError as err:
-            raise ConfigError(f"thresholds file '{path}' cannot be read ({err.strerror}); pass a TOML file") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-            raise ConfigError(f"thresholds file '{path}' is not valid TOML: {err}") from err
+            doc = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"thresholds file '{path}' is not valid TOML: {err}") from None
+        except RecursionError:
+            raise ConfigError(f"thresholds file '{path}' is nested too deeply to be a thresholds file") from None
+        except ValueError as err:  # an integer of more than 4300 digits
+            raise ConfigError(f"thresholds file '{path}' holds a number out of range ({err})") from None
         return cls.from_dict(doc, path)
 
     @classmethod
@@ -178,20 +182,21 @@ class ThresholdsFile:
                 f"{where} has no threshold for monitor '{monitor}'; add "
                 f"[monitors.{monitor}] threshold = [...] (collide calibrate-threshold writes one)"
             )
-        expected = f"expected {n_columns} positive values"
+        expected = f"expected {n_columns} finite positive values"
         try:
             values = np.atleast_1d(np.asarray(raw, dtype=np.float64))
         except (TypeError, ValueError):
             raise ConfigError(f"{where}, monitor '{monitor}': {expected}, got {raw!r}") from None
         if values.size == 1:
             values = np.full(n_columns, float(values.flat[0]))
-        if values.shape != (n_columns,) or not np.all(values > 0):
+        if values.shape != (n_columns,) or not np.all((values > 0) & np.isfinite(values)):
             raise ConfigError(f"{where}, monitor '{monitor}': {expected}, got {values.tolist()}")
         center = self._center(monitor, section.get("center"), n_columns)
         settle = section.get("settle_s", 0.0)
-        if isinstance(settle, bool) or not isinstance(settle, (int, float)) or not 0 <= settle < np.inf:
+        if isinstance(settle, bool) or not isinstance(settle, (int, float)) or not 0 <= settle <= MAX_SETTLE_S:
             raise ConfigError(
-                f"{where}, monitor '{monitor}': settle_s must be a number of seconds >= 0, got {settle!r}"
+                f"{where}, monitor '{monitor}': settle_s must be a number of seconds in [0, {MAX_SETTLE_S:g}], "
+                f"got {settle!r}"
             )
         return Thresholds(values=values, source=f"file: {self.path}", center=center, settle_s=float(settle))
 

@@ -71,7 +71,7 @@ from collide.cli.options import (
 from collide.cli.render import contacts_table, events_table, score_table, summary_table
 from collide.errors import ConfigError, LogReadError
 from collide.io.remote import url_child, url_of
-from collide.outfile import numbered
+from collide.outfile import check_outputs, is_folder, is_special, numbered
 from collide.plot import plot_paths
 from collide.report import analyses_csv, analyses_json, short_names, tracks_csv, write_atomic
 from collide.robot import RobotModel
@@ -169,7 +169,10 @@ def analyze(
     --fail-on-collision.
     """
     set_verbosity(quiet, verbose)
-    paths = expand_logs(logs)
+    skipped: list[str] = []
+    paths = expand_logs(logs, skipped)
+    for note in skipped:
+        warn(note)
     # one output per log; a bad path fails up front
     mcaps = mcap_outputs(out_mcap, paths) if out_mcap is not None else {}
     plots = dict(zip(map(str, paths), plot_paths(plot, paths))) if plot is not None else {}
@@ -177,6 +180,13 @@ def analyze(
         raise ConfigError("--plot-monitor needs --plot OUT.png")
     tfile = read_thresholds(thresholds)
     robot = robot_name(robot, urdf, tfile)
+    outputs: list[tuple[str, Path | str | None]] = [
+        ("--json", json_out),
+        ("--csv", csv_out),
+        ("--track-csv", track_csv),
+    ]
+    outputs += [("--out-mcap", p) for p in mcaps.values()] + [("--plot", p) for p in plots.values()]
+    check_outputs(outputs, [*paths, *(p for p in (thresholds, urdf) if p is not None)])
     model = build_robot(robot, urdf, package_dir, lock_joint)
     for frame, what in ((tcp, "--tcp"), (sensor_frame, "--sensor-frame")):
         if frame is not None and not model.model.existFrame(frame):
@@ -260,13 +270,15 @@ def mcap_outputs(out: Path, paths: list[LogPath]) -> dict[str, Path | str]:
         if len(paths) == 1 and url.endswith(".mcap"):
             return {str(paths[0]): url}
         return {str(p): url_child(url, f"{stem}.collide.mcap") for p, stem in zip(paths, log_stems(paths))}
-    if len(paths) == 1 and not out.is_dir():
+    if len(paths) == 1 and not is_folder(out):
+        if is_special(out):  # `-`, a device or a FIFO: written directly
+            return {str(paths[0]): out}
         if out.suffix != ".mcap":
             raise ConfigError(f"--out-mcap '{out}' must end in .mcap")
-        if not out.parent.is_dir():
+        if not is_folder(out.parent):
             raise ConfigError(f"--out-mcap '{out}': folder '{out.parent}' does not exist")
         return {str(paths[0]): out}
-    if not out.is_dir():
+    if not is_folder(out):
         raise ConfigError(f"--out-mcap '{out}': with {len(paths)} logs, pass an existing folder "
                           "(one LOG.collide.mcap per log is written there)")  # fmt: skip
     return {str(p): out / f"{stem}.collide.mcap" for p, stem in zip(paths, log_stems(paths))}

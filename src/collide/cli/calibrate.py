@@ -65,6 +65,7 @@ from collide.cli.options import (
 from collide.errors import ConfigError
 from collide.monitors import MonitorSettings, get_monitor
 from collide.monitors.momentum import default_monitor
+from collide.outfile import check_outputs
 from collide.report import cell, write_atomic
 from collide.robot import RobotModel
 from collide.signals import Recording
@@ -135,6 +136,7 @@ def calibrate_threshold(
     if bias not in BIAS_MODES:
         raise ConfigError(f"--bias '{bias}' unknown (known: {', '.join(BIAS_MODES)})")
     margins = _margins(roc_margins, margin)
+    check_outputs([("--out", out)], [*logs, *([urdf] if urdf is not None else [])])
     model = build_robot(robot or "panda", urdf, package_dir, lock_joint)
     bindings = parse_bindings(signal)
     kt = parse_floats(torque_constant, "--torque-constant")

@@ -46,6 +46,7 @@ from collide.cli.options import (
 from collide.compare import CompareRow, Comparison, compare_monitors, comparison_csv_rows
 from collide.errors import ConfigError, MonitorError
 from collide.merge import MergedResults, is_result_file
+from collide.outfile import check_outputs
 from collide.plot import plot_paths, write_comparison_plot
 from collide.report import cell, write_atomic
 
@@ -204,12 +205,15 @@ def compare(
         given = [name for name, value in log_only.items() if value]
         if given:
             raise ConfigError(f"{', '.join(given)}: for logs only; result files are merged as analyze wrote them")
+        check_outputs([("--json", json_out), ("--csv", csv_out), ("--md", md_out)], results)
         merge_results(results, monitor, json_out, csv_out, md_out)
         return
     if plot is not None:
         plot_paths(plot, [])  # a bad --plot path fails before the work
     elif plot_event != 1:
         raise ConfigError("--plot-event needs --plot OUT.png")
+    inputs = [*logs, *(reference or ()), *(p for p in (thresholds, urdf) if p is not None)]
+    check_outputs([("--json", json_out), ("--csv", csv_out), ("--md", md_out), ("--plot", plot)], inputs)
     tfile = read_thresholds(thresholds)
     model = build_robot(robot_name(robot, urdf, tfile), urdf, package_dir, lock_joint)
     settings = build_settings(model, k_o, beta_method, variant, stiffness, tfile, parse_option_items(option),

@@ -19,6 +19,9 @@ from collide.robot import ROBOT_NAMES, RobotModel, load_robot, load_urdf
 from collide.signals import SIGNAL_NAMES, Recording
 from collide.thresholds_file import ThresholdsFile, load_thresholds_file
 
+# --k-o outside this range: a pole exp(-K_O dt) of exactly 1 (no filter) or an overflow, not a gain
+K_O_RANGE = (1e-3, 1e6)
+
 RobotOpt = Annotated[str, typer.Option("--robot", help=f"Built-in robot model: {', '.join(ROBOT_NAMES)}.")]
 RobotFileOpt = Annotated[
     str | None,
@@ -331,8 +334,11 @@ def build_settings(
         gains = [float(v) for v in str(k_o).split(",")]
     except ValueError:
         raise ConfigError(f"--k-o {k_o}: expected a number or one per joint") from None
-    if not all(0 < g < math.inf for g in gains):
-        raise ConfigError(f"--k-o {k_o}: the observer gain must be > 0 s^-1 and finite")
+    if not all(K_O_RANGE[0] <= g <= K_O_RANGE[1] for g in gains):  # also NaN
+        raise ConfigError(
+            f"--k-o {k_o}: the observer gain K_O must be in [{K_O_RANGE[0]:g}, {K_O_RANGE[1]:g}] s^-1 "
+            "(typically 10 to 200)"
+        )
     if len(gains) not in (1, robot.n):
         raise ConfigError(f"--k-o {k_o}: expected 1 or {robot.n} values (one per joint), got {len(gains)}")
     k_o_joints = tuple(gains) if len(gains) > 1 else None

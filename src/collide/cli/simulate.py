@@ -13,6 +13,7 @@ from rich.table import Table
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity
 from collide.cli.options import PackageDirOpt, RobotOpt, UrdfOpt, build_robot
 from collide.errors import ConfigError
+from collide.outfile import check_outputs, is_special
 
 if TYPE_CHECKING:
     from collide.simulate import Effects
@@ -87,8 +88,9 @@ def simulate(
     if effects is not None:
         scenario = replace(scenario, effects=_effects(effects))
     path = out if out is not None else Path(f"{preset}.mcap")
-    if path.suffix != ".mcap":
+    if path.suffix != ".mcap" and not is_special(path):
         raise ConfigError(f"--out '{path}' must end in .mcap")
+    check_outputs([("--out", path)], [urdf] if urdf is not None else [])
 
     start = time.perf_counter()
     res = run(scenario, seed=seed, robot=model)
@@ -114,7 +116,7 @@ def simulate(
         )
         or "no contact"
     )
-    size_mb = path.stat().st_size / 1e6
+    size_mb = 0.0 if is_special(path) else path.stat().st_size / 1e6
     fx = ", ".join(sc.effects.active) or "ideal"
     console.print(
         f"[bold green]wrote[/] {path}: [bold]{sc.name}[/] on {sc.robot}, {'flexible' if sc.flexible else 'rigid'}, "

@@ -14,7 +14,7 @@ from collide.errors import LogReadError
 from collide.io.damage import bag_errors
 from collide.io.messages import Series, extract, read_per_topic, restamp
 from collide.io.paths import MessagePath
-from collide.io.source import TopicInfo
+from collide.io.source import TopicInfo, describe
 
 
 def _ros1_name(msgtype: str) -> str:
@@ -38,6 +38,11 @@ class BagSource:
         self._topics: dict[str, TopicInfo] | None = None
         self._cache: dict[str, list[tuple[int, Any]]] = {}
 
+    def _repair_hint(self) -> str:
+        if self.is_ros1:
+            return "re-copy it (`rosbag reindex` may repair a ROS 1 bag)"
+        return "re-copy the folder (`ros2 bag reindex` rebuilds a rosbag2 folder's metadata.yaml)"
+
     def _reader(self) -> Any:
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
@@ -46,10 +51,10 @@ class BagSource:
             reader = AnyReader([Path(self.path)], default_typestore=get_typestore(Stores.LATEST))
             reader.open()
         except bag_errors() as err:
-            fix = "re-copy it (rosbag reindex may repair a ROS 1 bag)" if self.is_ros1 else "re-copy the folder"
+            fix = self._repair_hint()
             raise LogReadError(
                 f"{self.path}: cannot open the {'ROS 1 bag' if self.is_ros1 else 'rosbag2 folder'} "
-                f"({type(err).__name__}: {err}); it is damaged or incomplete: {fix}"
+                f"({describe(err)}); it is damaged or incomplete: {fix}"
             ) from None
         return reader
 
@@ -82,8 +87,8 @@ class BagSource:
                 raise
             except bag_errors() as err:
                 raise LogReadError(
-                    f"{self.path}: cannot read the bag's messages ({type(err).__name__}: {err}); "
-                    "the file is damaged: re-copy it (rosbag reindex may repair a ROS 1 bag)"
+                    f"{self.path}: cannot read the bag's messages ({describe(err)}); "
+                    f"it is damaged: {self._repair_hint()}"
                 ) from None
             finally:
                 reader.close()
@@ -104,14 +109,12 @@ class BagSource:
                 except bag_errors() as err:
                     raise LogReadError(
                         f"{self.path}: a message on '{topic}' ({conn.msgtype}) does not decode "
-                        f"({type(err).__name__}: {err}); the bag is damaged or its definition is missing"
+                        f"({describe(err)}); the bag is damaged or its definition is missing"
                     ) from None
         except LogReadError:
             raise
         except bag_errors() as err:
-            raise LogReadError(
-                f"{self.path}: cannot read '{topic}' ({type(err).__name__}: {err}); the bag is damaged"
-            ) from None
+            raise LogReadError(f"{self.path}: cannot read '{topic}' ({describe(err)}); the bag is damaged") from None
         finally:
             reader.close()
         self._cache[topic] = out

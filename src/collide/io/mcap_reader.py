@@ -29,7 +29,7 @@ from collide.io.fastpath import FIELDS, ChannelScan
 from collide.io.franka import FRANKA_ROS1, FRANKA_ROS2, IIWA
 from collide.io.messages import Series, extract, read_per_topic, restamp, select_columns, stamp_ns
 from collide.io.paths import MessagePath
-from collide.io.source import JOINT_STATE_TYPES, TopicInfo
+from collide.io.source import JOINT_STATE_TYPES, TopicInfo, describe
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 KEEP_TYPES = JOINT_STATE_TYPES + FRANKA_ROS1 + FRANKA_ROS2 + tuple(IIWA)
@@ -180,7 +180,7 @@ class McapSource:
             truncated = kind in ("EndOfFile", "error", "RecordLengthLimitExceeded") or "unpack requires" in str(err)
             if truncated and self._ends_with_magic:
                 raise LogReadError(
-                    f"{self.path}: a record runs past its end ({kind}: {err}) although the file is complete; "
+                    f"{self.path}: a record runs past its end ({describe(err)}) although the file is complete; "
                     "the file is damaged: re-copy it or repair it with `mcap recover`"
                 ) from None
             if truncated and n_msgs > 0:
@@ -199,7 +199,7 @@ class McapSource:
                 ) from None
             else:
                 raise LogReadError(
-                    f"{self.path}: cannot read MCAP records ({kind}: {err}); the file is damaged: "
+                    f"{self.path}: cannot read MCAP records ({describe(err)}); the file is damaged: "
                     "re-copy it or repair it with `mcap recover`"
                 ) from None
         self.metadata = metadata
@@ -256,7 +256,7 @@ class McapSource:
         except Exception as err:  # noqa: BLE001 - mcap_ros1/2 parse definitions with vendored parsers whose error classes are private (genmsg InvalidMsgSpec, rosidl InvalidSpecification; also NameError, UnicodeDecodeError): whatever they raise, the definition is at fault
             raise LogReadError(
                 f"{self.path}: the message definition of '{ch.topic}' ({ch.schema_name}) cannot be parsed "
-                f"({type(err).__name__}: {err}); re-record with a valid schema"
+                f"({describe(err)}); re-record with a valid schema"
             ) from None
         if dec is None:
             raise LogReadError(
@@ -293,7 +293,7 @@ class McapSource:
         except Exception as err:  # noqa: BLE001 - the decoders (rosbags, mcap_ros2, mcap_ros1's vendored genpy DeserializationError, json) raise their own types on bad bytes, some private; the try holds the decode call only
             raise LogReadError(
                 f"{self.path}: message {i} on '{topic}' ({ch.schema_name}) does not decode "
-                f"({type(err).__name__}: {err}); the file is damaged or its schema is wrong"
+                f"({describe(err)}); the file is damaged or its schema is wrong"
             ) from None
 
     def _fast_series(self, topic: str, paths: Sequence[MessagePath], time_source: str) -> list[Series] | None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import stat
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -12,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from collide.errors import CollideError, ConfigError, LogReadError, SignalError
+from collide.infile import kind as file_kind
 from collide.io import align
 from collide.io.assemble import Binding, assemble, in_joint_order, rename_joints, user_bindings
 from collide.io.franka import franka_bindings, iiwa_bindings
@@ -33,8 +36,18 @@ def open_source(path: str | Path) -> LogSource:
         LogReadError: the path does not exist or is of an unknown kind.
     """
     p = Path(path)
-    if not p.exists():
-        raise LogReadError(f"{p}: no such file or folder; pass an existing .mcap, .bag, rosbag2 folder or .csv")
+    try:
+        mode = os.stat(p).st_mode
+    except FileNotFoundError:
+        raise LogReadError(
+            f"{p}: no such file or folder; pass an existing .mcap, .bag, rosbag2 folder or .csv"
+        ) from None
+    except OSError as err:  # EACCES on a folder above it, ELOOP, ENAMETOOLONG
+        raise LogReadError(f"{p}: cannot open ({err.strerror}); check the path and its permissions") from None
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):  # refused before opening: a FIFO would block forever
+        raise LogReadError(
+            f"{p}: is {file_kind(mode)}, not a log file; copy the data to a regular .mcap, .bag or .csv file first"
+        )
     if p.is_dir():
         if (p / "metadata.yaml").is_file():
             from collide.io.bags import BagSource

@@ -12,6 +12,30 @@ import numpy.typing as npt
 from collide.io.messages import Series
 from collide.io.paths import MessagePath
 
+# what a reader's exception means when it carries no message of its own
+_MEANINGS = {
+    "EndOfFile": "the file ends inside a record",
+    "AssertionError": "a record's fields contradict each other",
+    "IndexError": "a length or offset points outside the data",
+    "KeyError": "a record refers to a missing id",
+    "StopIteration": "the data ends early",
+    "RecursionError": "the data is nested too deeply",
+    "MemoryError": "a length field asks for more memory than there is",
+}
+_DETAIL_CHARS = 200
+
+
+def describe(err: BaseException) -> str:
+    """An exception of a reader library as 'Kind: detail' on one line, never with an empty detail."""
+    kind = type(err).__name__
+    text = " ".join(str(err).split())
+    if len(text) > _DETAIL_CHARS:
+        text = text[:_DETAIL_CHARS] + "..."
+    if not text or text in ("None", "''"):
+        text = _MEANINGS.get(kind, "no detail given")
+    return f"{kind}: {text}"
+
+
 JOINT_STATE_TYPES = ("sensor_msgs/msg/JointState", "sensor_msgs/JointState")
 
 # (lower, upper) joint limits, each (n,) radians in model order (RobotModel.lower_limit/upper_limit)
