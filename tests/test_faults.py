@@ -3,8 +3,11 @@ unreadable folders, link loops, bad thresholds files and options. Each a real fi
 
 from __future__ import annotations
 
+import csv
 import hashlib
+import json
 import os
+import re
 import shutil
 import signal
 import stat
@@ -23,8 +26,10 @@ from typer.testing import CliRunner
 from collide.batch import expand_logs
 from collide.cli import app
 from collide.errors import LogReadError
+from collide.io import read_log
 from collide.io.read import open_source
 from collide.outfile import atomic_output, remove_stale
+from test_io_helpers import uniform_js, write_ros2_mcap
 
 runner = CliRunner()
 SRC = Path(__file__).resolve().parents[1] / "src"
@@ -289,3 +294,121 @@ def test_deeply_nested_result_json_is_one_line(tmp_path: Path) -> None:
 @pytest.mark.parametrize("value", ["1e-300", "1e308", "0", "inf"])
 def test_k_o_out_of_range_names_the_option(log: Path, value: str) -> None:
     _one_error(["analyze", str(log), "--k-o", value], "--k-o", "observer gain K_O must be in")
+
+
+# ---- names with markup, CSV oddities, numbers, models ----
+
+
+def test_names_with_markup_are_printed_as_written(tmp_path: Path) -> None:
+    names = ["[bold]j1", "j[2]", "[/]", "[red]x[/red]", "a]b[", "j6", "j7"]
+    topic = "/[bold]joint_states"
+    p = write_ros2_mcap(tmp_path / "m.mcap", {topic: uniform_js(topic, 50, 200.0, names=names)})
+    r = runner.invoke(app, ["info", str(p)])
+    assert r.exit_code == 0, r.output
+    assert topic in r.output and "[red]x[/red]" in r.output and "j[2]" in r.output
+
+
+def test_result_file_with_markup_names_merges(log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "r.json"
+    assert runner.invoke(app, ["analyze", str(log), "--json", str(out), "-q"]).exit_code == 0
+    doc = json.loads(out.read_text())
+    doc["log"], doc["robot"] = "[bold]odd[/] log.mcap", "[red]"
+    for m in doc["monitors"]:
+        m["name"] = "[/]" + m["name"]
+    out.write_text(json.dumps(doc))
+    r = runner.invoke(app, ["compare", str(out)])
+    assert r.exit_code in (0, 1), r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit), r.exception
+    if r.exit_code == 0:
+        assert "[/]" in r.output
+
+
+def _csv(path: Path, rows: list[list[str]], bom: bool = False) -> Path:
+    with open(path, "w", newline="", encoding="utf-8-sig" if bom else "utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["time"] + [f"q{i}" for i in range(7)] + [f"tau_J{i}" for i in range(7)])
+        w.writerows(rows)
+    return path
+
+
+def _rows(n: int = 300) -> list[list[str]]:
+    return [[f"{k * 0.005:.3f}"] + [f"{0.1 * i + 0.001 * k:.4f}" for i in range(7)] + ["1.0"] * 7 for k in range(n)]
+
+
+def test_csv_with_a_bom_finds_its_time_column(tmp_path: Path) -> None:
+    rec = read_log(_csv(tmp_path / "bom.csv", _rows(), bom=True))
+    assert rec.n_samples == 300 and rec.signals["q"].shape == (300, 7)
+
+
+def test_csv_row_with_the_wrong_number_of_cells_names_the_line(tmp_path: Path) -> None:
+    rows = _rows()
+    rows[9] = rows[9][:-2]
+    p = _csv(tmp_path / "short.csv", rows)
+    with pytest.raises(LogReadError, match=r"line 11 has 13 cells where the lines before it have 15") as err:
+        read_log(p)
+    assert "usecols" not in str(err.value)
+    rows = _rows()
+    rows[4][3] = "abc"
+    with pytest.raises(LogReadError, match=r"line 6, column 4: 'abc' is not a number"):
+        read_log(_csv(tmp_path / "word.csv", rows))
+
+
+def test_huge_joint_values_are_an_error_not_no_event(tmp_path: Path) -> None:
+    msgs = uniform_js("/joint_states", 300, 200.0)
+    for _, m in msgs[100:]:
+        m["position"] = [1e300] * 7
+    p = write_ros2_mcap(tmp_path / "huge.mcap", {"/joint_states": msgs})
+    _one_error(["analyze", str(p), "-q"], "holds values up to 1e+300, not a physical value")
+
+
+def _panda_urdf_edited(tmp_path: Path, pattern: str, repl: str) -> tuple[Path, Path]:
+    from collide.robot import example_robot_data_share
+
+    share = example_robot_data_share()
+    urdf = share / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda.urdf"
+    out = tmp_path / "edited.urdf"
+    out.write_text(re.sub(pattern, repl, urdf.read_text()))
+    return out, share
+
+
+@pytest.mark.parametrize(
+    ("pattern", "repl", "message"),
+    [
+        (r'<mass value="[^"]*"', '<mass value="-1"', "has mass -1 kg"),
+        (r'<mass value="[^"]*"', '<mass value="1e300"', "has mass 1e+300 kg"),
+        (r'<mass value="[^"]*"', '<mass value="0"', "mass matrix is singular"),
+        (r'ixx="[^"]*"', 'ixx="-3"', "not positive semi-definite"),
+    ],
+)
+def test_degenerate_urdf_inertias_are_one_line(log: Path, tmp_path: Path, pattern: str, repl: str,
+                                               message: str) -> None:  # fmt: skip
+    urdf, share = _panda_urdf_edited(tmp_path, pattern, repl)
+    _one_error(["analyze", str(log), "--urdf", str(urdf), "--package-dir", str(share), "-q"], message)
+
+
+def test_ready_pose_search_survives_degenerate_limits(panda) -> None:  # type: ignore[no-untyped-def]
+    import copy
+
+    import numpy as np
+
+    from collide.sim.robots import search_ready_pose
+
+    robot = copy.deepcopy(panda)
+    robot.model.lowerPositionLimit[:] = np.nan
+    robot.model.upperPositionLimit[2] = -5.0  # below its lower limit
+    q = search_ready_pose(robot, candidates=16)
+    assert q.shape == (7,) and np.all(np.isfinite(q))
+
+
+def test_urdf_parser_noise_is_not_printed(log: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.urdf"
+    bad.write_text('<robot name="x"><link name="a"/><joint name="j" type="revolute"><parent link="a"/></joint></robot>')
+    _one_error(["analyze", str(log), "--urdf", str(bad)], "cannot parse URDF")
+    assert capfd.readouterr().err == ""
+
+
+@pytest.mark.parametrize("duration", ["1e300", "nan"])
+def test_simulate_absurd_duration_is_one_line(tmp_path: Path, duration: str) -> None:
+    out = tmp_path / "s.mcap"
+    _one_error(["simulate", "flexible-ideal", "-o", str(out), "--duration", duration, "-q"], "simulate at most 3600 s")
+    assert not out.exists()

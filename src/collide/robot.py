@@ -11,8 +11,11 @@ parallel RNEA and the identities
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable, Mapping, Sequence
+import sys
+import tempfile
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import metadata
@@ -23,6 +26,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from collide.errors import ModelError
+from collide.infile import check_regular
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -325,19 +329,23 @@ def load_urdf(
         ModelError: the file cannot be read or a locked joint does not exist.
     """
     urdf = Path(urdf)
-    if not urdf.is_file():
-        raise ModelError(f"URDF '{urdf}' not found; pass --urdf PATH to an existing file")
+    check_regular(urdf, "URDF", ModelError)  # missing, a folder, a FIFO (never opened), no permission
     dirs = [str(d) for d in package_dirs]
+    said: list[str] = []
     try:
-        model = pin.buildModelFromUrdf(str(urdf))
+        with _native_stderr(said):  # urdfdom and assimp print their complaints on fd 2
+            model = pin.buildModelFromUrdf(str(urdf))
     except Exception as err:  # pinocchio raises plain RuntimeError/ValueError
-        raise ModelError(f"cannot parse URDF '{urdf}': {err}") from err
+        detail = " ".join(str(err).split()) or (said[0] if said else type(err).__name__)
+        raise ModelError(f"cannot parse URDF '{urdf}': {detail[:300]}") from err
     warnings: list[str] = []
     try:
-        collision = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION, package_dirs=dirs)
+        with _native_stderr([]):
+            collision = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION, package_dirs=dirs)
     except (ValueError, RuntimeError) as err:  # pinocchio: a mesh not found (ValueError) or not loadable by assimp
         collision = None  # meshes not resolvable: dynamics still work, contact points do not
         warnings.append(_mesh_warning(urdf, dirs, err))
+    _check_inertias(model, urdf)
     if locked_joints:
         unknown = [j for j in locked_joints if not model.existJointName(j)]
         if unknown:
@@ -396,6 +404,65 @@ def _mesh_warning(urdf: Path, dirs: Sequence[str], err: Exception) -> str:
 
 def _one_line(text: str) -> str:
     return " ".join(text.split())[:200]
+
+
+@contextlib.contextmanager
+def _native_stderr(lines: list[str]) -> Iterator[None]:
+    """Collect what C++ code writes on file descriptor 2 into lines, instead of the terminal."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no fd 2 (an embedded interpreter): let it print
+        yield
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            lines.extend(ln.strip() for ln in sink.read().decode(errors="replace").splitlines() if ln.strip())
+
+
+MAX_LINK_MASS_KG = 1e5  # heavier than this is a unit mistake, not an arm's link
+
+
+def _check_inertias(model: pin.Model, urdf: Path) -> None:
+    """Refuse inertias the dynamics cannot use: NaN or inf, a mass < 0 or absurdly large, a
+    rotational inertia that is not symmetric positive semi-definite, or a joint-space mass matrix
+    M(q) (eq. 1) that is singular at the neutral pose (moving links without mass).
+
+    Raises:
+        ModelError: naming the link and what to fix in its <inertial> element.
+    """
+    for j in range(1, model.njoints):
+        inertia = model.inertias[j]
+        mass = float(inertia.mass)
+        rot = np.asarray(inertia.inertia, dtype=np.float64)
+        link = model.names[j]
+        what = None
+        if not (np.isfinite(mass) and np.all(np.isfinite(rot)) and np.all(np.isfinite(inertia.lever))):
+            what = "a NaN or infinite value"
+        elif not 0 <= mass <= MAX_LINK_MASS_KG:
+            what = f"mass {mass:g} kg (expected 0 to {MAX_LINK_MASS_KG:g})"
+        elif np.linalg.eigvalsh(0.5 * (rot + rot.T)).min() < -1e-9 * max(1.0, float(np.abs(rot).max())):
+            what = "a rotational inertia that is not positive semi-definite"
+        if what is not None:
+            raise ModelError(
+                f"URDF '{urdf}': the body of joint '{link}' has {what}; fix the <inertial> element of its link"
+            )
+    data = model.createData()
+    m = pin.crba(model, data, pin.neutral(model))
+    m = np.triu(m) + np.triu(m, 1).T
+    try:
+        np.linalg.cholesky(m + np.diag(np.asarray(model.armature, dtype=np.float64)))
+    except np.linalg.LinAlgError:
+        raise ModelError(
+            f"URDF '{urdf}': the joint-space mass matrix is singular at the neutral pose (links that move "
+            "have no mass or inertia); give each moving link an <inertial> with a mass > 0"
+        ) from None
 
 
 @lru_cache(maxsize=4)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated, ParamSpec, TypeVar
@@ -46,12 +47,22 @@ def handles_errors(fn: Callable[P, R]) -> Callable[P, R]:
     @functools.wraps(fn)
     def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
         try:
-            return fn(*args, **kwargs)
+            with warnings.catch_warnings():
+                # numpy's "overflow encountered in ..." says nothing a user can act on: collide checks
+                # its numbers itself (non-finite signals and residuals are errors or warnings of its own)
+                warnings.simplefilter("ignore", RuntimeWarning)
+                return fn(*args, **kwargs)
         except CollideError as err:
             err_console.print(f"[bold red]error:[/] {escape(str(err))}", highlight=False, soft_wrap=True)
             raise typer.Exit(EXIT_ERROR) from None
 
     return wrapper
+
+
+def plain(value: object) -> str:
+    """Text from a file (a topic, type, joint, frame or log name) made safe for rich: any value as
+    str, its `[` escaped so that rich prints it as written instead of reading it as markup."""
+    return escape(str(value))
 
 
 def warn(message: str) -> None:

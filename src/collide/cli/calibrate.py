@@ -170,7 +170,7 @@ def calibrate_threshold(
     if settings.friction is not None:
         for table in _friction_table(settings, uncompensated, cals):
             console.print(table)
-    console.print(f"wrote {out}")
+    console.print(f"wrote {escape(str(out))}")
     if not validate:
         return
     held = [h for name, rs in runs.items() for h in holdout(name, units[name], rs, margins, margin_rel, bias)]
@@ -260,7 +260,7 @@ def _friction_table(
     """The identified friction per joint, and each monitor's thresholds without and with its compensation."""
     fm = settings.friction
     assert fm is not None
-    table = Table(title=f"friction tau_F = F_v dq + F_c tanh(dq / v_s): {fm.source}", title_justify="left")
+    table = Table(title=escape(f"friction tau_F = F_v dq + F_c tanh(dq / v_s): {fm.source}"), title_justify="left")
     for col in ("joint", r"F_v \[Nm s/rad]", r"F_c \[Nm]", r"v_s \[rad/s]"):
         table.add_column(col, justify="right")
     for j in range(fm.n):

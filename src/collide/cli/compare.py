@@ -11,6 +11,7 @@ from typing import Annotated
 
 import typer
 from rich import box
+from rich.markup import escape
 from rich.table import Table
 
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity
@@ -73,7 +74,7 @@ def comparison_table(c: Comparison, width: int = 80) -> Table:
     """
     wide = width >= WIDE
     logs = ", ".join(Path(p).name for p in c.logs)
-    table = Table(title=f"compare on {logs} (robot {c.robot})", title_justify="left", box=box.SIMPLE_HEAD)
+    table = Table(title=escape(f"compare on {logs} (robot {c.robot})"), title_justify="left", box=box.SIMPLE_HEAD)
     name_width = max(len(r.name) + (8 if r.reference else 0) for r in c.rows) if c.rows else 8
     table.add_column("monitor", no_wrap=True, min_width=name_width)
     if wide:
@@ -89,7 +90,7 @@ def comparison_table(c: Comparison, width: int = 80) -> Table:
             cells.insert(1, ", ".join(r.needs))
         table.add_row(*cells)
         if r.skipped is not None:
-            skipped.append(f"{r.name}: {r.skipped.split(' (log has ')[0]}")  # full reason in --json
+            skipped.append(escape(f"{r.name}: {r.skipped.split(' (log has ')[0]}"))  # full reason in --json
     caption = []
     if skipped:
         caption.append("skipped: " + "; ".join(skipped))
@@ -279,8 +280,8 @@ def merge_results(paths: list[Path], monitor: list[str] | None, json_out: Path |
 
 def merged_table(m: MergedResults) -> Table:
     """Rich table of merged results: one row per monitor; events per log in the order of the caption."""
-    table = Table(title=f"{len(m.logs)} logs merged from {len(m.sources)} result files "
-                        f"(robot {', '.join(m.robots) or '?'})",
+    table = Table(title=escape(f"{len(m.logs)} logs merged from {len(m.sources)} result files "
+                               f"(robot {', '.join(map(str, m.robots)) or '?'})"),
                   title_justify="left", box=box.SIMPLE_HEAD)  # fmt: skip
     table.add_column("monitor", no_wrap=True)
     for col in ("logs", "events", "det/ miss/ false", "delay ms med/ max", "lag ms med", "link", "per log"):
@@ -290,10 +291,11 @@ def merged_table(m: MergedResults) -> Table:
         delays = f"{cell(r.delay_ms_median, '.0f')}/{cell(r.delay_ms_max, '.0f')}" if r.delays_ms else "–"
         logs = f"{r.logs_run}" + (f" (+{r.logs_skipped} skip)" if r.logs_skipped else "")
         per_log = " ".join("–" if e is None else str(e) for e in r.events_per_log)
-        table.add_row(r.monitor, logs, str(r.events), counts, delays, cell(r.lag_ms_median, ".0f"),
+        table.add_row(escape(str(r.monitor)), logs, str(r.events), counts, delays, cell(r.lag_ms_median, ".0f"),
                       cell(r.link_accuracy, ".0%"), per_log)  # fmt: skip
-    caption = ["per log: events of each log, in order: " + ", ".join(Path(p).name for p in m.logs)]
+    caption = ["per log: events of each log, in order: " + ", ".join(Path(str(p)).name for p in m.logs)]
     caption += list(m.notes)
+    caption = [escape(c) for c in caption]
     table.caption = "\n".join(caption)
     table.caption_justify = "left"
     return table

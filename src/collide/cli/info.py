@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity, warn
+from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, plain, set_verbosity, warn
 from collide.cli.options import SignalOpt, TimeOpt, parse_bindings
 
 
@@ -37,7 +37,7 @@ def info(
     detail(f"inspected {li.path} in {clock.perf_counter() - start:.3f} s")
     for name, record in (li.metadata or {}).items():
         detail(f"metadata '{name}': " + ", ".join(f"{k}={v}" for k, v in record.items()))
-    console.print(f"[bold]{li.path}[/]  ({li.format}, {li.duration_s:.3f} s)", highlight=False)
+    console.print(f"[bold]{plain(li.path)}[/]  ({plain(li.format)}, {li.duration_s:.3f} s)", highlight=False)
     t0 = li.start_ns
     table = Table(title="topics")
     table.add_column("topic", overflow="fold")
@@ -46,9 +46,9 @@ def info(
         table.add_column(col, justify="right" if col != "encoding" else "left", no_wrap=True)
     for t in li.topics:
         table.add_row(
-            t.name,
-            t.type or "-",
-            t.encoding,
+            plain(t.name),
+            plain(t.type or "-"),
+            plain(t.encoding),
             str(t.count),
             f"{t.rate_hz:.1f}",
             _stamp(t.first_ns, t0),
@@ -61,13 +61,13 @@ def info(
         st.add_column("source")
         st.add_column("how")
         for s in li.signals:
-            st.add_row(s.signal, s.path, s.how + (f" ({s.detail})" if s.detail else ""))
+            st.add_row(plain(s.signal), plain(s.path), plain(s.how + (f" ({s.detail})" if s.detail else "")))
         console.print(st)
-        console.print(f"joints: {', '.join(li.joint_names)}", highlight=False)
+        console.print(f"joints: {plain(', '.join(map(str, li.joint_names)))}", highlight=False)
     if li.n_contacts is not None:
         console.print(f"ground truth: {li.n_contacts} contacts", highlight=False)
     for g in li.gaps:
-        console.print(f"gap: {g}", highlight=False)
+        console.print(f"gap: {plain(g)}", highlight=False)
     for w in li.warnings:
         warn(w)
     if li.read_error:

@@ -1,6 +1,7 @@
 """Every rich table collide prints, in the CLI layer: the core returns data, this draws it.
 
-Units in headers are escaped (rich reads `[s]` as markup).
+Units in headers are escaped (rich reads `[s]` as markup), and so is every text from a file
+(log, link and frame names, skip reasons), so that rich prints it as written.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from rich import box
+from rich.markup import escape
 from rich.table import Table
 
 from collide.analysis import Analysis
@@ -24,15 +26,17 @@ def events_table(a: Analysis) -> Table:
     """Rich table of the detected events of every monitor on one log."""
     rec = a.recording
     table = Table(
-        title=f"{Path(rec.path).name}: {rec.n_samples} samples, {rec.rate_hz:.0f} Hz, "
-        f"{rec.duration_s:.2f} s ({rec.time_source} time), robot {a.robot}",
+        title=escape(
+            f"{Path(rec.path).name}: {rec.n_samples} samples, {rec.rate_hz:.0f} Hz, "
+            f"{rec.duration_s:.2f} s ({rec.time_source} time), robot {a.robot}"
+        ),  # fmt: skip
         title_justify="left",
     )
     for col in ("monitor", "#", r"detect \[s]", r"end \[s]", "joints", "link", "peak |μ|"):
         table.add_column(col, justify="left" if col in ("monitor", "joints") else "right", no_wrap=True)
     for m in a.monitors:
         if m.skipped:
-            table.add_row(m.name, "", f"[dim]skipped: {m.skipped}[/]")
+            table.add_row(m.name, "", f"[dim]skipped: {escape(str(m.skipped))}[/]")
             continue
         unit = m.result.unit if m.result else ""
         if not m.events:
@@ -41,7 +45,7 @@ def events_table(a: Analysis) -> Table:
             table.add_row(
                 m.name, str(k), f"{e.event.t_detect_s:.3f}", cell(e.event.t_end_s),
                 ",".join(map(str, e.event.joints)),
-                f"{e.event.link_index} {e.link}" if e.event.link_index else "–",
+                escape(f"{e.event.link_index} {e.link}") if e.event.link_index else "–",
                 f"{max(e.event.peak_residual):.1f} {unit}",
             )  # fmt: skip
     return table
@@ -96,7 +100,7 @@ def contacts_table(a: Analysis) -> Table | None:
             f"{m.name} #{k}", f"{e.event.link_index}", _force_cell(e.contact),
             "–" if force is None else " ".join(f"{v:+.0f}" for v in force),
             "–" if point is None else " ".join(f"{v:+.3f}" for v in point),
-            cell(confidence, ".2f"), _contact_note(e.contact),
+            cell(confidence, ".2f"), escape(_contact_note(e.contact)),
         ))  # fmt: skip
     if not rows:
         return None
@@ -158,7 +162,7 @@ def summary_table(analyses: Sequence[Analysis], failed: Sequence[tuple[str, str]
     for a, name in zip(analyses, names):
         rec = a.recording
         for k, m in enumerate(a.monitors):
-            head = [name if k == 0 else "", f"{rec.duration_s:.2f}" if k == 0 else ""]
+            head = [escape(name) if k == 0 else "", f"{rec.duration_s:.2f}" if k == 0 else ""]
             if m.skipped:
                 table.add_row(*head, m.name, "[dim]skipped[/]")
                 continue
@@ -172,5 +176,5 @@ def summary_table(analyses: Sequence[Analysis], failed: Sequence[tuple[str, str]
                 row.append("–" if s is None else f"{s.detected}/{s.missed}/{s.false}")
             table.add_row(*head, *row)
     for name in names[len(analyses) :]:
-        table.add_row(name, "", "", "[red]failed[/]")
+        table.add_row(escape(name), "", "", "[red]failed[/]")
     return table

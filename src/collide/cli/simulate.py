@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity
@@ -76,7 +77,7 @@ def simulate(
             table.add_row(name, kind, f"{sc.duration_s:g}", sc.description)
         console.print(table)
         for name, why in missing.items():
-            console.print(f"not for {model.name}: {name} ({why})", highlight=False, soft_wrap=True)
+            console.print(escape(f"not for {model.name}: {name} ({why})"), highlight=False, soft_wrap=True)
         return
     if preset is None:
         raise ConfigError("give a preset name: collide simulate PRESET --out x.mcap (see collide simulate --list)")
@@ -119,7 +120,8 @@ def simulate(
     size_mb = 0.0 if is_special(path) else path.stat().st_size / 1e6
     fx = ", ".join(sc.effects.active) or "ideal"
     console.print(
-        f"[bold green]wrote[/] {path}: [bold]{sc.name}[/] on {sc.robot}, {'flexible' if sc.flexible else 'rigid'}, "
+        f"[bold green]wrote[/] {escape(str(path))}: [bold]{sc.name}[/] on {escape(sc.robot)}, "
+        f"{'flexible' if sc.flexible else 'rigid'}, "
         f"{rec.duration_s:.2f} s at {rec.rate_hz:.0f} Hz ({rec.n_samples} samples), {hits}, "
         f"effects: {fx}, seed {sc.seed}, {size_mb:.2f} MB in {wall:.1f} s "
         f"({rec.duration_s / wall:.1f}x real time)",

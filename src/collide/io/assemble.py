@@ -23,6 +23,9 @@ from collide.signals import SIGNAL_NAMES, Recording
 HOLD_SIGNALS = ("collision_ref",)
 ZERO_CHECKED = ("tau_m", "tau_J")  # torque signals that are dropped when zero in every sample
 SLOW_RATE_HZ = 100.0
+# |value| above this in any signal (rad, rad/s, Nm, N) is not a measurement: refused, since the
+# dynamics (products of q, dq and masses) would overflow into NaN residuals reported as "no event"
+MAX_MAGNITUDE = 1e9
 
 
 @dataclass(frozen=True)
@@ -183,6 +186,13 @@ def assemble(
         warnings.append(
             f"the log runs at {rate:.3g} Hz (below {SLOW_RATE_HZ:g} Hz): detection delays cannot be judged from it"
         )
+    for s in order:
+        peak = float(np.max(np.abs(signals[s]))) if signals[s].size else 0.0
+        if peak > MAX_MAGNITUDE:  # finite, but the dynamics would overflow to NaN residuals
+            raise SignalError(
+                f"{file}: signal '{s}' ({raw[s].path}) holds values up to {peak:.3g}, not a physical value "
+                f"(limit {MAX_MAGNITUDE:g}); the field holds something else or the log is damaged: check --signal {s}=..."
+            )
     warnings.extend(degrees_warnings(signals, joint_limits))
     ground_truth, gt_meta = gt(t_ns, names) if gt is not None else (None, {})
     full_meta: dict[str, Any] = {}

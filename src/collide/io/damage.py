@@ -54,7 +54,10 @@ def bag_errors() -> ErrorTypes:
     from rosbags.serde import SerdeError
     from rosbags.typesys import TypesysError
 
-    return (*mcap_errors(), AnyReaderError, Bag1Error, Bag2Error, SerdeError, TypesysError, apsw.Error)
+    # TypeError / AttributeError: a garbled metadata.yaml (a field of the wrong YAML type, e.g. a
+    # number where rosbags expects a mapping) or an odd connection record (tools/fuzz.py found both)
+    return (*mcap_errors(), AnyReaderError, Bag1Error, Bag2Error, SerdeError, TypesysError, apsw.Error, TypeError,
+            AttributeError)  # fmt: skip
 
 
 @functools.cache

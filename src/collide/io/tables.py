@@ -36,6 +36,22 @@ LABEL = "label"
 MAX_NS = 2.0**63  # stamps are int64 ns
 
 
+def _cell_problem(numpy_message: str, n_columns: int) -> str:
+    """numpy.loadtxt's complaint, said in the file's terms (line numbers count the header as line 1)."""
+    m = re.search(r"number of columns changed from (\d+) to (\d+) at row (\d+)", numpy_message)
+    if m:
+        before, now, row = (int(g) for g in m.groups())
+        return (
+            f"line {row + 1} has {now} cells where the lines before it have {before} (the header names "
+            f"{n_columns} columns); every row needs one cell per column: fix or remove that line"
+        )
+    m = re.search(r"could not convert string '(.*)' to float64 at row (\d+), column (\d+)", numpy_message)
+    if m:
+        text, row, col = m.group(1), int(m.group(2)), int(m.group(3))
+        return f"line {row + 2}, column {col}: '{text[:40]}' is not a number; expected a numeric table after the header"
+    return f"a cell is not a number ({numpy_message[:200]}); expected a numeric table after the header"
+
+
 class TableSource:
     """One CSV file, opened read-only."""
 
@@ -49,7 +65,7 @@ class TableSource:
         if p.stat().st_size == 0:
             raise LogReadError(f"{path}: empty file (0 bytes), expected a CSV table with a header row")
         try:
-            with open(p, newline="", encoding="utf-8") as f:
+            with open(p, newline="", encoding="utf-8-sig") as f:  # -sig: a leading BOM is not the header's
                 sample = f.read(65536)
                 f.seek(0)
                 try:
@@ -73,9 +89,7 @@ class TableSource:
             try:
                 arr = np.loadtxt(self.path, delimiter=self.delimiter, skiprows=1, dtype=np.float64, ndmin=2)
             except ValueError as err:
-                raise LogReadError(
-                    f"{self.path}: a cell is not a number ({err}); expected a numeric table after the header"
-                ) from None
+                raise LogReadError(f"{self.path}: {_cell_problem(str(err), len(self.columns))}") from None
             if arr.shape[0] == 0:
                 raise LogReadError(f"{self.path}: the table has a header but no rows")
             if arr.shape[1] != len(self.columns):

@@ -30,6 +30,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from collide.errors import ModelError
 from collide.robot import RobotModel
 
 FloatArray = npt.NDArray[np.float64]
@@ -211,8 +212,10 @@ def _pose_score(robot: RobotModel, q: FloatArray) -> float:
     if np.any(z[1:] < z[0] - 1e-9):
         return -1.0
     J = pin.getJointJacobian(model, data, model.njoints - 1, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    if J.size == 0 or not np.all(np.isfinite(J)):
+        return -1.0  # no joint, or a pose the kinematics cannot evaluate: never the best
     s = np.linalg.svd(J, compute_uv=False)
-    return float(s[min(robot.n, 6) - 1])
+    return float(s[min(robot.n, 6, s.size) - 1])
 
 
 def search_ready_pose(robot: RobotModel, candidates: int = 256) -> FloatArray:
@@ -222,8 +225,12 @@ def search_ready_pose(robot: RobotModel, candidates: int = 256) -> FloatArray:
     kept are poses whose joint origins all stay at or above joint 1's height; the one whose
     last-joint Jacobian has the largest smallest singular value wins (farthest from singular).
     """
-    lo = np.maximum(robot.lower_limit, -math.pi)
-    hi = np.minimum(robot.upper_limit, math.pi)
+    if robot.n == 0:
+        raise ModelError(f"robot '{robot.name}' has no joints to move; pass a URDF of an arm")
+    # limits clipped to +-pi; a NaN or reversed limit (a degenerate URDF) counts as +-pi too
+    lo = np.where(np.isfinite(robot.lower_limit), np.maximum(robot.lower_limit, -math.pi), -math.pi)
+    hi = np.where(np.isfinite(robot.upper_limit), np.minimum(robot.upper_limit, math.pi), math.pi)
+    lo, hi = np.where(lo < hi, lo, -math.pi), np.where(lo < hi, hi, math.pi)
     mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
     rng = np.random.default_rng(0)
     draws = mid + 0.6 * half * rng.uniform(-1.0, 1.0, size=(candidates, robot.n))

@@ -28,6 +28,7 @@ from collide.sim.robots import (
 
 FloatArray = npt.NDArray[np.float64]
 
+MAX_DURATION_S = 3600.0  # a longer run (3.6 M samples at 1 kHz) is a typo, and would take hours
 PROFILES = ("half-sine", "ramp-hold-release")
 TRAJECTORY_KINDS = ("quintic", "sine", "hold")
 
@@ -285,6 +286,10 @@ class Scenario:
         """Raise ConfigError on an inconsistent scenario."""
         if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)) or self.rate_hz > 20000:
             raise ConfigError(f"log rate {self.rate_hz} Hz invalid; use 1..20000 Hz (e.g. --rate 1000)")
+        if not self.duration_s <= MAX_DURATION_S:  # also NaN
+            raise ConfigError(
+                f"duration {self.duration_s} s invalid; simulate at most {MAX_DURATION_S:g} s (e.g. --duration 3)"
+            )
         if not self.duration_s > 0 or self.duration_s * self.rate_hz < 2:
             raise ConfigError(
                 f"duration {self.duration_s} s at {self.rate_hz} Hz gives fewer than 2 samples; lengthen it"
