@@ -269,9 +269,9 @@ def test_link_loops_in_folders_and_globs_end(log: Path, tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("threshold = inf\n", "finite positive"),
-        ("threshold = [1, 2, 3, 4, 5, 6, nan]\n", "finite positive"),
-        ("threshold = 1e999\n", "finite positive"),
+        ("threshold = inf\n", "thresholds must be finite"),
+        ("threshold = [1, 2, 3, 4, 5, 6, nan]\n", "positive values"),
+        ("threshold = 1e999\n", "thresholds must be finite"),
         ("[monitors.momentum]\nthreshold = 5.0\nsettle_s = 1e300\n", "settle_s must be"),
         ('robot = "ur5"\nthreshold = 5.0\n', "calibrated on robot 'ur5', the model is 'panda'"),
         ("threshold = " + "[" * 5000 + "]" * 5000 + "\n", "nested too deeply"),
@@ -412,3 +412,32 @@ def test_simulate_absurd_duration_is_one_line(tmp_path: Path, duration: str) -> 
     out = tmp_path / "s.mcap"
     _one_error(["simulate", "flexible-ideal", "-o", str(out), "--duration", duration, "-q"], "simulate at most 3600 s")
     assert not out.exists()
+
+
+def test_simulate_negative_seed_is_one_line(tmp_path: Path) -> None:
+    out = tmp_path / "s.mcap"
+    _one_error(
+        ["simulate", "free-motion", "-o", str(out), "--seed", "-1", "--duration", "0.1", "-q"], "seed -1 invalid"
+    )
+    assert not out.exists()
+
+
+def test_deeply_nested_mcap_metadata_json_is_one_line(tmp_path: Path) -> None:
+    deep = "[" * 100_000 + "]" * 100_000
+    p = write_ros2_mcap(
+        tmp_path / "deep.mcap",
+        {"/joint_states": uniform_js("/joint_states", 50, 200.0)},
+        metadata={"collide": {"bindings": deep, "format_version": "1"}},
+    )
+    r = runner.invoke(app, ["info", str(p)])
+    assert r.exit_code == 0 and "invalid 'bindings' JSON" in r.output, r.output  # info: a warning
+    _one_error(["analyze", str(p), "-q"], "invalid 'bindings' JSON")
+
+
+def test_result_file_with_a_huge_integer_is_one_line(log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "r.json"
+    assert runner.invoke(app, ["analyze", str(log), "--json", str(out), "-q"]).exit_code == 0
+    doc = json.loads(out.read_text())
+    doc["n_samples"] = 10**400  # json reads it; float() of it overflows
+    out.write_text(json.dumps(doc))
+    _one_error(["compare", str(out), "--json", str(tmp_path / "m.json")], "an integer of 401 digits, expected a count")

@@ -41,7 +41,7 @@ def check_regular(path: str | Path, what: str, error: type[CollideError] = Confi
     except OSError as err:
         raise error(f"{what} '{path}' cannot be read ({err.strerror}); check the path and its permissions") from None
     if stat.S_ISDIR(st.st_mode):
-        raise error(f"{what} '{path}' is a folder; pass a file")
+        raise error(f"{what} '{path}' cannot be read: it is a folder; pass a file")
     if not stat.S_ISREG(st.st_mode):
         raise error(f"{what} '{path}' is {kind(st.st_mode)}, not a file; pass a regular file (copy the data to one)")
     return st

@@ -211,16 +211,24 @@ def _log_docs(doc: Any, path: str) -> tuple[list[Mapping[str, Any]], list[str]]:
     return items, failed
 
 
+MAX_COUNT = 2**53  # a count above this (samples, events) is not one: sums and ratios lose it
+
+
 def _num(x: Any, path: str, key: str) -> float:
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        raise _fail(path, f'"{key}" is {x!r}, expected a number')
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or (isinstance(x, int) and abs(x) > MAX_COUNT):
+        raise _fail(path, f'"{key}" is {_short(x)}, expected a number')
     return float(x)
 
 
 def _count(x: Any, path: str, key: str) -> int:
-    if isinstance(x, bool) or not isinstance(x, int) or x < 0:
-        raise _fail(path, f'"{key}" is {x!r}, expected a count')
+    if isinstance(x, bool) or not isinstance(x, int) or not 0 <= x <= MAX_COUNT:
+        raise _fail(path, f'"{key}" is {_short(x)}, expected a count')
     return x
+
+
+def _short(x: Any) -> str:
+    text = repr(x) if not isinstance(x, int) or abs(x) < 10**30 else f"an integer of {len(str(abs(x)))} digits"
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _monitor_result(source: str, log: Mapping[str, Any], m: Any) -> LogResult:

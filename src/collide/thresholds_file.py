@@ -182,15 +182,17 @@ class ThresholdsFile:
                 f"{where} has no threshold for monitor '{monitor}'; add "
                 f"[monitors.{monitor}] threshold = [...] (collide calibrate-threshold writes one)"
             )
-        expected = f"expected {n_columns} finite positive values"
+        expected = f"expected {n_columns} positive values"
         try:
             values = np.atleast_1d(np.asarray(raw, dtype=np.float64))
         except (TypeError, ValueError):
             raise ConfigError(f"{where}, monitor '{monitor}': {expected}, got {raw!r}") from None
         if values.size == 1:
             values = np.full(n_columns, float(values.flat[0]))
-        if values.shape != (n_columns,) or not np.all((values > 0) & np.isfinite(values)):
+        if values.shape != (n_columns,) or not np.all(values > 0):
             raise ConfigError(f"{where}, monitor '{monitor}': {expected}, got {values.tolist()}")
+        if not np.all(np.isfinite(values)):  # inf never fires, nan never compares: both silently "no event"
+            raise ConfigError(f"{where}, monitor '{monitor}': thresholds must be finite, got {values.tolist()}")
         center = self._center(monitor, section.get("center"), n_columns)
         settle = section.get("settle_s", 0.0)
         if isinstance(settle, bool) or not isinstance(settle, (int, float)) or not 0 <= settle <= MAX_SETTLE_S:

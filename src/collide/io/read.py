@@ -104,7 +104,7 @@ def _collide_meta(source: LogSource) -> dict[str, Any]:
     if "bindings" in raw:
         try:
             b = json.loads(raw["bindings"])
-        except (ValueError, TypeError):
+        except (ValueError, TypeError, RecursionError):  # RecursionError: nested too deeply
             b = None
         if not isinstance(b, dict) or not all(isinstance(v, str) and _is_path(v) for v in b.values()):
             raise LogReadError(

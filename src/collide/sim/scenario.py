@@ -286,6 +286,8 @@ class Scenario:
         """Raise ConfigError on an inconsistent scenario."""
         if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)) or self.rate_hz > 20000:
             raise ConfigError(f"log rate {self.rate_hz} Hz invalid; use 1..20000 Hz (e.g. --rate 1000)")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**63:
+            raise ConfigError(f"seed {self.seed} invalid; use a whole number from 0 to 2^63 - 1 (e.g. --seed 7)")
         if not self.duration_s <= MAX_DURATION_S:  # also NaN
             raise ConfigError(
                 f"duration {self.duration_s} s invalid; simulate at most {MAX_DURATION_S:g} s (e.g. --duration 3)"
