@@ -29,7 +29,7 @@ from collide.sim.scenario import (
     Scenario,
     Trajectory,
 )
-from collide.sim.writer import bindings, write_log
+from collide.sim.writer import bindings, write_log, write_mcap
 
 __all__ = [
     "EFFECT_NAMES",
@@ -52,4 +52,5 @@ __all__ = [
     "robot_defaults",
     "simulate",
     "write_log",
+    "write_mcap",
 ]

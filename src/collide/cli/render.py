@@ -29,7 +29,7 @@ def events_table(a: Analysis) -> Table:
         title=escape(
             f"{Path(rec.path).name}: {rec.n_samples} samples, {rec.rate_hz:.0f} Hz, "
             f"{rec.duration_s:.2f} s ({rec.time_source} time), robot {a.robot}"
-        ),  # fmt: skip
+        ),
         title_justify="left",
     )
     for col in ("monitor", "#", r"detect \[s]", r"end \[s]", "joints", "link", "peak |μ|"):

@@ -14,7 +14,7 @@ from rich.table import Table
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity
 from collide.cli.options import PackageDirOpt, RobotOpt, UrdfOpt, build_robot
 from collide.errors import ConfigError
-from collide.outfile import check_outputs, is_special
+from collide.outfile import atomic_output, check_outputs, is_special
 
 if TYPE_CHECKING:
     from collide.simulate import Effects
@@ -62,7 +62,7 @@ def simulate(
     from collide.sim.presets import preset as preset_for
     from collide.sim.presets import presets_with_reasons
     from collide.simulate import simulate as run
-    from collide.simulate import write_log
+    from collide.simulate import write_mcap
 
     model = build_robot(robot, urdf, package_dir)
     if list_presets:
@@ -96,7 +96,8 @@ def simulate(
     start = time.perf_counter()
     res = run(scenario, seed=seed, robot=model)
     simulated = time.perf_counter()
-    write_log(res, path)
+    with atomic_output(path) as stream:  # `-`, devices, leftovers, a full disk: collide.outfile
+        write_mcap(res, stream)
     wall = time.perf_counter() - start
     detail(f"simulated in {simulated - start:.2f} s (internal step {res.internal_dt_s * 1e3:g} ms), "
            f"wrote in {wall - (simulated - start):.2f} s")  # fmt: skip

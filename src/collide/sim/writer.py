@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from mcap.writer import CompressionType
 from mcap_ros2.writer import Writer as Ros2Writer
 
 from collide.errors import ConfigError
-from collide.outfile import atomic_output, is_folder
 from collide.sim.dynamics import SimulationResult
 
 FORMAT_VERSION = "1"
@@ -99,13 +100,34 @@ def contacts_document(res: SimulationResult) -> dict[str, Any]:
 def write_log(res: SimulationResult, path: str | Path, chunk_size: int = 1 << 20) -> Path:
     """Write the run to `path` (.mcap, zstd chunks) atomically: a temp file in the folder, renamed.
 
+    (The CLI writes through collide.outfile.atomic_output instead, which also handles `-`,
+    devices and leftovers: see write_mcap.)
+
     Raises:
-        ConfigError: the folder does not exist.
+        ConfigError: the folder does not exist or the file cannot be written.
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
-    if not is_folder(folder):
+    if not folder.is_dir():
         raise ConfigError(f"output folder '{folder}' does not exist; create it or pass another --out")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as stream:
+            write_mcap(res, stream, chunk_size)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp_name, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
+        os.replace(tmp_name, path)
+    except OSError as err:
+        raise ConfigError(f"cannot write '{path}': {err.strerror}") from None
+    finally:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+    return path
+
+
+def write_mcap(res: SimulationResult, stream: BinaryIO, chunk_size: int = 1 << 20) -> None:
+    """Write the run as MCAP (zstd chunks) into a binary stream."""
     rec = res.recording
     flexible = res.scenario.flexible
     names = list(rec.joint_names)
@@ -129,45 +151,43 @@ def write_log(res: SimulationResult, path: str | Path, chunk_size: int = 1 << 20
         tau_ext = np.zeros((rec.n_samples, rec.n_joints))
     gt_cols = [None, None, np.asarray(tau_ext).tolist()]
 
-    with atomic_output(path) as stream:
-        writer = Ros2Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        schema = writer.register_msgdef(JOINT_STATE, JOINT_STATE_DEFINITION)
-        raw = writer._writer  # mcap's own Writer, for the JSON channel and the metadata record
-        json_channel = raw.register_channel(topic=TOPIC_CONTACTS, message_encoding="json", schema_id=0)
-        raw.add_message(
-            channel_id=json_channel,
-            log_time=int(t_ns[0]),
-            publish_time=int(t_ns[0]),
-            sequence=0,
-            data=json.dumps(contacts_document(res), sort_keys=True).encode(),
-        )
-        for k in range(rec.n_samples):
-            header = {"stamp": {"sec": sec[k], "nanosec": nsec[k]}, "frame_id": ""}
-            stamp = int(t_ns[k])
-            for topic, (pos, vel, eff) in streams:
-                writer.write_message(
-                    topic,
-                    schema,
-                    {"header": header, "name": names, "position": pos[k], "velocity": vel[k], "effort": eff[k]},
-                    log_time=stamp,
-                    publish_time=stamp,
-                    sequence=k,
-                )
+    writer = Ros2Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+    schema = writer.register_msgdef(JOINT_STATE, JOINT_STATE_DEFINITION)
+    raw = writer._writer  # mcap's own Writer, for the JSON channel and the metadata record
+    json_channel = raw.register_channel(topic=TOPIC_CONTACTS, message_encoding="json", schema_id=0)
+    raw.add_message(
+        channel_id=json_channel,
+        log_time=int(t_ns[0]),
+        publish_time=int(t_ns[0]),
+        sequence=0,
+        data=json.dumps(contacts_document(res), sort_keys=True).encode(),
+    )
+    for k in range(rec.n_samples):
+        header = {"stamp": {"sec": sec[k], "nanosec": nsec[k]}, "frame_id": ""}
+        stamp = int(t_ns[k])
+        for topic, (pos, vel, eff) in streams:
             writer.write_message(
-                TOPIC_TAU_EXT,
+                topic,
                 schema,
-                {"header": header, "name": names, "position": empty, "velocity": empty, "effort": gt_cols[2][k]},
+                {"header": header, "name": names, "position": pos[k], "velocity": vel[k], "effort": eff[k]},
                 log_time=stamp,
                 publish_time=stamp,
                 sequence=k,
             )
-        writer.add_metadata(
-            "collide",
-            {
-                "layout": "flexible" if flexible else "rigid",
-                "bindings": json.dumps(bindings(flexible), sort_keys=True),
-                "format_version": FORMAT_VERSION,
-            },
+        writer.write_message(
+            TOPIC_TAU_EXT,
+            schema,
+            {"header": header, "name": names, "position": empty, "velocity": empty, "effort": gt_cols[2][k]},
+            log_time=stamp,
+            publish_time=stamp,
+            sequence=k,
         )
-        writer.finish()
-    return path
+    writer.add_metadata(
+        "collide",
+        {
+            "layout": "flexible" if flexible else "rigid",
+            "bindings": json.dumps(bindings(flexible), sort_keys=True),
+            "format_version": FORMAT_VERSION,
+        },
+    )
+    writer.finish()
