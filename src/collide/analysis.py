@@ -18,6 +18,7 @@ from collide.detect import (
     detect_events,
     score_events,
 )
+from collide.errors import MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.monitors.base import CHUNK_SAMPLES, run_monitor
 from collide.robot import RobotModel
@@ -63,6 +64,53 @@ class Analysis:
 REFERENCE = "tau_ext_ref"  # the robot's own external-torque estimate, read from the log
 
 
+@dataclass(frozen=True)
+class MonitorRun:
+    """One monitor on one log: its result and the wall-clock seconds of its run, or why it was skipped."""
+
+    name: str
+    result: MonitorResult | None
+    seconds: float = 0.0
+    skipped: str | None = None
+
+
+def run_monitors(
+    rec: Recording,
+    robot: RobotModel,
+    names: Sequence[str],
+    settings: MonitorSettings,
+    include_reference: bool = True,
+    chunk_samples: int | None = CHUNK_SAMPLES,
+) -> list[MonitorRun]:
+    """The one loop that runs monitors on a log, for analyze, compare and calibrate-threshold.
+
+    Error policy: a monitor that cannot run on this log is skipped with its one-line reason,
+    whether its `missing()` says so before the run or the run raises a MonitorError (a signal
+    it cannot use, a model that does not fit the log); the others go on. Errors of the user's
+    configuration (ConfigError: unknown monitor, bad option) are raised. With include_reference
+    and a log that carries the robot's own estimate tau_ext_ref, it comes last, as a run named
+    REFERENCE (seconds 0: nothing was computed). seconds: wall clock of the run alone.
+    """
+    out: list[MonitorRun] = []
+    for name in names:
+        monitor = get_monitor(name)
+        reason = monitor.missing(rec, settings)
+        if reason is None:
+            start = time.perf_counter()
+            try:
+                result = run_monitor(monitor, rec, robot, settings, chunk_samples)
+            except MonitorError as err:
+                reason = str(err)
+        if reason is not None:
+            out.append(MonitorRun(name, None, 0.0, reason))
+            continue
+        out.append(MonitorRun(name, result, time.perf_counter() - start))
+    if include_reference and rec.has(REFERENCE):
+        note = f"from {rec.sources.get(REFERENCE, 'the log')}"
+        out.append(MonitorRun(REFERENCE, MonitorResult(REFERENCE, rec[REFERENCE], notes=(note,))))
+    return out
+
+
 def run_analysis(
     rec: Recording,
     robot: RobotModel,
@@ -92,21 +140,11 @@ def run_analysis(
     tfile = load_thresholds_file(thresholds_file)
     reports = []
     t_s = rec.t_s
-    names = list(monitor_names)
-    if include_reference and rec.has(REFERENCE):
-        names.append(REFERENCE)
-    for name in names:
-        start = time.perf_counter()
-        if name == REFERENCE:
-            result = MonitorResult(REFERENCE, rec[REFERENCE], notes=("the robot's own estimate",))
-        else:
-            monitor = get_monitor(name)
-            reason = monitor.missing(rec, settings)
-            if reason is not None:
-                reports.append(MonitorReport(name, None, None, (), None, 0.0, skipped=reason))
-                continue
-            result = run_monitor(monitor, rec, robot, settings, chunk_samples)
-        seconds = time.perf_counter() - start
+    for run in run_monitors(rec, robot, monitor_names, settings, include_reference, chunk_samples):
+        name, result, seconds = run.name, run.result, run.seconds
+        if result is None:
+            reports.append(MonitorReport(name, None, None, (), None, 0.0, skipped=run.skipped))
+            continue
         mu = result.residual
         # the robot's own estimate takes the file's thresholds only where the file gives some
         if tfile is None:

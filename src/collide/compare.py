@@ -17,7 +17,6 @@ commanded joint speed is below REST_JOINT_SPEED_RAD_S, and never classed orthogo
 from __future__ import annotations
 
 import contextlib
-import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -26,7 +25,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from collide.analysis import Analysis, EventReport, MonitorReport
+from collide.analysis import Analysis, EventReport, MonitorReport, run_monitors
 from collide.detect import (
     Event,
     Score,
@@ -431,30 +430,17 @@ def compare_monitors(
         if rec.ground_truth is not None:
             classes = [classify_contact(robot, rec, c) for c in rec.ground_truth.contacts]
             sources.add("q_d, dq_d" if rec.has("q_d", "dq_d") else "q, dq")
-        for monitor in monitors:
-            acc = accs[monitor.name]
-            reason = monitor.missing(rec, settings)
-            if reason is None:
-                start = time.perf_counter()
-                try:
-                    result = monitor.run(rec, robot, settings)
-                except MonitorError as err:
-                    reason = str(err)
-            if reason is not None:
-                acc.skipped.append(reason)
-                reports.append(MonitorReport(monitor.name, None, None, (), None, 0.0, skipped=reason))
+        for run in run_monitors(rec, robot, [m.name for m in monitors], settings):  # analysis.run_monitors
+            acc = ref_acc if run.name == REFERENCE_ROW else accs[run.name]
+            result = run.result
+            if result is None:
+                acc.skipped.append(run.skipped or "")
+                reports.append(MonitorReport(run.name, None, None, (), None, 0.0, skipped=run.skipped))
                 continue
-            seconds = time.perf_counter() - start
-            acc.seconds += seconds
-            thr = _thresholds(tfile, monitor.name, result, robot, rec, settings.k_o)
+            acc.seconds += run.seconds
+            thr = _thresholds(tfile, run.name, result, robot, rec, settings.k_o)
             events, score = acc.add_result(rec, result, thr, classes, settings.k_o)
-            reports.append(_report(monitor.name, result, thr, events, score, seconds, robot))
-        if rec.has(REFERENCE_ROW):
-            note = f"from {rec.sources.get(REFERENCE_ROW, 'the log')}"
-            result = MonitorResult(REFERENCE_ROW, rec[REFERENCE_ROW], notes=(note,))
-            thr = _thresholds(tfile, REFERENCE_ROW, result, robot, rec, settings.k_o)
-            events, score = ref_acc.add_result(rec, result, thr, classes, settings.k_o)
-            reports.append(_report(REFERENCE_ROW, result, thr, events, score, 0.0, robot))
+            reports.append(_report(run.name, result, thr, events, score, run.seconds, robot))
         if keep_analyses:
             analyses.append(Analysis(recording=rec, robot=robot.name, monitors=tuple(reports)))
     rows = [_row(m.name, tuple(m.needs), m.summary, accs[m.name], ground_truth) for m in monitors]

@@ -17,7 +17,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from collide.analysis import REFERENCE
+from collide.analysis import REFERENCE, run_monitors
 from collide.calibration import (
     BIAS_MODES,
     DEFAULT_MARGIN,
@@ -63,7 +63,7 @@ from collide.cli.options import (
     resolve_monitors,
 )
 from collide.errors import ConfigError
-from collide.monitors import MonitorSettings, get_monitor
+from collide.monitors import MonitorSettings
 from collide.monitors.momentum import default_monitor
 from collide.outfile import check_outputs
 from collide.report import cell, write_atomic
@@ -214,19 +214,13 @@ def _runs(
     unique = len({p.name for p in logs}) == len(logs)  # file names in reports, full paths when they clash
     for path, rec in zip(logs, recs):
         label = path.name if unique else str(path)
-        for name in names:
-            mon = get_monitor(name)
-            reason = mon.missing(rec, settings)
-            if reason is not None:
+        for run in run_monitors(rec, model, names, settings):  # the robot's own estimate last, where logged
+            if run.result is None:
                 if not quiet:
-                    warn(f"{path}: monitor '{name}' skipped: {reason}")
+                    warn(f"{path}: monitor '{run.name}' skipped: {run.skipped}")
                 continue
-            result = mon.run(rec, model, settings)
-            runs.setdefault(name, []).append(make_run(rec, result.residual, settings.k_o, label))
-            units[name] = result.unit
-        if rec.has(REFERENCE):  # the robot's own estimate, thresholded by the same rule on the same samples
-            runs.setdefault(REFERENCE, []).append(make_run(rec, rec[REFERENCE], settings.k_o, label))
-            units[REFERENCE] = "Nm"
+            runs.setdefault(run.name, []).append(make_run(rec, run.result.residual, settings.k_o, label))
+            units[run.name] = run.result.unit
     return runs, units
 
 
