@@ -321,3 +321,69 @@ def test_a_malformed_friction_table_names_its_thresholds_file(panda, tmp_path):
     path.write_text("threshold = 1.0\n[friction]\nviscous = [0.1, 0.2]\ncoulomb = [0.1]\n")
     with pytest.raises(ConfigError, match=r"^thresholds file '.*th\.toml': friction\.viscous: expected 7"):
         build_settings(panda, 50.0, "rnea", "raw", None, path)
+
+
+# ---- the operating point: the margin chosen by leave-one-log-out (issue 13 item 5) ----
+
+
+def _row(margin, detected, false, minutes=1.0, delay=0.03, contacts=10):
+    from collide.calibration import RocRow
+
+    return RocRow("m", margin, contacts, detected, false, minutes, (delay,) * detected, False)
+
+
+def test_the_margin_detects_the_most_within_the_budget_and_prefers_the_robust_one():
+    from collide.calibration import choose_margin
+
+    rows = [_row(0.0, 10, 9), _row(0.1, 10, 0, delay=0.01), _row(0.2, 10, 0, delay=0.02), _row(0.3, 10, 0, delay=0.03),
+            _row(0.5, 8, 0)]  # fmt: skip
+    op = choose_margin(rows, max_fp_per_min=0.3)
+    # 0.1-0.3 tie on detections; 0.1 is not robust (its neighbour 0.0 breaks the budget); 0.2 is, and faster than 0.3
+    assert op.margin == 0.2 and op.robust and op.within_budget
+    assert [r.margin for r in op.rows] == [0.0, 0.1, 0.2, 0.3, 0.5]
+
+
+def test_more_detections_beat_robustness_and_a_bigger_budget_allows_a_lower_margin():
+    from collide.calibration import choose_margin
+
+    rows = [_row(0.0, 10, 2), _row(0.1, 9, 0), _row(0.2, 8, 0)]
+    assert choose_margin(rows, 0.3).margin == 0.1  # 9 within budget, though its neighbour 0.0 is not
+    assert choose_margin(rows, 3.0).margin == 0.0  # 2 false/min allowed: all 10
+
+
+def test_no_margin_within_the_budget_gives_the_fewest_false_alarms():
+    from collide.calibration import choose_margin
+
+    op = choose_margin([_row(0.0, 10, 5), _row(0.1, 9, 3), _row(0.2, 9, 3)], 0.3)
+    assert op.margin == 0.2 and not op.within_budget and not op.robust
+
+
+def test_calibrate_threshold_chooses_the_margin_on_labelled_logs_and_writes_its_table(tmp_path):
+    """Two simulated logs with contacts: the margin comes from the grid; an explicit --margin fixes it."""
+    from typer.testing import CliRunner
+
+    from collide.cli import app
+    from collide.simulate import ContactSpec, Scenario, Trajectory, simulate, write_log
+    from collide.thresholds_file import ThresholdsFile
+
+    logs = []
+    for seed in (1, 2):
+        sc = Scenario(duration_s=1.5, trajectory=Trajectory(t0_s=0.1, T_s=1.2), seed=seed,
+                      contacts=(ContactSpec(link=4, peak_force_n=20.0, t_start_s=0.8, duration_s=0.3),))  # fmt: skip
+        path = tmp_path / f"log{seed}.mcap"
+        write_log(simulate(sc), path)
+        logs.append(str(path))
+    out = tmp_path / "th.toml"
+    r = CliRunner().invoke(app, ["calibrate-threshold", *logs, "-m", "momentum", "--out", str(out),
+                                 "--roc-margins", "0,0.3,1,3"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "chosen by leave-one-log-out" in r.output
+    entry = ThresholdsFile.load(out).monitors["momentum"].values
+    assert entry["roc_margin"] == [0.0, 0.3, 1.0, 3.0] and entry["operating_point_budget_per_min"] == 0.3
+    best = max(entry["roc_detected"][k] for k in range(4) if entry["roc_false_per_min"][k] <= 0.3)
+    k = entry["roc_margin"].index(entry["margin"])
+    assert entry["roc_detected"][k] == best and entry["roc_false_per_min"][k] <= 0.3
+    r = CliRunner().invoke(app, ["calibrate-threshold", *logs, "-m", "momentum", "--out", str(out), "--margin", "1"])
+    assert r.exit_code == 0, r.output
+    entry = ThresholdsFile.load(out).monitors["momentum"].values
+    assert entry["margin"] == 1.0 and "roc_margin" not in entry

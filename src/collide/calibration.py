@@ -398,6 +398,90 @@ def roc(held: Sequence[HeldOut]) -> tuple[RocRow, ...]:
     return tuple(rows)
 
 
+DEFAULT_MAX_FP_PER_MIN = 0.3
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """The margin chosen from a grid by leave-one-log-out (choose_margin), and the table it chose from.
+
+    rows: the monitor's RocRows, one per grid margin (ascending); within_budget: whether the
+    chosen one keeps false_per_min <= budget (else it is the one with the fewest false alarms);
+    robust: whether its neighbouring grid margins stay within the budget too.
+    """
+
+    monitor: str
+    margin: float
+    budget_per_min: float
+    rows: tuple[RocRow, ...]
+    within_budget: bool
+    robust: bool
+
+    def record(self) -> dict[str, object]:
+        """TOML keys of the choice and its table (added to the monitor's section)."""
+
+        def num(x: float | None) -> float:
+            return float("nan") if x is None else float(x)
+
+        return {
+            "operating_point_budget_per_min": float(self.budget_per_min),
+            "operating_point_robust": self.robust,
+            "operating_point_within_budget": self.within_budget,
+            "roc_margin": [float(r.margin) for r in self.rows],
+            "roc_detected": [int(r.detected) for r in self.rows],
+            "roc_contacts": [int(r.contacts) for r in self.rows],
+            "roc_false": [int(r.false) for r in self.rows],
+            "roc_false_per_min": [num(r.false_per_min) for r in self.rows],
+            "roc_delay_ms_median": [num(r.delay_ms_median) for r in self.rows],
+        }
+
+
+def _fp(row: RocRow) -> float:
+    """False alarms per minute, 0 for a row without contact-free time (no false alarm could start)."""
+    return row.false_per_min if row.false_per_min is not None else 0.0
+
+
+def choose_margin(rows: Sequence[RocRow], max_fp_per_min: float = DEFAULT_MAX_FP_PER_MIN) -> OperatingPoint:
+    """The margin that detects the most held-out contacts within the false-alarm budget.
+
+    rows: one monitor's RocRows over a grid of margins (from roc(holdout(...))). Among the rows
+    with false_per_min <= max_fp_per_min, the most contacts detected; among ties, the robust
+    ones first (both neighbouring grid margins, where they exist, also within the budget: a
+    choice at the edge of the budget may not hold on the next log), then the shorter median
+    delay, then the larger margin. When no margin keeps the budget, the fewest false alarms
+    (then the most detections) is returned with within_budget False.
+
+    Raises:
+        ConfigError: no rows, or rows of several monitors.
+    """
+    if not rows:
+        raise ConfigError("no leave-one-log-out results to choose a margin from; give two or more logs")
+    if len({r.monitor for r in rows}) != 1:
+        raise ConfigError("choose_margin takes the rows of one monitor")
+    ordered = sorted(rows, key=lambda r: r.margin)
+    ok = [_fp(r) <= max_fp_per_min for r in ordered]
+
+    def robust(k: int) -> bool:
+        return all(ok[j] for j in (k - 1, k + 1) if 0 <= j < len(ordered))
+
+    def delay(r: RocRow) -> float:
+        return r.delay_ms_median if r.delay_ms_median is not None else math.inf
+
+    candidates = [k for k in range(len(ordered)) if ok[k]]
+    if candidates:
+        best = max(candidates, key=lambda k: (ordered[k].detected, robust(k), -delay(ordered[k]), ordered[k].margin))
+    else:
+        best = min(range(len(ordered)), key=lambda k: (_fp(ordered[k]), -ordered[k].detected, -ordered[k].margin))
+    return OperatingPoint(
+        monitor=ordered[0].monitor,
+        margin=ordered[best].margin,
+        budget_per_min=max_fp_per_min,
+        rows=tuple(ordered),
+        within_budget=bool(candidates),
+        robust=robust(best) and bool(candidates),
+    )
+
+
 @dataclass(frozen=True)
 class Paired:
     """One monitor against a reference (e.g. the robot's own estimate), contact by contact.
@@ -451,6 +535,7 @@ def thresholds_file(
     calibrations: Sequence[Calibration],
     settings: Mapping[str, object] | None = None,
     friction: Mapping[str, Sequence[float]] | None = None,
+    operating_points: Mapping[str, OperatingPoint] | None = None,
 ) -> ThresholdsFile:
     """The ThresholdsFile of calibrations: one [monitors."<name>"] per calibration.
 
@@ -459,7 +544,8 @@ def thresholds_file(
     peak_t_s (which log and sample set each mu_max) and samples (the sample set of each log).
     settings: the monitor settings calibrated with (thresholds_file.RECORDED: k_o, variant, ...),
     written as top-level keys that analyze and compare apply. friction: a [friction] table (the
-    compensation calibrated with).
+    compensation calibrated with). operating_points: per monitor, the margin chosen by
+    choose_margin, whose budget, choice and table are added to its section (OperatingPoint.record).
 
     Raises:
         ConfigError: a threshold that is not > 0 (margin 0 on a residual that is exactly 0).
@@ -509,6 +595,15 @@ def thresholds_file(
             peak_t_s=[float(p.t_s) for p in cal.peaks],
             samples=[s.describe() for s in cal.samples],
         )
+        op = (operating_points or {}).get(cal.monitor)
+        if op is not None:
+            comments.append(
+                f"# margin {op.margin:g} chosen by leave-one-log-out: most contacts within "
+                f"{op.budget_per_min:g} false/min"
+                + (", robust" if op.robust else "")
+                + ("" if op.within_budget else " (no margin kept the budget: fewest false alarms)")
+            )
+            values.update(op.record())
         monitors[cal.monitor] = MonitorEntry(values, tuple(comments))
     return ThresholdsFile(
         robot=robot,
@@ -528,9 +623,10 @@ def thresholds_toml(
     calibrations: Sequence[Calibration],
     settings: Mapping[str, object] | None = None,
     friction: Mapping[str, Sequence[float]] | None = None,
+    operating_points: Mapping[str, OperatingPoint] | None = None,
 ) -> str:
     """The TOML text of thresholds_file(...) (ThresholdsFile.dumps, the one writer)."""
-    return thresholds_file(robot, calibrations, settings, friction).dumps()
+    return thresholds_file(robot, calibrations, settings, friction, operating_points).dumps()
 
 
 def friction_table(path: str | Path) -> dict[str, object] | None:

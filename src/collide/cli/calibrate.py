@@ -21,13 +21,16 @@ from collide.analysis import REFERENCE, run_monitors
 from collide.calibration import (
     BIAS_MODES,
     DEFAULT_MARGIN,
+    DEFAULT_MAX_FP_PER_MIN,
     ROC_MARGINS,
     Calibration,
     HeldOut,
+    OperatingPoint,
     Paired,
     RocRow,
     Run,
     calibrate,
+    choose_margin,
     holdout,
     make_run,
     paired,
@@ -81,9 +84,22 @@ def calibrate_threshold(
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="TOML file to write.")] = Path("thresholds.toml"),
     margin: Annotated[
+        float | None,
+        typer.Option(
+            "--margin",
+            help="Absolute epsilon_safe added to mu_max, in the residual's units (Nm). Default: chosen from "
+            "--roc-margins by leave-one-log-out when two or more logs hold contacts (labels or ground "
+            "truth), else 0.3.",
+        ),
+    ] = None,
+    max_fp_per_min: Annotated[
         float,
-        typer.Option("--margin", help="Absolute epsilon_safe added to mu_max, in the residual's units (Nm)."),
-    ] = DEFAULT_MARGIN,
+        typer.Option(
+            "--max-fp-per-min",
+            help="False-alarm budget of the margin's choice: the most contacts within this many false events "
+            "per minute of held-out contact-free time.",
+        ),
+    ] = DEFAULT_MAX_FP_PER_MIN,
     margin_rel: Annotated[
         float, typer.Option("--margin-rel", help="Relative epsilon_safe: this fraction of mu_max is added too.")
     ] = 0.0,
@@ -130,12 +146,12 @@ def calibrate_threshold(
 ) -> None:
     """Write thresholds = max |mu - centre| over collision-free samples + margin (eq. 54), and validate them."""
     set_verbosity(quiet, verbose)
-    for value, flag in ((margin, "--margin"), (margin_rel, "--margin-rel")):
-        if not 0 <= value < math.inf:
+    for value, flag in ((margin, "--margin"), (margin_rel, "--margin-rel"), (max_fp_per_min, "--max-fp-per-min")):
+        if value is not None and not 0 <= value < math.inf:
             raise ConfigError(f"{flag} {value}: must be a finite number >= 0")
     if bias not in BIAS_MODES:
         raise ConfigError(f"--bias '{bias}' unknown (known: {', '.join(BIAS_MODES)})")
-    margins = _margins(roc_margins, margin)
+    margins = _margins(roc_margins, margin if margin is not None else DEFAULT_MARGIN)
     check_outputs([("--out", out)], [*logs, *([urdf] if urdf is not None else [])])
     model = build_robot(robot or "panda", urdf, package_dir, lock_joint)
     bindings = parse_bindings(signal)
@@ -155,16 +171,33 @@ def calibrate_threshold(
 
         fm = identify_friction(recs, model, settings)
         raw_runs, raw_units = _runs(recs, logs, model, settings, names, quiet=True)
-        uncompensated = [calibrate(n, raw_units[n], rs, margin, margin_rel, bias) for n, rs in raw_runs.items()]
+        raw_margin = margin if margin is not None else DEFAULT_MARGIN
+        uncompensated = [calibrate(n, raw_units[n], rs, raw_margin, margin_rel, bias) for n, rs in raw_runs.items()]
         settings = replace(settings, friction=fm)
         friction_toml = fm.to_toml()
     runs, units = _runs(recs, logs, model, settings, names)
     if not runs:
         raise ConfigError("no monitor could run on these logs; check --signal and --monitor")
-    cals = [calibrate(name, units[name], rs, margin, margin_rel, bias) for name, rs in runs.items()]
+    # the operating point: the margin from the grid by leave-one-log-out, unless --margin fixes it
+    labelled = len(logs) >= 2 and any(r.truth is not None and r.truth.contacts for rs in runs.values() for r in rs)
+    chosen: dict[str, OperatingPoint] = {}
+    if margin is None and labelled:
+        for name, rs in runs.items():
+            chosen[name] = choose_margin(roc(holdout(name, units[name], rs, margins, margin_rel, bias)), max_fp_per_min)
+    margin_of = {name: chosen[name].margin if name in chosen else (margin if margin is not None else DEFAULT_MARGIN)
+                 for name in runs}  # fmt: skip
+    cals = [calibrate(name, units[name], rs, margin_of[name], margin_rel, bias) for name, rs in runs.items()]
+    margin = margin_of[next(iter(runs))]
     record = {r.key: getattr(settings, r.key) for r in RECORDED}  # what analyze and compare apply
     record["k_o"] = gains_record(settings)  # one gain, or "k_1,...,k_n" for per-joint K_O
-    write_atomic(out, thresholds_toml(model.name, cals, record, friction_toml))
+    write_atomic(out, thresholds_toml(model.name, cals, record, friction_toml, chosen))
+    for op in chosen.values():
+        console.print(
+            f"{op.monitor}: margin {op.margin:g} chosen by leave-one-log-out (most contacts within "
+            f"{op.budget_per_min:g} false/min{', robust' if op.robust else ''}"
+            f"{'' if op.within_budget else '; no margin kept the budget: fewest false alarms'})",
+            highlight=False,
+        )
     console.print(_thresholds_table(cals))
     console.print(_samples_table(cals))
     if settings.friction is not None:
