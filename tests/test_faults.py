@@ -16,6 +16,7 @@ import sys
 import tempfile
 import textwrap
 import threading
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -441,3 +442,11 @@ def test_result_file_with_a_huge_integer_is_one_line(log: Path, tmp_path: Path) 
     doc["n_samples"] = 10**400  # json reads it; float() of it overflows
     out.write_text(json.dumps(doc))
     _one_error(["compare", str(out), "--json", str(tmp_path / "m.json")], "an integer of 401 digits, expected a count")
+
+
+def test_csv_with_a_header_only_is_one_line_without_numpy_warning(tmp_path: Path) -> None:
+    p = _csv(tmp_path / "header.csv", [])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's UserWarning would fail here
+        with pytest.raises(LogReadError, match="header but no rows"):
+            read_log(p)

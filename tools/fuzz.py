@@ -783,6 +783,7 @@ def campaign(n: int, seed: int, out: Path, classes: set[str] | None = None, quie
                     tally[case.klass]["hangs"] += 1
                 if sig not in crashes:
                     crashes[sig] = (case, res)
+                    write_reproducer(out / "crashes", case, sig)  # now: the next case overwrites scratch
                     if not quiet:
                         print(f"[{i}] CRASH {case.klass}: {sig} :: {' '.join(case.argv)[:200]}", flush=True)
             if not quiet and (i + 1) % 500 == 0:
@@ -791,9 +792,8 @@ def campaign(n: int, seed: int, out: Path, classes: set[str] | None = None, quie
                 print(f"{i + 1} cases, {total} run, {bad} crashes, {time.time() - started:.0f} s", flush=True)
         repro = out / "crashes"
         for sig, (case, _) in crashes.items():
-            if case.klass not in ("kill", "readonly", "same_output"):
-                case = minimize(pool, case, sig)
-            write_reproducer(repro, case, sig)
+            if case.mutations and case.klass not in ("kill", "readonly", "same_output"):
+                write_reproducer(repro, minimize(pool, case, sig), sig)  # the seed with fewer byte edits
     finally:
         pool.close()
         if full is not None:

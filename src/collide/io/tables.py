@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import re
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -87,7 +88,9 @@ class TableSource:
         """(rows, columns) float64; non-numeric cells are an error naming the row."""
         if self._data is None:
             try:
-                arr = np.loadtxt(self.path, delimiter=self.delimiter, skiprows=1, dtype=np.float64, ndmin=2)
+                with warnings.catch_warnings():  # "input contained no data": said below, in collide's words
+                    warnings.simplefilter("ignore", UserWarning)
+                    arr = np.loadtxt(self.path, delimiter=self.delimiter, skiprows=1, dtype=np.float64, ndmin=2)
             except ValueError as err:
                 raise LogReadError(f"{self.path}: {_cell_problem(str(err), len(self.columns))}") from None
             if arr.shape[0] == 0:
