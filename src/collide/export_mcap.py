@@ -32,12 +32,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from mcap.writer import CompressionType, Writer
-from mcap_ros2._dynamic import (
-    serialize_dynamic,  # the encoder mcap_ros2's own Writer uses
-)
 
 from collide.analysis import Analysis, MonitorReport
 from collide.errors import ConfigError
+from collide.mcap_internals import ros2_encoder
 from collide.monitors import MonitorSettings
 from collide.outfile import atomic_output
 from collide.robot import RobotModel
@@ -190,7 +188,7 @@ class _Out:
         if datatype not in self.schemas:
             text = self.defs[datatype]
             self.schemas[datatype] = self.w.register_schema(datatype, "ros2msg", text.encode())
-            self.encoders[datatype] = serialize_dynamic(datatype, text)[datatype]
+            self.encoders[datatype] = ros2_encoder(datatype, text)  # the encoder mcap_ros2's own Writer uses
         return self.w.register_channel(topic=topic, message_encoding="cdr", schema_id=self.schemas[datatype])
 
     def encoder(self, datatype: str) -> Callable[[Any], bytes]:

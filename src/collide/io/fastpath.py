@@ -50,6 +50,7 @@ import numpy as np
 import numpy.typing as npt
 
 from collide.io.decoders import make_decoder
+from collide.mcap_internals import parse_record
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -478,10 +479,7 @@ def _mcap_parse(op: int, buf: Any, p: int, end: int) -> None:
         Fallback: it does not parse, or reads past its record (the exact reader would then
             go on at another place than the next record).
     """
-    from io import BytesIO
-
     from mcap import records as r
-    from mcap.data_stream import ReadDataStream
 
     cls = {
         0x01: r.Header,
@@ -492,9 +490,8 @@ def _mcap_parse(op: int, buf: Any, p: int, end: int) -> None:
         0x0D: r.MetadataIndex,
         0x0E: r.SummaryOffset,
     }[op]
-    stream = ReadDataStream(BytesIO(bytes(buf[p : min(len(buf), end + 64)])))
-    cls.read(stream)  # type: ignore[attr-defined]
-    if stream.count > end - p:
+    _, count = parse_record(cls, bytes(buf[p : min(len(buf), end + 64)]))
+    if count > end - p:
         raise Fallback("record read past its length")
 
 

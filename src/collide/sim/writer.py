@@ -13,6 +13,7 @@ from mcap.writer import CompressionType
 from mcap_ros2.writer import Writer as Ros2Writer
 
 from collide.errors import ConfigError
+from collide.mcap_internals import raw_writer
 from collide.sim.dynamics import SimulationResult
 
 FORMAT_VERSION = "1"
@@ -153,7 +154,7 @@ def write_mcap(res: SimulationResult, stream: BinaryIO, chunk_size: int = 1 << 2
 
     writer = Ros2Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
     schema = writer.register_msgdef(JOINT_STATE, JOINT_STATE_DEFINITION)
-    raw = writer._writer  # mcap's own Writer, for the JSON channel and the metadata record
+    raw = raw_writer(writer)  # mcap's own Writer, for the JSON channel
     json_channel = raw.register_channel(topic=TOPIC_CONTACTS, message_encoding="json", schema_id=0)
     raw.add_message(
         channel_id=json_channel,
