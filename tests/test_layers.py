@@ -65,3 +65,17 @@ def test_no_import_circles_between_collide_modules():
     assert found == [], "import circles (break them with a module both sides import): " + "; ".join(
         " <-> ".join(g) for g in found
     )
+
+
+def test_only_the_cli_imports_rich_and_typer():
+    """Every module, new ones too (lint-imports' forbidden contract lists its modules by name)."""
+    graph = grimp.build_graph("collide", include_external_packages=True, cache_dir=None)
+    core = sorted(m for m in graph.modules if m.startswith("collide") and not m.startswith("collide.cli"))
+    assert len(core) > 30
+    wrong = [
+        (m, i)
+        for m in core
+        for i in sorted(graph.find_modules_directly_imported_by(m))
+        if i.split(".")[0] in ("rich", "typer")
+    ]
+    assert wrong == [], f"outside collide.cli (the core returns data; collide.cli.render draws it): {wrong}"
