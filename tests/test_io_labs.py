@@ -497,3 +497,77 @@ def test_unit_check_is_quiet_on_torques(panda: Any) -> None:
     milli = replace(rec, signals={**rec.signals, "tau_m": rec["tau_m"] * 1000.0})
     w = gravity_unit_warning(milli, panda)
     assert w is not None and "above" in w and "another unit" in w
+
+
+# ---- CSV as ROS 1 exports it (rostopic echo -p), headerless CSV ----
+
+PERM = (3, 0, 6, 1, 5, 2, 4)  # the driver's joint order (a name-sorted JointState, say), not the model's
+
+
+def write_echo_csv(path: Path, hit: Any, header: bool = True, bad_row: int | None = None) -> Path:
+    """The link-6 hit as `rostopic echo -p /joint_states > path` writes it: %time (ns), field.header.*,
+    field.name0.. (text), field.position0.., field.velocity0.., field.effort0.., joints in PERM order."""
+    import csv
+
+    from test_io_helpers import PANDA_JOINTS
+
+    names = [PANDA_JOINTS[j] for j in PERM]
+    cols = ["%time", "field.header.seq", "field.header.stamp", "field.header.frame_id"]
+    for f in ("name", "position", "velocity", "effort"):
+        cols += [f"field.{f}{i}" for i in range(7)]
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        if header:
+            w.writerow(cols)
+        for k, (dt, q, dq, tau) in enumerate(zip(hit.t_ns - hit.t_ns[0], hit["q"], hit["dq"], hit["tau_m"])):
+            t = T0 + int(dt)
+            row = [str(t + 150_000), str(k), str(t), "", *names]  # received 0.15 ms after the stamp
+            row += [repr(float(x[j])) for x in (q, dq, tau) for j in PERM]
+            if k == bad_row:
+                row[12] = "nan?"
+            w.writerow(row)
+    return path
+
+
+def test_rostopic_echo_csv_reads_as_is(tmp_path: Path, hit: Any) -> None:
+    from test_io_helpers import PANDA_JOINTS
+
+    log = write_echo_csv(tmp_path / "joint_states.csv", hit)
+    rec = read_log(log, joint_names=PANDA_JOINTS)
+    assert rec.sources == {"q": "field.position0..field.position6", "dq": "field.velocity0..field.velocity6",
+                           "tau_m": "field.effort0..field.effort6"}  # fmt: skip
+    # reordered by field.name0.. (within the resampling of a clock shifted by 0.15 ms)
+    np.testing.assert_allclose(rec["q"], hit["q"], atol=1e-3)
+    np.testing.assert_allclose(rec["tau_m"], hit["tau_m"], atol=0.05)
+    assert rec.t_ns[0] == T0 + 150_000  # %time, ns
+    assert read_log(log, time_source="header").t_ns[0] == T0  # field.header.stamp
+    out = tmp_path / "a.json"
+    r = _cli("analyze", str(log), "--json", str(out))
+    assert r.exit_code == 0, r.output
+    _hit_found(out)
+    r = _cli("analyze", str(log), "--signal", "tau_m=field.effort0..field.effort6", "--json", str(out))
+    assert r.exit_code == 0, r.output
+    _hit_found(out)
+
+
+def test_headerless_csv_takes_columns(tmp_path: Path, hit: Any) -> None:
+    log = write_echo_csv(tmp_path / "noheader.csv", hit, header=False)
+    r = _cli("analyze", str(log))
+    assert r.exit_code == 1 and "--columns" in r.output
+    cols = ["%time", "seq", "stamp", "frame"] + [f"{f}{i}" for f in ("name", "q", "dq", "tau_m") for i in range(7)]
+    names = ",".join("panda_joint" + str(j + 1) for j in PERM)
+    out = tmp_path / "a.json"
+    r = _cli("analyze", str(log), "--columns", ",".join(cols), "--joint-names", names, "--json", str(out))
+    assert r.exit_code == 0, r.output
+    _hit_found(out)
+    r = _cli("analyze", str(log), "--columns", "a,b")
+    assert r.exit_code == 1 and "gives 2 names but the rows have 32 cells" in r.output
+
+
+def test_info_and_analyze_report_the_same_first_problem(tmp_path: Path, hit: Any) -> None:
+    log = write_echo_csv(tmp_path / "bad.csv", hit, bad_row=10)
+    a = _cli("analyze", str(log))
+    i = _cli("info", str(log))
+    assert a.exit_code == 1 and i.exit_code == 1, (a.output, i.output)
+    assert a.output == i.output  # one error line, the same
+    assert "line 12, column 13: 'nan?' is not a number" in a.output

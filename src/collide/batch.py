@@ -237,6 +237,7 @@ class AnalysisJob:
     lock_joints: Mapping[str, float] = field(default_factory=dict)  # --lock-joint NAME=VALUE
     log_joint_names: tuple[str, ...] | None = None  # --joint-names: the log's joints renamed, in its order
     torque_constant: tuple[float, ...] | None = None  # --torque-constant [Nm/A]: the torque signal is a current
+    table_columns: tuple[str, ...] | None = None  # --columns: names of a headerless CSV's columns
 
     def check(self) -> None:
         """Raise the error every log would give, once: unknown monitor, unreadable thresholds file.
@@ -279,6 +280,7 @@ def read_fitting(
     time_source: str,
     log_joint_names: Sequence[str] | None = None,
     torque_constant: Sequence[float] | None = None,
+    table_columns: Sequence[str] | None = None,
 ) -> Recording:
     """read_log with the model's joint order and limits (the degrees check); when a URDF model has
     joints the log does not carry (a gripper's fingers), they are locked at 0 in the model, in
@@ -300,6 +302,7 @@ def read_fitting(
             time_source=time_source,
             joint_limits=(model.lower_limit, model.upper_limit),
             log_joint_names=log_joint_names,
+            table_columns=table_columns,
         )
 
     notes: list[str] = []
@@ -328,7 +331,9 @@ def read_fitting(
 
 def read_for(path: LogPath, model: RobotModel, job: AnalysisJob) -> Recording:
     """read_fitting with the job's bindings, time source and joint names."""
-    return read_fitting(path, model, job.bindings, job.time_source, job.log_joint_names, job.torque_constant)
+    return read_fitting(
+        path, model, job.bindings, job.time_source, job.log_joint_names, job.torque_constant, job.table_columns
+    )
 
 
 @dataclass(frozen=True)

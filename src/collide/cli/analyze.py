@@ -41,6 +41,7 @@ from collide.cli.app import (
 )
 from collide.cli.options import (
     BetaOpt,
+    ColumnsOpt,
     JointNamesOpt,
     KoOpt,
     LockJointOpt,
@@ -97,6 +98,7 @@ def analyze(
     lock_joint: LockJointOpt = None,
     joint_names: JointNamesOpt = None,
     torque_constant: TorqueConstantOpt = None,
+    columns: ColumnsOpt = None,
     k_o: KoOpt = None,
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
@@ -206,6 +208,7 @@ def analyze(
         plots=plots, plot_monitor=plot_monitor, mcaps=mcaps, keep_series=False,
         lock_joints=parse_locks(lock_joint), log_joint_names=parse_joint_names(joint_names),
         torque_constant=kt,
+        table_columns=parse_joint_names(columns, "--columns"),
     )  # fmt: skip
     failed: list[tuple[str, str]] = []
     outcomes: list[LogOutcome] = []
@@ -215,7 +218,9 @@ def analyze(
         from collide.isolate.meshes import prefetch_surfaces
 
         surfaces = prefetch_surfaces(model) if urdf is None else (lambda: None)
-        rec = read_recording(paths[0], model, job.bindings, time, job.log_joint_names, job.torque_constant)
+        rec = read_recording(
+            paths[0], model, job.bindings, time, job.log_joint_names, job.torque_constant, job.table_columns
+        )
         surfaces()
         analyses = [analyze_recording(rec, model, job)]
         print_details(analyses[0])

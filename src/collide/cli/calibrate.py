@@ -40,6 +40,7 @@ from collide.calibration import (
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, handles_errors, set_verbosity, warn
 from collide.cli.options import (
     BetaOpt,
+    ColumnsOpt,
     JointNamesOpt,
     KoOpt,
     LockJointOpt,
@@ -133,6 +134,7 @@ def calibrate_threshold(
     lock_joint: LockJointOpt = None,
     joint_names: JointNamesOpt = None,
     torque_constant: TorqueConstantOpt = None,
+    columns: ColumnsOpt = None,
     k_o: KoOpt = None,
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
@@ -155,13 +157,14 @@ def calibrate_threshold(
     check_outputs([("--out", out)], [*logs, *([urdf] if urdf is not None else [])])
     model = build_robot(robot or "panda", urdf, package_dir, lock_joint)
     bindings = parse_bindings(signal)
+    cols = parse_joint_names(columns, "--columns")
     kt = parse_floats(torque_constant, "--torque-constant")
     references = tuple(
-        read_recording(p, model, bindings, time, parse_joint_names(joint_names), kt) for p in reference or ()
+        read_recording(p, model, bindings, time, parse_joint_names(joint_names), kt, cols) for p in reference or ()
     )
     settings = build_settings(model, k_o, beta_method, variant, stiffness, None, parse_option_items(option),
                               motor_inertia, references)  # fmt: skip
-    recs = [read_recording(path, model, bindings, time, parse_joint_names(joint_names), kt) for path in logs]
+    recs = [read_recording(path, model, bindings, time, parse_joint_names(joint_names), kt, cols) for path in logs]
     names = resolve_monitors(monitor, default_monitor(recs[0]))
     uncompensated: list[Calibration] = []
     friction_toml: dict[str, list[float]] | None = None

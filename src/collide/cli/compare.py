@@ -17,6 +17,7 @@ from rich.table import Table
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity
 from collide.cli.options import (
     BetaOpt,
+    ColumnsOpt,
     JointNamesOpt,
     KoOpt,
     LockJointOpt,
@@ -161,6 +162,7 @@ def compare(
     lock_joint: LockJointOpt = None,
     joint_names: JointNamesOpt = None,
     torque_constant: TorqueConstantOpt = None,
+    columns: ColumnsOpt = None,
     k_o: KoOpt = None,
     beta_method: BetaOpt = None,
     variant: VariantOpt = None,
@@ -223,7 +225,13 @@ def compare(
 
     recordings = [
         read_recording(
-            p, model, bindings, time, parse_joint_names(joint_names), parse_floats(torque_constant, "--torque-constant")
+            p,
+            model,
+            bindings,
+            time,
+            parse_joint_names(joint_names),
+            parse_floats(torque_constant, "--torque-constant"),
+            parse_joint_names(columns, "--columns"),
         )
         for p in logs
     ]
@@ -238,6 +246,7 @@ def compare(
                 time,
                 parse_joint_names(joint_names),
                 parse_floats(torque_constant, "--torque-constant"),
+                parse_joint_names(columns, "--columns"),
             )
             for p in reference
         )

@@ -10,7 +10,7 @@ import typer
 from rich.table import Table
 
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, plain, set_verbosity, warn
-from collide.cli.options import SignalOpt, TimeOpt, parse_bindings
+from collide.cli.options import ColumnsOpt, SignalOpt, TimeOpt, parse_bindings, parse_joint_names
 
 
 def _stamp(ns: int | None, t0: int | None) -> str:
@@ -25,6 +25,7 @@ def info(
     log: Annotated[Path, typer.Argument(help="Log file (MCAP, .bag, rosbag2 folder, CSV).")],
     signal: SignalOpt = None,
     time: TimeOpt = "log",
+    columns: ColumnsOpt = None,
     quiet: QuietOpt = False,
     verbose: VerboseOpt = False,
 ) -> None:
@@ -33,7 +34,12 @@ def info(
 
     set_verbosity(quiet, verbose)
     start = clock.perf_counter()
-    li = inspect_log(log, bindings=parse_bindings(signal) or None, time_source=time)
+    li = inspect_log(
+        log,
+        bindings=parse_bindings(signal) or None,
+        time_source=time,
+        table_columns=parse_joint_names(columns, "--columns"),
+    )
     detail(f"inspected {li.path} in {clock.perf_counter() - start:.3f} s")
     for name, record in (li.metadata or {}).items():
         detail(f"metadata '{name}': " + ", ".join(f"{k}={v}" for k, v in record.items()))

@@ -193,6 +193,10 @@ TorqueConstantOpt = Annotated[
         "(tau_m = K i), e.g. 10,10.7,8.5,9,9.5,10.1.",
     ),
 ]
+ColumnsOpt = Annotated[
+    str | None,
+    typer.Option("--columns", help="Column names of a CSV without a header row: NAME,NAME,... (e.g. time,q0,..)."),
+]
 JointNamesOpt = Annotated[
     str | None,
     typer.Option("--joint-names", help="Names for the log's joints, in the log's order: NAME,NAME,..."),
@@ -240,8 +244,8 @@ def parse_locks(items: list[str] | None) -> dict[str, float]:
     return out
 
 
-def parse_joint_names(text: str | None) -> tuple[str, ...] | None:
-    """--joint-names 'a,b,c' as a tuple; None when not given.
+def parse_joint_names(text: str | None, option: str = "--joint-names") -> tuple[str, ...] | None:
+    """--joint-names (or --columns) 'a,b,c' as a tuple; None when not given.
 
     Raises:
         ConfigError: empty or repeated names.
@@ -250,7 +254,7 @@ def parse_joint_names(text: str | None) -> tuple[str, ...] | None:
         return None
     names = tuple(n.strip() for n in text.split(","))
     if not all(names) or len(set(names)) != len(names):
-        raise ConfigError(f"--joint-names '{text}': expected distinct names separated by commas")
+        raise ConfigError(f"{option} '{text}': expected distinct names separated by commas")
     return names
 
 
@@ -271,12 +275,13 @@ def read_recording(
     time: str,
     joint_names: tuple[str, ...] | None = None,
     torque_constant: tuple[float, ...] | None = None,
+    table_columns: tuple[str, ...] | None = None,
 ) -> Recording:
     """read_log with the model's joint order and limits (the degrees check), warnings printed;
     joints of a URDF that the log lacks are locked in model (collide.batch.read_fitting)."""
     from collide.batch import read_fitting
 
-    rec = read_fitting(path, model, bindings, time, joint_names, torque_constant)
+    rec = read_fitting(path, model, bindings, time, joint_names, torque_constant, table_columns)
     for w in recording_warnings(path, rec, model.name):
         warn(w)
     return rec

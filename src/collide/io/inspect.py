@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -52,7 +52,12 @@ class LogInfo:
         return (self.end_ns - self.start_ns) * 1e-9
 
 
-def inspect_log(path: str | Path, bindings: Mapping[str, str] | None = None, time_source: str = "log") -> LogInfo:
+def inspect_log(
+    path: str | Path,
+    bindings: Mapping[str, str] | None = None,
+    time_source: str = "log",
+    table_columns: Sequence[str] | None = None,
+) -> LogInfo:
     """Describe a log: topics, counts, rates, span, the signals read_log would use, joints, gaps.
 
     Raises:
@@ -62,10 +67,10 @@ def inspect_log(path: str | Path, bindings: Mapping[str, str] | None = None, tim
     url = url_of(path)
     if url is None:
         with one_line_errors():
-            return _inspect(local_of(path), bindings, time_source)
+            return _inspect(local_of(path), bindings, time_source, table_columns)
     with one_line_errors(), local_copy(url) as local:  # a URL: inspect a local copy
         try:
-            info = _inspect(local, bindings, time_source)
+            info = _inspect(local, bindings, time_source, table_columns)
         except CollideError as err:
             raise type(err)(str(err).replace(str(local), url)) from None
     return replace(
@@ -76,8 +81,10 @@ def inspect_log(path: str | Path, bindings: Mapping[str, str] | None = None, tim
     )
 
 
-def _inspect(path: str | Path, bindings: Mapping[str, str] | None, time_source: str) -> LogInfo:
-    source = open_source(path)
+def _inspect(
+    path: str | Path, bindings: Mapping[str, str] | None, time_source: str, table_columns: Sequence[str] | None
+) -> LogInfo:
+    source = open_source(path, table_columns)
     topics = source.topics()
     firsts = [t.first_ns for t in topics.values() if t.first_ns is not None]
     lasts = [t.last_ns for t in topics.values() if t.last_ns is not None]

@@ -26,7 +26,9 @@ from collide.signals import SIGNAL_NAMES
 
 _FIELD = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _INDEX = re.compile(r"^(?P<field>[A-Za-z_][A-Za-z0-9_]*)\[(?P<a>-?\d*)(?::(?P<b>-?\d*))?\]$")
-_RANGE = re.compile(r"^(?P<stem>[A-Za-z_][A-Za-z0-9_]*?)(?P<a>\d+)\.\.(?P=stem)?(?P<b>\d+)$")
+# a numbered column range: q0..q6, or with dotted names as rostopic echo -p writes them,
+# field.position0..field.position6
+_RANGE = re.compile(r"^(?P<stem>[A-Za-z_%][A-Za-z0-9_.]*?)(?P<a>\d+)\.\.(?P=stem)?(?P<b>\d+)$")
 
 T = TypeVar("T")  # a leaf element: float values, or str joint names of a sibling ``name`` field
 

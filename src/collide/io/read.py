@@ -29,7 +29,7 @@ GT_CONTACTS = "/collide/ground_truth/contacts"
 TIME_SOURCES = ("log", "header")
 
 
-def open_source(path: str | Path) -> LogSource:
+def open_source(path: str | Path, table_columns: Sequence[str] | None = None) -> LogSource:
     """Open a log read-only by its kind: .mcap, .bag, a rosbag2 folder, .csv.
 
     Raises:
@@ -67,7 +67,7 @@ def open_source(path: str | Path) -> LogSource:
     if suffix in (".csv", ".tsv", ".txt"):
         from collide.io.tables import TableSource
 
-        return TableSource(str(p))
+        return TableSource(str(p), table_columns)
     if suffix == ".db3":
         if (p.parent / "metadata.yaml").is_file():
             from collide.io.bags import BagSource
@@ -299,6 +299,7 @@ def read_log(
     rate_hz: float | None = None,
     joint_limits: JointLimits | None = None,
     log_joint_names: Sequence[str] | None = None,
+    table_columns: Sequence[str] | None = None,
 ) -> Recording:
     """Read a log into a Recording on one uniform clock (see collide.io.align for the rule).
 
@@ -314,6 +315,7 @@ def read_log(
         joint_limits: (lower, upper) (n,) radians, model order, for the degrees check (a warning).
         log_joint_names: names for the log's joints, in the log's order (--joint-names): they
             replace the names the messages carry, and name nameless arrays of as many values.
+        table_columns: column names of a CSV without a header row (--columns).
 
     Raises:
         LogReadError: the file cannot be read or lacks what was asked.
@@ -324,12 +326,24 @@ def read_log(
     if url is None:
         with one_line_errors():
             return read_source(
-                open_source(local_of(path)), bindings, joint_names, time_source, rate_hz, joint_limits, log_joint_names
+                open_source(local_of(path), table_columns),
+                bindings,
+                joint_names,
+                time_source,
+                rate_hz,
+                joint_limits,
+                log_joint_names,
             )
     with one_line_errors(), local_copy(url) as local:  # a URL: read a local copy with the same readers
         try:
             rec = read_source(
-                open_source(local), bindings, joint_names, time_source, rate_hz, joint_limits, log_joint_names
+                open_source(local, table_columns),
+                bindings,
+                joint_names,
+                time_source,
+                rate_hz,
+                joint_limits,
+                log_joint_names,
             )
         except CollideError as err:
             new = type(err)(str(err).replace(str(local), url))

@@ -10,6 +10,13 @@ ground-truth contact intervals with an unknown link (link="", link_index=0, poin
 
 Column maps (bindings) name columns instead of message paths: ``q=q0..q6``, ``tau_J=a,b,c``,
 ``tau_ext_ref=-tau_ext0..tau_ext6``.
+
+ROS 1's ``rostopic echo -p`` tables read as they are: ``%time`` (ns) is the time, the
+``field.`` prefix is dropped from the groups (``field.q0..``, ``field.tau_J0..`` of a FrankaState),
+``field.position0..`` / ``field.velocity0..`` / ``field.effort0..`` of a JointState bind q / dq /
+tau_m, the text columns ``field.name0..`` name their joints, other text columns
+(``field.header.frame_id``) are skipped, and ``--time header`` reads ``field.header.stamp`` (ns).
+A table without a header row takes its column names from ``columns`` (``--columns``).
 """
 
 from __future__ import annotations
@@ -31,7 +38,10 @@ from collide.io.source import JointLimits, TopicInfo
 from collide.signals import SIGNAL_NAMES, Contact, GroundTruth, Recording
 
 TIME_COLUMNS_S = ("time", "t", "timestamp", "stamp", "time_s", "t_s")
-TIME_COLUMNS_NS = ("time_ns", "stamp_ns", "t_ns", "timestamp_ns")
+TIME_COLUMNS_NS = ("time_ns", "stamp_ns", "t_ns", "timestamp_ns", "%time")
+ECHO_PREFIX = "field."  # rostopic echo -p: every message field's column
+ECHO_STAMP = "field.header.stamp"  # rostopic echo -p: the header stamp [ns]
+ECHO_JOINT_STATE = {"position": "q", "velocity": "dq", "effort": "tau_m"}  # as a single JointState topic
 FRANKA_TAU_EXT = "tau_ext"
 LABEL = "label"
 MAX_NS = 2.0**63  # stamps are int64 ns
@@ -58,7 +68,7 @@ class TableSource:
 
     format = "csv"
 
-    def __init__(self, path: str) -> None:
+    def __init__(self, path: str, columns: Sequence[str] | None = None) -> None:
         self.path = path
         self.metadata: dict[str, dict[str, str]] = {}
         self.warnings: list[str] = []
@@ -74,35 +84,86 @@ class TableSource:
                     self.delimiter = dialect.delimiter
                 except csv.Error:
                     self.delimiter = ","
-                header = next(csv.reader(f, delimiter=self.delimiter))
-        except (UnicodeDecodeError, StopIteration) as err:
+                reader = csv.reader(f, delimiter=self.delimiter)
+                header = next(reader)
+                first = next(reader, None)
+        except (UnicodeDecodeError, StopIteration, csv.Error) as err:
             raise LogReadError(
                 f"{path}: not a text table ({type(err).__name__}); expected CSV with a header row"
             ) from None
-        self.columns = [h.strip() for h in header]
-        if not self.columns or all(_is_number(c) for c in self.columns):
-            raise LogReadError(f"{path}: the first row is not a header; expected column names like time,q0,..,q6")
+        self.skip_rows = 1
+        if columns:
+            if _is_header(header, first):
+                raise LogReadError(
+                    f"{path}: --columns names the columns of a table without a header, but the first row "
+                    f"is a header ({', '.join(h.strip() for h in header[:6])}, ...); drop --columns"
+                )
+            if len(columns) != len(header):
+                raise LogReadError(
+                    f"{path}: --columns gives {len(columns)} names but the rows have {len(header)} cells; "
+                    "give one name per column"
+                )
+            self.columns = [c.strip() for c in columns]
+            self.skip_rows, first = 0, header
+        else:
+            self.columns = [h.strip() for h in header]
+        looks_like_data = not columns and first is not None and not _is_header(header, first)
+        if not self.columns or all(_is_number(c) for c in self.columns) or looks_like_data:
+            raise LogReadError(
+                f"{path}: the first row is not a header; expected column names like time,q0,..,q6, "
+                "or name the columns with --columns NAME,..."
+            )
+        # text columns (joint names, frame ids of rostopic echo -p) are told by the first data row
+        cells = [c.strip() for c in first] if first is not None else []
+        self.text_columns = {c for c, v in zip(self.columns, cells) if not _is_number(v)}
+        self.text_row = dict(zip(self.columns, cells))
         self._data: np.ndarray | None = None
 
     def data(self) -> np.ndarray:
         """(rows, columns) float64; non-numeric cells are an error naming the row."""
         if self._data is None:
+            numeric = [j for j, c in enumerate(self.columns) if c not in self.text_columns]
             try:
                 with warnings.catch_warnings():  # "input contained no data": said below, in collide's words
                     warnings.simplefilter("ignore", UserWarning)
-                    arr = np.loadtxt(self.path, delimiter=self.delimiter, skiprows=1, dtype=np.float64, ndmin=2)
+                    arr = np.loadtxt(
+                        self.path,
+                        delimiter=self.delimiter,
+                        skiprows=self.skip_rows,
+                        dtype=np.float64,
+                        ndmin=2,
+                        usecols=numeric or None,
+                    )
             except ValueError as err:
                 raise LogReadError(f"{self.path}: {_cell_problem(str(err), len(self.columns))}") from None
             if arr.shape[0] == 0:
                 raise LogReadError(f"{self.path}: the table has a header but no rows")
-            if arr.shape[1] != len(self.columns):
+            if arr.shape[1] != len(numeric):
                 raise LogReadError(
                     f"{self.path}: rows have {arr.shape[1]} cells but the header names {len(self.columns)} columns"
                 )
-            self._data = arr
+            full = np.full((arr.shape[0], len(self.columns)), np.nan)
+            full[:, numeric] = arr
+            self._data = full
         return self._data
 
+    def int_column(self, name: str) -> np.ndarray | None:
+        """A column of integers (ns stamps) as int64, exactly; None when its cells are not all integers."""
+        try:
+            j = self.columns.index(name)
+            out: np.ndarray = np.loadtxt(
+                self.path, delimiter=self.delimiter, skiprows=self.skip_rows, dtype=np.int64, usecols=[j], ndmin=1
+            )
+        except (ValueError, OverflowError):
+            return None
+        return out
+
     def column(self, name: str) -> np.ndarray:
+        if name in self.text_columns:
+            raise LogReadError(
+                f"{self.path}: column '{name}' holds text ('{self.text_row.get(name, '')}'), not numbers; "
+                "bind numeric columns"
+            )
         try:
             j = self.columns.index(name)
         except ValueError:
@@ -121,11 +182,22 @@ class TableSource:
                 return c, 1e9
         return None
 
+    def joint_names(self, columns: Sequence[str]) -> tuple[str, ...] | None:
+        """The joint names of a rostopic echo -p group (field.position0.. -> field.name0..), else None."""
+        stem = re.match(r"^(?P<stem>.*?)\d+$", columns[0]) if columns else None
+        if stem is None or not stem.group("stem").startswith(ECHO_PREFIX):
+            return None
+        parent = stem.group("stem").rsplit(".", 1)[0]  # field.position -> field; field.js.position -> field.js
+        names = self.groups().get(f"{parent}.name")
+        if names is None or len(names) != len(columns) or not set(names) <= self.text_columns:
+            return None
+        return tuple(self.text_row[c] for c in names)
+
     def groups(self) -> dict[str, tuple[str, ...]]:
         """Numbered column groups: stem -> columns in index order (consecutive indices only)."""
         found: dict[str, dict[int, str]] = {}
         for c in self.columns:
-            m = re.match(r"^(?P<stem>[A-Za-z_][A-Za-z0-9_]*?)_?(?P<i>\d+)$", c)
+            m = re.match(r"^(?P<stem>[A-Za-z_][A-Za-z0-9_.]*?)_?(?P<i>\d+)$", c)
             if m:
                 found.setdefault(m.group("stem"), {})[int(m.group("i"))] = c
         out: dict[str, tuple[str, ...]] = {}
@@ -160,7 +232,12 @@ class TableSource:
 
 def default_columns(source: TableSource) -> dict[str, str]:
     """Signal -> column spec from the column names (see the module docstring)."""
-    groups = source.groups()
+    groups = {stem: cols for stem, cols in source.groups().items() if not set(cols) & source.text_columns}
+    # rostopic echo -p: field.q0.. as q0.., and a JointState's position / velocity / effort
+    for stem, cols in list(groups.items()):
+        if stem.startswith(ECHO_PREFIX):
+            leaf = stem[len(ECHO_PREFIX) :]
+            groups.setdefault(ECHO_JOINT_STATE.get(leaf, leaf), cols)
     out: dict[str, str] = {}
     for s in SIGNAL_NAMES:
         if s in groups:
@@ -182,11 +259,12 @@ def read_table(
     log_joint_names: Sequence[str] | None = None,
 ) -> Recording:
     """A CSV table -> Recording; same cleaning and alignment as the message readers."""
-    if time_source != "log":
+    header_stamps = time_source == "header" and ECHO_STAMP in source.columns
+    if time_source != "log" and not header_stamps:
         raise SignalError(
             f"{source.path}: a table has one time column, so --time {time_source} does not apply; use --time log"
         )
-    tc = source.time_column()
+    tc = (ECHO_STAMP, 1.0) if header_stamps else source.time_column()
     if tc is None:
         raise LogReadError(
             f"{source.path}: no time column (expected one of {', '.join(TIME_COLUMNS_S + TIME_COLUMNS_NS)}); "
@@ -201,6 +279,10 @@ def read_table(
             "beyond the int64 ns range (year 2262); expected seconds, or ns in a column named time_ns"
         )
     t_ns = np.round(t_col * tc[1]).astype(np.int64)
+    if tc[1] == 1.0:  # ns stamps (~1.7e18) have 256 ns steps as float64: read the digits as integers
+        exact = source.int_column(tc[0])
+        if exact is not None:
+            t_ns = exact
     chosen = {b.signal: b for b in user_bindings(bindings)}
     used = {c for b in chosen.values() for c in parse_columns(b.path).columns}
     for s, spec in default_columns(source).items():
@@ -217,7 +299,7 @@ def read_table(
         values = np.column_stack([source.column(c) for c in cols.columns])
         if cols.negate:
             values = -values
-        raw[s] = Series(path=b.path, topic="table", t_ns=t_ns, values=values, names=None)
+        raw[s] = Series(path=b.path, topic="table", t_ns=t_ns, values=values, names=source.joint_names(cols.columns))
     warnings: list[str] = []
     label = source.column(LABEL) if LABEL in source.columns else None
 
@@ -255,6 +337,14 @@ def _label_contacts(t_ns: np.ndarray, label: np.ndarray, clock: np.ndarray) -> G
             continue
         contacts.append(Contact(t0, t1, "", 0, nan3, nan3, nan3, profile="label"))
     return GroundTruth(contacts=tuple(contacts), tau_ext=None, meta={"source": "label column"})
+
+
+def _is_header(row: Sequence[str], below: Sequence[str] | None) -> bool:
+    """A header names columns that hold numbers below it: some cell is text where the next row has a number.
+    A first row shaped like the next (text where it has text: joint names, frame ids) is data."""
+    if below is None:
+        return not all(_is_number(c) for c in row)
+    return any(not _is_number(h.strip()) and _is_number(v.strip()) for h, v in zip(row, below))
 
 
 def _is_number(text: str) -> bool:
