@@ -571,3 +571,17 @@ def test_info_and_analyze_report_the_same_first_problem(tmp_path: Path, hit: Any
     assert a.exit_code == 1 and i.exit_code == 1, (a.output, i.output)
     assert a.output == i.output  # one error line, the same
     assert "line 12, column 13: 'nan?' is not a number" in a.output
+
+
+@pytest.mark.parametrize("columns", ["80", "60"])
+def test_readme_first_command_drops_nothing_at_80_columns(monkeypatch: pytest.MonkeyPatch, columns: str) -> None:
+    """The README's first command in a narrow terminal (or a pipe): tables fold, notes go below, no '…'."""
+    from collide.cli.app import console
+
+    monkeypatch.setattr(console, "width", int(columns))
+    r = _cli("analyze", str(HIT))
+    assert r.exit_code == 0, r.output
+    assert "…" not in r.output
+    assert max(len(line) for line in r.output.splitlines()) <= int(columns)
+    assert "momentum #1: impact, peak ≈" in r.output  # the lag-compensated peak the README talks about
+    assert "link ok" in r.output

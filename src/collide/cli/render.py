@@ -33,7 +33,7 @@ def events_table(a: Analysis) -> Table:
         title_justify="left",
     )
     for col in ("monitor", "#", r"detect \[s]", r"end \[s]", "joints", "link", "peak |μ|"):
-        table.add_column(col, justify="left" if col in ("monitor", "joints") else "right", no_wrap=True)
+        table.add_column(col, justify="left" if col in ("monitor", "joints") else "right", overflow="fold")
     for m in a.monitors:
         if m.skipped:
             table.add_row(m.name, "", f"[dim]skipped: {escape(str(m.skipped))}[/]")
@@ -104,12 +104,19 @@ def contacts_table(a: Analysis) -> Table | None:
         ))  # fmt: skip
     if not rows:
         return None
-    table = Table(title="where and how hard (Sections IV-B, IV-C)", title_justify="left")
-    for col in ("event", "link", r"|F| \[N]", r"F world \[N]", r"point world \[m]", "conf.", "note"):
-        table.add_column(col, justify="left" if col in ("event", "note") else "right",
-                         no_wrap=col != "note")  # fmt: skip
+    # the notes (lag-compensated peak, unobservable directions) go below the table, one line each:
+    # as a column, a narrow terminal squeezed them to nothing
+    notes = [f"{row[0]}: {row[-1]}" for row in rows if row[-1]]
+    table = Table(
+        title="where and how hard (Sections IV-B, IV-C)",
+        title_justify="left",
+        caption="\n".join(notes) or None,
+        caption_justify="left",
+    )
+    for col in ("event", "link", r"|F| \[N]", r"F world \[N]", r"point world \[m]", "conf."):
+        table.add_column(col, justify="left" if col == "event" else "right", overflow="fold")
     for row in rows:
-        table.add_row(*row)
+        table.add_row(*row[:-1])
     return table
 
 
@@ -119,7 +126,7 @@ def score_table(a: Analysis) -> Table | None:
         return None
     table = Table(title="against ground truth", title_justify="left")
     for col in ("monitor", "found", "false (/min)", r"delay med/p90/max \[ms]", r"lag \[ms]", "link ok"):
-        table.add_column(col, justify="left" if col == "monitor" else "right", no_wrap=True)
+        table.add_column(col, justify="left" if col == "monitor" else "right", overflow="fold")
     for m in a.monitors:
         s = m.score
         if s is None:
@@ -158,7 +165,7 @@ def summary_table(analyses: Sequence[Analysis], failed: Sequence[tuple[str, str]
         columns.append("d/m/f")
     for col in columns:
         table.add_column(col, justify="left" if col in ("log", "monitor", "links") else "right",
-                         no_wrap=col != "log", overflow="fold")  # fmt: skip
+                         overflow="fold")  # fmt: skip
     for a, name in zip(analyses, names):
         rec = a.recording
         for k, m in enumerate(a.monitors):
