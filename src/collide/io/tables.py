@@ -132,7 +132,7 @@ class TableSource:
                         skiprows=self.skip_rows,
                         dtype=np.float64,
                         ndmin=2,
-                        usecols=numeric or None,
+                        usecols=numeric if self.text_columns else None,
                     )
             except ValueError as err:
                 raise LogReadError(f"{self.path}: {_cell_problem(str(err), len(self.columns))}") from None
