@@ -26,16 +26,13 @@ from typing import ClassVar
 
 import numpy as np
 
-from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, link_state, register
+from collide.monitors.base import FloatArray, MonitorResult, MonitorSettings, link_state, register
 from collide.monitors.common import (
     TorqueVariantOptions,
     apply_variant,
-    missing_link_state,
-    missing_torque,
-    missing_variant,
     torque_signal,
 )
-from collide.monitors.extobs import Carry, observer_gains, option_gains
+from collide.monitors.extobs import Carry, ExternalTorqueObserver, observer_gains, option_gains
 from collide.monitors.optiontypes import numbers
 from collide.monitors.velocity import ISOLATION_CAVEAT, VELOCITY_CHUNK, linear_recursion
 from collide.robot import RobotModel
@@ -92,7 +89,7 @@ def disturbance_estimate(
 
 
 @register
-class DisturbanceObserver:
+class DisturbanceObserver(ExternalTorqueObserver):
     """Nonlinear disturbance observer, dd/dt = Y M^-1(q) (tau_ext - d), implicit Euler (ext_observer)."""
 
     name: ClassVar[str] = "disturbance"
@@ -100,23 +97,8 @@ class DisturbanceObserver:
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q", "dq")
     summary: ClassVar[str] = "disturbance observer (ext_observer, Mohammadi): Q(s) = (sI + Y M^-1)^-1 Y M^-1, Y = K_O"
 
-    def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        return (
-            missing_torque(rec, settings, self.name)
-            or missing_link_state(rec, settings)
-            or missing_variant(rec, settings, self.name)
-        )
-
     def streams(self, rec: Recording, settings: MonitorSettings) -> bool:
         return rec.has("q", "dq") and settings.variant == "raw"  # per-sample link state and terms
-
-    def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        return self._run(rec, robot, settings, rec.dt_s, None)
-
-    def run_chunk(
-        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
-    ) -> MonitorResult:
-        return self._run(chunk, robot, settings, state.dt, state.carry)
 
     def _run(
         self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None

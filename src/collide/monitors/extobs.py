@@ -17,10 +17,12 @@ with the key, the value and what is expected. Defaults derive from the observer 
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
-from collide.monitors.base import FloatArray, MonitorSettings, link_state
-from collide.monitors.common import torque_signal
+from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, link_state
+from collide.monitors.common import missing_link_state, missing_torque, missing_variant, torque_signal
 from collide.monitors.momentum import momentum_and_beta, streams_momentum
 from collide.monitors.options import observer_gains, option_choice, option_float, option_gains
 from collide.robot import RobotModel
@@ -79,8 +81,43 @@ def streams_momentum_inputs(rec: Recording, settings: MonitorSettings) -> bool:
     return streams_momentum(rec, settings)
 
 
+class ExternalTorqueObserver:
+    """What the four ext_observer monitors share: their inputs, the check of them, and running whole or in chunks.
+
+    A subclass sets name, Options, needs and summary (the registry's fields) and implements _run, which
+    computes the residual over rec with the period dt, continuing and updating carry when it is given
+    (a time chunk after the first; ChunkState.carry) and starting from rest when it is None.
+    """
+
+    name: ClassVar[str]
+
+    def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
+        return (
+            missing_torque(rec, settings, self.name)
+            or missing_link_state(rec, settings)
+            or missing_variant(rec, settings, self.name)
+        )
+
+    def streams(self, rec: Recording, settings: MonitorSettings) -> bool:
+        return streams_momentum_inputs(rec, settings)
+
+    def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
+        return self._run(rec, robot, settings, rec.dt_s, None)
+
+    def run_chunk(
+        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
+    ) -> MonitorResult:
+        return self._run(chunk, robot, settings, state.dt, state.carry)
+
+    def _run(
+        self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None
+    ) -> MonitorResult:
+        raise NotImplementedError
+
+
 __all__ = [
     "Carry",
+    "ExternalTorqueObserver",
     "momentum_drive",
     "momentum_inputs",
     "observer_gains",

@@ -21,20 +21,17 @@ from typing import ClassVar
 
 import numpy as np
 
-from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, register
+from collide.monitors.base import FloatArray, MonitorResult, MonitorSettings, register
 from collide.monitors.common import (
     TorqueVariantOptions,
     apply_variant,
-    missing_link_state,
-    missing_torque,
-    missing_variant,
 )
 from collide.monitors.extobs import (
     Carry,
+    ExternalTorqueObserver,
     momentum_inputs,
     observer_gains,
     pole_filter,
-    streams_momentum_inputs,
 )
 from collide.monitors.optiontypes import numbers, per_joint
 from collide.robot import RobotModel
@@ -83,31 +80,13 @@ def filtered_dynamics(
 
 
 @register
-class FilteredDynamicsObserver:
+class FilteredDynamicsObserver(ExternalTorqueObserver):
     """Filtered dynamics: tau_ext_hat = w/(s+w) (dp/dt - tau + beta), Tustin filters (ext_observer)."""
 
     name: ClassVar[str] = "filtered-dynamics"
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q", "dq")
     summary: ClassVar[str] = "filtered dynamics (ext_observer): w/(s+w) tau_ext by Tustin filters, w = K_O"
     Options: ClassVar[type[FilteredDynamicsOptions]] = FilteredDynamicsOptions
-
-    def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        return (
-            missing_torque(rec, settings, self.name)
-            or missing_link_state(rec, settings)
-            or missing_variant(rec, settings, self.name)
-        )
-
-    def streams(self, rec: Recording, settings: MonitorSettings) -> bool:
-        return streams_momentum_inputs(rec, settings)
-
-    def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        return self._run(rec, robot, settings, rec.dt_s, None)
-
-    def run_chunk(
-        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
-    ) -> MonitorResult:
-        return self._run(chunk, robot, settings, state.dt, state.carry)
 
     def _run(
         self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None

@@ -31,22 +31,19 @@ from typing import ClassVar
 import numpy as np
 
 from collide.errors import MonitorError
-from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, register
+from collide.monitors.base import FloatArray, MonitorResult, MonitorSettings, register
 from collide.monitors.common import (
     TorqueVariantOptions,
     apply_variant,
-    missing_link_state,
-    missing_torque,
-    missing_variant,
 )
 from collide.monitors.extobs import (
     Carry,
+    ExternalTorqueObserver,
     momentum_drive,
     momentum_inputs,
     observer_gains,
     option_choice,
     option_gains,
-    streams_momentum_inputs,
 )
 from collide.monitors.optiontypes import choice, numbers
 from collide.robot import RobotModel
@@ -151,31 +148,13 @@ def kalman_estimate(
 
 
 @register
-class KalmanObserver:
+class KalmanObserver(ExternalTorqueObserver):
     """Steady-state Kalman filter of (p, tau_ext) per joint (ext_observer's DKalmanObserver)."""
 
     name: ClassVar[str] = "kalman"
     Options: ClassVar[type[KalmanOptions]] = KalmanOptions
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q", "dq")
     summary: ClassVar[str] = "Kalman filter (ext_observer): p measured, tau_ext a random walk; Butterworth at K_O"
-
-    def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        return (
-            missing_torque(rec, settings, self.name)
-            or missing_link_state(rec, settings)
-            or missing_variant(rec, settings, self.name)
-        )
-
-    def streams(self, rec: Recording, settings: MonitorSettings) -> bool:
-        return streams_momentum_inputs(rec, settings)
-
-    def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        return self._run(rec, robot, settings, rec.dt_s, None)
-
-    def run_chunk(
-        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
-    ) -> MonitorResult:
-        return self._run(chunk, robot, settings, state.dt, state.carry)
 
     def _run(
         self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None

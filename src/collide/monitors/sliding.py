@@ -28,21 +28,18 @@ from typing import ClassVar
 
 import numpy as np
 
-from collide.monitors.base import ChunkState, FloatArray, MonitorResult, MonitorSettings, register
+from collide.monitors.base import FloatArray, MonitorResult, MonitorSettings, register
 from collide.monitors.common import (
     TorqueVariantOptions,
     apply_variant,
-    missing_link_state,
-    missing_torque,
-    missing_variant,
 )
 from collide.monitors.extobs import (
     Carry,
+    ExternalTorqueObserver,
     momentum_inputs,
     observer_gains,
     option_float,
     option_gains,
-    streams_momentum_inputs,
 )
 from collide.monitors.optiontypes import numbers, optional_number
 from collide.robot import RobotModel
@@ -122,31 +119,13 @@ def sliding_mode(
 
 
 @register
-class SlidingModeObserver:
+class SlidingModeObserver(ExternalTorqueObserver):
     """Super-twisting sliding-mode momentum observer (Garofalo et al. 2019, ext_observer)."""
 
     name: ClassVar[str] = "sliding-mode"
     Options: ClassVar[type[SlidingModeOptions]] = SlidingModeOptions
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "q", "dq")
     summary: ClassVar[str] = "sliding-mode observer (ext_observer): super-twisting on p, finite-time convergence"
-
-    def missing(self, rec: Recording, settings: MonitorSettings) -> str | None:
-        return (
-            missing_torque(rec, settings, self.name)
-            or missing_link_state(rec, settings)
-            or missing_variant(rec, settings, self.name)
-        )
-
-    def streams(self, rec: Recording, settings: MonitorSettings) -> bool:
-        return streams_momentum_inputs(rec, settings)
-
-    def run(self, rec: Recording, robot: RobotModel, settings: MonitorSettings) -> MonitorResult:
-        return self._run(rec, robot, settings, rec.dt_s, None)
-
-    def run_chunk(
-        self, chunk: Recording, robot: RobotModel, settings: MonitorSettings, state: ChunkState
-    ) -> MonitorResult:
-        return self._run(chunk, robot, settings, state.dt, state.carry)
 
     def _run(
         self, rec: Recording, robot: RobotModel, settings: MonitorSettings, dt: float, carry: Carry | None
