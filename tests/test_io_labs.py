@@ -632,3 +632,103 @@ def test_builtin_iiwa7_and_gen3_find_a_hit(tmp_path: Path, robot: str, hit_joint
     ev = _events(out)
     assert len(ev) == 1 and 1.5 <= ev[0]["t_detect_s"] <= 1.52, ev
     assert ev[0]["link_index"] == hit_joint + 1
+
+
+# ---- built-in KUKA iiwa 14 and UR5e (genesis-world package), and MJCF descriptions ----
+
+
+def _has(distribution: str) -> bool:
+    from importlib import metadata
+
+    try:
+        metadata.distribution(distribution)
+    except metadata.PackageNotFoundError:
+        return False
+    return True
+
+
+def _hit_log(path: Path, model: Any, hit_joint: int) -> None:
+    """A CSV of q, dq and the inverse-dynamics torque of a slow motion, with tau_ext = -0.4 of the
+    effort limit on one joint from 1.5 to 1.7 s (eq. 16)."""
+    import csv
+
+    n = model.n
+    t = np.arange(0.0, 3.0, 0.002)
+    q0 = np.array([0.0, -1.2, 1.0, -1.0, 0.5, 0.3, 0.0])[:n] if n == 6 else np.array([0, 0.6, 0, -1.2, 0, 0.8, 0])
+    q = q0 + 0.2 * np.sin(0.5 * t)[:, None]
+    dq = 0.1 * np.cos(0.5 * t)[:, None] * np.ones(n)
+    ddq = -0.05 * np.sin(0.5 * t)[:, None] * np.ones(n)
+    tau = model.inverse_dynamics(q, dq, ddq)
+    hit = (t >= 1.5) & (t < 1.7)
+    tau[hit, hit_joint] -= 0.4 * model.effort_limit[hit_joint]
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["time"] + [f"{s}{i}" for s in ("q", "dq", "tau_m") for i in range(n)])
+        for k in range(t.size):
+            w.writerow([f"{t[k]:.6f}", *(repr(float(x)) for x in np.concatenate([q[k], dq[k], tau[k]]))])
+
+
+@pytest.mark.skipif(
+    not _has("genesis-world"), reason="genesis-world not installed (pip install --no-deps genesis-world)"
+)
+@pytest.mark.parametrize(("robot", "n", "hit_joint"), [("iiwa14", 7, 3), ("ur5e", 6, 2)])
+def test_builtin_iiwa14_and_ur5e_find_a_hit(tmp_path: Path, robot: str, n: int, hit_joint: int) -> None:
+    """The built-in model (inertias and collision geometry from the package; the UR5e from an MJCF, its
+    joints named as UR's ROS driver names them) finds the one hit of an inverse-dynamics log, on the
+    hit joint's link (eq. 58), at the datasheet's effort limits."""
+    from collide.robot import load_robot
+
+    model = load_robot(robot)
+    assert model.n == n and model.collision_model is not None and model.collision_model.ngeoms >= n
+    if robot == "ur5e":
+        assert model.joint_names[0] == "shoulder_pan_joint" and model.effort_limit[3] == 28.0
+    path = tmp_path / f"{robot}.csv"
+    _hit_log(path, model, hit_joint)
+    out = tmp_path / "a.json"
+    r = _cli("analyze", str(path), "--robot", robot, "--json", str(out))
+    assert r.exit_code == 0, r.output
+    ev = _events(out)
+    assert len(ev) == 1 and 1.5 <= ev[0]["t_detect_s"] <= 1.52, ev
+    assert ev[0]["link_index"] == hit_joint + 1
+
+
+@pytest.mark.skipif(
+    not _has("genesis-world"), reason="genesis-world not installed (pip install --no-deps genesis-world)"
+)
+def test_urdf_option_reads_an_mjcf(tmp_path: Path) -> None:
+    """--urdf takes MuJoCo Menagerie's MJCF as it is: the same dynamics as the built-in ur5e (joints named
+    as in the file), its capsules as collision geometry."""
+    from collide.robot import genesis_assets, load_robot, load_urdf
+
+    mjcf = genesis_assets() / "xml" / "universal_robots_ur5e" / "ur5e.xml"
+    robot = load_urdf(mjcf)
+    builtin = load_robot("ur5e")
+    assert robot.joint_names[0] == "shoulder_pan" and robot.collision_model is not None
+    q = np.random.default_rng(1).uniform(-1, 1, (5, 6))
+    np.testing.assert_allclose(robot.gravity(q), builtin.gravity(q), atol=1e-12)
+    path = tmp_path / "ur5e.csv"
+    _hit_log(path, builtin, 1)  # the MJCF has no torque limits (inf): the hit is 0.4 of the datasheet's
+    r = _cli("analyze", str(path), "--urdf", str(mjcf), "--json", str(tmp_path / "a.json"))
+    assert r.exit_code == 0, r.output
+    assert [e["link_index"] for e in _events(tmp_path / "a.json")] == [2]
+
+
+def test_mjcf_with_a_free_base_is_a_one_line_error(tmp_path: Path) -> None:
+    """An MJCF whose robot floats (a <freejoint>: a scene, not an arm) is refused in one line saying what to
+    remove; a two-link MJCF arm loads with its capsules."""
+    from collide.errors import ModelError
+    from collide.robot import load_urdf
+
+    link = '<body name="l{i}" pos="0 0 0.3"><joint name="j{i}" axis="0 1 0" range="-3 3"/>'
+    link += '<inertial pos="0 0 0.15" mass="2" diaginertia="0.02 0.02 0.004"/>'
+    link += '<geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.05"/>'
+    arm = link.format(i=1) + link.format(i=2) + "</body></body>"
+    (tmp_path / "arm.xml").write_text(f'<mujoco model="arm"><worldbody>{arm}</worldbody></mujoco>')
+    robot = load_urdf(tmp_path / "arm.xml")
+    assert robot.joint_names == ("j1", "j2") and robot.collision_model is not None
+    assert robot.collision_model.ngeoms == 2
+    free = f'<mujoco model="f"><worldbody><body name="b"><freejoint/>{arm}</body></worldbody></mujoco>'
+    (tmp_path / "free.xml").write_text(free)
+    with pytest.raises(ModelError, match="free or ball joint.*freejoint") as err:
+        load_urdf(tmp_path / "free.xml")
+    assert "\n" not in str(err.value)

@@ -31,7 +31,8 @@ RobotFileOpt = Annotated[
     ),
 ]
 UrdfOpt = Annotated[
-    Path | None, typer.Option("--urdf", help="URDF of another arm (joints matched to the log by name).")
+    Path | None,
+    typer.Option("--urdf", help="URDF (or MuJoCo MJCF) of another arm (joints matched to the log by name)."),
 ]
 PackageDirOpt = Annotated[
     list[Path] | None, typer.Option("--package-dir", help="Folder that resolves package:// mesh URIs.")
