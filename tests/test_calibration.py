@@ -220,7 +220,7 @@ def test_label_zero_stretches_of_a_table_log_calibrate_and_the_bias_is_measured(
 def test_calibrate_threshold_end_to_end(logs, tmp_path):
     th = tmp_path / "th.toml"
     args = ["calibrate-threshold", str(logs["free1"]), str(logs["spiked"]), str(logs["hit"]), "--out", str(th),
-            "--margin", "0.2", "--margin-rel", "0.1", "--roc-margins", "0,0.5"]  # fmt: skip
+            "--margin", "0.2", "--margin-rel", "0.1", "--roc-margins", "0,0.5", "--k-o", "50"]  # fmt: skip
     r = runner.invoke(app, args)
     assert r.exit_code == 0, r.output
     for text in ("mu_max set by", "spiked.mcap", "leave-one-log-out at margin 0.2", "across margins", "0.2*"):

@@ -358,6 +358,20 @@ class RocRow:
     minutes: float
     delays_s: tuple[float, ...]
     in_sample: bool
+    # contacts whose own alarm went off (an event starting in their window, not one already
+    # running for an earlier contact), and their delays; None: not counted
+    raised: int | None = None
+    raised_delays_s: tuple[float, ...] = ()
+
+    @property
+    def alarms(self) -> int:
+        """Contacts with an alarm of their own (raised), else every detected one."""
+        return self.raised if self.raised is not None else self.detected
+
+    @property
+    def alarm_delay_ms_median(self) -> float | None:
+        """Median delay of the contacts that raised their own alarm (delay_ms_median when not counted)."""
+        return median_ms(self.raised_delays_s) if self.raised is not None else self.delay_ms_median
 
     @property
     def detection_rate(self) -> float | None:
@@ -393,6 +407,10 @@ def roc(held: Sequence[HeldOut]) -> tuple[RocRow, ...]:
                 minutes=sum(h.minutes for h in group),
                 delays_s=tuple(d for s in scored for d in s.delays_s),
                 in_sample=any(h.in_sample for h in group),
+                raised=sum(1 for s in scored for c in s.contacts if c.own_alarm),
+                raised_delays_s=tuple(
+                    c.delay_s for s in scored for c in s.contacts if c.own_alarm and c.delay_s is not None
+                ),
             )
         )
     return tuple(rows)
@@ -445,7 +463,8 @@ def choose_margin(rows: Sequence[RocRow], max_fp_per_min: float = DEFAULT_MAX_FP
     """The margin that detects the most held-out contacts within the false-alarm budget.
 
     rows: one monitor's RocRows over a grid of margins (from roc(holdout(...))). Among the rows
-    with false_per_min <= max_fp_per_min, the most contacts detected; among ties, the robust
+    with false_per_min <= max_fp_per_min, the most contacts detected with an alarm of their own
+    (RocRow.alarms: an event that merely runs on from an earlier contact raises none); among ties, the robust
     ones first (both neighbouring grid margins, where they exist, also within the budget: a
     choice at the edge of the budget may not hold on the next log), then the shorter median
     delay, then the larger margin. When no margin keeps the budget, the fewest false alarms
@@ -465,13 +484,14 @@ def choose_margin(rows: Sequence[RocRow], max_fp_per_min: float = DEFAULT_MAX_FP
         return all(ok[j] for j in (k - 1, k + 1) if 0 <= j < len(ordered))
 
     def delay(r: RocRow) -> float:
-        return r.delay_ms_median if r.delay_ms_median is not None else math.inf
+        d = r.alarm_delay_ms_median
+        return d if d is not None else math.inf
 
     candidates = [k for k in range(len(ordered)) if ok[k]]
     if candidates:
-        best = max(candidates, key=lambda k: (ordered[k].detected, robust(k), -delay(ordered[k]), ordered[k].margin))
+        best = max(candidates, key=lambda k: (ordered[k].alarms, robust(k), -delay(ordered[k]), ordered[k].margin))
     else:
-        best = min(range(len(ordered)), key=lambda k: (_fp(ordered[k]), -ordered[k].detected, -ordered[k].margin))
+        best = min(range(len(ordered)), key=lambda k: (_fp(ordered[k]), -ordered[k].alarms, -ordered[k].margin))
     return OperatingPoint(
         monitor=ordered[0].monitor,
         margin=ordered[best].margin,
@@ -536,6 +556,7 @@ def thresholds_file(
     settings: Mapping[str, object] | None = None,
     friction: Mapping[str, Sequence[float]] | None = None,
     operating_points: Mapping[str, OperatingPoint] | None = None,
+    extra: Mapping[str, Mapping[str, object]] | None = None,
 ) -> ThresholdsFile:
     """The ThresholdsFile of calibrations: one [monitors."<name>"] per calibration.
 
@@ -546,6 +567,8 @@ def thresholds_file(
     written as top-level keys that analyze and compare apply. friction: a [friction] table (the
     compensation calibrated with). operating_points: per monitor, the margin chosen by
     choose_margin, whose budget, choice and table are added to its section (OperatingPoint.record).
+    extra: per monitor, more keys for its section (operating.GridChoice.record: the K_O and
+    margin chosen together, and the grid table they were chosen from).
 
     Raises:
         ConfigError: a threshold that is not > 0 (margin 0 on a residual that is exactly 0).
@@ -604,6 +627,14 @@ def thresholds_file(
                 + ("" if op.within_budget else " (no margin kept the budget: fewest false alarms)")
             )
             values.update(op.record())
+        more = (extra or {}).get(cal.monitor)
+        if more is not None:
+            if "operating_point_k_o" in more:
+                comments.append(
+                    f"# K_O {more['operating_point_k_o']:g} 1/s chosen with the margin by leave-one-log-out "
+                    "over operating_point_table (top-level k_o)"
+                )
+            values.update(more)
         monitors[cal.monitor] = MonitorEntry(values, tuple(comments))
     return ThresholdsFile(
         robot=robot,
@@ -624,9 +655,10 @@ def thresholds_toml(
     settings: Mapping[str, object] | None = None,
     friction: Mapping[str, Sequence[float]] | None = None,
     operating_points: Mapping[str, OperatingPoint] | None = None,
+    extra: Mapping[str, Mapping[str, object]] | None = None,
 ) -> str:
     """The TOML text of thresholds_file(...) (ThresholdsFile.dumps, the one writer)."""
-    return thresholds_file(robot, calibrations, settings, friction, operating_points).dumps()
+    return thresholds_file(robot, calibrations, settings, friction, operating_points, extra).dumps()
 
 
 def friction_table(path: str | Path) -> dict[str, object] | None:

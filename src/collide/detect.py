@@ -120,6 +120,9 @@ class ContactScore:
     link_correct: bool | None
     lag_s: float | None = None  # detection minus the first time the true |tau_ext_i| > epsilon_i
     visible: bool | None = None  # whether the true tau_ext ever exceeds the thresholds
+    # whether its event started in its own window (False: an event already running for an earlier
+    # contact covered it, so it raised no alarm of its own); None when not detected
+    own_alarm: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -476,7 +479,7 @@ def score_events(
         own_alarm = ev.t_detect_s >= c.t_start_s - ONSET_TOLERANCE_S
         delay = max(0.0, ev.t_detect_s - c.t_start_s) if own_alarm else 0.0
         lag = ev.t_detect_s - t_visible if (own_alarm and t_visible is not None) else None
-        scores.append(ContactScore(c, True, delay, ev.link_index, link_ok, lag, seen))
+        scores.append(ContactScore(c, True, delay, ev.link_index, link_ok, lag, seen, own_alarm=starts_in(ev, c)))
     detected = [s for s in scores if s.detected]
     linked = [s for s in detected if s.link_correct is not None]
     free_s = None

@@ -327,6 +327,11 @@ def _toml_str(text: str) -> str:
     return json.dumps(text)  # a JSON string is a valid TOML basic string (ASCII, same escapes)
 
 
+def _toml_key(key: str) -> str:
+    """A bare key when it is one (letters, digits, _ and -), else a quoted one."""
+    return key if key and all(c.isascii() and (c.isalnum() or c in "_-") for c in key) else _toml_str(key)
+
+
 def _toml_value(value: object) -> str:
     """One value in the file's style: numbers to 6 significant digits, strings quoted."""
     if isinstance(value, str):
@@ -337,6 +342,10 @@ def _toml_value(value: object) -> str:
         return str(int(value))
     if isinstance(value, (float, np.floating)):
         return f"{float(value):.6g}"
+    if isinstance(value, Mapping):  # an inline table, e.g. one row of operating_point_table
+        return "{" + ", ".join(f"{_toml_key(str(k))} = {_toml_value(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, (list, tuple)) and value and all(isinstance(v, Mapping) for v in value):
+        return "[\n" + "".join(f"  {_toml_value(v)},\n" for v in value) + "]"  # a table of rows: one a line
     if isinstance(value, (list, tuple, np.ndarray)):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     raise ConfigError(f"thresholds file: cannot write {value!r} ({type(value).__name__})")

@@ -66,9 +66,12 @@ from collide.cli.options import (
     read_recording,
     resolve_monitors,
 )
+from collide.cli.render import operating_point_table
 from collide.errors import ConfigError
 from collide.monitors import MonitorSettings
+from collide.monitors.base import uniform_gain
 from collide.monitors.momentum import default_monitor
+from collide.operating import FIRST_ORDER_OBSERVERS, K_O_GRID, GridChoice, choose_operating_point, regain
 from collide.outfile import check_outputs
 from collide.report import cell, write_atomic
 from collide.robot import RobotModel
@@ -112,6 +115,14 @@ def calibrate_threshold(
             "(of the collision-free samples) or rest (of those at rest).",
         ),
     ] = "median",
+    k_o_grid: Annotated[
+        str,
+        typer.Option(
+            "--k-o-grid",
+            help="Observer gains K_O [1/s] to choose from by leave-one-log-out on labelled logs, comma-separated "
+            "(an explicit --k-o fixes K_O instead).",
+        ),
+    ] = ",".join(f"{k:g}" for k in K_O_GRID),
     roc_margins: Annotated[
         str, typer.Option("--roc-margins", help="Margins of the ROC table, comma-separated, in the residual's units.")
     ] = ",".join(f"{m:g}" for m in ROC_MARGINS),
@@ -154,6 +165,7 @@ def calibrate_threshold(
     if bias not in BIAS_MODES:
         raise ConfigError(f"--bias '{bias}' unknown (known: {', '.join(BIAS_MODES)})")
     margins = _margins(roc_margins, margin if margin is not None else DEFAULT_MARGIN)
+    gains = _gains(k_o_grid)
     check_outputs([("--out", out)], [*logs, *([urdf] if urdf is not None else [])])
     model = build_robot(robot or "panda", urdf, package_dir, lock_joint)
     bindings = parse_bindings(signal)
@@ -181,19 +193,46 @@ def calibrate_threshold(
     runs, units = _runs(recs, logs, model, settings, names)
     if not runs:
         raise ConfigError("no monitor could run on these logs; check --signal and --monitor")
-    # the operating point: the margin from the grid by leave-one-log-out, unless --margin fixes it
+    # the operating point: K_O and the margin from the grid by leave-one-log-out, unless --k-o / --margin fix them
     labelled = len(logs) >= 2 and any(r.truth is not None and r.truth.contacts for rs in runs.values() for r in rs)
     chosen: dict[str, OperatingPoint] = {}
+    grid: GridChoice | None = None
+    primary = next((name for name in runs if name != REFERENCE), None)
+    if labelled and k_o is None and primary is not None:
+        # one dynamics pass (runs at the default K_O): the others by regain where the observer is linear
+        at_gain = _RunsAtGain(recs, logs, model, settings, runs)
+        fixed_margins = [margin] if margin is not None else margins
+        rows = {k: roc(holdout(primary, units[primary], at_gain(k)[primary], fixed_margins, margin_rel, bias))
+                for k in gains}  # fmt: skip
+        grid = choose_operating_point(rows, max_fp_per_min, fixed=("margin",) if margin is not None else ())
+        runs = at_gain(grid.k_o)
+        settings = replace(settings, k_o=grid.k_o)
+        if margin is None:
+            chosen[primary] = OperatingPoint(primary, grid.margin, max_fp_per_min, grid.rows_at_k_o(),
+                                             grid.within_budget, grid.robust)  # fmt: skip
     if margin is None and labelled:
         for name, rs in runs.items():
-            chosen[name] = choose_margin(roc(holdout(name, units[name], rs, margins, margin_rel, bias)), max_fp_per_min)
+            if name not in chosen:
+                chosen[name] = choose_margin(
+                    roc(holdout(name, units[name], rs, margins, margin_rel, bias)), max_fp_per_min
+                )
     margin_of = {name: chosen[name].margin if name in chosen else (margin if margin is not None else DEFAULT_MARGIN)
                  for name in runs}  # fmt: skip
     cals = [calibrate(name, units[name], rs, margin_of[name], margin_rel, bias) for name, rs in runs.items()]
     margin = margin_of[next(iter(runs))]
     record = {r.key: getattr(settings, r.key) for r in RECORDED}  # what analyze and compare apply
     record["k_o"] = gains_record(settings)  # one gain, or "k_1,...,k_n" for per-joint K_O
-    write_atomic(out, thresholds_toml(model.name, cals, record, friction_toml, chosen))
+    extra = {grid.monitor: grid.record()} if grid is not None else None
+    write_atomic(out, thresholds_toml(model.name, cals, record, friction_toml, chosen, extra))
+    if grid is not None:
+        console.print(operating_point_table(grid))
+        how = "K_O" if grid.fixed else "K_O and margin"
+        console.print(
+            f"{grid.monitor}: K_O {grid.k_o:g} 1/s, margin {grid.margin:g} ({how} chosen by leave-one-log-out: most "
+            f"contacts within {grid.budget_per_min:g} false/min{', robust' if grid.robust else ''}"
+            f"{'' if grid.within_budget else '; no grid point kept the budget: fewest false alarms'})",
+            highlight=False,
+        )
     for op in chosen.values():
         console.print(
             f"{op.monitor}: margin {op.margin:g} chosen by leave-one-log-out (most contacts within "
@@ -234,6 +273,63 @@ def _margins(text: str, margin: float) -> list[float]:
     if not all(0 <= v < math.inf for v in values):
         raise ConfigError(f"--roc-margins '{text}': margins must be finite and >= 0")
     return sorted(values | {margin})
+
+
+def _gains(text: str) -> list[float]:
+    """The K_O grid, sorted.
+
+    Raises:
+        ConfigError: an item that is not a finite number > 0, or none.
+    """
+    try:
+        values = sorted({float(v) for v in text.split(",") if v.strip()})
+    except ValueError:
+        raise ConfigError(f"--k-o-grid '{text}': expected gains [1/s] separated by commas") from None
+    if not values or not all(0 < v < math.inf for v in values):
+        raise ConfigError(f"--k-o-grid '{text}': gains must be finite and > 0, e.g. 10,25,50,100")
+    return values
+
+
+class _RunsAtGain:
+    """Every monitor's Runs at another K_O, from the runs at settings.k_o (cached per K_O).
+
+    A first-order observer (operating.FIRST_ORDER_OBSERVERS, variant raw, one gain) is refiltered
+    (operating.regain, exact: the observer is linear in its drive); any other monitor runs again;
+    the robot's own estimate does not depend on K_O (only its start-up and contact windows do).
+    """
+
+    def __init__(
+        self,
+        recs: Sequence[Recording],
+        logs: Sequence[Path],
+        model: RobotModel,
+        settings: MonitorSettings,
+        runs: dict[str, list[Run]],
+    ) -> None:
+        self.recs, self.logs, self.model, self.settings, self.runs = recs, logs, model, settings, runs
+        unique = len({p.name for p in logs}) == len(logs)
+        self.rec_of = {(p.name if unique else str(p)): rec for p, rec in zip(logs, recs)}
+        self.cache: dict[float, dict[str, list[Run]]] = {settings.k_o: runs}
+
+    def __call__(self, k: float) -> dict[str, list[Run]]:
+        if k in self.cache:
+            return self.cache[k]
+        base = self.settings
+        linear = base.variant == "raw" and uniform_gain(base)
+        out: dict[str, list[Run]] = {}
+        for name, rs in self.runs.items():
+            if name == REFERENCE:
+                out[name] = [make_run(self.rec_of[r.log], r.mu, k, r.log) for r in rs]
+            elif name in FIRST_ORDER_OBSERVERS and linear:
+                out[name] = [
+                    make_run(self.rec_of[r.log], regain(r.mu, self.rec_of[r.log].dt_s, base.k_o, k), k, r.log)
+                    for r in rs
+                ]
+            else:
+                again, _ = _runs(self.recs, self.logs, self.model, replace(base, k_o=k), [name], quiet=True)
+                out[name] = again.get(name, [])
+        self.cache[k] = out
+        return out
 
 
 def _runs(

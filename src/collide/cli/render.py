@@ -20,6 +20,7 @@ from collide.report import cell, contact_fields, each_event, short_names
 
 if TYPE_CHECKING:
     from collide.isolate import EventEstimate
+    from collide.operating import GridChoice
 
 
 def events_table(a: Analysis) -> Table:
@@ -184,4 +185,26 @@ def summary_table(analyses: Sequence[Analysis], failed: Sequence[tuple[str, str]
             table.add_row(*head, *row)
     for name in names[len(analyses) :]:
         table.add_row(escape(name), "", "", "[red]failed[/]")
+    return table
+
+
+def operating_point_table(choice: GridChoice) -> Table:
+    """Rich table of the (K_O, margin) grid scored by leave-one-log-out; * the chosen point."""
+    fixed = f" ({', '.join(choice.fixed)} fixed)" if choice.fixed else ""
+    table = Table(
+        title=escape(
+            f"{choice.monitor}: operating point by leave-one-log-out{fixed}, budget "
+            f"{choice.budget_per_min:g} false/min; found: contacts with an alarm of their own; * chosen, r robust"
+        ),
+        title_justify="left",
+    )
+    for col in (r"K_O \[1/s]", "margin", "found", "false/min", r"delay med \[ms]", "robust"):
+        table.add_column(col, justify="right", overflow="fold")
+    for p in choice.points:
+        mark = "*" if (p.k_o, p.margin) == (choice.k_o, choice.margin) else ""
+        table.add_row(
+            f"{p.k_o:g}{mark}", f"{p.margin:g}{mark}",
+            f"{p.roc.alarms}/{p.roc.contacts}" if p.roc.contacts else "–",
+            cell(p.roc.false_per_min, ".2f"), cell(p.roc.alarm_delay_ms_median, ".0f"), "r" if p.robust else "",
+        )  # fmt: skip
     return table

@@ -1,0 +1,167 @@
+"""The operating point: K_O and the margin chosen together by leave-one-log-out (collide.operating)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from collide.calibration import RocRow
+from collide.cli import app
+from collide.monitors import MonitorSettings, get_monitor
+from collide.operating import choose_operating_point, regain
+from collide.simulate import ContactSpec, Effects, Scenario, Trajectory, simulate, write_log
+from collide.thresholds_file import ThresholdsFile
+
+runner = CliRunner()
+
+
+def _row(margin, contacts, detected, fp, delay=0.02):
+    minutes = 1.0
+    return RocRow("m", margin, contacts, detected, int(round(fp * minutes)), minutes, (delay,) * detected, False)
+
+
+@pytest.fixture(scope="module")
+def hit_log():
+    sc = Scenario(duration_s=1.0, rate_hz=500.0, trajectory=Trajectory(t0_s=0.1, T_s=0.8), seed=3,
+                  effects=Effects(torque_noise_nm=0.2),
+                  contacts=(ContactSpec(link=5, peak_force_n=20.0, t_start_s=0.5, duration_s=0.2),))  # fmt: skip
+    return simulate(sc).recording
+
+
+@pytest.mark.parametrize("monitor", ["momentum", "energy"])
+def test_regain_gives_the_observer_run_at_the_other_gain(panda, hit_log, monitor):
+    """One dynamics pass serves every K_O: the observer is linear in its drive (eqs. 46-48)."""
+    mon = get_monitor(monitor)
+    at50 = mon.run(hit_log, panda, MonitorSettings(k_o=50.0)).residual
+    for k in (10.0, 150.0):
+        direct = mon.run(hit_log, panda, MonitorSettings(k_o=k)).residual
+        scale = np.max(np.abs(direct))
+        assert np.max(np.abs(regain(at50, hit_log.dt_s, 50.0, k) - direct)) < 1e-9 * scale
+
+
+def test_regain_restarts_where_the_observer_restarts():
+    """With a restart at sample s the regained residual restarts from 0 there too."""
+    rng = np.random.default_rng(0)
+    drive = rng.normal(size=(200, 2))
+    drive[0] = drive[100] = 0.0  # an observer's first drive is 0 (r_0 = 0)
+    from collide.monitors.base import first_order_filter
+
+    dt, a, b = 0.002, np.exp(-50 * 0.002), np.exp(-20 * 0.002)
+    r50 = np.concatenate([first_order_filter(drive[:100], a), first_order_filter(drive[100:], a)])
+    r20 = np.concatenate([first_order_filter(drive[:100], b), first_order_filter(drive[100:], b)])
+    assert np.allclose(regain(r50, dt, 50.0, 20.0, restarts=[100]), r20, atol=1e-12)
+    assert not np.allclose(regain(r50, dt, 50.0, 20.0), r20, atol=1e-6)
+
+
+def test_the_gain_that_detects_most_within_the_budget_wins():
+    rows = {
+        10.0: [_row(0.1, 20, 12, 0.0), _row(0.3, 20, 10, 0.0)],  # slow: misses short impacts
+        25.0: [_row(0.1, 20, 20, 0.0), _row(0.3, 20, 19, 0.0)],
+        100.0: [_row(0.1, 20, 20, 2.0), _row(0.3, 20, 20, 1.0)],  # fast: noise gives false alarms
+    }
+    choice = choose_operating_point(rows, 0.3)
+    assert (choice.k_o, choice.margin) == (25.0, 0.1) and choice.within_budget
+    assert len(choice.points) == 6 and [p.k_o for p in choice.points] == [10, 10, 25, 25, 100, 100]
+    # a bigger budget lets the fast gain's 20 at margin 0.3 in: a tie on 20, same delay, fewer false alarms decide
+    wider = choose_operating_point(rows, 1.0)
+    assert (wider.k_o, wider.margin) == (25.0, 0.1) and not wider.robust  # its neighbour (100, 0.1) breaks 1/min
+
+
+def test_ties_go_to_the_robust_point_then_the_shorter_delay():
+    rows = {
+        25.0: [_row(0.1, 10, 10, 0.0, 0.030), _row(0.2, 10, 10, 0.0, 0.030), _row(0.3, 10, 10, 0.0, 0.040)],
+        50.0: [_row(0.1, 10, 10, 0.0, 0.010), _row(0.2, 10, 10, 0.0, 0.020), _row(0.3, 10, 10, 0.0, 0.030)],
+        75.0: [_row(0.1, 10, 10, 5.0, 0.005), _row(0.2, 10, 10, 0.0, 0.006), _row(0.3, 10, 10, 0.0, 0.007)],
+    }
+    choice = choose_operating_point(rows, 0.3)
+    robust = {(p.k_o, p.margin) for p in choice.points if p.robust}
+    # (75, 0.1) breaks the budget: (50, 0.1) and (75, 0.2) are next to it, so not robust
+    assert (50.0, 0.1) not in robust and (75.0, 0.2) not in robust and (75.0, 0.3) in robust
+    assert (choice.k_o, choice.margin) == (75.0, 0.3) and choice.robust  # robust, and the fastest robust one
+    table = choice.record()["operating_point_table"]
+    assert isinstance(table, list) and set(table[0]) == {
+        "k_o", "margin", "detected", "contacts", "fp_per_min", "median_delay_ms", "robust"
+    }  # fmt: skip
+
+
+def test_a_contact_covered_by_an_event_running_on_raises_no_alarm_of_its_own():
+    from collide.calibration import RocRow as R
+
+    long_event = R("m", 0.3, 10, 10, 0, 1.0, (0.0,) * 10, False, raised=2, raised_delays_s=(0.05, 0.06))
+    own = R("m", 0.3, 10, 9, 0, 1.0, (0.02,) * 9, False, raised=9, raised_delays_s=(0.02,) * 9)
+    choice = choose_operating_point({10.0: [long_event], 50.0: [own]}, 0.3)
+    assert choice.k_o == 50.0 and choice.chosen.roc.alarms == 9
+
+
+@pytest.fixture(scope="module")
+def labelled_logs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("op")
+    logs = []
+    for seed in (1, 2):
+        sc = Scenario(duration_s=1.5, rate_hz=500.0, trajectory=Trajectory(t0_s=0.1, T_s=1.2), seed=seed,
+                      effects=Effects(torque_noise_nm=0.2),
+                      contacts=(ContactSpec(link=4, peak_force_n=20.0, t_start_s=0.8, duration_s=0.3),))  # fmt: skip
+        path = folder / f"log{seed}.mcap"
+        write_log(simulate(sc), path)
+        logs.append(str(path))
+    return logs
+
+
+def test_calibrate_threshold_chooses_k_o_writes_it_and_its_table_and_analyze_uses_it(labelled_logs, tmp_path, panda):
+    out = tmp_path / "th.toml"
+    r = runner.invoke(app, ["calibrate-threshold", *labelled_logs, "-m", "momentum", "--out", str(out),
+                            "--roc-margins", "0.1,0.3,1", "--k-o-grid", "15,50,150"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "operating point by leave-one-log-out" in r.output and "K_O and margin chosen" in r.output
+    tf = ThresholdsFile.load(out)
+    entry = tf.monitors["momentum"].values
+    table = entry["operating_point_table"]
+    assert [(row["k_o"], row["margin"]) for row in table] == [(k, m) for k in (15, 50, 150) for m in (0.1, 0.3, 1)]
+    assert tf.settings["k_o"] == entry["operating_point_k_o"] and entry["margin"] == entry["operating_point_margin"]
+    within = [row for row in table if row["fp_per_min"] <= 0.3]
+    pick = next(row for row in table if (row["k_o"], row["margin"]) == (tf.settings["k_o"], entry["margin"]))
+    assert pick["detected"] == max(row["detected"] for row in within)
+    # analyze applies the file's K_O; a contradicting --k-o is refused
+    report = tmp_path / "a.json"
+    r = runner.invoke(app, ["analyze", labelled_logs[0], "-m", "momentum", "--thresholds", str(out),
+                            "--json", str(report)])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    from collide.cli.options import build_settings
+
+    assert build_settings(panda, None, None, None, None, tf).k_o == tf.settings["k_o"]  # what analyze runs with
+    other = 150 if tf.settings["k_o"] != 150 else 15
+    r = runner.invoke(app, ["analyze", labelled_logs[0], "-m", "momentum", "--thresholds", str(out),
+                            "--k-o", str(other)])  # fmt: skip
+    assert r.exit_code != 0 and "contradicts" in r.output
+
+
+def test_an_explicit_k_o_or_margin_fixes_that_value(labelled_logs, tmp_path):
+    out = tmp_path / "th.toml"
+    r = runner.invoke(app, ["calibrate-threshold", *labelled_logs, "-m", "momentum", "--out", str(out),
+                            "--k-o", "35", "--roc-margins", "0.1,0.3"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    tf = ThresholdsFile.load(out)
+    assert tf.settings["k_o"] == 35.0 and "operating_point_table" not in tf.monitors["momentum"].values
+    r = runner.invoke(app, ["calibrate-threshold", *labelled_logs, "-m", "momentum", "--out", str(out),
+                            "--margin", "0.5", "--k-o-grid", "25,50"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    entry = ThresholdsFile.load(out).monitors["momentum"].values
+    assert entry["margin"] == 0.5 and {row["margin"] for row in entry["operating_point_table"]} == {0.5}
+    assert entry["operating_point_fixed"] == ["margin"]
+
+
+def test_collision_free_logs_keep_todays_calibration(tmp_path, panda):
+    sc = Scenario(duration_s=1.0, rate_hz=500.0, trajectory=Trajectory(t0_s=0.1, T_s=0.8), seed=4,
+                  effects=Effects(torque_noise_nm=0.2))  # fmt: skip
+    res = simulate(sc)
+    paths = []
+    for k in (1, 2):
+        path = tmp_path / f"free{k}.mcap"
+        write_log(res, path)
+        paths.append(str(path))
+    out = tmp_path / "th.toml"
+    r = runner.invoke(app, ["calibrate-threshold", *paths, "-m", "momentum", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    tf = ThresholdsFile.load(out)
+    assert tf.settings["k_o"] == 50.0 and "operating_point_table" not in tf.monitors["momentum"].values
