@@ -7,6 +7,8 @@ parallel RNEA and the identities
     Mdot qd = d/de [M(q + e qd) qd]  (a directional derivative in q, exact to O(h^2)),
     C^T qd = Mdot qd - C qd          (from Mdot = C + C^T, eq. 2),
     so beta = g - C^T qd = NE(q, qd, 0) - Mdot qd (eq. 43) in three calls.
+For revolute and prismatic chains, p, g and C^T qd come instead from one exact recursive pass
+over the chain (collide.kinetics: C^T qd = dT/dq), about a third of the three calls' CPU time.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from collide import kinetics
 from collide.errors import ModelError
 from collide.infile import check_regular
 
@@ -265,15 +268,31 @@ class RobotModel:
     def beta(self, q: FloatArray, dq: FloatArray) -> FloatArray:
         """beta = g(q) - C^T(q, dq) dq (eq. 43), (N, n).
 
-        As NE(q, dq, 0) - Mdot dq = (g + C dq) - (C dq + C^T dq): three batched RNEA calls.
+        Revolute and prismatic chains: exact, by collide.kinetics. Otherwise as NE(q, dq, 0) -
+        Mdot dq = (g + C dq) - (C dq + C^T dq): three batched RNEA calls.
         """
+        if kinetics.supported(self.model):
+            _, g, ctq = kinetics.momentum_gravity_coriolis_t(self.model, q, dq, _THREADS)
+            return g - ctq
         return self._rnea(q, dq, np.zeros_like(q)) - self.mass_matrix_dot_times(q, dq)
 
-    def momentum_and_beta(
+    def momentum_and_beta(self, q: FloatArray, dq: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(p, beta): p = M(q) dq (eq. 9) and beta = g - C^T dq (eq. 43), each (N, n).
+
+        Revolute and prismatic chains: both exact from one recursive pass (collide.kinetics,
+        ~1.4 us per sample of CPU for the Panda, against ~4.5 for the three RNEA calls below).
+        Otherwise momentum_and_beta_rnea.
+        """
+        if kinetics.supported(self.model):
+            p, g, ctq = kinetics.momentum_gravity_coriolis_t(self.model, q, dq, _THREADS)
+            return p, g - ctq
+        return self.momentum_and_beta_rnea(q, dq)
+
+    def momentum_and_beta_rnea(
         self, q: FloatArray, dq: FloatArray, step: float = MDOT_STEP
     ) -> tuple[FloatArray, FloatArray]:
-        """(p, beta): p = M(q) dq (eq. 9) and beta = g - C^T dq (eq. 43), each (N, n), with three
-        RNEA evaluations per sample instead of the four of momentum() + beta().
+        """(p, beta) as momentum_and_beta, by RNEA for any joint type: three RNEA evaluations per
+        sample instead of the four of momentum() + the RNEA beta.
 
         With plus/minus = NE_0(q +- step dq, 0, dq) = M(q +- step dq) dq (one call on 2N states):
         Mdot dq = (plus - minus) / (2 step) as in mass_matrix_dot_times, and

@@ -32,7 +32,7 @@ from collide.signals import Recording
 
 
 def _beta_rnea(robot: RobotModel, q: FloatArray, dq: FloatArray, dt: float) -> FloatArray:
-    """beta = g - C^T dq via batched RNEA and a directional derivative of M (robot.py)."""
+    """beta = g - C^T dq, exact from one recursive pass (collide.kinetics; RNEA for other joint types, robot.py)."""
     return robot.beta(q, dq)
 
 
@@ -101,7 +101,7 @@ def momentum_and_beta(
 ) -> tuple[FloatArray, FloatArray]:
     """(p, beta): p = M(q) dq (eq. 9) and beta (eq. 43) by `method`, each (N, n).
 
-    For "rnea" both come from the same pair of batched RNEA calls (RobotModel.momentum_and_beta).
+    For "rnea" both come from one pass (RobotModel.momentum_and_beta: collide.kinetics).
     """
     if method == "rnea":
         return robot.momentum_and_beta(q, dq)
