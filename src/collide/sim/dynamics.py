@@ -32,7 +32,7 @@ from collide.sim.geometry import (
     link_surface,
     resolve_link,
 )
-from collide.sim.scenario import Scenario
+from collide.sim.scenario import Effects, Scenario
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -186,8 +186,405 @@ def _steps_per_sample(
     return max(1, math.ceil(log_dt / h_max - 1e-9)), omega
 
 
+Derivative = Callable[[int, FloatArray], FloatArray]  # (half-grid index, state x) -> dx/dt
+
+
+@dataclass(frozen=True)
+class _Clock:
+    """The log clock and the integrator's: n_log samples, sub RK4 steps of h per log period.
+
+    t_half holds every RK4 stage time t, t + h/2, t + h on one grid of step h/2: stage k of
+    step s is index 2 s + (0, 1, 1, 2), and log sample k is index 2 k sub.
+    """
+
+    n_log: int
+    sub: int
+    h: float
+    omega: float  # highest closed-loop frequency [rad/s] the step rule resolved
+    t_half: FloatArray
+
+    @property
+    def n_steps(self) -> int:
+        return (self.n_log - 1) * self.sub
+
+    @property
+    def log_index(self) -> npt.NDArray[np.intp]:
+        """Half-grid index of each log sample, (n_log,)."""
+        return np.arange(self.n_log) * 2 * self.sub
+
+
+def _clock(
+    scenario: Scenario, true: RobotModel, q0: FloatArray, kp: FloatArray, kd: FloatArray, K: FloatArray, B: FloatArray
+) -> _Clock:
+    """The clocks of the run: log samples at scenario.rate_hz, RK4 steps by _steps_per_sample."""
+    n_log = int(math.floor(scenario.duration_s * scenario.rate_hz + 1e-9)) + 1
+    sub, omega = _steps_per_sample(scenario, true, q0, kp, kd, K, B)
+    h = (1.0 / scenario.rate_hz) / sub
+    t_half: FloatArray = np.arange(2 * (n_log - 1) * sub + 1, dtype=np.float64) * (0.5 * h)
+    return _Clock(n_log=n_log, sub=sub, h=h, omega=omega, t_half=t_half)
+
+
+def _resolve_contacts(
+    scenario: Scenario, nominal: RobotModel, t_half: FloatArray
+) -> tuple[list[_ResolvedContact], FloatArray]:
+    """Contact points (joint frame) and peak forces (world), and the force profiles on the half grid.
+
+    Each point and direction is fixed at the desired configuration q_d(t_start): drawn on the
+    link's collision mesh (choose_point, seeded per contact) or, for a given point, snapped to
+    the mesh with the force along the inward normal unless a direction is given. Returns the
+    contacts and profiles (n_contacts, len(t_half)) in [0, 1].
+    """
+    resolved: list[_ResolvedContact] = []
+    profiles = np.zeros((len(scenario.contacts), t_half.shape[0]))
+    for c_idx, spec in enumerate(scenario.contacts):
+        joint = resolve_link(nominal, spec.link)
+        surface = link_surface(nominal, joint)
+        rng_c = np.random.default_rng([scenario.seed, 1, c_idx])
+        q_start = scenario.trajectory.evaluate(np.array([spec.t_start_s]))[0][0]
+        direction = None if spec.direction_world is None else np.asarray(spec.direction_world, dtype=np.float64)
+        if spec.point is None:
+            point, d = choose_point(nominal, surface, q_start, direction, rng_c)
+        else:
+            frame = nominal.model.frames[nominal.link_frame_id(joint)]  # the point is given in the link frame
+            point, k = surface.closest(frame.placement.act(np.asarray(spec.point, dtype=np.float64)))
+            pin.forwardKinematics(nominal.model, nominal.data, q_start)
+            normal_world = nominal.data.oMi[joint].rotation @ surface.normals[k]
+            d = -normal_world if direction is None else direction / np.linalg.norm(direction)
+        resolved.append(_ResolvedContact(joint, point, spec.peak_force_n * d, c_idx))
+        profiles[c_idx] = spec.profile_at(t_half)
+    return resolved, profiles
+
+
+@dataclass(frozen=True)
+class _SetPoint:
+    """The rigid controller's reference q_d, q_d' at every half-grid time (its g_nom is taken at q)."""
+
+    pos: FloatArray
+    vel: FloatArray
+
+
+@dataclass(frozen=True)
+class _MotorSetPoint:
+    """The flexible controller's reference theta_d, theta_d' and feedforward g_nom(q_d) at every half-grid time."""
+
+    pos: FloatArray
+    vel: FloatArray
+    gravity: FloatArray
+
+
+def _motor_set_point(nominal: RobotModel, qd: FloatArray, dqd: FloatArray, K: FloatArray) -> _MotorSetPoint:
+    """The flexible-joint motor set point theta_d = q_d + K_J^-1 g_nom(q_d) and its rate.
+
+    At rest eq. (16) gives tau_J = K_J (theta - q) = g(q) (eq. 14), so this theta_d holds q_d
+    on the nominal model. dtheta_d = dq_d + K_J^-1 (dg/dq) dq_d, the directional derivative of
+    g by a central difference (analytic in t, so the log does not depend on the step).
+    """
+    g_nom = nominal.gravity(qd)
+    eps = 1e-6
+    dg = (nominal.gravity(qd + eps * dqd) - nominal.gravity(qd - eps * dqd)) / (2 * eps)
+    return _MotorSetPoint(pos=qd + g_nom / K, vel=dqd + dg / K, gravity=g_nom)
+
+
+def _pd_gravity(
+    kp: FloatArray,
+    kd: FloatArray,
+    pos_d: FloatArray,
+    pos: FloatArray,
+    vel_d: FloatArray,
+    vel: FloatArray,
+    g: FloatArray,
+) -> FloatArray:
+    """The controller's motor torque tau_m = K_p (x_d - x) + K_d (x_d' - x') + g_nom.
+
+    x = q (rigid, eq. 5: g_nom(q)) or theta (flexible, eq. 17: g_nom(q_d)); shapes broadcast,
+    so one sample (n,) inside the dynamics and the whole log (N, n) give the same numbers.
+    """
+    return kp * (pos_d - pos) + kd * (vel_d - vel) + g
+
+
+@dataclass(frozen=True)
+class _Ripple:
+    """Harmonic-drive ripple tau_HD = A sin(2 N theta + phi) (Section VII-B, effect 3).
+
+    A = Effects.ripple_nm, at twice the motor-side frequency (N the gear ratio, theta the link-
+    side motor angle), one seeded phase phi per joint.
+    """
+
+    amplitude: float
+    frequency: float  # 2 N, rad of ripple per rad of motor angle (link side)
+    phase: FloatArray
+
+    def __call__(self, motor_pos: FloatArray) -> FloatArray:
+        if not self.amplitude:
+            return np.zeros(self.phase.shape[0])
+        return self.amplitude * np.sin(self.frequency * motor_pos + self.phase)
+
+
+def _ripple(effects: Effects, seed: int, n: int) -> _Ripple:
+    """The ripple of the run; its phases come from their own stream, so switching it on moves nothing else."""
+    phase = np.random.default_rng([seed, 3]).uniform(0.0, 2.0 * math.pi, n)
+    return _Ripple(amplitude=effects.ripple_nm, frequency=2.0 * effects.gear_ratio, phase=phase)
+
+
+def _coulomb(friction_nm: float, velocity: FloatArray) -> FloatArray:
+    """Coulomb friction tau_F = F_c tanh(v / v_s), smoothed over v_s = FRICTION_VELOCITY (eqs. 5, 17)."""
+    return friction_nm * np.tanh(velocity / FRICTION_VELOCITY)
+
+
+def _link_disturbance(friction_nm: float, ripple: _Ripple, v: FloatArray, motor_pos: FloatArray) -> FloatArray:
+    """Joint torque the link sees besides the drive: -tau_F,q(q') + tau_HD(theta) in eqs. (5) and (16)."""
+    tau = np.zeros(v.shape[0])
+    if friction_nm:
+        tau -= _coulomb(friction_nm, v)
+    if ripple.amplitude:
+        tau += ripple(motor_pos)
+    return tau
+
+
+_ZERO_FORCE = pin.Force.Zero()
+_ZERO3 = np.zeros(3)
+
+
+class _ContactWrenches:
+    """External forces for Pinocchio's ABA: tau_ext = J_c(q)^T f (eq. 6) as joint-frame wrenches.
+
+    Pinocchio applies f_ext[j] in joint j's local frame: a force f at point p of that frame is
+    the wrench (f, p x f) at the joint origin. Called with a half-grid index; returns None when
+    no contact is active there (ABA without forces, the same numbers and faster).
+    """
+
+    def __init__(self, true: RobotModel, resolved: list[_ResolvedContact], profiles: FloatArray) -> None:
+        self.model, self.data = true.model, true.data
+        self.resolved = resolved
+        self.profiles = profiles
+        n_half = profiles.shape[1]
+        self.active = np.asarray(profiles.any(axis=0), dtype=bool) if resolved else np.zeros(n_half, dtype=bool)
+        self.at_point = [pin.SE3(np.eye(3), c.point_joint) for c in resolved]  # carries f to the joint origin
+        self.fext = pin.StdVec_Force()
+        for _ in range(self.model.njoints):
+            self.fext.append(pin.Force.Zero())
+        self.touched: list[int] = []
+
+    def __call__(self, i: int, q: FloatArray) -> pin.StdVec_Force | None:
+        if not self.active[i]:  # the common case first: no contact at this stage
+            return None
+        pin.forwardKinematics(self.model, self.data, q)
+        fext, touched = self.fext, self.touched
+        for j in touched:
+            fext[j] = _ZERO_FORCE
+        touched.clear()
+        for c, X in zip(self.resolved, self.at_point):
+            s = self.profiles[c.spec_index, i]
+            if s == 0.0:
+                continue
+            f_local = self.data.oMi[c.joint].rotation.T @ (s * c.force_peak_world)
+            w = X.act(pin.Force(f_local, _ZERO3))
+            fext[c.joint] = fext[c.joint] + w if c.joint in touched else w
+            touched.append(c.joint)
+        return fext
+
+
+def _rigid_derivative(
+    true: RobotModel,
+    nominal: RobotModel,
+    set_point: _SetPoint | None,
+    kp: FloatArray,
+    kd: FloatArray,
+    friction_nm: float,
+    ripple: _Ripple,
+    wrenches: _ContactWrenches,
+) -> Derivative:
+    """dx/dt for x = (q, q') of the rigid robot, eq. (5).
+
+    tau_m = K_p (q_d - q) + K_d (q_d' - q') + g_nom(q) (none without a controller, set_point
+    None); the link adds -tau_F,q(q') and the ripple tau_HD(q) (a rigid joint: theta = q).
+    """
+    n = true.n
+    tm, td = true.model, true.data
+    nm, nd = nominal.model, nominal.data
+    q_d, dq_d = (set_point.pos, set_point.vel) if set_point is not None else (None, None)
+
+    def deriv(i: int, x: FloatArray) -> FloatArray:
+        q, v = x[:n], x[n:]
+        if q_d is not None and dq_d is not None:
+            tau_m = _pd_gravity(kp, kd, q_d[i], q, dq_d[i], v, pin.computeGeneralizedGravity(nm, nd, q))
+        else:
+            tau_m = np.zeros(n)
+        tau = tau_m + _link_disturbance(friction_nm, ripple, v, q)
+        f = wrenches(i, q)
+        a = pin.aba(tm, td, q, v, tau, f) if f is not None else pin.aba(tm, td, q, v, tau)  # q'' of (5)
+        return np.concatenate([v, a])
+
+    return deriv
+
+
+def _flexible_derivative(
+    true: RobotModel,
+    set_point: _MotorSetPoint | None,
+    kp: FloatArray,
+    kd: FloatArray,
+    K: FloatArray,
+    B: FloatArray,
+    friction_nm: tuple[float, float],
+    ripple: _Ripple,
+    wrenches: _ContactWrenches,
+) -> Derivative:
+    """dx/dt for x = (q, q', theta, theta') of the flexible-joint robot, eqs. (14), (16), (17).
+
+    Link (16): driven by tau_J = K_J (theta - q) (14), minus tau_F,q(q'), plus tau_HD(theta).
+    Motor (17): B theta'' = tau_m - tau_J - tau_F,theta(theta'), with tau_m = K_p (theta_d -
+    theta) + K_d (theta_d' - theta') + g_nom(q_d) (none without a controller).
+    friction_nm: (link, motor) Coulomb levels.
+    """
+    n = true.n
+    tm, td = true.model, true.data
+    fric_link, fric_motor = friction_nm
+    zero_n = np.zeros(n)
+    th_d, dth_d, g_d = (
+        (set_point.pos, set_point.vel, set_point.gravity) if set_point is not None else (None, None, None)
+    )
+
+    def deriv(i: int, x: FloatArray) -> FloatArray:
+        q, v, th, w = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
+        tau_J = K * (th - q)  # (14)
+        if th_d is not None and dth_d is not None and g_d is not None:
+            tau_m = _pd_gravity(kp, kd, th_d[i], th, dth_d[i], w, g_d[i])
+        else:
+            tau_m = zero_n
+        tau_link = tau_J + _link_disturbance(fric_link, ripple, v, th)
+        f = wrenches(i, q)
+        a = pin.aba(tm, td, q, v, tau_link, f) if f is not None else pin.aba(tm, td, q, v, tau_link)  # q'' of (16)
+        tau_F = _coulomb(fric_motor, w) if fric_motor else 0.0
+        dw = (tau_m - tau_J - tau_F) / B  # (17)
+        return np.concatenate([v, a, w, dw])
+
+    return deriv
+
+
+def _integrate(deriv: Derivative, x0: FloatArray, clock: _Clock) -> tuple[FloatArray, float]:
+    """Classic RK4 at step h on the half grid; keeps every sub-th state: (n_log, len(x)) and the wall time.
+
+    Raises:
+        ConfigError: the state left the finite numbers (gains or forces too large for the step).
+    """
+    h, sub = clock.h, clock.sub
+    half = 0.5 * h
+    states = np.empty((clock.n_log, x0.shape[0]))
+    states[0] = x0
+    x = x0
+    start = time.perf_counter()
+    for s in range(clock.n_steps):
+        i = 2 * s
+        k1 = deriv(i, x)
+        k2 = deriv(i + 1, x + half * k1)
+        k3 = deriv(i + 1, x + half * k2)
+        k4 = deriv(i + 2, x + h * k3)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if not np.all(np.isfinite(x)):
+            raise ConfigError(f"simulation diverged at t = {(s + 1) * h:.4f} s; lower the gains or the contact force")
+        if (s + 1) % sub == 0:
+            states[(s + 1) // sub] = x
+    return states, time.perf_counter() - start
+
+
+def _true_signals(
+    scenario: Scenario,
+    nominal: RobotModel,
+    states: FloatArray,
+    t_s: FloatArray,
+    idx_h: npt.NDArray[np.intp],
+    set_point: _SetPoint | _MotorSetPoint | None,
+    kp: FloatArray,
+    kd: FloatArray,
+    K: FloatArray,
+) -> dict[str, FloatArray]:
+    """The true signals at the log samples, each (N, n): q, dq, the desired trajectory, tau_m;
+    flexible adds theta, dtheta and tau_J = K_J (theta - q) (14). tau_m is the controller's
+    torque on the logged state (_pd_gravity), 0 without a controller."""
+    n = nominal.n
+    q, dq = states[:, :n], states[:, n : 2 * n]
+    q_d, dq_d, ddq_d = scenario.trajectory.evaluate(t_s)
+    sig: dict[str, FloatArray] = {"q": q, "dq": dq, "q_d": q_d, "dq_d": dq_d, "ddq_d": ddq_d}
+    if scenario.flexible:
+        theta, dtheta = states[:, 2 * n : 3 * n], states[:, 3 * n :]
+        sig["theta"], sig["dtheta"] = theta, dtheta
+        sig["tau_J"] = K * (theta - q)
+        if isinstance(set_point, _MotorSetPoint):
+            sp = set_point
+            sig["tau_m"] = _pd_gravity(kp, kd, sp.pos[idx_h], theta, sp.vel[idx_h], dtheta, sp.gravity[idx_h])
+        else:
+            sig["tau_m"] = np.zeros_like(q)
+    elif set_point is not None:
+        sig["tau_m"] = _pd_gravity(kp, kd, q_d, q, dq_d, dq, nominal.gravity(q))
+    else:
+        sig["tau_m"] = np.zeros_like(q)
+    return sig
+
+
+def _external_torque(
+    true: RobotModel, resolved: list[_ResolvedContact], profiles: FloatArray, q: FloatArray, idx_h: npt.NDArray[np.intp]
+) -> FloatArray:
+    """Ground truth tau_ext = sum over contacts of J_c(q)^T f (eq. 6) at every log sample, (N, n)."""
+    tau_ext = np.zeros((q.shape[0], true.n))
+    for c in resolved:
+        prof = profiles[c.spec_index, idx_h]
+        for k_s in np.flatnonzero(prof):
+            k = int(k_s)
+            tau_ext[k] += joint_torque_of_force(
+                true.model, true.data, q[k], c.joint, c.point_joint, prof[k] * c.force_peak_world
+            )
+    return tau_ext
+
+
+def _contacts_truth(
+    scenario: Scenario, nominal: RobotModel, true: RobotModel, resolved: list[_ResolvedContact], q: FloatArray
+) -> tuple[Contact, ...]:
+    """The ground-truth contacts: link, point in the link frame and in the world at the force peak, force."""
+    out: list[Contact] = []
+    tm, td = true.model, true.data
+    for c in resolved:
+        spec = scenario.contacts[c.spec_index]
+        k_peak = int(np.clip(round(spec.t_peak_s * scenario.rate_hz), 0, q.shape[0] - 1))
+        pin.forwardKinematics(tm, td, q[k_peak])
+        frame = nominal.model.frames[nominal.link_frame_id(c.joint)]
+        out.append(
+            Contact(
+                t_start_s=spec.t_start_s,
+                t_end_s=spec.t_end_s,
+                link=nominal.link_frames[c.joint - 1],
+                link_index=c.joint,
+                point_world_m=tuple(float(v) for v in td.oMi[c.joint].act(c.point_joint)),  # type: ignore[arg-type]
+                point_link_m=tuple(float(v) for v in frame.placement.actInv(c.point_joint)),  # type: ignore[arg-type]
+                force_world_n=tuple(float(v) for v in c.force_peak_world),  # type: ignore[arg-type]
+                profile=spec.profile,
+            )
+        )
+    return tuple(out)
+
+
+def _run_meta(scenario: Scenario, K: FloatArray, B: FloatArray, clock: _Clock) -> dict[str, Any]:
+    """The run's metadata (Recording.meta and GroundTruth.meta)."""
+    flexible = scenario.flexible
+    return {
+        "layout": "flexible" if flexible else "rigid",
+        "scenario": scenario.name,
+        "seed": scenario.seed,
+        "robot": scenario.robot,
+        "flexible": flexible,
+        "effects": scenario.effects.as_dict(),
+        "joint_stiffness": tuple(float(v) for v in K) if flexible else None,
+        "motor_inertia": tuple(float(v) for v in B) if flexible else None,
+        "internal_dt_s": clock.h,
+        "omega_max_rad_s": clock.omega,
+    }
+
+
 def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | None = None) -> SimulationResult:
     """Integrate the scenario and return the logged recording with its ground truth.
+
+    The steps: clocks (_clock), contacts on the link meshes (_resolve_contacts), the controller's
+    set point, the rest state (_equilibrium), RK4 on eq. (5) or (14), (16), (17) (_integrate),
+    the true signals and tau_ext = J_c^T f (eq. 6), then the sensors (effects.measure).
 
     Args:
         scenario: what to simulate (see Scenario); PRESETS holds ready ones.
@@ -214,215 +611,52 @@ def simulate(scenario: Scenario, seed: int | None = None, robot: RobotModel | No
     kp, kd = scenario.gains(nominal)
     K, B = scenario.flexible_parameters(nominal)
     flexible = scenario.flexible
-
-    # ---- clocks ----
-    n_log = int(math.floor(scenario.duration_s * scenario.rate_hz + 1e-9)) + 1
-    log_dt = 1.0 / scenario.rate_hz
-    q_d0 = scenario.trajectory.evaluate(np.zeros(1))[0][0]
-    sub, omega = _steps_per_sample(scenario, true, q_d0, kp, kd, K, B)
-    h = log_dt / sub
-    n_steps = (n_log - 1) * sub
-    t_half: FloatArray = np.arange(2 * n_steps + 1, dtype=np.float64) * (0.5 * h)  # RK4 stage times: t, t + h/2, t + h
-    qd_h, dqd_h, _ = scenario.trajectory.evaluate(t_half)
-
-    # ---- contacts: points and directions at the desired configuration at contact start ----
-    resolved: list[_ResolvedContact] = []
-    contacts_out: list[Contact] = []
-    profiles = np.zeros((len(scenario.contacts), t_half.shape[0]))
-    for c_idx, spec in enumerate(scenario.contacts):
-        joint = resolve_link(nominal, spec.link)
-        surface = link_surface(nominal, joint)
-        rng_c = np.random.default_rng([scenario.seed, 1, c_idx])
-        q_start = scenario.trajectory.evaluate(np.array([spec.t_start_s]))[0][0]
-        direction = None if spec.direction_world is None else np.asarray(spec.direction_world, dtype=np.float64)
-        if spec.point is None:
-            point, d = choose_point(nominal, surface, q_start, direction, rng_c)
-        else:
-            frame = nominal.model.frames[nominal.link_frame_id(joint)]  # the point is given in the link frame
-            point, k = surface.closest(frame.placement.act(np.asarray(spec.point, dtype=np.float64)))
-            pin.forwardKinematics(nominal.model, nominal.data, q_start)
-            normal_world = nominal.data.oMi[joint].rotation @ surface.normals[k]
-            d = -normal_world if direction is None else direction / np.linalg.norm(direction)
-        resolved.append(_ResolvedContact(joint, point, spec.peak_force_n * d, c_idx))
-        profiles[c_idx] = spec.profile_at(t_half)
-
-    # ---- effects acting in the dynamics ----
-    rng_phase = np.random.default_rng([scenario.seed, 3])
-    ripple_phase = rng_phase.uniform(0.0, 2.0 * math.pi, n)
-    ripple_a, ripple_w = effects.ripple_nm, 2.0 * effects.gear_ratio
-    fric_link, fric_motor = effects.link_friction_nm, effects.motor_friction_nm if flexible else 0.0
     controlled = scenario.controller == "pd"
 
-    # flexible: theta_d = q_d + K^-1 g_nom(q_d) (gravity-compensated motor set point)
-    if flexible:
-        g_nom_h = nominal.gravity(qd_h)
-        thd_h = qd_h + g_nom_h / K
-        # dtheta_d/dt = dq_d + K^-1 (dg/dq) dq_d, the directional derivative by a central difference
-        eps = 1e-6
-        dg = (nominal.gravity(qd_h + eps * dqd_h) - nominal.gravity(qd_h - eps * dqd_h)) / (2 * eps)
-        dthd_h = dqd_h + dg / K
-
-    def ripple(motor_pos: FloatArray) -> FloatArray:
-        return ripple_a * np.sin(ripple_w * motor_pos + ripple_phase) if ripple_a else np.zeros(n)
+    q_d0 = scenario.trajectory.evaluate(np.zeros(1))[0][0]
+    clock = _clock(scenario, true, q_d0, kp, kd, K, B)
+    qd_h, dqd_h, _ = scenario.trajectory.evaluate(clock.t_half)
+    resolved, profiles = _resolve_contacts(scenario, nominal, clock.t_half)
+    ripple = _ripple(effects, scenario.seed, n)
+    rigid_set_point = _SetPoint(qd_h, dqd_h) if controlled and not flexible else None
+    motor_set_point = _motor_set_point(nominal, qd_h, dqd_h, K) if controlled and flexible else None
 
     if controlled:
         q0, theta0 = _equilibrium(scenario, nominal, true, q_d0, kp, _gravity(nominal, q_d0), ripple)
     else:  # no controller: released from q_d(0) with the springs relaxed
         q0, theta0 = q_d0.copy(), q_d0.copy()
+    wrenches = _ContactWrenches(true, resolved, profiles)
     if flexible:
-        x = np.concatenate([q0, np.zeros(n), theta0, np.zeros(n)])
+        x0 = np.concatenate([q0, np.zeros(n), theta0, np.zeros(n)])
+        friction = (effects.link_friction_nm, effects.motor_friction_nm)
+        deriv = _flexible_derivative(true, motor_set_point, kp, kd, K, B, friction, ripple, wrenches)
     else:
-        x = np.concatenate([q0, np.zeros(n)])
+        x0 = np.concatenate([q0, np.zeros(n)])
+        deriv = _rigid_derivative(true, nominal, rigid_set_point, kp, kd, effects.link_friction_nm, ripple, wrenches)
+    states, wall = _integrate(deriv, x0, clock)
 
-    tm, td = true.model, true.data
-    nm, nd = nominal.model, nominal.data
-    fext = pin.StdVec_Force()
-    for _ in range(tm.njoints):
-        fext.append(pin.Force.Zero())
-    zero_force = pin.Force.Zero()
-    active_any = np.asarray(profiles.any(axis=0), dtype=bool) if resolved else np.zeros(t_half.shape[0], dtype=bool)
+    idx_h = clock.log_index
+    t_s: FloatArray = clock.t_half[idx_h]
+    true_sig = _true_signals(scenario, nominal, states, t_s, idx_h, motor_set_point or rigid_set_point, kp, kd, K)
+    q = true_sig["q"]
+    tau_ext = _external_torque(true, resolved, profiles, q, idx_h)
+    contacts = _contacts_truth(scenario, nominal, true, resolved, q)
 
-    # carries a force at the contact point to the joint origin: (f, p x f), both in the joint frame
-    at_point = [pin.SE3(np.eye(3), c.point_joint) for c in resolved]
-    zero3 = np.zeros(3)
-    touched: list[int] = []
-
-    def forces(i: int, q: FloatArray) -> pin.StdVec_Force | None:
-        if not active_any[i]:
-            return None
-        pin.forwardKinematics(tm, td, q)
-        for j in touched:
-            fext[j] = zero_force
-        touched.clear()
-        for c, X in zip(resolved, at_point):
-            s = profiles[c.spec_index, i]
-            if s == 0.0:
-                continue
-            f_local = td.oMi[c.joint].rotation.T @ (s * c.force_peak_world)
-            w = X.act(pin.Force(f_local, zero3))
-            fext[c.joint] = fext[c.joint] + w if c.joint in touched else w
-            touched.append(c.joint)
-        return fext
-
-    def disturbance(q: FloatArray, v: FloatArray, motor_pos: FloatArray) -> FloatArray:
-        tau = np.zeros(n)
-        if fric_link:
-            tau -= fric_link * np.tanh(v / FRICTION_VELOCITY)
-        if ripple_a:
-            tau += ripple(motor_pos)
-        return tau
-
-    if flexible:
-
-        def deriv(i: int, x: FloatArray) -> FloatArray:
-            q, v, th, w = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
-            tau_J = K * (th - q)  # (14)
-            tau_m = kp * (thd_h[i] - th) + kd * (dthd_h[i] - w) + g_nom_h[i] if controlled else np.zeros(n)
-            tau_link = tau_J + disturbance(q, v, th)
-            f = forces(i, q)
-            a = pin.aba(tm, td, q, v, tau_link, f) if f is not None else pin.aba(tm, td, q, v, tau_link)
-            tau_F = fric_motor * np.tanh(w / FRICTION_VELOCITY) if fric_motor else 0.0
-            dw = (tau_m - tau_J - tau_F) / B  # (17)
-            return np.concatenate([v, a, w, dw])
-
-    else:
-
-        def deriv(i: int, x: FloatArray) -> FloatArray:
-            q, v = x[:n], x[n:]
-            if controlled:
-                tau_m = kp * (qd_h[i] - q) + kd * (dqd_h[i] - v) + pin.computeGeneralizedGravity(nm, nd, q)
-            else:
-                tau_m = np.zeros(n)
-            tau = tau_m + disturbance(q, v, q)
-            f = forces(i, q)
-            a = pin.aba(tm, td, q, v, tau, f) if f is not None else pin.aba(tm, td, q, v, tau)
-            return np.concatenate([v, a])
-
-    # ---- RK4 at the internal rate; keep every sub-th state ----
-    states = np.empty((n_log, x.shape[0]))
-    states[0] = x
-    start = time.perf_counter()
-    half = 0.5 * h
-    for s in range(n_steps):
-        i = 2 * s
-        k1 = deriv(i, x)
-        k2 = deriv(i + 1, x + half * k1)
-        k3 = deriv(i + 1, x + half * k2)
-        k4 = deriv(i + 2, x + h * k3)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        if not np.all(np.isfinite(x)):
-            raise ConfigError(f"simulation diverged at t = {(s + 1) * h:.4f} s; lower the gains or the contact force")
-        if (s + 1) % sub == 0:
-            states[(s + 1) // sub] = x
-    wall = time.perf_counter() - start
-
-    # ---- logged (true) signals at the log samples ----
-    idx_h = np.arange(n_log) * 2 * sub  # half-grid index of each log sample
-    t_s: FloatArray = t_half[idx_h]
-    q, dq = states[:, :n], states[:, n : 2 * n]
-    q_d, dq_d, ddq_d = scenario.trajectory.evaluate(t_s)
-    true_sig: dict[str, FloatArray] = {"q": q, "dq": dq, "q_d": q_d, "dq_d": dq_d, "ddq_d": ddq_d}
-    if flexible:
-        theta, dtheta = states[:, 2 * n : 3 * n], states[:, 3 * n :]
-        true_sig["theta"], true_sig["dtheta"] = theta, dtheta
-        true_sig["tau_J"] = K * (theta - q)
-        if controlled:
-            true_sig["tau_m"] = kp * (thd_h[idx_h] - theta) + kd * (dthd_h[idx_h] - dtheta) + g_nom_h[idx_h]
-        else:
-            true_sig["tau_m"] = np.zeros_like(q)
-    else:
-        true_sig["tau_m"] = kp * (q_d - q) + kd * (dq_d - dq) + nominal.gravity(q) if controlled else np.zeros_like(q)
-
-    # ---- ground truth: tau_ext = J_c^T f at every sample (eq. 6) ----
-    tau_ext = np.zeros((n_log, n))
-    for c in resolved:
-        prof = profiles[c.spec_index, idx_h]
-        for k_s in np.flatnonzero(prof):
-            k = int(k_s)
-            tau_ext[k] += joint_torque_of_force(tm, td, q[k], c.joint, c.point_joint, prof[k] * c.force_peak_world)
-        spec = scenario.contacts[c.spec_index]
-        k_peak = int(np.clip(round(spec.t_peak_s * scenario.rate_hz), 0, n_log - 1))
-        pin.forwardKinematics(tm, td, q[k_peak])
-        frame = nominal.model.frames[nominal.link_frame_id(c.joint)]
-        contacts_out.append(
-            Contact(
-                t_start_s=spec.t_start_s,
-                t_end_s=spec.t_end_s,
-                link=nominal.link_frames[c.joint - 1],
-                link_index=c.joint,
-                point_world_m=tuple(float(v) for v in td.oMi[c.joint].act(c.point_joint)),  # type: ignore[arg-type]
-                point_link_m=tuple(float(v) for v in frame.placement.actInv(c.point_joint)),  # type: ignore[arg-type]
-                force_world_n=tuple(float(v) for v in c.force_peak_world),  # type: ignore[arg-type]
-                profile=spec.profile,
-            )
-        )
-
-    # ---- measurement effects ----
+    # the sensors (Section VII-B): on tau_J when the joints are flexible, else on tau_m
     torque_name = "tau_J" if flexible else "tau_m"
-    rng_noise = np.random.default_rng([scenario.seed, 2])
-    logged = measure(effects, t_s, true_sig, torque_name, nominal.effort_limit, rng_noise)
+    logged = measure(
+        effects, t_s, true_sig, torque_name, nominal.effort_limit, np.random.default_rng([scenario.seed, 2])
+    )
 
-    t_ns = LOG_START_NS + np.round(t_s * 1e9).astype(np.int64)
-    meta: dict[str, Any] = {
-        "layout": "flexible" if flexible else "rigid",
-        "scenario": scenario.name,
-        "seed": scenario.seed,
-        "robot": scenario.robot,
-        "flexible": flexible,
-        "effects": effects.as_dict(),
-        "joint_stiffness": tuple(float(v) for v in K) if flexible else None,
-        "motor_inertia": tuple(float(v) for v in B) if flexible else None,
-        "internal_dt_s": h,
-        "omega_max_rad_s": omega,
-    }
+    meta = _run_meta(scenario, K, B, clock)
     recording = Recording(
-        t_ns=t_ns,
+        t_ns=LOG_START_NS + np.round(t_s * 1e9).astype(np.int64),
         signals=logged,
         joint_names=nominal.joint_names,
         path=f"simulate:{scenario.name}",
         sources={name: "simulate" for name in logged},
         time_source="log",
-        ground_truth=GroundTruth(contacts=tuple(contacts_out), tau_ext=tau_ext, meta=meta),
+        ground_truth=GroundTruth(contacts=contacts, tau_ext=tau_ext, meta=meta),
         meta=meta,
     )
-    return SimulationResult(scenario, recording, true_sig, h, wall)
+    return SimulationResult(scenario, recording, true_sig, clock.h, wall)
