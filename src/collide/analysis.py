@@ -28,6 +28,7 @@ from collide.thresholds_file import ThresholdsFile, load_thresholds_file
 if TYPE_CHECKING:
     from collide.isolate import EventEstimate
     from collide.isolate.contact import IsolationSettings
+    from collide.model_error import Payload, StaticOffset
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,8 @@ def run_monitors(
     REFERENCE (seconds 0: nothing was computed). seconds: wall clock of the run alone.
     """
     out: list[MonitorRun] = []
+    raw = rec  # the robot's own estimate is read from the log as it is
+    robot, rec, settings, note = model_error_compensated(rec, robot, settings)
     for name in names:
         monitor = get_monitor(name)
         reason = monitor.missing(rec, settings)
@@ -104,11 +107,67 @@ def run_monitors(
         if reason is not None:
             out.append(MonitorRun(name, None, 0.0, reason))
             continue
+        if note:
+            result = replace(result, notes=(*result.notes, note))
         out.append(MonitorRun(name, result, time.perf_counter() - start))
+    rec = raw
     if include_reference and rec.has(REFERENCE):
         note = f"from {rec.sources.get(REFERENCE, 'the log')}"
         out.append(MonitorRun(REFERENCE, MonitorResult(REFERENCE, rec[REFERENCE], notes=(note,))))
     return out
+
+
+_CORRECTED: list[tuple[RobotModel, Payload, RobotModel]] = []  # the last model a payload was put into
+
+
+def with_payload(robot: RobotModel, payload: Payload | None) -> RobotModel:
+    """robot with the identified last body (model_error.Payload.apply), the copy kept for the next log."""
+    if payload is None:
+        return robot
+    for base, pay, corrected in _CORRECTED:
+        if base is robot and pay == payload:
+            return corrected
+    corrected = payload.apply(robot)
+    _CORRECTED[:] = [(robot, payload, corrected)]
+    return corrected
+
+
+def offset_compensated(rec: Recording, robot: RobotModel, offset: StaticOffset | None) -> Recording:
+    """rec with tau_off(q) subtracted from the torque signal it was identified on (when rec has it and q)."""
+    if offset is None or not rec.has(offset.torque_signal, "q"):
+        return rec
+    name = offset.torque_signal
+    return replace(rec, signals={**rec.signals, name: rec[name] - offset.torque(robot, rec["q"])})
+
+
+def model_error_compensated(
+    rec: Recording, robot: RobotModel, settings: MonitorSettings
+) -> tuple[RobotModel, Recording, MonitorSettings, str | None]:
+    """The measured model error removed before the monitors run (collide.model_error, collide.payload).
+
+    settings.payload replaces the robot's last body (every monitor's M, C, g, beta carry it);
+    settings.static_offset is subtracted from the torque signal of rec and of the reference runs
+    (the torque tube compares the two). Returns (robot, rec, settings, note); note None: nothing done.
+
+    Raises:
+        ConfigError: a payload or offset identified on another model.
+    """
+    if settings.payload is None and settings.static_offset is None:
+        return robot, rec, settings, None
+    robot = with_payload(robot, settings.payload)
+    said = []
+    if settings.payload is not None:
+        said.append(f"payload {settings.payload.describe()}")
+    offset = settings.static_offset
+    if offset is not None:
+        if rec.has(offset.torque_signal, "q"):
+            rec = offset_compensated(rec, robot, offset)
+            refs = tuple(offset_compensated(r, robot, offset) for r in settings.reference_runs)
+            settings = replace(settings, reference_runs=refs)
+            said.append(f"static offset ({offset.basis}) subtracted from {offset.torque_signal}")
+        else:
+            said.append(f"static offset not compensated (no {offset.torque_signal} or q in the log)")
+    return robot, rec, settings, "model error compensated (thresholds file): " + "; ".join(said)
 
 
 def run_analysis(

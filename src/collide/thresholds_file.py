@@ -10,7 +10,9 @@ nothing else parses or formats the TOML. It holds
   beta_method, variant), which `resolve` applies when the user passes none and which an option
   that contradicts them turns into a one-line error: thresholds calibrated at one K_O are wrong
   at another (the residual's noise and its response to a contact, eq. 48, both change);
-- an optional [friction] table (calibrate-threshold --friction), the compensation calibrated with.
+- an optional [friction] table (calibrate-threshold --friction), the compensation calibrated with;
+- optional [payload] and [static_offset] tables (calibrate-threshold --payload / --static-offset,
+  collide.model_error): the measured model error the thresholds were calibrated without.
 
 Old files (no settings, `epsilon_safe` a number, `[monitors.name]` without quotes, a flat
 `threshold = 2.0`) load as before. A new recorded setting is one more `Recorded` in RECORDED:
@@ -84,6 +86,8 @@ class ThresholdsFile:
     default: object | None = None
     friction: Mapping[str, object] | None = None
     header: tuple[str, ...] = ()
+    payload: Mapping[str, object] | None = None
+    static_offset: Mapping[str, object] | None = None
 
     # ---- reading ----
 
@@ -129,6 +133,14 @@ class ThresholdsFile:
                 f"{where}: 'friction' must be a [friction] table of viscous / coulomb / velocity "
                 "lists; write it with collide calibrate-threshold --friction"
             )
+        tables_of: dict[str, dict[str, object] | None] = {}
+        for key, how in (("payload", "--payload"), ("static_offset", "--static-offset")):
+            table = doc.get(key)
+            if table is not None and not isinstance(table, dict):
+                raise ConfigError(
+                    f"{where}: '{key}' must be a [{key}] table; write it with collide calibrate-threshold {how}"
+                )
+            tables_of[key] = dict(table) if table is not None else None
         robot = doc.get("robot")
         if robot is not None and not isinstance(robot, str):
             raise ConfigError(f'{where}: robot must be a name in quotes, e.g. robot = "panda", got {robot!r}')
@@ -154,6 +166,8 @@ class ThresholdsFile:
             monitors=monitors,
             default=doc.get("threshold"),
             friction=dict(friction) if friction is not None else None,
+            payload=tables_of["payload"],
+            static_offset=tables_of["static_offset"],
         )
 
     @property
@@ -292,6 +306,14 @@ class ThresholdsFile:
             lines += ["# friction compensation the thresholds were calibrated with (collide.friction)", "[friction]"]
             lines += [f"{key} = {_toml_value(values)}" for key, values in self.friction.items()]
             lines.append("")
+        for key, table, what in (
+            ("payload", self.payload, "the last link as identified (collide.payload): analyze puts it into the model"),
+            ("static_offset", self.static_offset, "tau_off(q) = constant + Y_g(q) gravity, subtracted from the torque"),
+        ):
+            if table:
+                lines += [f"# {what}", f"[{key}]"]
+                lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+                lines.append("")
         return "\n".join(lines)
 
 

@@ -68,6 +68,7 @@ from collide.cli.options import (
     read_recording,
     read_thresholds,
     robot_name,
+    say_model_error,
 )
 from collide.cli.render import contacts_table, events_table, score_table, summary_table
 from collide.errors import ConfigError, LogReadError
@@ -210,6 +211,7 @@ def analyze(
         torque_constant=kt,
         table_columns=parse_joint_names(columns, "--columns"),
     )  # fmt: skip
+    say_model_error(job.settings)
     failed: list[tuple[str, str]] = []
     outcomes: list[LogOutcome] = []
     if len(paths) == 1 and cluster is None:  # one log: its tables; an error stops the command

@@ -35,7 +35,7 @@ from collide.calibration import (
     make_run,
     paired,
     roc,
-    thresholds_toml,
+    thresholds_file,
 )
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, handles_errors, set_verbosity, warn
 from collide.cli.options import (
@@ -137,6 +137,22 @@ def calibrate_threshold(
             "in the file (analyze/compare --thresholds then compensate it too).",
         ),
     ] = False,
+    payload: Annotated[
+        bool,
+        typer.Option(
+            "--payload",
+            help="Identify the last link's mass, centre of mass (and inertia, when the motion determines it) on the "
+            "logs first, calibrate with it in the model, and store it in the file (analyze/compare use it too).",
+        ),
+    ] = False,
+    static_offset: Annotated[
+        bool,
+        typer.Option(
+            "--static-offset",
+            help="Identify the pose-dependent static torque offset (per-joint constant, + gravity regressor when it "
+            "predicts held-out data better), calibrate with it subtracted, and store it in the file.",
+        ),
+    ] = False,
     monitor: MonitorOpt = None,
     signal: SignalOpt = None,
     robot: RobotFileOpt = None,
@@ -180,16 +196,22 @@ def calibrate_threshold(
     names = resolve_monitors(monitor, default_monitor(recs[0]))
     uncompensated: list[Calibration] = []
     friction_toml: dict[str, list[float]] | None = None
-    if friction:
-        # identified first, on the same collision-free samples (collide.friction), then compensated
-        from collide.friction import identify_friction
-
-        fm = identify_friction(recs, model, settings)
+    if friction or payload or static_offset:
         raw_runs, raw_units = _runs(recs, logs, model, settings, names, quiet=True)
         raw_margin = margin if margin is not None else DEFAULT_MARGIN
         uncompensated = [calibrate(n, raw_units[n], rs, raw_margin, margin_rel, bias) for n, rs in raw_runs.items()]
+    if payload:  # first: friction and offset are then identified on the corrected model
+        settings = _identify_payload(recs, model, settings)
+    if friction:
+        # identified on the same collision-free samples (collide.friction), then compensated
+        from collide.analysis import with_payload
+        from collide.friction import identify_friction
+
+        fm = identify_friction(recs, with_payload(model, settings.payload), settings)
         settings = replace(settings, friction=fm)
         friction_toml = fm.to_toml()
+    if static_offset:
+        settings = _identify_offset(recs, model, settings)
     runs, units = _runs(recs, logs, model, settings, names)
     if not runs:
         raise ConfigError("no monitor could run on these logs; check --signal and --monitor")
@@ -223,7 +245,13 @@ def calibrate_threshold(
     record = {r.key: getattr(settings, r.key) for r in RECORDED}  # what analyze and compare apply
     record["k_o"] = gains_record(settings)  # one gain, or "k_1,...,k_n" for per-joint K_O
     extra = {grid.monitor: grid.record()} if grid is not None else None
-    write_atomic(out, thresholds_toml(model.name, cals, record, friction_toml, chosen, extra))
+    tfile = thresholds_file(model.name, cals, record, friction_toml, chosen, extra)
+    tfile = replace(
+        tfile,
+        payload=settings.payload.to_toml() if settings.payload is not None else None,
+        static_offset=settings.static_offset.to_toml() if settings.static_offset is not None else None,
+    )
+    write_atomic(out, tfile.dumps())
     if grid is not None:
         console.print(operating_point_table(grid))
         how = "K_O" if grid.fixed else "K_O and margin"
@@ -243,8 +271,9 @@ def calibrate_threshold(
     console.print(_thresholds_table(cals))
     console.print(_samples_table(cals))
     if settings.friction is not None:
-        for table in _friction_table(settings, uncompensated, cals):
-            console.print(table)
+        console.print(_friction_table(settings))
+    if uncompensated:
+        console.print(_drop_table(settings, uncompensated, cals))
     console.print(f"wrote {escape(str(out))}")
     if not validate:
         return
@@ -380,10 +409,42 @@ def _thresholds_table(cals: Sequence[Calibration]) -> Table:
     return table
 
 
-def _friction_table(
-    settings: MonitorSettings, before: Sequence[Calibration], after: Sequence[Calibration]
-) -> tuple[Table, Table]:
-    """The identified friction per joint, and each monitor's thresholds without and with its compensation."""
+def _identify_payload(recs: Sequence[Recording], model: RobotModel, settings: MonitorSettings) -> MonitorSettings:
+    """settings with the payload identified on recs (collide.payload), its line and warnings printed."""
+    from collide.payload import identify_payload
+
+    fit = identify_payload(recs, model, settings)
+    for w in fit.warnings:
+        warn(w)
+    scores = ", ".join(f"{lv.name} {lv.score:.3f}" for lv in fit.levels)
+    if fit.payload is None:
+        console.print(f"payload: none identified (held-out scores {scores})", highlight=False)
+        return settings
+    std = f" (mass +-{fit.payload.mass_std:.3f} kg)" if math.isfinite(fit.payload.mass_std) else ""
+    console.print(
+        f"payload: {fit.payload.describe()}{std} identified on {fit.samples} samples; held-out scores {scores} "
+        "(mean square / without)",
+        highlight=False,
+    )
+    return replace(settings, payload=fit.payload)
+
+
+def _identify_offset(recs: Sequence[Recording], model: RobotModel, settings: MonitorSettings) -> MonitorSettings:
+    """settings with the static offset identified on recs (collide.payload), its line printed."""
+    from collide.analysis import with_payload
+    from collide.payload import identify_static_offset
+
+    fit = identify_static_offset(recs, with_payload(model, settings.payload), settings)
+    scores = ", ".join(f"{lv.name} {lv.score:.3f}" for lv in fit.levels)
+    if fit.offset is None:
+        console.print(f"static offset: none kept (held-out scores {scores})", highlight=False)
+        return settings
+    console.print(f"{fit.offset.describe()}; held-out scores {scores}", highlight=False)
+    return replace(settings, static_offset=fit.offset)
+
+
+def _friction_table(settings: MonitorSettings) -> Table:
+    """The identified friction per joint."""
     fm = settings.friction
     assert fm is not None
     table = Table(title=escape(f"friction tau_F = F_v dq + F_c tanh(dq / v_s): {fm.source}"), title_justify="left")
@@ -391,8 +452,15 @@ def _friction_table(
         table.add_column(col, justify="right")
     for j in range(fm.n):
         table.add_row(str(j + 1), f"{fm.viscous[j]:.3f}", f"{fm.coulomb[j]:.3f}", f"{fm.velocity[j]:g}")
+    return table
+
+
+def _drop_table(settings: MonitorSettings, before: Sequence[Calibration], after: Sequence[Calibration]) -> Table:
+    """Each monitor's thresholds without and with the compensation (friction, payload, static offset)."""
+    what = [name for name, on in (("friction", settings.friction), ("payload", settings.payload),
+                                  ("static offset", settings.static_offset)) if on is not None]  # fmt: skip
     pairs = [(b, a) for b in before for a in after if a.monitor == b.monitor and a.monitor != REFERENCE]
-    drop = Table(title="thresholds without -> with friction compensation", title_justify="left")
+    drop = Table(title=f"thresholds without -> with {' + '.join(what) or 'no'} compensation", title_justify="left")
     for col in ("monitor", "without", "with", "change"):
         drop.add_column(col, justify="left" if col == "monitor" else "right")
     for b, a in pairs:
@@ -403,7 +471,7 @@ def _friction_table(
             " ".join(f"{v:.3f}" for v in a.threshold) + f" {a.unit}",
             " ".join(f"{v:+.0%}" for v in change),
         )
-    return table, drop
+    return drop
 
 
 def _samples_table(cals: Sequence[Calibration]) -> Table:

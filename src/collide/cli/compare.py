@@ -44,6 +44,7 @@ from collide.cli.options import (
     read_thresholds,
     resolve_monitors,
     robot_name,
+    say_model_error,
 )
 from collide.compare import CompareRow, Comparison, compare_monitors, comparison_csv_rows
 from collide.errors import ConfigError, MonitorError
@@ -221,6 +222,7 @@ def compare(
     model = build_robot(robot_name(robot, urdf, tfile), urdf, package_dir, lock_joint)
     settings = build_settings(model, k_o, beta_method, variant, stiffness, tfile, parse_option_items(option),
                               motor_inertia)  # fmt: skip
+    say_model_error(settings)
     bindings = parse_bindings(signal)
 
     recordings = [

@@ -10,8 +10,9 @@ from typing import Annotated
 import typer
 
 from collide.batch import recording_warnings
-from collide.cli.app import warn
+from collide.cli.app import err_console, is_quiet, warn
 from collide.errors import ConfigError
+from collide.model_error import Payload, StaticOffset
 from collide.monitors import MONITORS, MonitorSettings
 from collide.monitors.common import VARIANTS
 from collide.monitors.momentum import BETA_METHODS
@@ -362,8 +363,44 @@ def build_settings(
             friction = FrictionModel.from_toml(dict(tfile.friction), robot.n)
         except ConfigError as err:  # say which file: the model's own message does not know it
             raise ConfigError(f"{tfile.name}: {err}") from None
+    payload, offset = model_error_of(tfile, robot)
     return MonitorSettings(
         k_o=min(gains), k_o_joints=k_o_joints, beta_method=beta_method, variant=variant,
         joint_stiffness=k_j, motor_inertia=b, reference_runs=reference_runs, options=dict(options or {}),
-        friction=friction,
+        friction=friction, payload=payload, static_offset=offset,
     )  # fmt: skip
+
+
+def model_error_of(tfile: ThresholdsFile, robot: RobotModel) -> tuple[Payload | None, StaticOffset | None]:
+    """The thresholds file's [payload] and [static_offset] (collide.model_error), checked against robot.
+
+    Raises:
+        ConfigError: a malformed table, or one identified on another model.
+    """
+    try:
+        payload = Payload.from_toml(tfile.payload) if tfile.payload is not None else None
+        offset = StaticOffset.from_toml(tfile.static_offset, robot.n) if tfile.static_offset is not None else None
+        if payload is not None:
+            payload.apply(robot)  # the same last body as when it was identified
+    except ConfigError as err:  # say which file
+        raise ConfigError(f"{tfile.name}: {err}") from None
+    return payload, offset
+
+
+def model_error_line(settings: MonitorSettings) -> str | None:
+    """One line for the CLI: the payload and static offset compensated (from the thresholds file), or None."""
+    parts = []
+    if settings.payload is not None:
+        parts.append(f"payload: {settings.payload.describe()}")
+    if settings.static_offset is not None:
+        parts.append(settings.static_offset.describe())
+    return "; ".join(parts) + " from thresholds file" if parts else None
+
+
+def say_model_error(settings: MonitorSettings) -> None:
+    """Print model_error_line on stderr (stdout may carry --json -), unless --quiet."""
+    line = model_error_line(settings)
+    if line is not None and not is_quiet():
+        from rich.markup import escape
+
+        err_console.print(escape(line), highlight=False, soft_wrap=True)

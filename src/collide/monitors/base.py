@@ -16,6 +16,7 @@ from collide.signals import Recording
 
 if TYPE_CHECKING:  # the model is below the monitors; its identification (collide.friction) above
     from collide.friction_model import FrictionModel
+    from collide.model_error import Payload, StaticOffset
 
 FloatArray = npt.NDArray[np.float64]
 O = TypeVar("O", bound=MonitorOptions)
@@ -39,6 +40,10 @@ class MonitorSettings:
         the settings are made (an unknown key or a bad value raises), read typed by options_of.
     friction: tau_F_hat(dq) to subtract from the input torque of the monitors (collide.friction,
         via common.torque_signal / friction_compensated); None = no compensation.
+    payload: the identified last body (collide.payload); analysis.run_monitors runs every
+        monitor on the robot model with it (model_error.Payload.apply). None: the model's own.
+    static_offset: tau_off(q) that analysis.run_monitors subtracts from the torque signal before
+        any monitor runs (model_error.StaticOffset). None: no offset compensation.
     """
 
     k_o: float = 50.0
@@ -50,6 +55,8 @@ class MonitorSettings:
     options: Mapping[str, object] = field(default_factory=dict)
     friction: FrictionModel | None = None
     k_o_joints: tuple[float, ...] | None = None
+    payload: Payload | None = None
+    static_offset: StaticOffset | None = None
     _typed: Mapping[str, MonitorOptions] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
