@@ -64,6 +64,7 @@ MAX_ROWS = 60_000  # samples kept for the fit over all logs (every k-th: the fil
 HELDOUT_GAIN = 0.02  # a richer model must lower the held-out mean square by this fraction
 FLOOR_NM = 1e-3  # ... counted above this residual rms: round-off on a noise-free log is no gain
 MIN_SAMPLES = 200
+MIN_INDEPENDENT = 0.02  # mass and centre columns must keep this share of their energy apart from the nuisance
 # Both sides of the fit are low-passed (zero-phase) at this cutoff [Hz]: the relation stays exact
 # (the same linear filter on y and every column), while the noise that differentiated, quantized
 # encoder positions put into p = M q' (flat above K_O at the observer's output, and in y and the
@@ -192,6 +193,29 @@ def _solve(y: FloatArray, shared: FloatArray, joint: FloatArray) -> tuple[FloatA
     return a, b, cov_a
 
 
+def _independent(shared: FloatArray, joint: FloatArray) -> FloatArray:
+    """(p,) the fraction of each shared column's energy that the per-joint columns cannot explain.
+
+    1 - R^2 of the column regressed on the nuisance (friction, constant): near 0 when, e.g., the
+    robot holds one pose, and the weight of a payload is then indistinguishable from an offset.
+    """
+    n = shared.shape[1]
+    out = np.ones(shared.shape[2])
+    for c in range(shared.shape[2]):
+        col = shared[:, :, c]
+        total = float(np.sum(col**2))
+        if total == 0:
+            out[c] = 0.0
+            continue
+        rest = 0.0
+        for i in range(n):
+            a = joint[:, i, :]
+            coef, *_ = np.linalg.lstsq(a, col[:, i], rcond=None)
+            rest += float(np.sum((col[:, i] - a @ coef) ** 2))
+        out[c] = rest / total
+    return out
+
+
 def _predict(shared: FloatArray, joint: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
     out: FloatArray = np.einsum("kia,a->ki", shared, a) + np.einsum("kia,ia->ki", joint, b)
     return out
@@ -304,7 +328,14 @@ def identify_payload(recordings: Sequence[Recording], robot: RobotModel, setting
     levels = (("none", ()), ("mass+com", _MASS_COM), ("inertia", tuple(range(10))))
     pick, table = _choose(problem, levels)
     warnings: list[str] = []
-    if pick < 2:
+    free = _independent(shared[:, :, list(_MASS_COM)], joint)
+    if pick > 0 and free.min() < MIN_INDEPENDENT:
+        warnings.append(
+            f"payload: in these logs the last link's weight is {1 - free.min():.1%} a constant torque (too little "
+            "pose change to tell a mass from a sensor offset); kept the model's last link"
+        )
+        pick = 0
+    elif pick < 2:
         warnings.append(
             "payload: the logs do not determine the last link's rotational inertia (it did not lower the held-out "
             f"residual by {HELDOUT_GAIN:.0%}: too little acceleration); kept the model's"
