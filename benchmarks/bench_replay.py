@@ -26,6 +26,7 @@ import hashlib
 import json
 import math
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -215,8 +216,10 @@ def run_replay(path: Path, monitor: str) -> tuple[float, float]:
     return read_s, monitor_s
 
 
-def run_cli(args: list[str]) -> tuple[float, float, int, float]:
-    """(wall s, peak RSS MB, exit code, peak RssAnon MB) of `collide ARGS` in a child Python (imports included).
+def run_cli(args: list[str]) -> tuple[float, float, int, float, float]:
+    """(wall s, peak RSS MB, exit code, peak RssAnon MB, CPU s) of `collide ARGS` in a child Python (imports included).
+
+    CPU s: the child's user + system time (all its threads), from getrusage(RUSAGE_CHILDREN).
 
     Peak RSS is the child's VmHWM (/proc/self/status at exit): the high-water mark of its own
     address space. (ru_maxrss from wait4 would also count the parent's pages at fork.) Peak
@@ -225,14 +228,17 @@ def run_cli(args: list[str]) -> tuple[float, float, int, float]:
     """
     with tempfile.NamedTemporaryFile("r", suffix=".rss") as rss_file:
         cmd = [sys.executable, "-c", _CHILD, rss_file.name, *args]
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         start = time.perf_counter()
         proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, check=False)
         wall = time.perf_counter() - start
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
         text = Path(rss_file.name).read_text().split()
     if proc.returncode != 0:
         print(proc.stderr.decode()[-2000:], file=sys.stderr)
     hwm, anon = (float(v) / 1024.0 for v in text) if len(text) == 2 else (float("nan"), float("nan"))
-    return wall, hwm, proc.returncode, anon
+    return wall, hwm, proc.returncode, anon, cpu
 
 
 def analyze_events(json_path: Path) -> int:
@@ -299,6 +305,11 @@ def _rate(n: float, s: float) -> str:
     return f"{n / s:,.0f}" if s > 0 else "–"
 
 
+def _load() -> str:
+    """The 1-minute load average (the machine is shared: it says how far wall clock means anything)."""
+    return f"{os.getloadavg()[0]:.1f}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=600_000, help="samples of the main log (1 kHz)")
@@ -330,27 +341,28 @@ def main() -> None:
     # -- end to end, one child process each (imports included)
     e2e = Table(title=f"collide analyze end to end, {n_main:,} samples (1 kHz, 7-DoF Panda, flexible)",
                 title_justify="left")  # fmt: skip
-    for col in ("command", "wall s", "samples/s", "peak RSS MB", "peak RssAnon MB", "events"):
+    for col in ("command", "wall s", "samples/s", "CPU s", "samples/CPU-s", "load", "peak RSS MB",
+                "peak RssAnon MB", "events"):  # fmt: skip
         e2e.add_column(col, justify="left" if col == "command" else "right")
-    wall_imports, rss_imports, _, anon_imports = run_cli(["--help"])
-    e2e.add_row(
-        "collide --help (imports only)", f"{wall_imports:.2f}", "", f"{rss_imports:.0f}", f"{anon_imports:.0f}", ""
-    )
+    wall_imports, rss_imports, _, anon_imports, cpu_imports = run_cli(["--help"])
+    e2e.add_row("collide --help (imports only)", f"{wall_imports:.2f}", "", f"{cpu_imports:.2f}", "", _load(),
+                f"{rss_imports:.0f}", f"{anon_imports:.0f}", "")  # fmt: skip
     e2e_rows: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for label, extra in (("analyze LOG (default: link-momentum, eq. 67)", []),
                              ("analyze LOG --monitor momentum (eq. 46)", ["--monitor", "momentum"])):  # fmt: skip
             out = Path(tmp) / "a.json"
-            wall, rss, code, anon = run_cli(["analyze", str(path), "--json", str(out), *extra])
+            wall, rss, code, anon, cpu = run_cli(["analyze", str(path), "--json", str(out), *extra])
             events = str(analyze_events(out)) if code == 0 else f"exit {code}"
-            e2e.add_row(label, f"{wall:.2f}", _rate(n_main, wall), f"{rss:.0f}", f"{anon:.0f}", events)
+            e2e.add_row(label, f"{wall:.2f}", _rate(n_main, wall), f"{cpu:.2f}", _rate(n_main, cpu), _load(),
+                        f"{rss:.0f}", f"{anon:.0f}", events)  # fmt: skip
             e2e_rows[label] = wall
     console.print(e2e)
 
     # -- in process: read once, then every registered monitor
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rec = read_log(path, joint_names=robot.joint_names)
-    t_read = time.perf_counter() - t0
+    t_read, c_read = time.perf_counter() - t0, time.process_time() - c0
     n = rec.n_samples
     mon_secs: dict[str, float] = {}
     if not args.no_monitors:
@@ -386,30 +398,39 @@ def main() -> None:
 
     default = default_monitor(rec)
     st = Table(title=f"analyze stages in process, {n:,} samples, monitor {default}", title_justify="left")
-    for col in ("stage", "s", "samples/s"):
+    for col in ("stage", "s", "samples/s", "CPU s", "samples/CPU-s"):
         st.add_column(col, justify="left" if col == "stage" else "right")
-    t0 = time.perf_counter()
+    from collide.monitors import get_monitor
+    from collide.monitors.base import run_monitor
+
+    c0 = time.process_time()
+    run_monitor(get_monitor(default), rec, robot, settings)  # its CPU time (all threads) alone
+    c_mon = time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
     bare = run_analysis(rec, robot, [default], settings, isolate_contacts=False)
-    t_bare = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t_bare, c_bare = time.perf_counter() - t0, time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
     full = run_analysis(rec, robot, [default], settings)
-    t_full = time.perf_counter() - t0
+    t_full, c_full = time.perf_counter() - t0, time.process_time() - c0
     mon = bare.monitors[0]
-    st.add_row("read_log (MCAP fast path, 10 signals + ground truth)", f"{t_read:.2f}", _rate(n, t_read))
-    st.add_row(f"monitor {default}", f"{mon.seconds:.2f}", _rate(n, mon.seconds))
-    st.add_row("thresholds + events + scoring", f"{t_bare - mon.seconds:.2f}", _rate(n, t_bare - mon.seconds))
-    st.add_row(f"contact isolation of {len(full.monitors[0].events)} events (point, force)", f"{t_full - t_bare:.2f}",
-               _rate(n, t_full - t_bare))  # fmt: skip
-    st.add_row("read + monitor (the replay)", f"{t_read + mon.seconds:.2f}", _rate(n, t_read + mon.seconds))
-    st.add_row("read + whole analysis", f"{t_read + t_full:.2f}", _rate(n, t_read + t_full))
+
+    def stage(label: str, wall: float, cpu: float) -> None:
+        st.add_row(label, f"{wall:.2f}", _rate(n, wall), f"{cpu:.2f}", _rate(n, cpu))
+
+    stage("read_log (MCAP fast path, 10 signals + ground truth)", t_read, c_read)
+    stage(f"monitor {default}", mon.seconds, c_mon)
+    stage("thresholds + events + scoring", t_bare - mon.seconds, c_bare - c_mon)
+    stage(f"contact isolation of {len(full.monitors[0].events)} events (point, force)", t_full - t_bare,
+          c_full - c_bare)  # fmt: skip
+    stage("read + monitor (the replay)", t_read + mon.seconds, c_read + c_mon)
+    stage("read + whole analysis", t_read + t_full, c_read + c_full)
     console.print(st)
+    notes.append(f"load average after the in-process stages: {_load()} (2 cores)")
 
     # -- naive reference replay, side by side
     naive = naive_replay(path, robot, n_naive, settings.k_o)
     nn = int(naive["n"])  # type: ignore[call-overload]
     t_naive = float(naive["decode_s"]) + float(naive["dynamics_s"]) + float(naive["recursion_s"])  # type: ignore[arg-type]
-    from collide.monitors import get_monitor
-
     head = replace(rec, t_ns=rec.t_ns[:nn], signals={k: v[:nn] for k, v in rec.signals.items()}, ground_truth=None)
     r_batch = get_monitor("link-momentum").run(head, robot, settings).residual
     diff = float(np.abs(np.asarray(naive["r"]) - r_batch).max())
@@ -450,7 +471,7 @@ def main() -> None:
                              f"tile/write {lmade['write_s']:.1f} s")  # fmt: skip
             with tempfile.TemporaryDirectory() as tmp:
                 out = Path(tmp) / "a.json"
-                wall, rss, code, anon = run_cli(["analyze", str(lpath), "--json", str(out)])
+                wall, rss, code, anon, _ = run_cli(["analyze", str(lpath), "--json", str(out)])
                 events = str(analyze_events(out)) if code == 0 else f"exit {code}"
             read_s, monitor_s = run_replay(lpath, default)
             lt.add_row(f"{size:,}", f"{wall:.2f}", _rate(size, wall), f"{wall / size * 1e6:.2f}",
