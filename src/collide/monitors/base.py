@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, ClassVar, Protocol, TypeVar
@@ -318,18 +319,31 @@ def first_order_observer_chunk(p: FloatArray, u: FloatArray, k_o: float | FloatA
         if np.any(gains <= 0) or not np.all(np.isfinite(gains)):
             raise MonitorError(f"observer gain k_o must be > 0 s^-1, got {k_o}")
         a = np.exp(-gains * dt)  # one pole, or (m,) per column
-        p_all = np.concatenate([state.carry["p"][None], p])
-        u_all = np.concatenate([state.carry["u"][None], u])
-        drive = np.diff(p_all, axis=0)
+        # the previous chunk's last p and u in front, without concatenating: the same operations
+        drive = np.empty_like(p)
+        np.subtract(p[:1], state.carry["p"][None], out=drive[:1])
+        np.subtract(p[1:], p[:-1], out=drive[1:])
         drive /= dt
-        drive -= 0.5 * (u_all[1:] + u_all[:-1])
+        mean_u = np.empty_like(u)
+        np.add(u[:1], state.carry["u"][None], out=mean_u[:1])
+        np.add(u[1:], u[:-1], out=mean_u[1:])
+        mean_u *= 0.5
+        drive -= mean_u
+        del mean_u
         r = _filter_per_gain(drive, gains, dt)
-        r += np.power(a, np.arange(1, p.shape[0] + 1, dtype=np.float64)[:, None]) * state.carry["r"]
+        # a^(k+1) r_prev, over the samples until a^(k+1) is exactly 0 (beyond, it adds nothing;
+        # a non-finite r_prev reaches every sample, as in the whole-log recursion)
+        n_decay = p.shape[0]
+        slowest = float(np.max(a))
+        if 0.0 < slowest < 1.0 and np.all(np.isfinite(state.carry["r"])):
+            n_decay = min(n_decay, math.ceil(UNDERFLOW_LOG / -math.log(slowest)))
+        r[:n_decay] += np.power(a, np.arange(1, n_decay + 1, dtype=np.float64)[:, None]) * state.carry["r"]
     if p.shape[0]:
         state.carry = {"r": r[-1].copy(), "p": p[-1].copy(), "u": u[-1].copy()}
     return r
 
 
+UNDERFLOW_LOG = 746.0  # -ln of a float64 below the smallest subnormal (4.9e-324 = e^-744.4): a^k is 0 there
 FILTER_SEGMENT = 1 << 16  # samples per pass of first_order_filter (whole blocks)
 
 
