@@ -1,6 +1,6 @@
 """Accuracy and cost of isolation / identification (collide.isolate), printed as tables.
 
-Run: python benchmarks/bench_isolate.py [--seeds N] [--quick]
+Run: python benchmarks/bench_isolate.py [--seeds N] [--quick] [--markdown]
 
 1. ray casting: numpy Möller–Trumbore vs trimesh + embreex (time, agreement).
 2. ideal static cases (mu = tau_ext = J_c^T f exactly): points sampled on each link's mesh.
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -33,8 +34,20 @@ from collide.monitors import MonitorSettings, get_monitor
 from collide.robot import RobotModel, load_robot
 from collide.simulate import ContactSpec, Effects, Scenario, simulate
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mdtable import markdown
+
 DATA = Path(__file__).resolve().parents[2] / "shared" / "datasets" / "franka-tactile"
 K_O = 50.0
+MARKDOWN = False  # --markdown: print the tables as the docs hold them
+
+
+def show(console: Console, table: Table) -> None:
+    """Print a table: rich, or markdown (mdtable) with --markdown."""
+    if MARKDOWN:
+        print(markdown(table) + "\n", flush=True)
+    else:
+        console.print(table)
 
 
 def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -65,7 +78,7 @@ def bench_rays(console: Console, robot: RobotModel) -> None:
         w = min(a.t.shape[1], e.t.shape[1])
         dt = float(np.nanmax(np.abs(a.t[:, :w] - e.t[:, :w]))) if np.isfinite(a.t).any() else 0.0
         table.add_row(str(b), f"{times[0]:.3f}", f"{times[1]:.3f}", str(same), f"{dt:.1e}")
-    console.print(table)
+    show(console, table)
 
 
 def bench_ideal_static(console: Console, robot: RobotModel, count: int) -> None:
@@ -113,7 +126,7 @@ def bench_ideal_static(console: Console, robot: RobotModel, count: int) -> None:
             f"{max(fe):.1e}" if fe else "-",
             f"{np.median(cost) * 1e3:.2f}",
         )
-    console.print(table)
+    show(console, table)
 
 
 def _scenario(link: int, effects: Effects, profile: str) -> Scenario:
@@ -240,8 +253,8 @@ def bench_simulated(console: Console, robot: RobotModel, seeds: int, quick: bool
                 oracle.add_row(eff_name, profile, str(link), *_row(o_errs))
                 if eff_name in ("ideal", "realistic"):
                     pipe.add_row(eff_name, profile, str(link), *_row(p_errs), f"{correct}/{seeds}")
-    console.print(oracle)
-    console.print(pipe)
+    show(console, oracle)
+    show(console, pipe)
 
 
 def franka_tactile(path: Path, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -312,14 +325,17 @@ def bench_real(console: Console, robot: RobotModel) -> None:
             f"{np.median(lower):.1f}" if lower else "-",
             f"{np.median(amb):.0f}" if amb else "-",
         )
-    console.print(table)
+    show(console, table)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=6)
     parser.add_argument("--quick", action="store_true", help="ideal and realistic only")
+    parser.add_argument("--markdown", action="store_true", help="print the tables in markdown (for docs/isolation.md)")
     args = parser.parse_args()
+    global MARKDOWN
+    MARKDOWN = args.markdown
     console = Console(width=200)
     robot = load_robot("panda")
     t0 = time.perf_counter()

@@ -3,6 +3,7 @@
     python benchmarks/doc_tables.py SECTION [SECTION ...]     # print those tables
     python benchmarks/doc_tables.py --list                    # the sections and where they go
     python benchmarks/doc_tables.py --write [SECTION ...]     # rewrite them in place in the docs
+                                                              # (all: also bench_table1.py's)
 
 Every table is deterministic (detections, delays, links, ground truth; no timings), computed from
 the shipped sample logs, the franka-tactile data and fresh simulator runs, through the collide
@@ -388,14 +389,36 @@ SECTIONS: dict[str, tuple[Callable[[], str], str]] = {
 }
 
 
+# other scripts whose table --write regenerates too: the exact command a doc names -> its doc
+SCRIPTS: dict[str, str] = {"bench_table1.py --old-direct": "docs/monitors.md"}
+
+
+def script_table(command: str) -> str:
+    """The first markdown table that `python benchmarks/COMMAND` prints."""
+    script, *args = command.split()
+    print(f"$ python benchmarks/{command}", file=sys.stderr, flush=True)
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / script), *args], check=True, capture_output=True, text=True
+    ).stdout.split("\n")
+    start = next(i for i, x in enumerate(out) if x.startswith("|"))
+    end = next((i for i in range(start, len(out)) if not out[i].startswith("|")), len(out))
+    return "\n".join(out[start:end])
+
+
 def replace_table(text: str, section: str, table: str) -> tuple[str, bool]:
-    """text with the first markdown table after "Made by `... doc_tables.py SECTION`" replaced by table."""
+    """text with the first markdown table after "Made by `python benchmarks/doc_tables.py SECTION`"
+    (or, for a command of SCRIPTS, "Made by `python benchmarks/COMMAND`") replaced by table."""
     lines = text.split("\n")
     done = False
+    marker = f"Made by `python benchmarks/{section}`" if section in SCRIPTS else None
     for i, line in enumerate(lines):
-        m = MADE_BY.search(line)
-        if not m or m.group(1) != section:
-            continue
+        if marker is not None:
+            if marker not in line:
+                continue
+        else:
+            m = MADE_BY.search(line)
+            if not m or m.group(1) != section:
+                continue
         start = next((j for j in range(i + 1, len(lines)) if lines[j].startswith("|")), None)
         if start is None:
             raise SystemExit(f"error: no table after 'Made by ... {section}' (line {i + 1})")
@@ -410,7 +433,7 @@ def replace_table(text: str, section: str, table: str) -> tuple[str, bool]:
 def write(sections: Sequence[str]) -> None:
     """Rewrite the sections' tables in every doc that names them."""
     for name in sections:
-        table = SECTIONS[name][0]()
+        table = script_table(name) if name in SCRIPTS else SECTIONS[name][0]()
         hit = False
         for doc in DOCS:
             text = doc.read_text()
@@ -435,9 +458,11 @@ def main() -> None:
     if args.list or (not args.sections and not args.write):
         for name, (fn, doc) in SECTIONS.items():
             print(f"{name:16s} {doc:24s} {(fn.__doc__ or '').splitlines()[0]}")
+        for command, doc in SCRIPTS.items():
+            print(f"{'(--write)':16s} {doc:24s} the table of `python benchmarks/{command}`")
         return
     if args.write:
-        write(args.sections or list(SECTIONS))
+        write(args.sections or [*SECTIONS, *SCRIPTS])
         return
     for name in args.sections:
         print(SECTIONS[name][0]())
