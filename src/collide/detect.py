@@ -27,12 +27,13 @@ mu_5..7 by 0.5-1 Nm, below the thresholds but far above those joints' noise.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
 
+from collide import spill
 from collide.signals import Contact, GroundTruth, Recording
 
 FloatArray = npt.NDArray[np.float64]
@@ -212,16 +213,27 @@ def auto_thresholds(
     neither set the level nor are tested.
     """
     floor_arr = np.broadcast_to(np.asarray(floor, dtype=np.float64), mu.shape[1:])
-    tested = np.ones(mu.shape[0], dtype=bool)
-    if t_s is not None and settle_s > 0 and np.count_nonzero(t_s >= settle_s) >= 2:
-        tested = t_s >= settle_s
+    n = mu.shape[0]
+    i0 = 0  # the tested samples are i0..N-1 (t_s is a clock: non-decreasing)
+    if t_s is not None and settle_s > 0:
+        first = int(np.searchsorted(t_s, settle_s, side="left"))
+        i0 = first if n - first >= 2 else 0
     center = np.zeros(mu.shape[1:])
     spread = np.zeros(mu.shape[1:])
-    for j in range(mu.shape[1]):  # one column at a time: temporaries of N values, not N x m
-        col = np.array(mu[tested, j], dtype=np.float64)
-        col[~np.isfinite(col)] = np.nan
-        center[j] = np.nan_to_num(np.nanmedian(col)) if np.isfinite(col).any() else 0.0
-        spread[j] = 1.4826 * np.nanmedian(np.abs(col - center[j])) if np.isfinite(col).any() else np.nan
+    for j in range(mu.shape[1]):
+        # one column at a time, given block by block: exact medians without a copy of a long log's column
+        def col(a: int, b: int, j: int = j) -> FloatArray:
+            return np.asarray(mu[i0 + a : i0 + b, j], dtype=np.float64)
+
+        center[j] = np.nan_to_num(spill.nanmedian(col, n - i0))
+        c = center[j]
+
+        def dev(a: int, b: int, col: Callable[[int, int], FloatArray] = col, c: float = c) -> FloatArray:
+            out: FloatArray = np.abs(col(a, b) - c)
+            return out
+
+        mad = spill.nanmedian(dev, n - i0)
+        spread[j] = 1.4826 * mad
     values = sigmas * spread + floor_arr
     floors = " ".join(f"{v:.3g}" for v in floor_arr)
     return Thresholds(

@@ -118,7 +118,11 @@ class Recording:
     @property
     def t_s(self) -> FloatArray:
         """(N,) seconds from the first sample."""
-        t: FloatArray = (self.t_ns - self.t_ns[0]).astype(np.float64) * 1e-9  # int64 difference first: exact
+        from collide import spill
+
+        t0 = self.t_ns[0] if self.t_ns.shape[0] else 0
+        # int64 difference first: exact; block by block (a long log's clock is spilled, collide.spill)
+        t: FloatArray = spill.fill(self.t_ns.shape, lambda a, b: (self.t_ns[a:b] - t0).astype(np.float64) * 1e-9)
         return t
 
     @property

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from collide import spill
 from collide.errors import SignalError
 
 FloatArray = npt.NDArray[np.float64]
@@ -41,8 +42,14 @@ def clean(
         SignalError: more than 1% non-finite rows, or fewer than 2 samples left.
     """
     m = t_ns.shape[0]
+    # block by block first (collide.spill): most logs need no repair, and a long one is not copied
+    bad = sum(int((~np.isfinite(values[a:b]).all(axis=1)).sum()) for a, b in spill.blocks(m))
+    steps = list(spill.blocks(m - 1))
+    n_back = sum(int((np.diff(t_ns[a : b + 1]) < 0).sum()) for a, b in steps)
+    n_dup = sum(int((np.diff(t_ns[a : b + 1]) == 0).sum()) for a, b in steps)
+    if not bad and not n_back and not n_dup and m >= 2:
+        return t_ns, values
     finite = np.isfinite(values).all(axis=1)
-    bad = int(m - finite.sum())
     if bad:
         if bad > max(1, int(NONFINITE_DROP_FRACTION * m)):
             raise SignalError(
@@ -85,15 +92,21 @@ def clean(
 
 def gap_warnings(signal: str, source: str, t_ns: IntArray, t0_ns: int) -> list[str]:
     """Warn about gaps longer than GAP_PERIODS periods of the signal's own (median) spacing."""
-    d = np.diff(t_ns)
-    period = float(np.median(d))
-    big = np.flatnonzero(d > GAP_PERIODS * period)
-    if big.size == 0:
+    period = spill.median_diff(t_ns)
+    n_big, worst, longest = 0, -1, 0
+    for a, b in spill.blocks(t_ns.shape[0] - 1):  # block by block: no (M - 1,) differences
+        d = np.diff(t_ns[a : b + 1])
+        big = np.flatnonzero(d > GAP_PERIODS * period)
+        if big.size:
+            n_big += int(big.size)
+            j = int(big[np.argmax(d[big])])
+            if worst < 0 or int(d[j]) > longest:  # the first of the longest, as np.argmax
+                worst, longest = a + j, int(d[j])
+    if n_big == 0:
         return []
-    worst = int(big[np.argmax(d[big])])
     return [
-        f"signal '{signal}' ({source}): {big.size} gaps longer than {GAP_PERIODS:g} periods "
-        f"({period * 1e-6:.3g} ms), the longest {d[worst] * 1e-9:.3g} s at t={(t_ns[worst] - t0_ns) * 1e-9:.3f} s; "
+        f"signal '{signal}' ({source}): {n_big} gaps longer than {GAP_PERIODS:g} periods "
+        f"({period * 1e-6:.3g} ms), the longest {longest * 1e-9:.3g} s at t={(t_ns[worst] - t0_ns) * 1e-9:.3f} s; "
         "values across gaps are linearly interpolated"
     ]
 
@@ -111,7 +124,7 @@ def uniform_clock(file: str, primary_t: IntArray, spans: list[tuple[str, int, in
             raise SignalError(f"rate {rate_hz} Hz is not positive; pass --rate with a positive value")
         dt = 1e9 / rate_hz
     else:
-        dt = float(np.median(np.diff(primary_t)))
+        dt = spill.median_diff(primary_t)
     start = max(s for _, s, _ in spans)
     end = min(e for _, _, e in spans)
     if end <= start:
@@ -121,8 +134,8 @@ def uniform_clock(file: str, primary_t: IntArray, spans: list[tuple[str, int, in
     k0 = int(np.ceil((start - p0) / dt - 1e-9))
     k1 = int(np.floor((end - p0) / dt + 1e-9))
     # A corrupt stamp or a long pause would make the clock mostly invented samples: refuse.
-    native = float(np.median(np.diff(primary_t)))
-    held = int(((primary_t >= start) & (primary_t <= end)).sum())
+    native = spill.median_diff(primary_t)
+    held = int(np.searchsorted(primary_t, end, side="right") - np.searchsorted(primary_t, start, side="left"))
     expected = (end - start) / native + 1
     if held < 0.25 * expected or (k1 - k0) > 500_000_000:
         raise SignalError(
@@ -135,8 +148,12 @@ def uniform_clock(file: str, primary_t: IntArray, spans: list[tuple[str, int, in
             f"{file}: the bound signals overlap for {(end - start) * 1e-9:.4f} s, less than two samples; "
             "bind topics recorded together"
         )
-    t = p0 + np.round(np.arange(k0, k1 + 1, dtype=np.float64) * dt).astype(np.int64)
-    t = np.clip(t, start, end)
+
+    def ticks(a: int, b: int) -> IntArray:
+        k = np.arange(k0 + a, k0 + b, dtype=np.float64)  # integers: the same values as one arange
+        return np.clip(p0 + np.round(k * dt).astype(np.int64), start, end)
+
+    t: IntArray = spill.fill((k1 - k0 + 1,), ticks, np.int64)
     return t
 
 
@@ -145,18 +162,26 @@ def interpolate(t_src: IntArray, v_src: FloatArray, t_dst: IntArray, hold: bool 
 
     t_src: (M,) strictly increasing; v_src: (M, k); t_dst: (N,) within [t_src[0], t_src[-1]].
     """
-    if t_src.shape == t_dst.shape and np.array_equal(t_src, t_dst):
+    n = t_dst.shape[0]
+    if t_src.shape == t_dst.shape and all(np.array_equal(t_src[a:b], t_dst[a:b]) for a, b in spill.blocks(n)):
         # the clock is this signal's own stamps: the values as they are (no copy when they are
         # already contiguous float64: a copy of every signal was a third of the read's peak memory)
         same: FloatArray = np.ascontiguousarray(v_src, dtype=np.float64)
         return same
-    if hold:
-        idx = np.searchsorted(t_src, t_dst, side="right") - 1
-        return v_src[np.clip(idx, 0, len(t_src) - 1)].astype(np.float64, copy=True)
-    # float64 seconds relative to the first stamp keep ns resolution for logs up to days.
-    x = (t_src - t_src[0]).astype(np.float64)
-    xd = (t_dst - t_src[0]).astype(np.float64)
-    out = np.empty((t_dst.shape[0], v_src.shape[1]), dtype=np.float64)
-    for j in range(v_src.shape[1]):
-        out[:, j] = np.interp(xd, x, v_src[:, j])
+    out: FloatArray = spill.empty((n, v_src.shape[1]))
+    for a, b in spill.blocks(n):  # block by block over the source samples around each block
+        td = t_dst[a:b]
+        lo = max(0, int(np.searchsorted(t_src, td[0], side="right")) - 1)
+        hi = min(t_src.shape[0], int(np.searchsorted(t_src, td[-1], side="right")) + 1)
+        ts, vs = t_src[lo:hi], v_src[lo:hi]
+        if hold:
+            idx = np.searchsorted(ts, td, side="right") - 1
+            out[a:b] = vs[np.clip(idx, 0, len(ts) - 1)]
+            continue
+        # float64 seconds relative to the first stamp keep ns resolution for logs up to days; np.interp
+        # uses the two samples around each point only, which the block's source range holds
+        x = (ts - t_src[0]).astype(np.float64)
+        xd = (td - t_src[0]).astype(np.float64)
+        for j in range(v_src.shape[1]):
+            out[a:b, j] = np.interp(xd, x, vs[:, j])
     return out

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from collide import spill
 from collide.errors import ConfigError, JointMismatchError, SignalError
 from collide.io import align
 from collide.io.messages import Series
@@ -137,7 +138,9 @@ def assemble(
     raw = rename_joints(file, raw, joint_names, log_joint_names, warnings)
     # a torque read-out that is zero in every sample (fake hardware, a driver without torque sensing)
     # would read as a collision-free 0 Nm log, or as collisions of g(q): it is dropped, with a warning
-    zero = {s: raw[s].path for s in ZERO_CHECKED if s in raw and raw[s].values.size and not raw[s].values.any()}
+    zero = {
+        s: raw[s].path for s in ZERO_CHECKED if s in raw and raw[s].values.size and not spill.any_nonzero(raw[s].values)
+    }
     for s, path in zero.items():
         warnings.append(
             f"signal '{s}' ({path}) is zero in every sample (fake hardware, or a driver without a torque "
@@ -187,7 +190,7 @@ def assemble(
             f"the log runs at {rate:.3g} Hz (below {SLOW_RATE_HZ:g} Hz): detection delays cannot be judged from it"
         )
     for s in order:
-        peak = float(np.max(np.abs(signals[s]))) if signals[s].size else 0.0
+        peak = spill.abs_max(signals[s]) if signals[s].size else 0.0
         if peak > MAX_MAGNITUDE:  # finite, but the dynamics would overflow to NaN residuals
             raise SignalError(
                 f"{file}: signal '{s}' ({raw[s].path}) holds values up to {peak:.3g}, not a physical value "
@@ -241,7 +244,7 @@ def in_joint_order(file: str, signal: str, s: Series, target: tuple[str, ...] | 
         idx = [s.names.index(j) for j in target]
         if idx == list(range(v.shape[1])):
             return v
-        return v[:, idx]
+        return spill.fill((v.shape[0], len(idx)), lambda a, b: v[a:b][:, idx])
     if n is not None and v.shape[1] != n:
         names = f" {list(target)}" if target else ""
         if s.topic == "table":  # a table binding names columns (paths.parse_columns), not a message path
@@ -267,18 +270,25 @@ def degrees_warnings(rec_signals: Mapping[str, np.ndarray], limits: JointLimits 
         v = rec_signals.get(name)
         if v is None or v.shape[1] != lower.shape[0]:
             continue
-        over = (v < lower - 0.5) | (v > upper + 0.5)
-        if not over.any():
+        # block by block (collide.spill): which joints are over, whether all of it reads as degrees, max |v|
+        over_any = np.zeros(lower.shape[0], dtype=bool)
+        looks_deg = True
+        peak = 0.0
+        for a, b in spill.blocks(v.shape[0]):
+            part = v[a:b]
+            over_any |= ((part < lower - 0.5) | (part > upper + 0.5)).any(axis=0)
+            rad = np.deg2rad(part)
+            looks_deg = looks_deg and bool(((rad >= lower - 0.05) & (rad <= upper + 0.05)).all())
+            peak = max(peak, float(np.abs(part).max()))
+        if not over_any.any():
             continue
-        joints = [int(j) + 1 for j in np.flatnonzero(over.any(axis=0))]
-        rad = np.deg2rad(v)
-        looks_deg = bool(((rad >= lower - 0.05) & (rad <= upper + 0.05)).all())
+        joints = [int(j) + 1 for j in np.flatnonzero(over_any)]
         hint = (
             "they look like degrees: convert the log to radians" if looks_deg else "check the units and the joint order"
         )
         out.append(
             f"signal '{name}' exceeds the joint limits by more than 0.5 rad on joints {joints} "
-            f"(max |{name}| = {np.abs(v).max():.3g}); {hint}"
+            f"(max |{name}| = {peak:.3g}); {hint}"
         )
     return out
 

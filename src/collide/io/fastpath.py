@@ -166,10 +166,64 @@ class ChannelScan:
     standard: bool | None = None  # the standard JointState definition (see _agrees)
     agreed: set[tuple[Any, bytes]] = field(default_factory=set)  # layouts the exact decoder confirmed
     last: Template | None = field(default=None, repr=False)  # the template the previous chunk used
+    store: _Store | None = field(default=None, repr=False)  # blocks spilled to temporary files (scan(spill=True))
+    unspilled: bool = False  # a block of another layout came: the blocks stay in memory from then on
 
     @property
     def is_joint_state_cdr(self) -> bool:
         return self.schema_name == JOINT_STATE and self.encoding == "cdr" and self.schema_encoding == "ros2msg"
+
+
+class _Store:
+    """One channel's template blocks of one layout (joint names, array widths), appended chunk by
+    chunk to temporary files (collide.spill), in file order: a long log's messages never sit in
+    anonymous memory all at once."""
+
+    def __init__(self, names: tuple[str, ...], widths: tuple[int, ...]) -> None:
+        from collide import spill
+
+        self.names, self.widths = names, widths
+        self.keys = spill.Appender((), np.int64)
+        self.log_t = spill.Appender((), np.int64)
+        self.stamp = spill.Appender((), np.int64)
+        self.arrays = [spill.Appender((w,), np.float64) for w in widths]
+
+    def add(self, blocks: list[Block]) -> None:
+        keys = np.concatenate([b.keys for b in blocks])
+        order = None if bool((np.diff(keys) > 0).all()) else np.argsort(keys, kind="stable")
+
+        def put(app: Any, parts: list[npt.NDArray[Any]]) -> None:
+            a = np.concatenate(parts)
+            app.append(a if order is None else a[order])
+
+        put(self.keys, [keys])
+        put(self.log_t, [b.log_t for b in blocks])
+        put(self.stamp, [b.stamp for b in blocks])
+        for j, app in enumerate(self.arrays):
+            put(app, [b.arrays[j] for b in blocks])
+
+    def block(self) -> Block:
+        return Block(
+            self.keys.array(), self.log_t.array(), self.stamp.array(), self.names, tuple(a.array() for a in self.arrays)
+        )
+
+
+def _layout(b: Block) -> tuple[tuple[str, ...], tuple[int, ...]]:
+    return b.names, tuple(a.shape[1] for a in b.arrays)
+
+
+def _spill_blocks(ch: ChannelScan) -> None:
+    """Move the channel's blocks of its first layout to its store (see _Store)."""
+    if not ch.blocks or ch.unspilled:
+        return
+    names, widths = _layout(ch.blocks[0])
+    if ch.store is None:
+        ch.store = _Store(names, widths)
+    if any(_layout(b) != (ch.store.names, ch.store.widths) for b in ch.blocks):
+        ch.unspilled = True  # another layout: the reader falls back to the exact path, which merges by key
+        return
+    ch.store.add(ch.blocks)
+    ch.blocks = []
 
 
 @dataclass
@@ -496,8 +550,9 @@ def _mcap_parse(op: int, buf: Any, p: int, end: int) -> None:
 
 
 class _Scanner:
-    def __init__(self, keep: Callable[[str, str, str], bool]) -> None:
+    def __init__(self, keep: Callable[[str, str, str], bool], spill: bool = False) -> None:
         self.keep = keep
+        self.spill = spill  # move each chunk's blocks to temporary files once it is parsed
         self.schemas: dict[int, tuple[str, str, bytes]] = {}
         self.channels: dict[int, ChannelScan] = {}
         self.metadata: dict[str, dict[str, str]] = {}
@@ -574,6 +629,9 @@ class _Scanner:
             packed = ahead.result() if ahead is not None else _inflate(*_chunk_body(body))
             self._prefetch(buf, end)  # the next chunk decompresses while this one is parsed
             self.records(packed, 0, len(packed), in_chunk=True)
+            if self.spill:
+                for ch in self.channels.values():
+                    _spill_blocks(ch)
         elif op == OP_METADATA:
             name, q = _str(body, 0)
             m, q = _map(body, q)
@@ -825,8 +883,11 @@ def _gather(arr: U8, items: list[Run], size: int) -> tuple[npt.NDArray[np.int64]
     return (offs[0] if len(offs) == 1 else np.concatenate(offs)), pieces
 
 
-def scan(path: str, keep: Callable[[str, str, str], bool]) -> FastScan:
+def scan(path: str, keep: Callable[[str, str, str], bool], spill: bool = False) -> FastScan:
     """Scan an MCAP file, keeping messages of channels where keep(topic, type, encoding).
+
+    spill: the JointState blocks go to temporary files chunk by chunk (collide.spill), each
+    channel's one Block of memory-mapped arrays in file order (then blocks of other layouts).
 
     Raises:
         Fallback: the exact reader should do it (damaged file, unusual records).
@@ -840,7 +901,7 @@ def scan(path: str, keep: Callable[[str, str, str], bool]) -> FastScan:
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:  # read-only mapping
             buf = memoryview(mm)
             failed = ""
-            sc = _Scanner(keep)
+            sc = _Scanner(keep, spill)
             try:
                 if buf[:8] != MAGIC:
                     raise Fallback("no magic")
@@ -859,4 +920,8 @@ def scan(path: str, keep: Callable[[str, str, str], bool]) -> FastScan:
             buf.release()  # out of the handler: the traceback, whose frames hold views of the mapping, is gone
     if failed:
         raise Fallback(failed)
+    for ch in sc.channels.values():
+        if ch.store is not None:
+            ch.blocks.insert(0, ch.store.block())
+            ch.store = None
     return FastScan(sc.channels, sc.metadata, sc.stats)

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from collide import spill
 from collide.errors import LogReadError
 from collide.io import fastpath
 from collide.io.damage import mcap_errors
@@ -74,6 +75,11 @@ def give_back_memory() -> None:
 _TRIM: Any = None  # malloc_trim, False where there is none, None before the first call
 
 
+def _joined(parts: list[npt.NDArray[Any]]) -> npt.NDArray[Any]:
+    """The parts as one array: the part itself when there is one (a spilled block is not copied)."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
 class McapSource:
     """A log in one MCAP file, opened read-only."""
 
@@ -112,7 +118,8 @@ class McapSource:
         keep = self._keep(want)
         if fastpath.ENABLED:
             try:
-                fs = fastpath.scan(self.path, keep)
+                # a log larger than one spilled array: its messages go to temporary files chunk by chunk
+                fs = fastpath.scan(self.path, keep, spill=self._size > spill.SPILL_BYTES)
             except fastpath.Fallback as err:  # anything the scanner does not handle: the exact pass decides
                 FALLBACKS[str(err)] += 1
                 self.read_path = f"MCAP exact reader (the fast path fell back: {err})"
@@ -330,22 +337,31 @@ class McapSource:
                     times.append(np.array([s], dtype=np.int64))
                     for f, x in zip(FIELDS, rows):
                         cols[f].append(x[None, :])
-        key_all = np.concatenate(keys)
+        key_all = _joined(keys)
         # file order: blocks come per template, so sort by key unless they already are in order
-        order = None if bool((np.diff(key_all) > 0).all()) else np.argsort(key_all, kind="stable")
-        t_all = np.concatenate(times)
+        in_order = all(bool((np.diff(key_all[a : b + 1]) > 0).all()) for a, b in spill.blocks(key_all.size - 1))
+        order = None if in_order else np.argsort(key_all, kind="stable")
+        t_all = _joined(times)
         if order is not None:
             t_all = t_all[order]
         names = sig[0] if sig[0] else None
         out = []
         for p in paths:
-            v = np.concatenate(cols[p.fields[0]])
+            v = _joined(cols[p.fields[0]])
             if order is not None:
                 v = v[order]
             try:
-                v, nm = select_columns(p, v, names)
+                sel, nm = select_columns(p, v[:1], names)
             except IndexError:
                 return None  # the exact path words the error
+            if p.index is not None or p.negate:  # block by block: a long log's copy is spilled
+
+                def part(
+                    a: int, b: int, p: MessagePath = p, src: npt.NDArray[np.float64] = v
+                ) -> npt.NDArray[np.float64]:
+                    return select_columns(p, src[a:b], names)[0]
+
+                v = spill.fill((v.shape[0], sel.shape[1]), part)
             out.append(Series(p.text, topic, t_all, np.ascontiguousarray(v), nm))
         # the series hold the topic's values now: let its blocks go (they were a third of a read's
         # peak memory); a later read of the topic scans the file again (_ensure: keep is False)

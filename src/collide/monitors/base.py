@@ -177,13 +177,12 @@ def series_buffer(n: int, m: int) -> FloatArray:
     """An (n, m) float64 array to fill: in memory, or above SPILL_BYTES a memory-mapped temporary
     file (its pages are file-backed, written back under memory pressure; the file is unlinked at
     once and goes with the array)."""
-    if n * m * 8 <= SPILL_BYTES:
-        return np.empty((n, m))
-    import tempfile
+    from collide import spill
 
-    with tempfile.TemporaryFile(prefix="collide-series-") as f:
-        f.truncate(n * m * 8)
-        return np.memmap(f, dtype=np.float64, mode="w+", shape=(n, m))
+    if n * m * 8 <= min(SPILL_BYTES, spill.SPILL_BYTES):
+        return np.empty((n, m))
+    out: FloatArray = spill.empty((n, m))
+    return out
 
 
 def chunk_of(rec: Recording, i0: int, i1: int) -> Recording:

@@ -1,0 +1,208 @@
+"""Per-sample arrays of long logs in memory-mapped temporary files, and blockwise operations on them.
+
+A log of hours holds GBs of samples. Arrays larger than SPILL_BYTES live in an unlinked
+temporary file mapped into memory (np.memmap): their pages are file pages (RssFile, written
+back under memory pressure), not anonymous memory (RssAnon), so the peak anonymous memory of
+a read and an analysis stays that of one block of samples however long the log is. The
+operations the readers and the analysis apply to whole series (checks, reductions, medians,
+resampling) run here block by block, BLOCK samples at a time; each gives exactly the value of
+the whole-array numpy call it replaces (the tests compare them bit for bit with spilling forced).
+
+The temporary files go to the standard temporary folder (TMPDIR), which must hold them: about
+the size of the analysed signals, e.g. 8 GB for a 10-hour 1 kHz log of q, dq and tau_m.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+SPILL_BYTES = 16 << 20  # an array larger than this is memory-mapped from a temporary file
+BLOCK = 1 << 16  # rows per block of a blockwise operation
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def empty(shape: tuple[int, ...], dtype: Any = np.float64) -> npt.NDArray[Any]:
+    """An uninitialised array: in memory, or above SPILL_BYTES in an unlinked temporary file."""
+    dt = np.dtype(dtype)
+    size = int(np.prod(shape)) * dt.itemsize
+    if size <= SPILL_BYTES:
+        return np.empty(shape, dtype=dt)
+    with tempfile.TemporaryFile(prefix="collide-spill-") as f:
+        f.truncate(max(size, 1))
+        mm = np.memmap(f, dtype=dt, mode="w+", shape=shape)
+    out: npt.NDArray[Any] = mm.view(np.ndarray)  # a plain ndarray over the mapping (it keeps the mapping alive)
+    return out
+
+
+class Appender:
+    """Rows appended to an unlinked temporary file; array() maps them as one (n, *row) array."""
+
+    def __init__(self, row: tuple[int, ...], dtype: Any) -> None:
+        self.row = row
+        self.dtype = np.dtype(dtype)
+        self.n = 0
+        self._f: Any = tempfile.TemporaryFile(prefix="collide-spill-")  # noqa: SIM115 - open until array()
+
+    def append(self, a: npt.NDArray[Any]) -> None:
+        self._f.write(np.ascontiguousarray(a, dtype=self.dtype).tobytes())
+        self.n += int(a.shape[0])
+
+    def array(self) -> npt.NDArray[Any]:
+        """The rows appended so far (the file is closed: append no more)."""
+        self._f.flush()
+        try:
+            if self.n * int(np.prod(self.row)) == 0:
+                return np.zeros((self.n, *self.row), dtype=self.dtype)
+            mm = np.memmap(self._f, dtype=self.dtype, mode="r+", shape=(self.n, *self.row))
+            out: npt.NDArray[Any] = mm.view(np.ndarray)
+            return out
+        finally:
+            self._f.close()
+
+
+def is_spilled(a: npt.NDArray[Any]) -> bool:
+    """Does a (or the array it views) live in a memory-mapped file?"""
+    base: Any = a
+    while base is not None:
+        if isinstance(base, (np.memmap, memoryview)) or type(base).__name__ == "mmap":
+            return True
+        base = getattr(base, "base", None)
+    return False
+
+
+def blocks(n: int, size: int = 0) -> Iterator[tuple[int, int]]:
+    """(a, b) ranges covering 0..n-1 in blocks of size (BLOCK by default) rows."""
+    step = size or BLOCK
+    for a in range(0, n, step):
+        yield a, min(n, a + step)
+
+
+def fill(
+    shape: tuple[int, ...], fn: Callable[[int, int], npt.NDArray[Any]], dtype: Any = np.float64
+) -> npt.NDArray[Any]:
+    """An array of shape whose rows a..b-1 are fn(a, b), computed block by block (spilled when large)."""
+    out = empty(shape, dtype)
+    for a, b in blocks(shape[0]):
+        out[a:b] = fn(a, b)
+    return out
+
+
+def copy(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
+    """A contiguous copy of a, block by block (spilled when large)."""
+    return fill(a.shape, lambda i, j: a[i:j], a.dtype)
+
+
+def any_nonzero(a: npt.NDArray[Any]) -> bool:
+    """a.any(), block by block."""
+    return any(bool(a[i:j].any()) for i, j in blocks(a.shape[0]))
+
+
+def abs_max(a: npt.NDArray[Any]) -> float:
+    """float(np.max(np.abs(a))) of a non-empty array, block by block."""
+    return max(float(np.max(np.abs(a[i:j]))) for i, j in blocks(a.shape[0]))
+
+
+def diff_counts(t: npt.NDArray[np.int64], limit: int = 1 << 20) -> dict[int, int] | None:
+    """{spacing: count} of np.diff(t), block by block; None past limit distinct spacings."""
+    counts: dict[int, int] = {}
+    n = t.shape[0]
+    for a, b in blocks(n - 1):
+        vals, cnt = np.unique(np.diff(t[a : b + 1]), return_counts=True)
+        for v, c in zip(vals.tolist(), cnt.tolist()):
+            counts[v] = counts.get(v, 0) + c
+        if len(counts) > limit:
+            return None
+    return counts
+
+
+def median_diff(t: npt.NDArray[np.int64]) -> float:
+    """float(np.median(np.diff(t))) of (M >= 2,) int64 stamps, without the (M - 1,) differences."""
+    counts = diff_counts(t) if t.shape[0] > BLOCK else None
+    if counts is None:
+        return float(np.median(np.diff(t)))
+    keys = sorted(counts)
+    total = t.shape[0] - 1
+    want = [(total - 1) // 2, total // 2]  # the middle one, or the middle two of an even count
+    got: list[int] = []
+    seen = 0
+    for k in keys:
+        seen += counts[k]
+        while len(got) < len(want) and want[len(got)] < seen:
+            got.append(k)
+    # np.median: the middle element, or the mean of the two middle ones (np.mean, float64)
+    return float(np.mean(np.array(got[:1] if total % 2 else got, dtype=np.int64)))
+
+
+def _keys(v: FloatArray) -> npt.NDArray[np.uint64]:
+    """Unsigned keys that sort as the float64 values (finite values only)."""
+    u = np.ascontiguousarray(v, dtype=np.float64).view(np.uint64)
+    neg = (u >> np.uint64(63)).astype(bool)
+    return np.where(neg, ~u, u | np.uint64(1 << 63))
+
+
+def _value(key: int) -> float:
+    k = np.uint64(key)
+    u = k & ~np.uint64(1 << 63) if k >> np.uint64(63) else ~k
+    return float(np.array([u], dtype=np.uint64).view(np.float64)[0])
+
+
+def nanmedian(get: Callable[[int, int], FloatArray], n: int) -> float:
+    """np.nanmedian of a column of n values (non-finite ones left out), given block by block.
+
+    get(a, b) returns values a..b-1 as float64. The exact order statistics come from a radix
+    selection on the values' bits (4 passes of 16 bits over the blocks), so no copy of the
+    column is made; the result is bit for bit np.nanmedian's (the middle value, or np.mean of the
+    two middle ones). NaN when no value is finite.
+    """
+    if n <= 4 * BLOCK:
+        col = np.array(get(0, n), dtype=np.float64)
+        col[~np.isfinite(col)] = np.nan
+        return float(np.nanmedian(col)) if np.isfinite(col).any() else float("nan")
+    total = sum(int(np.isfinite(get(a, b)).sum()) for a, b in blocks(n))
+    if total == 0:
+        return float("nan")
+    ranks = [(total - 1) // 2] if total % 2 else [total // 2 - 1, total // 2]
+    vals = [_select(get, n, r) for r in ranks]
+    return float(np.mean(np.array(vals, dtype=np.float64)))
+
+
+def _select(get: Callable[[int, int], FloatArray], n: int, rank: int) -> float:
+    """The rank-th smallest (0-based) finite value, by 16-bit radix passes."""
+    prefix, shift = 0, 64
+    for _ in range(4):
+        shift -= 16
+        hist = np.zeros(1 << 16, dtype=np.int64)
+        for a, b in blocks(n):
+            v = get(a, b)
+            k = _keys(v[np.isfinite(v)])
+            if shift < 48:
+                k = k[(k >> np.uint64(shift + 16)) == np.uint64(prefix)]
+            hist += np.bincount(((k >> np.uint64(shift)) & np.uint64(0xFFFF)).astype(np.intp), minlength=1 << 16)
+        cum = np.cumsum(hist)
+        digit = int(np.searchsorted(cum, rank, side="right"))
+        rank -= int(cum[digit - 1]) if digit else 0
+        prefix = (prefix << 16) | digit
+    return _value(prefix)
+
+
+__all__ = [
+    "BLOCK",
+    "SPILL_BYTES",
+    "Appender",
+    "abs_max",
+    "any_nonzero",
+    "blocks",
+    "copy",
+    "diff_counts",
+    "empty",
+    "fill",
+    "is_spilled",
+    "median_diff",
+    "nanmedian",
+]

@@ -1,0 +1,144 @@
+"""Long logs: the read and the analysis with every per-sample array spilled to memory-mapped files
+and processed in small blocks (collide.spill) equal the in-memory run bit for bit."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from collide import spill
+from collide.cli import app
+from collide.io import align, fastpath, read_log
+from collide.sim.scenario import ContactSpec
+from collide.simulate import PRESETS, simulate, write_log
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
+TIMING = ("compute_s", "seconds", "read_s", "elapsed_s")
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A rigid log and a flexible one, 1 s at 500 Hz, a 40 N hit on link 4 at 0.4-0.44 s."""
+    d = tmp_path_factory.mktemp("spill")
+    hit = ContactSpec(link=4, peak_force_n=40.0, t_start_s=0.4, duration_s=0.04, profile="half-sine")
+    out = {}
+    for name, preset in (("rigid", "link4-impact"), ("flexible", "flexible-ideal")):
+        sc = replace(PRESETS[preset], duration_s=1.0, rate_hz=500.0, contacts=(hit,))
+        out[name] = write_log(simulate(sc), d / f"{name}.mcap")
+    return out
+
+
+@pytest.fixture
+def spilled(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every array spills, and blocks are 37 samples (boundaries everywhere, also inside the hit)."""
+    monkeypatch.setattr(spill, "SPILL_BYTES", 0)
+    monkeypatch.setattr(spill, "BLOCK", 37)
+
+
+def _analyze_json(log: Path, out: Path, *extra: str) -> dict:
+    r = CliRunner().invoke(app, ["analyze", str(log), "--json", str(out), *extra], catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    doc = json.loads(out.read_text())
+    _drop_timing(doc)
+    return doc
+
+
+def _drop_timing(doc: object) -> None:
+    if isinstance(doc, dict):
+        for k in TIMING:
+            doc.pop(k, None)
+        for v in doc.values():
+            _drop_timing(v)
+    elif isinstance(doc, list):
+        for v in doc:
+            _drop_timing(v)
+
+
+@pytest.mark.parametrize("log", ["rigid", "flexible"])
+def test_spilled_read_is_the_in_memory_read_bit_for_bit(logs: dict[str, Path], log: str, spilled: None) -> None:
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(spill, "SPILL_BYTES", 16 << 20)
+        m.setattr(spill, "BLOCK", 1 << 16)
+        whole = read_log(logs[log])
+    rec = read_log(logs[log])
+    assert rec.meta["read_path"] == whole.meta["read_path"] == "MCAP fast path"
+    assert rec.signals.keys() == whole.signals.keys() and len(rec.signals) >= 3
+    assert np.array_equal(rec.t_ns, whole.t_ns) and spill.is_spilled(rec.t_ns)
+    for name, v in whole.signals.items():
+        assert spill.is_spilled(rec[name]), name  # in a mapped file, not in anonymous memory
+        assert rec[name].tobytes() == v.tobytes(), name
+    assert rec.ground_truth is not None and whole.ground_truth is not None
+    assert rec.ground_truth.tau_ext.tobytes() == whole.ground_truth.tau_ext.tobytes()
+    assert rec.ground_truth.contacts == whole.ground_truth.contacts
+    assert rec.warnings == whole.warnings and np.array_equal(rec.t_s, whole.t_s)
+
+
+@pytest.mark.parametrize("log", ["rigid", "flexible"])
+def test_spilled_analysis_json_is_the_in_memory_one(logs: dict[str, Path], log: str, tmp_path: Path) -> None:
+    whole = _analyze_json(logs[log], tmp_path / "whole.json")
+    events = [e for m in whole["monitors"] for e in m["events"]]
+    assert any(e["link_index"] == 4 and e["isolation"]["series"] for e in events)  # isolated on link 4, its estimates
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(spill, "SPILL_BYTES", 0)
+        m.setattr(spill, "BLOCK", 37)  # 0.074 s: the hit at 0.4 s crosses blocks 10/11
+        assert spill.is_spilled(read_log(logs[log]).signals["q"])
+        got = _analyze_json(logs[log], tmp_path / "spilled.json")
+    assert got == whole
+
+
+def test_sample_log_json_identical_with_spilling(tmp_path: Path) -> None:
+    logs = sorted(SAMPLES.glob("*.mcap"))[:2]
+    assert logs
+    for log in logs:
+        whole = _analyze_json(log, tmp_path / "w.json")
+        with pytest.MonkeyPatch.context() as m:
+            m.setattr(spill, "SPILL_BYTES", 0)
+            m.setattr(spill, "BLOCK", 1000)
+            assert _analyze_json(log, tmp_path / "s.json") == whole
+
+
+def test_exact_median_by_radix_selection_is_numpys() -> None:
+    rng = np.random.default_rng(3)
+    for n in (1000, 1001):
+        x = rng.normal(size=n)
+        x[::97] = np.nan
+        x[5], x[6], x[7], x[8] = np.inf, -np.inf, -0.0, 0.0
+        col = x.copy()
+        col[~np.isfinite(col)] = np.nan
+        with pytest.MonkeyPatch.context() as m:
+            m.setattr(spill, "BLOCK", 10)  # 4 * BLOCK < n: the radix selection, not numpy
+            assert spill.nanmedian(lambda a, b, x=x: x[a:b], n) == float(np.nanmedian(col))
+            q = np.round(x * 2)  # many equal values
+            cq = q.copy()
+            cq[~np.isfinite(cq)] = np.nan
+            assert spill.nanmedian(lambda a, b, q=q: q[a:b], n) == float(np.nanmedian(cq))
+            t = np.cumsum(rng.integers(990, 1010, size=n)).astype(np.int64)
+            assert spill.median_diff(t) == float(np.median(np.diff(t)))
+    assert np.isnan(spill.nanmedian(lambda a, b: np.full(b - a, np.nan), 5000))
+
+
+def test_blockwise_interpolation_is_np_interp(spilled: None) -> None:
+    rng = np.random.default_rng(4)
+    t_src = np.cumsum(rng.integers(1, 2000, size=400)).astype(np.int64)
+    v = rng.normal(size=(400, 3))
+    t_dst = np.linspace(t_src[0], t_src[-1], 1000).astype(np.int64)
+    got = align.interpolate(t_src, v, t_dst)
+    x, xd = (t_src - t_src[0]).astype(np.float64), (t_dst - t_src[0]).astype(np.float64)
+    want = np.stack([np.interp(xd, x, v[:, j]) for j in range(3)], axis=1)
+    assert got.tobytes() == want.tobytes() and spill.is_spilled(got)
+    held = align.interpolate(t_src, v, t_dst, hold=True)
+    idx = np.clip(np.searchsorted(t_src, t_dst, side="right") - 1, 0, 399)
+    assert held.tobytes() == v[idx].tobytes()
+
+
+def test_the_scanner_spills_chunk_by_chunk(logs: dict[str, Path], spilled: None) -> None:
+    fs = fastpath.scan(str(logs["rigid"]), lambda topic, typ, enc: True, spill=True)
+    joints = [c for c in fs.channels.values() if c.topic == "/joint_states"]
+    assert len(joints) == 1 and len(joints[0].blocks) == 1  # one block of mapped arrays, file order
+    (b,) = joints[0].blocks
+    assert spill.is_spilled(b.arrays[0]) and b.keys.shape == (501,) and bool((np.diff(b.keys) > 0).all())
