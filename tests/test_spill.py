@@ -142,3 +142,37 @@ def test_the_scanner_spills_chunk_by_chunk(logs: dict[str, Path], spilled: None)
     assert len(joints) == 1 and len(joints[0].blocks) == 1  # one block of mapped arrays, file order
     (b,) = joints[0].blocks
     assert spill.is_spilled(b.arrays[0]) and b.keys.shape == (501,) and bool((np.diff(b.keys) > 0).all())
+
+
+def test_plot_and_out_mcap_written_block_by_block_are_the_same_files(logs: dict[str, Path], tmp_path: Path) -> None:
+    def outputs(tag: str) -> tuple[bytes, bytes]:
+        png, mcap = tmp_path / f"{tag}.png", tmp_path / f"{tag}.mcap"
+        r = CliRunner().invoke(
+            app, ["analyze", str(logs["rigid"]), "--plot", str(png), "--out-mcap", str(mcap)], catch_exceptions=False
+        )
+        assert r.exit_code == 0, r.output
+        return png.read_bytes(), mcap.read_bytes()
+
+    whole = outputs("whole")
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(spill, "SPILL_BYTES", 0)
+        m.setattr(spill, "BLOCK", 37)  # also the plot's buckets (2 samples each here) come 18 per block
+        got = outputs("blocks")
+    assert got[1] == whole[1] and len(whole[1]) > 10_000  # --out-mcap: the same bytes
+    assert got[0] == whole[0]
+
+
+def test_envelope_by_blocks_is_the_whole_envelope() -> None:
+    from collide.plot import _envelope
+
+    rng = np.random.default_rng(5)
+    t = np.arange(100_003) * 1e-3
+    y = rng.normal(size=t.size)
+    y[500:510] = np.nan
+    y[77_777] = 40.0  # a one-sample peak survives
+    whole = _envelope(t, y)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(spill, "BLOCK", 1000)
+        parts = _envelope(t, y)
+    assert whole[0].tobytes() == parts[0].tobytes() and whole[1].tobytes() == parts[1].tobytes()
+    assert 40.0 in whole[1] and whole[0].size < 4100

@@ -20,7 +20,7 @@ from collide.detect import (
 )
 from collide.errors import MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
-from collide.monitors.base import CHUNK_SAMPLES, run_monitor
+from collide.monitors.base import CHUNK_SAMPLES, can_stream, run_monitor
 from collide.robot import RobotModel
 from collide.signals import Recording
 from collide.thresholds_file import ThresholdsFile, load_thresholds_file
@@ -51,6 +51,7 @@ class MonitorReport:
     score: Score | None
     seconds: float
     skipped: str | None = None
+    streamed: bool | None = None  # ran in time chunks (True), whole on a log longer than one (False), else None
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,7 @@ class MonitorRun:
     result: MonitorResult | None
     seconds: float = 0.0
     skipped: str | None = None
+    streamed: bool | None = None  # as MonitorReport.streamed
 
 
 def run_monitors(
@@ -109,7 +111,10 @@ def run_monitors(
             continue
         if note:
             result = replace(result, notes=(*result.notes, note))
-        out.append(MonitorRun(name, result, time.perf_counter() - start))
+        streamed = (
+            can_stream(monitor, rec, settings) if chunk_samples is not None and rec.n_samples > chunk_samples else None
+        )
+        out.append(MonitorRun(name, result, time.perf_counter() - start, streamed=streamed))
     rec = raw
     if include_reference and rec.has(REFERENCE):
         note = f"from {rec.sources.get(REFERENCE, 'the log')}"
@@ -242,7 +247,7 @@ def run_analysis(
             if rec.ground_truth is not None
             else None
         )
-        reports.append(MonitorReport(name, result, thresholds, event_reports, score, seconds))
+        reports.append(MonitorReport(name, result, thresholds, event_reports, score, seconds, streamed=run.streamed))
     return Analysis(recording=rec, robot=robot.name, monitors=tuple(reports))
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 from mcap.writer import CompressionType, Writer
 
+from collide import spill
 from collide.analysis import Analysis, MonitorReport
 from collide.errors import ConfigError
 from collide.mcap_internals import ros2_encoder
@@ -200,8 +202,9 @@ def _write(stream: Any, analysis: Analysis, robot: RobotModel, q: FloatArray | N
     t_ns = np.asarray(rec.t_ns, dtype=np.int64)
     n = rec.n_samples
     out = _Out(stream)
-    # per sample k: (channel, payload) written in time order; thresholds at the first and last sample
-    per_sample: list[tuple[int, list[bytes]]] = []
+    # per sample k: (channel, payloads of samples a..b-1) written in time order, block by block (a
+    # long log's payloads never exist all at once); thresholds at the first and last sample
+    per_sample: list[tuple[int, Callable[[int, int], list[bytes]]]] = []
     at: dict[int, list[tuple[int, bytes]]] = {}
     monitors = []
     for m in analysis.monitors:
@@ -213,7 +216,8 @@ def _write(stream: Any, analysis: Analysis, robot: RobotModel, q: FloatArray | N
         names = list(rec.joint_names) if mu.shape[1] == rec.n_joints and m.result.per_joint else (
             [m.name] if mu.shape[1] == 1 else [f"{m.name}_{i + 1}" for i in range(mu.shape[1])])  # fmt: skip
         ch = out.channel(f"{prefix}/residual", JOINT_STATE)
-        per_sample.append((ch, _joint_state_payloads(out.encoder(JOINT_STATE), t_ns, names, mu)))
+        enc = out.encoder(JOINT_STATE)
+        per_sample.append((ch, partial(_residual_payloads, enc, t_ns, names, mu)))
         eps = np.asarray(m.thresholds.values, dtype=np.float64)
         center = np.zeros_like(eps) if m.thresholds.center is None else np.asarray(m.thresholds.center)
         ends = np.array(sorted({0, n - 1}), dtype=np.int64)
@@ -223,12 +227,10 @@ def _write(stream: Any, analysis: Analysis, robot: RobotModel, q: FloatArray | N
                                              np.tile(bound, (ends.size, 1)))  # fmt: skip
             for i, data in zip(ends.tolist(), payloads):
                 at.setdefault(i, []).append((ch, data))
-        inside = np.zeros(n, dtype=bool)
-        for e in m.events:
-            inside[e.event.i_detect : e.event.i_end + 1] = True
+        spans = [(e.event.i_detect, e.event.i_end + 1) for e in m.events]
         ch = out.channel(f"{prefix}/collision", BOOL)
         true, false = out.encoder(BOOL)({"data": True}), out.encoder(BOOL)({"data": False})
-        per_sample.append((ch, [true if x else false for x in inside.tolist()]))
+        per_sample.append((ch, partial(_flags, spans, true, false)))
         if q is None:
             continue
         forces = event_forces(m, robot, q)
@@ -252,15 +254,32 @@ def _write(stream: Any, analysis: Analysis, robot: RobotModel, q: FloatArray | N
         "monitors": json.dumps(monitors),
         "time_source": rec.time_source,
     })  # fmt: skip
-    stamps = t_ns.tolist()
     add = out.w.add_message
-    for k in range(n):
-        t = stamps[k]
-        for ch, payloads in per_sample:
-            add(channel_id=ch, log_time=t, data=payloads[k], publish_time=t)
-        for ch, data in at.get(k, ()):
-            add(channel_id=ch, log_time=t, data=data, publish_time=t)
+    for a, b in spill.blocks(n):
+        stamps = t_ns[a:b].tolist()
+        block = [(ch, payloads(a, b)) for ch, payloads in per_sample]
+        for j, t in enumerate(stamps):
+            for ch, rows in block:
+                add(channel_id=ch, log_time=t, data=rows[j], publish_time=t)
+            for ch, extra in at.get(a + j, ()):
+                add(channel_id=ch, log_time=t, data=extra, publish_time=t)
     out.w.finish()
+
+
+def _residual_payloads(
+    encode: Callable[[Any], bytes], t_ns: npt.NDArray[np.int64], names: Sequence[str], mu: FloatArray, a: int, b: int
+) -> list[bytes]:
+    """The residual's JointState payloads of samples a..b-1."""
+    return _joint_state_payloads(encode, t_ns[a:b], names, mu[a:b])
+
+
+def _flags(spans: Sequence[tuple[int, int]], true: bytes, false: bytes, a: int, b: int) -> list[bytes]:
+    """The collision flag's payloads of samples a..b-1: true inside an event's [i_detect, i_end]."""
+    inside = np.zeros(b - a, dtype=bool)
+    for s, e in spans:
+        if s < b and e > a:
+            inside[max(s, a) - a : min(e, b) - a] = True
+    return [true if x else false for x in inside.tolist()]
 
 
 def write_analysis_mcap(path: str | Path, analysis: Analysis, robot: RobotModel,

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from collide import spill
 from collide.analysis import REFERENCE, Analysis, MonitorReport
 from collide.errors import ConfigError, MonitorError
 from collide.outfile import atomic_output, is_folder, is_special, numbered
@@ -137,13 +138,20 @@ def _envelope(t: FloatArray, y: FloatArray, max_points: int = MAX_POINTS) -> tup
         return t, y
     b = math.ceil(n / (max_points // 2))
     k = n // b
-    head_t, head_y = t[: k * b].reshape(k, b), y[: k * b].reshape(k, b)
-    lo = np.argmin(np.where(np.isnan(head_y), np.inf, head_y), axis=1)
-    hi = np.argmax(np.where(np.isnan(head_y), -np.inf, head_y), axis=1)
-    idx = np.sort(np.stack([lo, hi], axis=1), axis=1)  # (k, 2), time order in each bucket
-    rows = np.arange(k)[:, None]
-    tt = np.concatenate([head_t[rows, idx].ravel(), t[k * b :]])
-    yy = np.concatenate([head_y[rows, idx].ravel(), y[k * b :]])
+    rows_per = max(1, spill.BLOCK // b)  # buckets per block: a long log's series is never copied whole
+    parts_t, parts_y = [], []
+    for r0 in range(0, k, rows_per):
+        r1 = min(k, r0 + rows_per)
+        head_t = np.ascontiguousarray(t[r0 * b : r1 * b]).reshape(r1 - r0, b)
+        head_y = np.ascontiguousarray(y[r0 * b : r1 * b]).reshape(r1 - r0, b)
+        lo = np.argmin(np.where(np.isnan(head_y), np.inf, head_y), axis=1)
+        hi = np.argmax(np.where(np.isnan(head_y), -np.inf, head_y), axis=1)
+        idx = np.sort(np.stack([lo, hi], axis=1), axis=1)  # (rows, 2), time order in each bucket
+        rows = np.arange(r1 - r0)[:, None]
+        parts_t.append(head_t[rows, idx].ravel())
+        parts_y.append(head_y[rows, idx].ravel())
+    tt = np.concatenate([*parts_t, t[k * b :]])
+    yy = np.concatenate([*parts_y, y[k * b :]])
     return tt, yy
 
 
@@ -250,7 +258,12 @@ def analysis_figure(analysis: Analysis, monitor: str | None = None, zoom: bool =
     if focus is not None:
         windows.append(focus[:2])
     for col, (w0, w1) in enumerate(windows):
-        sel = np.flatnonzero((t >= w0) & (t <= w1)) if col else np.arange(t.size)
+        # the samples in [w0, w1] (t is a clock: one slice, views of a long log's series, no copy)
+        sel = (
+            slice(int(np.searchsorted(t, w0, side="left")), int(np.searchsorted(t, w1, side="right")))
+            if col
+            else slice(None)
+        )
         tw = t[sel]
         for i in range(m):
             ax = grid[i, col]

@@ -16,6 +16,7 @@ from rich.progress import (
     TimeElapsedColumn,
 )
 
+from collide import spill
 from collide.analysis import REFERENCE, Analysis
 from collide.batch import (
     AnalysisJob,
@@ -306,12 +307,18 @@ def verbose_details(a: Analysis) -> None:
     detail(f"{rec.path}: {rec.n_samples} samples at {rec.rate_hz:.1f} Hz, {rec.time_source} time")
     if rec.meta.get("read_path"):
         detail(f"  read by: {rec.meta['read_path']}")
+        if rec.n_samples > spill.BLOCK and not str(rec.meta["read_path"]).startswith("MCAP fast path"):
+            detail("  read whole into memory (only the MCAP fast path reads a long log chunk by chunk "
+                   "into temporary files, collide.spill)")  # fmt: skip
     for name, source in rec.sources.items():
         detail(f"  {name} <- {source}")
     for m in a.monitors:
         if m.skipped is not None:
             detail(f"  {m.name}: skipped ({m.skipped})")
             continue
+        if m.streamed is False:
+            detail(f"  {m.name}: ran on the whole log at once (it does not stream in time chunks with these "
+                   "signals and options): its temporaries are the whole log's, in memory")  # fmt: skip
         per_sample = m.seconds / rec.n_samples * 1e6 if rec.n_samples else 0.0
         source = m.thresholds.source if m.thresholds is not None else "none"
         detail(f"  {m.name}: {m.seconds * 1e3:.1f} ms ({per_sample:.2f} us/sample), {len(m.events)} events, "
