@@ -497,11 +497,12 @@ def score_events(
     free_s = None
     if t_s is not None and len(t_s) > 1:
         busy = np.zeros(len(t_s), dtype=bool)
-        for c in contacts:
+        for c in contacts:  # t_s is a clock: the samples in [lo, hi] are one slice (not N per contact)
             lo, hi = window(c)
-            busy |= (t_s >= lo) & (t_s <= hi)
+            busy[_span(t_s, lo, hi)] = True
         if thresholds is not None and thresholds.settle_s > 0:
-            busy |= t_s < thresholds.settle_s  # not tested, so no false event can start there
+            # not tested, so no false event can start there
+            busy[: int(np.searchsorted(t_s, thresholds.settle_s, side="left"))] = True
         free_s = float(np.count_nonzero(~busy)) * float(t_s[-1] - t_s[0]) / (len(t_s) - 1)
     return Score(
         detected=len(detected),
@@ -526,12 +527,23 @@ def _visible_onsets(
     tau = truth.tau_ext
     if tau is None or t_s is None or thresholds is None or thresholds.values.shape != tau.shape[1:]:
         return None
-    over_any = (np.abs(tau) > thresholds.values).any(axis=1)
+    eps = thresholds.values
+
+    def over_in(a: int, b: int) -> npt.NDArray[np.bool_]:
+        return np.asarray((np.abs(tau[a:b]) > eps).any(axis=1))
+
+    over_any = spill.fill((tau.shape[0],), over_in, bool)
     out: list[float | None] = []
-    for c in truth.contacts:
-        over = over_any & (t_s >= c.t_start_s) & (t_s <= c.t_end_s)
-        out.append(float(t_s[np.argmax(over)]) if over.any() else None)
+    for c in truth.contacts:  # the samples of [t_start, t_end]: one slice of the clock t_s
+        span = _span(t_s, c.t_start_s, c.t_end_s)
+        over = over_any[span]
+        out.append(float(t_s[span.start + int(np.argmax(over))]) if over.any() else None)
     return out
+
+
+def _span(t_s: FloatArray, lo: float, hi: float) -> slice:
+    """The samples with lo <= t_s <= hi of a non-decreasing clock t_s, as one slice."""
+    return slice(int(np.searchsorted(t_s, lo, side="left")), int(np.searchsorted(t_s, hi, side="right")))
 
 
 def contact_free_mask(rec: Recording, k_o: float, decay_time_constants: float = 5.0) -> npt.NDArray[np.bool_]:
