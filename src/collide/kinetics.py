@@ -29,7 +29,8 @@ import pinocchio as pin
 
 FloatArray = npt.NDArray[np.float64]
 
-BLOCK = 4096  # samples per pass: the (3, BLOCK) temporaries stay in the CPU caches
+BLOCK = 2048  # samples per pass: the (3, BLOCK) temporaries (48 kB) stay in the CPU caches and below
+# malloc's mmap threshold (at 4096, 96 kB, they were mapped and unmapped again: 2-10x the page faults)
 _REVOLUTE = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2, "JointModelRevoluteUnaligned": -1}
 _PRISMATIC = {"JointModelPX": 0, "JointModelPY": 1, "JointModelPZ": 2, "JointModelPrismaticUnaligned": -1}
 

@@ -281,7 +281,7 @@ class RobotModel:
         """(p, beta): p = M(q) dq (eq. 9) and beta = g - C^T dq (eq. 43), each (N, n).
 
         Revolute and prismatic chains: both exact from one recursive pass (collide.kinetics,
-        ~1.4 us per sample of CPU for the Panda, against ~4.5 for the three RNEA calls below).
+        ~1.5 us per sample of CPU for the Panda, against ~4.5 for the three RNEA calls below).
         Otherwise momentum_and_beta_rnea.
         """
         if kinetics.supported(self.model):
