@@ -127,6 +127,106 @@ def analysis_dict(a: Analysis) -> dict[str, Any]:
     }
 
 
+_INDENT = "  "
+
+
+def _float(x: float) -> str:
+    if x != x:
+        return "NaN"
+    if x in (float("inf"), float("-inf")):
+        return "Infinity" if x > 0 else "-Infinity"
+    return float.__repr__(x)
+
+
+def _string(text: str) -> str:
+    out: str = json.encoder.encode_basestring_ascii(text)
+    return out
+
+
+def _key(k: object) -> str:
+    if isinstance(k, str):
+        return _string(k)
+    if isinstance(k, bool) or k is None:
+        return json.dumps(k).join('""')
+    if isinstance(k, float):
+        return _float(k).join('""')
+    if isinstance(k, int):
+        return int.__repr__(k).join('""')
+    raise TypeError(f"keys must be str, int, float, bool or None, not {type(k).__name__}")
+
+
+def _scalar(o: object) -> str | None:
+    """The JSON text of a str, None, bool, int or float (as json writes it), else None."""
+    if isinstance(o, float):
+        return float.__repr__(o) if o == o and o not in _INFINITIES else _float(o)
+    if isinstance(o, str):
+        return _string(o)
+    if o is None:
+        return "null"
+    if isinstance(o, bool):
+        return "true" if o else "false"
+    if isinstance(o, int):
+        return int.__repr__(o)
+    return None
+
+
+_INFINITIES = (float("inf"), float("-inf"))
+
+
+def _encode(o: object, depth: int, out: list[str]) -> None:
+    """Append o's JSON text as json.dumps(o, indent=2) writes it (its C encoder does not indent)."""
+    text = _scalar(o)
+    if text is not None:
+        out.append(text)
+        return
+    if isinstance(o, dict):
+        if not o:
+            out.append("{}")
+            return
+        inner = "\n" + _INDENT * (depth + 1)
+        sep = "," + inner
+        out.append("{" + inner)
+        first = True
+        for k, v in o.items():
+            if not first:
+                out.append(sep)
+            first = False
+            text = _scalar(v)
+            if text is not None:
+                out.append(_key(k) + ": " + text)
+            else:
+                out.append(_key(k) + ": ")
+                _encode(v, depth + 1, out)
+        out.append("\n" + _INDENT * depth + "}")
+    elif isinstance(o, (list, tuple)):
+        if not o:
+            out.append("[]")
+            return
+        inner = "\n" + _INDENT * (depth + 1)
+        sep = "," + inner
+        out.append("[" + inner)
+        first = True
+        for v in o:
+            if not first:
+                out.append(sep)
+            first = False
+            text = _scalar(v)
+            if text is not None:
+                out.append(text)
+            else:
+                _encode(v, depth + 1, out)
+        out.append("\n" + _INDENT * depth + "]")
+    else:
+        out.append(json.dumps(o))  # raises TypeError for what JSON cannot hold, as json.dumps would
+
+
+def dumps_indented(obj: object) -> str:
+    """json.dumps(obj, indent=2), byte for byte, ~3x faster (json's indented encoder is pure Python)."""
+    out: list[str] = []
+    _encode(obj, 0, out)
+    return "".join(out)
+
+
 def analyses_json(
     analyses: Iterable[Analysis], failed: Sequence[tuple[str, str]] = (), several: bool | None = None
 ) -> str:
@@ -140,9 +240,9 @@ def analyses_json(
     if several is None:
         several = len(docs) + len(failed) != 1
     if not several:
-        return json.dumps(docs[0], indent=2) + "\n"
+        return dumps_indented(docs[0]) + "\n"
     doc = {"logs": docs, "failed": [{"log": log, "error": error} for log, error in failed]}
-    return json.dumps(doc, indent=2) + "\n"
+    return dumps_indented(doc) + "\n"
 
 
 CSV_COLUMNS = (
