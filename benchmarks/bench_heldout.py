@@ -1,6 +1,7 @@
 """Held-out accuracy: simulated logs with the Section VII-B effects, and the four real Franka files.
 
 Run: python benchmarks/bench_heldout.py [--set heldout|tuning] [--monitor momentum] [--quick]
+     python benchmarks/bench_heldout.py --payload-table [--quick]
 
 Simulated part (collide.sim, rigid Panda, analyze's pipeline: collide.analysis.run_analysis with
 no thresholds file, i.e. the automatic rule, as `collide analyze LOG --monitor momentum`):
@@ -17,6 +18,12 @@ no thresholds file, i.e. the automatic rule, as `collide analyze LOG --monitor m
 Real part (../shared/datasets/franka-tactile, skipped when absent): link-momentum, leave-one-log-out
 as calibrate-threshold validates (calibration.holdout: thresholds from the label==0 samples of
 three files, margin 0.3 Nm, bias median, scored on the fourth).
+
+--payload-table (issue 13 item 4, docs/calibration.md): logs with a wrong hand mass (+10 %, +30 %,
++0.5 kg at the hand), the held-out effects otherwise, seeds 2000+ (never tuned on): thresholds
+calibrated on 3 free logs as calibrate-threshold does (momentum, bias median, margin 0.3), without
+and with --payload --static-offset (and with --friction), then scored on 6 contact logs (12
+contacts, links 3-7) and 2 free logs.
 
 Printed: the issue's aims table (detection, isolated link, false events, median delay) and the
 contact point / force direction errors of the settled estimates (link frame, against the truth).
@@ -226,14 +233,118 @@ def _med(x: list[float], scale: float = 1.0, fmt: str = ".0f") -> str:
     return f"{np.median(x) * scale:{fmt}}" if x else "-"
 
 
+VARIANTS = (
+    ("none", False, False),
+    ("--payload --static-offset", True, False),
+    ("--friction", False, True),
+    ("--friction --payload --static-offset", True, True),
+)
+
+
+def calibrated_settings(robot: RobotModel, recs: list, model_error: bool, friction: bool) -> tuple:  # type: ignore[type-arg]
+    """As calibrate-threshold LOGS [--payload --static-offset] [--friction]: (settings, ThresholdsFile, note)."""
+    from dataclasses import replace
+
+    from collide.analysis import run_monitors, with_payload
+    from collide.calibration import calibrate, thresholds_file
+    from collide.friction import identify_friction
+    from collide.payload import identify_payload, identify_static_offset
+
+    settings = MonitorSettings()
+    note = ""
+    if model_error:
+        fit = identify_payload(recs, robot, settings)
+        settings = replace(settings, payload=fit.payload)
+        note = f"{fit.payload.mass:+.3f} kg" if fit.payload is not None else "none"
+    corrected = with_payload(robot, settings.payload)
+    if friction:
+        settings = replace(settings, friction=identify_friction(recs, corrected, settings))
+    if model_error:
+        settings = replace(settings, static_offset=identify_static_offset(recs, corrected, settings).offset)
+    runs = [
+        make_run(rec, run_monitors(rec, robot, ["momentum"], settings)[0].result.residual, settings.k_o, f"cal{k}")
+        for k, rec in enumerate(recs)
+    ]
+    cal = calibrate("momentum", "Nm", runs, margin=0.3, bias="median")
+    return settings, thresholds_file(robot.name, [cal], {"k_o": settings.k_o}), note
+
+
+def payload_table(robot: RobotModel, quick: bool, console: Console) -> None:
+    """Thresholds, detection, link accuracy and false events with a wrong hand mass, without and with identification."""
+    from dataclasses import replace
+
+    from collide.sim.dynamics import end_effector_inertia
+
+    hand = end_effector_inertia(robot).mass
+    cases = (("hand +10 %", 1.1), ("hand +30 %", 1.3), ("+0.5 kg at the hand", 1.0 + 0.5 / hand))
+    n_cal, n_contact, n_free = (2, 2, 1) if quick else (3, 6, 2)
+    rows: list[tuple[str, ...]] = []
+    table = Table(title="wrong hand mass: thresholds and detection without and with the identification (momentum)")
+    for col in ("hand", "calibrate-threshold", "payload found", "threshold per joint [Nm]", "mean change",
+                "detection", "isolated link", "false events", "median delay [ms]"):  # fmt: skip
+        table.add_column(col, justify="right")
+    for label, factor in cases:
+        eff = replace(HELDOUT_EFFECTS, ee_mass_factor=factor)
+        cal_recs = [simulate(scenario(s, eff, False), robot=robot).recording for s in range(2000, 2000 + n_cal)]
+        contact_recs = [simulate(scenario(s, eff, True), robot=robot).recording for s in range(2100, 2100 + n_contact)]
+        free_recs = [simulate(scenario(s, eff, False), robot=robot).recording for s in range(2200, 2200 + n_free)]
+        first = None
+        for name, model_error, friction in VARIANTS:
+            settings, tfile, note = calibrated_settings(robot, cal_recs, model_error, friction)
+            th = tfile.thresholds("momentum", robot.n).values
+            first = th if first is None else first
+            t = Tally()
+            for k, rec in enumerate(contact_recs + free_recs):
+                rep = run_analysis(rec, robot, ["momentum"], settings, tfile, isolate_contacts=False).monitors[0]
+                assert rep.score is not None
+                if k >= len(contact_recs):
+                    t.false_free_logs += rep.score.false
+                    continue
+                t.false_contact_logs += rep.score.false
+                for cs in rep.score.contacts:
+                    t.contacts += 1
+                    t.detected += int(cs.detected)
+                    if cs.detected and cs.delay_s is not None:
+                        t.delays_all.append(cs.delay_s)
+                    if cs.link_correct is not None:
+                        t.link_total += 1
+                        t.link_correct += int(cs.link_correct)
+            row = (
+                f"{label} ({(factor - 1.0) * hand:+.3f} kg)" if name == "none" else "",
+                name,
+                note or "-",
+                " ".join(f"{v:.2f}" for v in th),
+                f"{np.mean(th / first - 1.0):+.0%}",
+                _pct(t.detected, t.contacts),
+                _pct(t.link_correct, t.link_total),
+                f"{t.false_free_logs} free, {t.false_contact_logs} contact logs",
+                _med(t.delays_all, 1e3),
+            )
+            table.add_row(*row)
+            rows.append(row)
+    console.print(table)
+    cols = [str(c.header) for c in table.columns]
+    print("\n| " + " | ".join(cols) + " |\n|" + "---|" * len(cols))  # the same table for docs/calibration.md
+    for row in rows:
+        print("| " + " | ".join(f"`{x}`" if x.startswith("--") else x for x in row) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--set", choices=("heldout", "tuning"), default="heldout")
     ap.add_argument("--monitor", default="momentum")
     ap.add_argument("--quick", action="store_true", help="4 contact logs, 1 free log, no real data")
+    ap.add_argument(
+        "--payload-table", action="store_true", help="wrong hand mass: without / with --payload --static-offset"
+    )
     args = ap.parse_args()
-    console = Console(width=150)
+    console = Console(width=200 if args.payload_table else 150)
     robot = load_robot("panda")
+    if args.payload_table:
+        start = time.perf_counter()
+        payload_table(robot, args.quick, console)
+        console.print(f"{time.perf_counter() - start:.0f} s", highlight=False)
+        return
     n_logs, n_free = (4, 1) if args.quick else (12, 4)
     base = 1000 if args.set == "heldout" else 1
     seeds = list(range(base, base + n_logs))

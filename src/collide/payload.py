@@ -64,7 +64,8 @@ MAX_ROWS = 60_000  # samples kept for the fit over all logs (every k-th: the fil
 HELDOUT_GAIN = 0.02  # a richer model must lower the held-out mean square by this fraction
 FLOOR_NM = 1e-3  # ... counted above this residual rms: round-off on a noise-free log is no gain
 MIN_SAMPLES = 200
-MIN_INDEPENDENT = 0.02  # mass and centre columns must keep this share of their energy apart from the nuisance
+MIN_INDEPENDENT = 1e-4  # mass and centre columns must keep this share of their energy apart from the nuisance
+# (measured: 2e-25 for a robot holding one pose, 2e-3 for the held-out sets' +-0.1-0.35 rad sine motion)
 # Both sides of the fit are low-passed (zero-phase) at this cutoff [Hz]: the relation stays exact
 # (the same linear filter on y and every column), while the noise that differentiated, quantized
 # encoder positions put into p = M q' (flat above K_O at the observer's output, and in y and the
