@@ -260,7 +260,9 @@ def calibrated_settings(robot: RobotModel, recs: list, model_error: bool, fricti
     if friction:
         settings = replace(settings, friction=identify_friction(recs, corrected, settings))
     if model_error:
-        settings = replace(settings, static_offset=identify_static_offset(recs, corrected, settings).offset)
+        offset = identify_static_offset(recs, corrected, settings).offset
+        settings = replace(settings, static_offset=offset)
+        note += f", offset {offset.basis if offset is not None else 'none'}"
     runs = [
         make_run(rec, run_monitors(rec, robot, ["momentum"], settings)[0].result.residual, settings.k_o, f"cal{k}")
         for k, rec in enumerate(recs)
