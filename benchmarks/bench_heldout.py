@@ -43,9 +43,10 @@ from rich.table import Table
 
 from collide.analysis import run_analysis
 from collide.calibration import holdout, make_run
-from collide.detect import ONSET_TOLERANCE_S, Score
+from collide.detect import ONSET_TOLERANCE_S
 from collide.monitors import MonitorSettings, get_monitor
 from collide.robot import RobotModel, load_robot
+from collide.scoring import Score
 from collide.signals import Contact
 from collide.simulate import ContactSpec, Effects, Scenario, Trajectory, simulate
 
@@ -181,20 +182,18 @@ def score_sim(robot: RobotModel, monitor: str, seeds: list[int], free_seeds: lis
 
 @dataclass
 class RealScore:
-    contacts: int = 0
-    detected: int = 0
-    false: int = 0
-    minutes: float = 0.0
-    delays: list[float] = field(default_factory=list)
+    """The real files' scores (pooled by collide.scoring.Score.pooled) and their events."""
+
+    scores: list[Score] = field(default_factory=list)
     events: int = 0
 
-    def add(self, score: Score, minutes: float, events: int) -> None:
-        self.false += score.false
-        self.minutes += minutes
-        self.contacts += score.detected + score.missed
-        self.detected += score.detected
-        self.delays.extend(score.delays_s)
+    def add(self, score: Score, events: int) -> None:
+        self.scores.append(score)
         self.events += events
+
+    @property
+    def total(self) -> Score:
+        return Score.pooled(self.scores)
 
 
 def score_real(robot: RobotModel, monitor: str = "link-momentum") -> tuple[RealScore, RealScore] | None:
@@ -217,11 +216,11 @@ def score_real(robot: RobotModel, monitor: str = "link-momentum") -> tuple[RealS
         rep = run_analysis(rec, robot, [monitor], settings, isolate_contacts=False, include_reference=False)
         m = rep.monitors[0]
         assert m.score is not None
-        auto.add(m.score, (m.score.free_s or 0.0) / 60.0, len(m.events))
+        auto.add(m.score, len(m.events))
     lolo = RealScore()
     for h in holdout(monitor, unit, runs, margins=(0.3,), bias="median"):
-        if h.score is not None:
-            lolo.add(h.score, h.minutes, h.events)
+        if h.truth:
+            lolo.add(h.score, h.events)
     return lolo, auto
 
 
@@ -377,12 +376,15 @@ def main() -> None:
     )
     if real is not None:
         for name, r in zip(("real touches (4 files, calibrated LOLO)", "real touches (4 files, automatic rule)"), real):
+            s = r.total
             table.add_row(
                 name,
-                _pct(r.detected, r.contacts),
+                _pct(s.detected, s.n_contacts),
                 "-",
-                f"{r.false} ({r.false / r.minutes:.2f}/min), {r.events} events" if r.minutes else str(r.false),
-                _med(r.delays, 1e3),
+                f"{s.false} ({s.false_per_min:.2f}/min), {r.events} events"
+                if s.false_per_min is not None
+                else str(s.false),
+                _med(list(s.delays_s), 1e3),
             )
     console.print(table)
 

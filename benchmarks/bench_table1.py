@@ -74,14 +74,15 @@ def main() -> None:
     for k, (name, settings) in enumerate(rows):
         row = compare_monitors(recs, robot, [name], settings).rows[0]
         label = name + (" (central ddq, interval mean)" if k == len(MONITORS) else "")
-        total = (row.detected or 0) + (row.missed or 0)
+        s = row.score  # None without ground truth
+        total = s.n_contacts if s is not None else 0
         link = "no isolation" if row.link_accuracy is None else f"{100 * row.link_accuracy:.0f} %"
         rest = f"{row.at_rest[0]}/{row.at_rest[1]}" if row.at_rest else "-"
         orth = f"{row.orthogonal[0]}/{row.orthogonal[1]}" if row.orthogonal else "-"
-        delay = f"{row.delay_ms_median:.0f}" if row.delay_ms_median is not None else "-"
+        delay = f"{s.delay_ms_median:.0f}" if s is not None and s.delay_ms_median is not None else "-"
         spread = _free_spread(recs, name, settings)
         print(
-            f"| {label} | {row.detected}/{total} | {row.false} | {delay} | {link} | {rest} | {orth} | "
+            f"| {label} | {s.detected if s else None}/{total} | {s.false if s else None} | {delay} | {link} | {rest} | {orth} | "
             f"{spread} {row.unit} |"
         )
     print(f"\n{len(recs)} logs, {time.perf_counter() - start:.0f} s")

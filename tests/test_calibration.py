@@ -24,6 +24,7 @@ from collide.detect import detect_events
 from collide.errors import ConfigError
 from collide.io import read_log
 from collide.monitors import MonitorSettings, get_monitor
+from collide.scoring import Score
 from collide.signals import Contact, GroundTruth
 from collide.simulate import PRESETS, ContactSpec, Effects, Scenario, simulate, write_log
 from collide.thresholds_file import ThresholdsFile
@@ -146,11 +147,11 @@ def test_leave_one_log_out_counts_false_events_per_minute():
     runs = [_synthetic(quiet[0], "a"), _synthetic(bursts, "b"), _synthetic(quiet[1], "c")]
     held = {h.log: h for h in holdout("m", "Nm", runs, margins=(0.1,))}
     # b held out: thresholds from a and c (~0.12 + 0.1 Nm) -> both bursts are false events
-    assert (held["b"].events, held["b"].false) == (2, 2)
+    assert (held["b"].events, held["b"].score.false) == (2, 2)
     assert held["b"].minutes == pytest.approx((59.99 - 0.1) / 60)
-    assert held["b"].false_per_min == pytest.approx(2 / held["b"].minutes)
+    assert held["b"].score.false_per_min == pytest.approx(2 / held["b"].minutes)
     # a held out: b's bursts are in its calibration, so the thresholds sit above 0.6 Nm
-    assert held["a"].false == 0 and held["c"].false == 0
+    assert held["a"].score.false == 0 and held["c"].score.false == 0
     assert not any(h.in_sample for h in held.values())
 
 
@@ -164,12 +165,12 @@ def test_leave_one_out_on_a_labelled_log_scores_contacts_and_counts_only_events_
     free = _synthetic(np.random.default_rng(2).normal(0, 0.05, (3000, 1)), "free")
     held = {h.log: h for h in holdout("m", "Nm", [labelled, free], margins=(0.3,))}
     lab = held["lab"]
-    assert (lab.score.detected, lab.score.missed, lab.false) == (1, 0, 1)
+    assert (lab.score.detected, lab.score.missed, lab.score.false) == (1, 0, 1)
     assert lab.score.delays_s == (0.0,)
     # contact-free time: 29.99 s minus the contact window [9.998, 10.6] minus the 0.1 s start-up
     assert lab.minutes * 60 == pytest.approx(29.99 - 0.61 - 0.1, abs=0.02)
     # free held out, calibrated on lab's label==0 part: the 20 s burst is in it, no false event
-    assert held["free"].false == 0
+    assert held["free"].score.false == 0
 
 
 def test_roc_detections_and_false_events_fall_with_the_margin_and_delays_grow(logs, panda):
@@ -177,15 +178,15 @@ def test_roc_detections_and_false_events_fall_with_the_margin_and_delays_grow(lo
     margins = (0.0, 0.1, 0.3, 1.0, 3.0, 8.0)
     rows = roc(holdout("momentum", "Nm", runs, margins=margins))
     assert [r.margin for r in rows] == list(margins)
-    assert all(r.contacts == 2 for r in rows)
-    detected = [r.detected for r in rows]
-    false = [r.false for r in rows]
+    assert all(r.score.n_contacts == 2 for r in rows)
+    detected = [r.score.detected for r in rows]
+    false = [r.score.false for r in rows]
     assert detected == sorted(detected, reverse=True) and false == sorted(false, reverse=True), (detected, false)
     assert detected[0] == 2 and detected[-1] < 2  # the 8 Nm margin loses a hit (its peak tau_ext: 7.3 Nm)
     assert false[0] > 0 and false[-1] == 0  # margin 0: the other logs' noise peaks are exceeded
-    full = [r.delay_ms_median for r in rows if r.detected == 2]
+    full = [r.score.delay_ms_median for r in rows if r.score.detected == 2]
     assert full == sorted(full) and full[-1] > full[0]
-    assert rows[2].delay_ms_p90 >= rows[2].delay_ms_median
+    assert rows[2].score.delay_ms_p90 >= rows[2].score.delay_ms_median
 
 
 def test_label_zero_stretches_of_a_table_log_calibrate_and_the_bias_is_measured(tmp_path, panda):
@@ -254,10 +255,10 @@ def test_franka_touches_caught_like_the_robots_own_estimate_no_later(panda):
         held += holdout(name, "Nm", runs, margins=(0.3,), bias="median")
         (rows[name],) = roc([h for h in held if h.monitor == name])
     ours, franka = rows["link-momentum"], rows["tau_ext_ref"]
-    assert ours.contacts == franka.contacts == 60
-    assert ours.detected >= franka.detected and ours.detected >= 57, (ours, franka)
-    assert ours.false <= franka.false and ours.false == 0
-    assert ours.delay_ms_median <= franka.delay_ms_median
+    assert ours.score.n_contacts == franka.score.n_contacts == 60
+    assert ours.score.detected >= franka.score.detected and ours.score.detected >= 57, (ours, franka)
+    assert ours.score.false <= franka.score.false and ours.score.false == 0
+    assert ours.score.delay_ms_median <= franka.score.delay_ms_median
     p = paired(held, "link-momentum", "tau_ext_ref", 0.3)
     assert p.only_reference == 0 and p.later < p.earlier, p  # touch by touch: rarely later, mostly earlier
 
@@ -329,7 +330,9 @@ def test_a_malformed_friction_table_names_its_thresholds_file(panda, tmp_path):
 def _row(margin, detected, false, minutes=1.0, delay=0.03, contacts=10):
     from collide.calibration import RocRow
 
-    return RocRow("m", margin, contacts, detected, false, minutes, (delay,) * detected, False)
+    score = Score(detected=detected, missed=contacts - detected, false=false, delays_s=(delay,) * detected,
+                  free_min=minutes)  # fmt: skip
+    return RocRow("m", margin, score, False)
 
 
 def test_the_margin_detects_the_most_within_the_budget_and_prefers_the_robust_one():

@@ -61,16 +61,16 @@ def test_compare_rows(panda, sims):
     for name in ("link-momentum", "total-momentum", "motor-friction"):
         assert rows[name].skipped and "needs" in rows[name].skipped
     mom = rows["momentum"]
-    assert (mom.detected, mom.missed, mom.false) == (2, 0, 0)
+    assert (mom.score.detected, mom.score.missed, mom.score.false) == (2, 0, 0)
     assert mom.at_rest == (1, 1) and mom.orthogonal == (1, 1)
     assert mom.link_accuracy == 1.0 and mom.us_per_sample is not None and mom.us_per_sample > 0
-    assert mom.delay_ms_median is not None and 0 <= mom.delay_ms_median < 200
+    assert mom.score.delay_ms_median is not None and 0 <= mom.score.delay_ms_median < 200
     energy = rows["energy"]
     assert energy.orthogonal == (0, 1)  # eq. 30: F_ext orthogonal to V_c is not seen
     assert energy.link_accuracy is None and not energy.isolates
     # the torque tube runs where the reference follows the same trajectory, skips the other log
     tube = rows["torque-tube"]
-    assert tube.logs_run == 1 and tube.detected == 1
+    assert tube.logs_run == 1 and tube.score.detected == 1
     assert any("another trajectory" in n for n in tube.notes)
     assert rows["momentum"].rated is PAPER_TABLE["momentum"]
     d = c.as_dict()
@@ -95,7 +95,7 @@ def test_reference_row_from_tau_ext_ref(panda, sims):
     c = compare_monitors([rec], panda, ["momentum"], MonitorSettings())
     ref = c.rows[-1]
     assert ref.reference and ref.name == "tau_ext_ref"
-    assert ref.detected == 1 and ref.us_per_sample is None
+    assert ref.score.detected == 1 and ref.us_per_sample is None
 
 
 def test_without_ground_truth_rows_count_events(panda, sims):
@@ -103,7 +103,7 @@ def test_without_ground_truth_rows_count_events(panda, sims):
 
     rec = replace(sims["ortho"].recording, ground_truth=None)
     row = compare_monitors([rec], panda, ["momentum"], MonitorSettings()).rows[0]
-    assert row.detected is None and row.link_accuracy is None and row.at_rest is None
+    assert row.score is None and row.link_accuracy is None and row.at_rest is None
     assert row.events == 1 and row.us_per_sample is not None
 
 
@@ -112,8 +112,8 @@ def test_thresholds_file_for_listed_monitors_auto_for_others(panda, sims, tmp_pa
     path.write_text("[monitors.momentum]\nthreshold = [1e6, 1e6, 1e6, 1e6, 1e6, 1e6, 1e6]\n")
     c = compare_monitors([sims["ortho"].recording], panda, ["momentum", "direct"], MonitorSettings(), path)
     rows = {r.name: r for r in c.rows}
-    assert rows["momentum"].detected == 0 and "file" in rows["momentum"].thresholds
-    assert rows["direct"].detected == 1 and "auto" in rows["direct"].thresholds
+    assert rows["momentum"].score.detected == 0 and "file" in rows["momentum"].thresholds
+    assert rows["direct"].score.detected == 1 and "auto" in rows["direct"].thresholds
 
 
 @pytest.mark.slow
@@ -171,11 +171,11 @@ def test_real_touches_at_rest_energy_blind_link_momentum_sees(panda):
     c = compare_monitors([rec], panda, ["energy", "link-momentum"], MonitorSettings())
     rows = {r.name: r for r in c.rows}
     n_touch = len(rec.ground_truth.contacts)
-    assert n_touch >= 10 and rows["energy"].at_rest == (rows["energy"].detected, n_touch)
-    assert rows["energy"].detected <= 1  # q-dot ~ 0: no power, no residual (eq. 27)
-    assert rows["link-momentum"].detected >= 0.6 * n_touch and rows["link-momentum"].false == 0
+    assert n_touch >= 10 and rows["energy"].at_rest == (rows["energy"].score.detected, n_touch)
+    assert rows["energy"].score.detected <= 1  # q-dot ~ 0: no power, no residual (eq. 27)
+    assert rows["link-momentum"].score.detected >= 0.6 * n_touch and rows["link-momentum"].score.false == 0
     ref = rows["tau_ext_ref"]  # Franka's own estimate, as a reference row
-    assert ref.reference and ref.detected is not None
+    assert ref.reference and ref.score is not None
 
 
 def test_compare_with_a_malformed_thresholds_file_is_one_error_line(tmp_path):

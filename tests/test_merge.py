@@ -64,21 +64,21 @@ def test_merge_is_the_sum_of_the_parts(results):
         assert row.events_per_log == tuple(len(m["events"]) for m in parts)
         assert row.events == sum(row.events_per_log)
         for key in ("detected", "missed", "false", "link_correct", "link_total"):
-            assert getattr(row, key) == sum(s[key] for s in scores), key
+            assert getattr(row.score, key) == sum(s[key] for s in scores), key
         delays = [c["delay_ms"] for s in scores for c in s["contacts"] if c["detected"]]
-        assert sorted(row.delays_ms) == sorted(delays) and len(delays) == row.detected
-        assert row.delay_ms_median == pytest.approx(float(np.median(delays)))
-        assert row.delay_ms_max == pytest.approx(max(s["delay_ms_max"] for s in scores if s["delay_ms_max"]))
+        assert sorted(d * 1e3 for d in row.score.delays_s) == sorted(delays) and len(delays) == row.score.detected
+        assert row.score.delay_ms_median == pytest.approx(float(np.median(delays)))
+        assert row.score.delay_ms_max == pytest.approx(max(s["delay_ms_max"] for s in scores if s["delay_ms_max"]))
         assert row.samples == sum(d["n_samples"] for d in docs)
     momentum, energy = merged.rows
     # two impacts found on the right link, nothing on the free move
-    assert (momentum.detected, momentum.missed, momentum.false) == (2, 0, 0)
+    assert (momentum.score.detected, momentum.score.missed, momentum.score.false) == (2, 0, 0)
     assert momentum.events_per_log == (1, 1, 0)
     assert momentum.link_accuracy == 1.0
     assert energy.link_accuracy is None and not energy.isolates  # energy names no link
     # merging a file with itself counts its logs twice, and says so
     twice = merge_files([results["one"], results["one"]])
-    assert twice.rows[0].detected == 2 * merge_files([results["one"]]).rows[0].detected
+    assert twice.rows[0].score.detected == 2 * merge_files([results["one"]]).rows[0].score.detected
     assert any("given more than once" in n for n in twice.notes)
 
 
@@ -163,3 +163,22 @@ def test_failed_logs_are_named_not_merged(tmp_path, results):
         merge_files([only_failed])
     with pytest.raises(ConfigError, match="not found"):
         merge_files([tmp_path / "missing.json"])
+
+
+@pytest.mark.slow
+def test_compare_and_merge_give_the_same_scores_on_the_same_logs(results, tmp_path):
+    """One Score type: compare on the logs and merge of their analyze results pool the same contacts."""
+    out, merged_out = tmp_path / "compare.json", tmp_path / "merged.json"
+    logs = [str(results[k]) for k in ("hit6", "hit4", "free")]
+    r = runner.invoke(app, ["compare", *logs, "-m", "momentum", "-m", "energy", "--json", str(out), "-q"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["compare", str(results["one"]), str(results["two"]), "--json", str(merged_out), "-q"])
+    assert r.exit_code == 0, r.output
+    compared = {m["name"]: m for m in json.loads(out.read_text())["monitors"]}
+    merged = {m["monitor"]: m for m in json.loads(merged_out.read_text())["monitors"]}
+    assert set(merged) == {"momentum", "energy"} <= set(compared)
+    for name, row in merged.items():
+        for key in ("detected", "missed", "false", "delay_ms_median", "delay_ms_max", "lag_ms_median", "link_accuracy"):
+            assert row[key] == compared[name][key], (name, key)  # exactly: the same pooled numbers
+    assert merged["momentum"]["link_accuracy"] == 1.0 and merged["momentum"]["detected"] == 2
+    assert merged["energy"]["link_accuracy"] is None  # energy names no link (eq. 27 is a scalar)

@@ -10,6 +10,8 @@ from collide.calibration import RocRow
 from collide.cli import app
 from collide.monitors import MonitorSettings, get_monitor
 from collide.operating import choose_operating_point, regain
+from collide.scoring import ContactScore, Score
+from collide.signals import Contact
 from collide.simulate import ContactSpec, Effects, Scenario, Trajectory, simulate, write_log
 from collide.thresholds_file import ThresholdsFile
 
@@ -18,7 +20,9 @@ runner = CliRunner()
 
 def _row(margin, contacts, detected, fp, delay=0.02):
     minutes = 1.0
-    return RocRow("m", margin, contacts, detected, int(round(fp * minutes)), minutes, (delay,) * detected, False)
+    score = Score(detected=detected, missed=contacts - detected, false=int(round(fp * minutes)),
+                  delays_s=(delay,) * detected, free_min=minutes)  # fmt: skip
+    return RocRow("m", margin, score, False)
 
 
 @pytest.fixture(scope="module")
@@ -86,12 +90,22 @@ def test_ties_go_to_the_robust_point_then_the_shorter_delay():
 
 
 def test_a_contact_covered_by_an_event_running_on_raises_no_alarm_of_its_own():
-    from collide.calibration import RocRow as R
+    touch = Contact(1.0, 1.1, "", 0, (0, 0, 0), (0, 0, 0), (0, 0, 0), "label")
 
-    long_event = R("m", 0.3, 10, 10, 0, 1.0, (0.0,) * 10, False, raised=2, raised_delays_s=(0.05, 0.06))
-    own = R("m", 0.3, 10, 9, 0, 1.0, (0.02,) * 9, False, raised=9, raised_delays_s=(0.02,) * 9)
+    def row(own_delays, covered, missed):
+        contacts = [ContactScore(touch, True, d, None, None, own_alarm=True) for d in own_delays]
+        contacts += [ContactScore(touch, True, 0.0, None, None, own_alarm=False)] * covered
+        contacts += [ContactScore(touch, False, None, None, None)] * missed
+        score = Score(detected=len(own_delays) + covered, missed=missed, delays_s=tuple(c.delay_s for c in contacts
+                      if c.delay_s is not None), contacts=tuple(contacts), free_min=1.0)  # fmt: skip
+        return RocRow("m", 0.3, score, False)
+
+    long_event = row((0.05, 0.06), covered=8, missed=0)  # 10 detected, 2 alarms of their own
+    own = row((0.02,) * 9, covered=0, missed=1)
+    assert (long_event.score.detected, long_event.score.alarms, own.score.alarms) == (10, 2, 9)
+    assert long_event.score.alarm_delay_ms_median == pytest.approx(55.0)
     choice = choose_operating_point({10.0: [long_event], 50.0: [own]}, 0.3)
-    assert choice.k_o == 50.0 and choice.chosen.roc.alarms == 9
+    assert choice.k_o == 50.0 and choice.chosen.roc.score.alarms == 9
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,6 @@ import numpy as np
 
 from collide.detect import (
     Event,
-    Score,
     Thresholds,
     auto_thresholds_for,
     detect_events,
@@ -22,6 +21,7 @@ from collide.errors import MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.monitors.base import CHUNK_SAMPLES, can_stream, run_monitor
 from collide.robot import RobotModel
+from collide.scoring import Score
 from collide.signals import Recording
 from collide.thresholds_file import ThresholdsFile, load_thresholds_file
 

@@ -27,16 +27,9 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from collide.detect import (
-    Score,
-    Thresholds,
-    contact_free_mask,
-    detect_events,
-    median_ms,
-    p90_ms,
-    score_events,
-)
+from collide.detect import Thresholds, contact_free_mask, detect_events, score_events
 from collide.errors import ConfigError
+from collide.scoring import Score, median_ms
 from collide.signals import GroundTruth, Recording
 from collide.thresholds_file import MonitorEntry, ThresholdsFile
 
@@ -286,22 +279,24 @@ def calibrate(
 class HeldOut:
     """One log scored with thresholds calibrated on the others (leave-one-log-out).
 
-    false: events that started outside every known contact; minutes: the contact-free time
-    they could start in; score: against the log's contacts, None for a collision-free log.
+    score: against the log's contacts (ground truth or labels); for a log without any
+    (truth False) every event is false and the whole tested time is contact-free.
+    score.false: events that started outside every known contact; score.free_min: the
+    contact-free time they could start in.
     """
 
     monitor: str
     log: str
     margin: float
     events: int
-    false: int
-    minutes: float
-    score: Score | None
+    score: Score
+    truth: bool = True
     in_sample: bool = False
 
     @property
-    def false_per_min(self) -> float | None:
-        return self.false / self.minutes if self.minutes > 0 else None
+    def minutes(self) -> float:
+        """The contact-free minutes a false event could start in (0 when unknown)."""
+        return self.score.free_min or 0.0
 
 
 def _score_run(run: Run, cal: Calibration, in_sample: bool) -> HeldOut:
@@ -309,9 +304,9 @@ def _score_run(run: Run, cal: Calibration, in_sample: bool) -> HeldOut:
     events = detect_events(run.t_s, run.mu, th, isolates=False)
     if run.truth is not None:
         score = score_events(events, run.truth, t_s=run.t_s, thresholds=th)
-        minutes = (score.free_s or 0.0) / 60.0
-        return HeldOut(cal.monitor, run.log, cal.margin, len(events), score.false, minutes, score, in_sample)
-    return HeldOut(cal.monitor, run.log, cal.margin, len(events), len(events), run.minutes, None, in_sample)
+        return HeldOut(cal.monitor, run.log, cal.margin, len(events), score, True, in_sample)
+    score = Score(false=len(events), free_min=run.minutes)  # no contact: every event is false
+    return HeldOut(cal.monitor, run.log, cal.margin, len(events), score, False, in_sample)
 
 
 def holdout(
@@ -344,50 +339,16 @@ def holdout(
 
 @dataclass(frozen=True)
 class RocRow:
-    """Detection against false positives at one margin, summed over the held-out logs.
+    """Detection against false positives at one margin, pooled over the held-out logs.
 
-    contacts, detected: over the logs with ground truth or labels; false, minutes: over every
-    held-out log; delays_s: one per detected contact (event start minus contact onset).
+    score: Score.pooled of every held-out log's score (a log without contacts adds its false
+    events and free time only); its delays one per detected contact.
     """
 
     monitor: str
     margin: float
-    contacts: int
-    detected: int
-    false: int
-    minutes: float
-    delays_s: tuple[float, ...]
+    score: Score
     in_sample: bool
-    # contacts whose own alarm went off (an event starting in their window, not one already
-    # running for an earlier contact), and their delays; None: not counted
-    raised: int | None = None
-    raised_delays_s: tuple[float, ...] = ()
-
-    @property
-    def alarms(self) -> int:
-        """Contacts with an alarm of their own (raised), else every detected one."""
-        return self.raised if self.raised is not None else self.detected
-
-    @property
-    def alarm_delay_ms_median(self) -> float | None:
-        """Median delay of the contacts that raised their own alarm (delay_ms_median when not counted)."""
-        return median_ms(self.raised_delays_s) if self.raised is not None else self.delay_ms_median
-
-    @property
-    def detection_rate(self) -> float | None:
-        return self.detected / self.contacts if self.contacts else None
-
-    @property
-    def false_per_min(self) -> float | None:
-        return self.false / self.minutes if self.minutes > 0 else None
-
-    @property
-    def delay_ms_median(self) -> float | None:
-        return median_ms(self.delays_s)
-
-    @property
-    def delay_ms_p90(self) -> float | None:
-        return p90_ms(self.delays_s)
 
 
 def roc(held: Sequence[HeldOut]) -> tuple[RocRow, ...]:
@@ -396,23 +357,8 @@ def roc(held: Sequence[HeldOut]) -> tuple[RocRow, ...]:
     rows = []
     for monitor, margin in keys:
         group = [h for h in held if h.monitor == monitor and h.margin == margin]
-        scored = [h.score for h in group if h.score is not None]
-        rows.append(
-            RocRow(
-                monitor=monitor,
-                margin=margin,
-                contacts=sum(s.detected + s.missed for s in scored),
-                detected=sum(s.detected for s in scored),
-                false=sum(h.false for h in group),
-                minutes=sum(h.minutes for h in group),
-                delays_s=tuple(d for s in scored for d in s.delays_s),
-                in_sample=any(h.in_sample for h in group),
-                raised=sum(1 for s in scored for c in s.contacts if c.own_alarm),
-                raised_delays_s=tuple(
-                    c.delay_s for s in scored for c in s.contacts if c.own_alarm and c.delay_s is not None
-                ),
-            )
-        )
+        score = Score.pooled(h.score for h in group)
+        rows.append(RocRow(monitor, margin, score, in_sample=any(h.in_sample for h in group)))
     return tuple(rows)
 
 
@@ -446,17 +392,18 @@ class OperatingPoint:
             "operating_point_robust": self.robust,
             "operating_point_within_budget": self.within_budget,
             "roc_margin": [float(r.margin) for r in self.rows],
-            "roc_detected": [int(r.detected) for r in self.rows],
-            "roc_contacts": [int(r.contacts) for r in self.rows],
-            "roc_false": [int(r.false) for r in self.rows],
-            "roc_false_per_min": [num(r.false_per_min) for r in self.rows],
-            "roc_delay_ms_median": [num(r.delay_ms_median) for r in self.rows],
+            "roc_detected": [int(r.score.detected) for r in self.rows],
+            "roc_contacts": [int(r.score.n_contacts) for r in self.rows],
+            "roc_false": [int(r.score.false) for r in self.rows],
+            "roc_false_per_min": [num(r.score.false_per_min) for r in self.rows],
+            "roc_delay_ms_median": [num(r.score.delay_ms_median) for r in self.rows],
         }
 
 
 def _fp(row: RocRow) -> float:
     """False alarms per minute, 0 for a row without contact-free time (no false alarm could start)."""
-    return row.false_per_min if row.false_per_min is not None else 0.0
+    fp = row.score.false_per_min
+    return fp if fp is not None else 0.0
 
 
 def choose_margin(rows: Sequence[RocRow], max_fp_per_min: float = DEFAULT_MAX_FP_PER_MIN) -> OperatingPoint:
@@ -464,7 +411,7 @@ def choose_margin(rows: Sequence[RocRow], max_fp_per_min: float = DEFAULT_MAX_FP
 
     rows: one monitor's RocRows over a grid of margins (from roc(holdout(...))). Among the rows
     with false_per_min <= max_fp_per_min, the most contacts detected with an alarm of their own
-    (RocRow.alarms: an event that merely runs on from an earlier contact raises none); among ties, the robust
+    (Score.alarms: an event that merely runs on from an earlier contact raises none); among ties, the robust
     ones first (both neighbouring grid margins, where they exist, also within the budget: a
     choice at the edge of the budget may not hold on the next log), then the shorter median
     delay, then the larger margin. When no margin keeps the budget, the fewest false alarms
@@ -484,14 +431,17 @@ def choose_margin(rows: Sequence[RocRow], max_fp_per_min: float = DEFAULT_MAX_FP
         return all(ok[j] for j in (k - 1, k + 1) if 0 <= j < len(ordered))
 
     def delay(r: RocRow) -> float:
-        d = r.alarm_delay_ms_median
+        d = r.score.alarm_delay_ms_median
         return d if d is not None else math.inf
+
+    def found(k: int) -> int:
+        return ordered[k].score.alarms
 
     candidates = [k for k in range(len(ordered)) if ok[k]]
     if candidates:
-        best = max(candidates, key=lambda k: (ordered[k].alarms, robust(k), -delay(ordered[k]), ordered[k].margin))
+        best = max(candidates, key=lambda k: (found(k), robust(k), -delay(ordered[k]), ordered[k].margin))
     else:
-        best = min(range(len(ordered)), key=lambda k: (_fp(ordered[k]), -ordered[k].alarms, -ordered[k].margin))
+        best = min(range(len(ordered)), key=lambda k: (_fp(ordered[k]), -found(k), -ordered[k].margin))
     return OperatingPoint(
         monitor=ordered[0].monitor,
         margin=ordered[best].margin,
@@ -529,8 +479,8 @@ class Paired:
 
 def paired(held: Sequence[HeldOut], monitor: str, reference: str, margin: float) -> Paired | None:
     """Compare monitor with reference contact by contact on the logs both were held out on (None: no contacts)."""
-    ours = {h.log: h.score for h in held if h.monitor == monitor and h.margin == margin and h.score is not None}
-    refs = {h.log: h.score for h in held if h.monitor == reference and h.margin == margin and h.score is not None}
+    ours = {h.log: h.score for h in held if h.monitor == monitor and h.margin == margin and h.truth}
+    refs = {h.log: h.score for h in held if h.monitor == reference and h.margin == margin and h.truth}
     both = only_m = only_r = earlier = same = later = 0
     diffs: list[float] = []
     for log in ours.keys() & refs.keys():

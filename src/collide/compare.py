@@ -26,19 +26,11 @@ import numpy as np
 import pinocchio as pin
 
 from collide.analysis import Analysis, EventReport, MonitorReport, run_monitors
-from collide.detect import (
-    Event,
-    Score,
-    Thresholds,
-    auto_thresholds_for,
-    detect_events,
-    max_ms,
-    median_ms,
-    score_events,
-)
+from collide.detect import Event, Thresholds, auto_thresholds_for, detect_events, score_events
 from collide.errors import ConfigError, MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.robot import RobotModel
+from collide.scoring import Score
 from collide.signals import Contact, Recording
 from collide.thresholds_file import ThresholdsFile, load_thresholds_file
 
@@ -114,8 +106,9 @@ class CompareRow:
 
     us_per_sample: wall-clock cost of the monitor's run over all samples of all logs it ran on.
     events: how many events the thresholds gave, over all logs (with or without ground truth).
-    Detection fields are None without ground truth; link_accuracy is None for monitors that
-    do not isolate. at_rest / orthogonal: (detected, total) over contacts of that class.
+    score: the pooled Score of the logs with ground truth (None without any); link_accuracy is
+    None for monitors that do not isolate. at_rest / orthogonal: (detected, total) over contacts
+    of that class.
     """
 
     name: str
@@ -129,39 +122,21 @@ class CompareRow:
     unit: str = ""
     isolates: bool = False
     thresholds: str = ""
-    detected: int | None = None
-    missed: int | None = None
-    false: int | None = None
-    delays_s: tuple[float, ...] = ()
-    lags_s: tuple[float, ...] = ()
+    score: Score | None = None
     events: int | None = None
-    link_correct: int = 0
-    link_total: int = 0
     at_rest: tuple[int, int] | None = None
     orthogonal: tuple[int, int] | None = None
     notes: tuple[str, ...] = ()
     rated: Rated | None = None
 
     @property
-    def delay_ms_median(self) -> float | None:
-        return median_ms(self.delays_s)
-
-    @property
-    def delay_ms_max(self) -> float | None:
-        return max_ms(self.delays_s)
-
-    @property
-    def lag_ms_median(self) -> float | None:
-        return median_ms(self.lags_s)
-
-    @property
     def link_accuracy(self) -> float | None:
-        if not self.isolates or not self.link_total:
-            return None
-        return self.link_correct / self.link_total
+        """The score's link accuracy, for a monitor that isolates (eq. 58)."""
+        return self.score.link_accuracy if (self.isolates and self.score is not None) else None
 
     def as_dict(self) -> dict[str, Any]:
         """The row in the compare --json layout."""
+        s = self.score
         return {
             "name": self.name,
             "needs": list(self.needs),
@@ -174,15 +149,15 @@ class CompareRow:
             "unit": self.unit,
             "isolates": self.isolates,
             "thresholds": self.thresholds,
-            "detected": self.detected,
-            "missed": self.missed,
-            "false": self.false,
+            "detected": s.detected if s else None,
+            "missed": s.missed if s else None,
+            "false": s.false if s else None,
             "events": self.events,
-            "delay_ms_median": self.delay_ms_median,
-            "delay_ms_max": self.delay_ms_max,
-            "lag_ms_median": self.lag_ms_median,
-            "link_correct": self.link_correct if self.isolates else None,
-            "link_total": self.link_total if self.isolates else None,
+            "delay_ms_median": s.delay_ms_median if s else None,
+            "delay_ms_max": s.delay_ms_max if s else None,
+            "lag_ms_median": s.lag_ms_median if s else None,
+            "link_correct": (s.link_correct if s else 0) if self.isolates else None,
+            "link_total": (s.link_total if s else 0) if self.isolates else None,
             "link_accuracy": self.link_accuracy,
             "at_rest_detected": self.at_rest[0] if self.at_rest else None,
             "at_rest_total": self.at_rest[1] if self.at_rest else None,
@@ -354,14 +329,8 @@ def _row(name: str, needs: tuple[str, ...], summary: str, acc: _Acc, ground_trut
         unit=acc.unit,
         isolates=acc.isolates,
         thresholds="; ".join(sorted(acc.thresholds)),
-        detected=sum(s.detected for s in acc.scores) if scored else None,
-        missed=sum(s.missed for s in acc.scores) if scored else None,
-        false=sum(s.false for s in acc.scores) if scored else None,
+        score=Score.pooled(acc.scores) if scored else None,
         events=acc.events,
-        delays_s=tuple(d for s in acc.scores for d in s.delays_s),
-        lags_s=tuple(d for s in acc.scores for d in s.lags_s),
-        link_correct=sum(s.link_correct for s in acc.scores),
-        link_total=sum(s.link_total for s in acc.scores),
         at_rest=(acc.at_rest[0], acc.at_rest[1]) if (scored and acc.at_rest[1]) else None,
         orthogonal=(acc.orthogonal[0], acc.orthogonal[1]) if (scored and acc.orthogonal[1]) else None,
         notes=tuple(notes),

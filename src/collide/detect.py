@@ -1,4 +1,5 @@
-"""Detection (eq. 54), events, isolation of the colliding link (eq. 58), and scoring.
+"""Detection (eq. 54), events, isolation of the colliding link (eq. 58), and scoring (score_events;
+the Score type and its metrics are collide.scoring's).
 
 Thresholds are per residual column. They come from a TOML file (calibrated on collision-free
 motion, eq. 54: epsilon = mu_max + epsilon_safe; collide.thresholds_file reads and writes it),
@@ -28,12 +29,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 
 from collide import spill
+from collide.scoring import ContactScore, Score
 from collide.signals import Contact, GroundTruth, Recording
 
 FloatArray = npt.NDArray[np.float64]
@@ -108,86 +110,6 @@ class Event:
     peak_residual: tuple[float, ...]
     joints_changed: tuple[int, ...] = ()
     isolation: str = "threshold"
-
-
-@dataclass(frozen=True)
-class ContactScore:
-    """How one true contact was seen: the first matching event, its delay and link."""
-
-    contact: Contact
-    detected: bool
-    delay_s: float | None
-    link_index: int | None
-    link_correct: bool | None
-    lag_s: float | None = None  # detection minus the first time the true |tau_ext_i| > epsilon_i
-    visible: bool | None = None  # whether the true tau_ext ever exceeds the thresholds
-    # whether its event started in its own window (False: an event already running for an earlier
-    # contact covered it, so it raised no alarm of its own); None when not detected
-    own_alarm: bool | None = None
-
-
-@dataclass(frozen=True)
-class Score:
-    """Detection quality against ground truth."""
-
-    detected: int
-    missed: int
-    false: int
-    delays_s: tuple[float, ...]
-    link_correct: int
-    link_total: int
-    contacts: tuple[ContactScore, ...] = field(default=())
-    lags_s: tuple[float, ...] = ()
-    free_s: float | None = None  # time outside every contact's window, where an event is false
-
-    @property
-    def false_per_min(self) -> float | None:
-        """False events per minute of contact-free time; None when that time is unknown or 0."""
-        return self.false / (self.free_s / 60.0) if self.free_s else None
-
-    @property
-    def detection_rate(self) -> float | None:
-        total = self.detected + self.missed
-        return self.detected / total if total else None
-
-    @property
-    def delay_ms_p90(self) -> float | None:
-        return p90_ms(self.delays_s)
-
-    @property
-    def lag_ms_median(self) -> float | None:
-        return median_ms(self.lags_s)
-
-    @property
-    def lag_ms_max(self) -> float | None:
-        return max_ms(self.lags_s)
-
-    @property
-    def delay_ms_median(self) -> float | None:
-        return median_ms(self.delays_s)
-
-    @property
-    def delay_ms_max(self) -> float | None:
-        return max_ms(self.delays_s)
-
-    @property
-    def link_accuracy(self) -> float | None:
-        return self.link_correct / self.link_total if self.link_total else None
-
-
-def median_ms(seconds: Sequence[float]) -> float | None:
-    """Median of durations in seconds, in ms; None for none."""
-    return float(np.median(seconds) * 1e3) if len(seconds) else None
-
-
-def max_ms(seconds: Sequence[float]) -> float | None:
-    """Largest of durations in seconds, in ms; None for none."""
-    return float(np.max(seconds) * 1e3) if len(seconds) else None
-
-
-def p90_ms(seconds: Sequence[float]) -> float | None:
-    """90th percentile of durations in seconds (linear interpolation), in ms; None for none."""
-    return float(np.percentile(seconds, 90.0) * 1e3) if len(seconds) else None
 
 
 def startup_s(k_o: float, dt_s: float) -> float:
@@ -513,7 +435,7 @@ def score_events(
         link_total=len(linked),
         contacts=tuple(scores),
         lags_s=tuple(s.lag_s for s in detected if s.lag_s is not None),
-        free_s=free_s,
+        free_min=free_s / 60.0 if free_s is not None else None,
     )
 
 

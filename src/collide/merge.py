@@ -22,10 +22,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from collide.errors import ConfigError
 from collide.infile import read_input_text
+from collide.scoring import Score
 
 RESULT_SUFFIX = ".json"
 _HOW = "write one with: collide analyze LOG --json OUT.json"
@@ -35,8 +34,8 @@ _HOW = "write one with: collide analyze LOG --json OUT.json"
 class LogResult:
     """One monitor on one log, as read from an analyze result.
 
-    detected / missed / false are None when the log has no ground truth; delays_ms / lags_ms
-    hold one value per detected contact.
+    score: against the log's ground truth (None without it), its delays and lags one per
+    detected contact (the result file's delay_ms / lag_ms, in seconds) and no free time.
     """
 
     source: str
@@ -48,27 +47,16 @@ class LogResult:
     events: int = 0
     compute_s: float = 0.0
     threshold_source: str | None = None
-    detected: int | None = None
-    missed: int | None = None
-    false: int | None = None
-    delays_ms: tuple[float, ...] = ()
-    lags_ms: tuple[float, ...] = ()
-    link_correct: int = 0
-    link_total: int = 0
+    score: Score | None = None
     isolates: bool = False  # an event named a link (i_c of eq. 58); False also with no event
-
-
-def _median(x: Sequence[float]) -> float | None:
-    return float(np.median(x)) if len(x) else None
-
-
-def _max(x: Sequence[float]) -> float | None:
-    return float(np.max(x)) if len(x) else None
 
 
 @dataclass(frozen=True)
 class MergedRow:
-    """One monitor over every log merged; events_per_log follows MergedResults.logs (None: not run)."""
+    """One monitor over every log merged; events_per_log follows MergedResults.logs (None: not run).
+
+    score: the pooled Score of the logs with ground truth (None when none has any).
+    """
 
     monitor: str
     logs_run: int
@@ -78,36 +66,14 @@ class MergedRow:
     compute_s: float
     events: int
     events_per_log: tuple[int | None, ...]
-    detected: int | None
-    missed: int | None
-    false: int | None
-    delays_ms: tuple[float, ...]
-    lags_ms: tuple[float, ...]
-    link_correct: int
-    link_total: int
+    score: Score | None
     threshold_sources: tuple[str, ...] = ()
     isolates: bool = True
 
     @property
-    def delay_ms_median(self) -> float | None:
-        return _median(self.delays_ms)
-
-    @property
-    def delay_ms_max(self) -> float | None:
-        return _max(self.delays_ms)
-
-    @property
-    def lag_ms_median(self) -> float | None:
-        return _median(self.lags_ms)
-
-    @property
-    def lag_ms_max(self) -> float | None:
-        return _max(self.lags_ms)
-
-    @property
     def link_accuracy(self) -> float | None:
-        """Summed link_correct / link_total; None for a monitor that names no link (energy)."""
-        return self.link_correct / self.link_total if (self.link_total and self.isolates) else None
+        """The score's link accuracy (summed link_correct / link_total); None for a monitor that names no link."""
+        return self.score.link_accuracy if (self.isolates and self.score is not None) else None
 
     @property
     def us_per_sample(self) -> float | None:
@@ -115,6 +81,7 @@ class MergedRow:
 
     def as_dict(self) -> dict[str, Any]:
         """The row in the merged --json layout."""
+        s = self.score
         return {
             "monitor": self.monitor,
             "logs_run": self.logs_run,
@@ -124,15 +91,15 @@ class MergedRow:
             "us_per_sample": self.us_per_sample,
             "events": self.events,
             "events_per_log": list(self.events_per_log),
-            "detected": self.detected,
-            "missed": self.missed,
-            "false": self.false,
-            "delay_ms_median": self.delay_ms_median,
-            "delay_ms_max": self.delay_ms_max,
-            "lag_ms_median": self.lag_ms_median,
-            "lag_ms_max": self.lag_ms_max,
-            "link_correct": self.link_correct,
-            "link_total": self.link_total,
+            "detected": s.detected if s else None,
+            "missed": s.missed if s else None,
+            "false": s.false if s else None,
+            "delay_ms_median": s.delay_ms_median if s else None,
+            "delay_ms_max": s.delay_ms_max if s else None,
+            "lag_ms_median": s.lag_ms_median if s else None,
+            "lag_ms_max": s.lag_ms_max if s else None,
+            "link_correct": s.link_correct if s else 0,
+            "link_total": s.link_total if s else 0,
             "link_accuracy": self.link_accuracy,
             "isolates": self.isolates,
             "threshold_sources": list(self.threshold_sources),
@@ -166,12 +133,12 @@ class MergedResults:
                     "monitor": p.monitor,
                     "skipped": p.skipped,
                     "events": p.events,
-                    "detected": p.detected,
-                    "missed": p.missed,
-                    "false": p.false,
-                    "delays_ms": list(p.delays_ms),
-                    "link_correct": p.link_correct,
-                    "link_total": p.link_total,
+                    "detected": p.score.detected if p.score else None,
+                    "missed": p.score.missed if p.score else None,
+                    "false": p.score.false if p.score else None,
+                    "delays_ms": [d * 1e3 for d in p.score.delays_s] if p.score else [],
+                    "link_correct": p.score.link_correct if p.score else 0,
+                    "link_total": p.score.link_total if p.score else 0,
                 }
                 for p in self.per_log
             ],
@@ -261,18 +228,21 @@ def _monitor_result(source: str, log: Mapping[str, Any], m: Any) -> LogResult:
     if not isinstance(contacts, list) or not all(isinstance(c, Mapping) for c in contacts):
         raise _fail(source, f'"score.contacts" of {name} is not a list of objects')
 
-    def pooled(key: str) -> tuple[float, ...]:
-        return tuple(_num(c[key], source, key) for c in contacts if c.get("detected") and c.get(key) is not None)
+    def seconds(key: str) -> tuple[float, ...]:
+        """Per detected contact, the result file's key in ms, in seconds (ms / 1e3: x / 1e3 * 1e3 == x)."""
+        return tuple(_num(c[key], source, key) / 1e3 for c in contacts if c.get("detected") and c.get(key) is not None)
 
     return replace(
         base,
-        detected=_count(score.get("detected"), source, "detected"),
-        missed=_count(score.get("missed"), source, "missed"),
-        false=_count(score.get("false"), source, "false"),
-        delays_ms=pooled("delay_ms"),
-        lags_ms=pooled("lag_ms"),
-        link_correct=_count(score.get("link_correct") or 0, source, "link_correct"),
-        link_total=_count(score.get("link_total") or 0, source, "link_total"),
+        score=Score(
+            detected=_count(score.get("detected"), source, "detected"),
+            missed=_count(score.get("missed"), source, "missed"),
+            false=_count(score.get("false"), source, "false"),
+            delays_s=seconds("delay_ms"),
+            link_correct=_count(score.get("link_correct") or 0, source, "link_correct"),
+            link_total=_count(score.get("link_total") or 0, source, "link_total"),
+            lags_s=seconds("lag_ms"),
+        ),
     )
 
 
@@ -350,7 +320,7 @@ def merge(
     for name in dict.fromkeys(r.monitor for r in items):
         mine = [r for r in items if r.monitor == name]
         ran = [r for r in mine if r.skipped is None]
-        scored = [r for r in ran if r.detected is not None]
+        scored = [r.score for r in ran if r.score is not None]
         counts: dict[str, int] = {}  # events per log that ran it (summed when a log comes twice)
         for r in ran:
             counts[r.log] = counts.get(r.log, 0) + r.events
@@ -364,13 +334,7 @@ def merge(
                 compute_s=sum(r.compute_s for r in ran),
                 events=sum(r.events for r in ran),
                 events_per_log=tuple(counts.get(log) for log in logs),
-                detected=sum(r.detected or 0 for r in scored) if scored else None,
-                missed=sum(r.missed or 0 for r in scored) if scored else None,
-                false=sum(r.false or 0 for r in scored) if scored else None,
-                delays_ms=tuple(d for r in scored for d in r.delays_ms),
-                lags_ms=tuple(d for r in scored for d in r.lags_ms),
-                link_correct=sum(r.link_correct for r in scored),
-                link_total=sum(r.link_total for r in scored),
+                score=Score.pooled(scored) if scored else None,
                 threshold_sources=tuple(dict.fromkeys(r.threshold_source for r in ran if r.threshold_source)),
                 isolates=any(r.isolates for r in ran),
             )

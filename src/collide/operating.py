@@ -88,11 +88,11 @@ class GridPoint:
     @property
     def fp_per_min(self) -> float:
         """False events per minute; 0 without contact-free time (no false alarm could start)."""
-        return self.roc.false_per_min if self.roc.false_per_min is not None else 0.0
+        return self.roc.score.false_per_min if self.roc.score.false_per_min is not None else 0.0
 
     @property
     def delay_ms(self) -> float:
-        d = self.roc.alarm_delay_ms_median
+        d = self.roc.score.alarm_delay_ms_median
         return d if d is not None else math.inf
 
 
@@ -132,10 +132,10 @@ class GridChoice:
             {
                 "k_o": float(p.k_o),
                 "margin": float(p.margin),
-                "detected": int(p.roc.alarms),
-                "contacts": int(p.roc.contacts),
-                "fp_per_min": num(p.roc.false_per_min),
-                "median_delay_ms": num(p.roc.alarm_delay_ms_median),
+                "detected": int(p.roc.score.alarms),
+                "contacts": int(p.roc.score.n_contacts),
+                "fp_per_min": num(p.roc.score.false_per_min),
+                "median_delay_ms": num(p.roc.score.alarm_delay_ms_median),
                 "robust": p.robust,
             }
             for p in self.points
@@ -189,7 +189,7 @@ def choose_operating_point(
         best = max(
             within,
             key=lambda key: (
-                points[key].roc.alarms,
+                points[key].roc.score.alarms,
                 points[key].robust,
                 -points[key].delay_ms,
                 -points[key].fp_per_min,
@@ -200,7 +200,7 @@ def choose_operating_point(
     else:
         best = min(
             points,
-            key=lambda key: (points[key].fp_per_min, -points[key].roc.alarms, -points[key].margin),
+            key=lambda key: (points[key].fp_per_min, -points[key].roc.score.alarms, -points[key].margin),
         )
     chosen = points[best]
     return GridChoice(

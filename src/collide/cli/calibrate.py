@@ -495,9 +495,10 @@ def _holdout_table(held: Sequence[HeldOut], margin: float) -> Table:
     for h in held:
         s = h.score
         table.add_row(
-            h.monitor, escape(h.log) + (" (in-sample)" if h.in_sample else ""), str(h.events), str(h.false), f"{h.minutes:.2f}", cell(h.false_per_min, ".2f"),
-            f"{s.detected}/{s.detected + s.missed}" if s is not None else "–",
-            cell(s.delay_ms_median if s is not None else None, ".0f"),
+            h.monitor, escape(h.log) + (" (in-sample)" if h.in_sample else ""), str(h.events), str(s.false),
+            f"{h.minutes:.2f}", cell(s.false_per_min, ".2f"),
+            f"{s.detected}/{s.n_contacts}" if h.truth else "–",
+            cell(s.delay_ms_median, ".0f"),
         )  # fmt: skip
     return table
 
@@ -522,15 +523,16 @@ def _roc_table(rows: Sequence[RocRow], margin: float) -> Table:
         table.add_column(col, justify="left" if col == "monitor" else "right", no_wrap=True)
     last = ""
     for r in rows:
+        s = r.score
         table.add_row(
             r.monitor if r.monitor != last else "",
             f"{r.margin:g}" + ("*" if r.margin == margin else ""),
-            f"{r.detected}/{r.contacts}" if r.contacts else "–",
-            cell(r.detection_rate, ".0%"),
-            str(r.false),
-            cell(r.false_per_min, ".2f"),
-            cell(r.delay_ms_median, ".0f"),
-            cell(r.delay_ms_p90, ".0f"),
+            f"{s.detected}/{s.n_contacts}" if s.n_contacts else "–",
+            cell(s.detection_rate, ".0%"),
+            str(s.false),
+            cell(s.false_per_min, ".2f"),
+            cell(s.delay_ms_median, ".0f"),
+            cell(s.delay_ms_p90, ".0f"),
         )
         last = r.monitor
     return table

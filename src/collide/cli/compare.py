@@ -122,10 +122,10 @@ def _cells(r: CompareRow, wide: bool = False) -> list[str]:
     name = f"{r.name} (robot)" if r.reference else r.name
     if r.skipped is not None:
         return [name, "[dim]skip[/]", "", "", "", "", "", paper]
-    scored = r.detected is not None
-    link = ("none" if not r.isolates else cell(r.link_accuracy, ".0%")) if scored else "–"
-    counts = f"{r.detected}/{r.missed}/{r.false}" if scored else f"{r.events} ev."
-    delays = f"{cell(r.delay_ms_median, '.0f')}/{cell(r.delay_ms_max, '.0f')}" if r.delays_s else "–"
+    s = r.score
+    link = ("none" if not r.isolates else cell(r.link_accuracy, ".0%")) if s is not None else "–"
+    counts = f"{s.detected}/{s.missed}/{s.false}" if s is not None else f"{r.events} ev."
+    delays = f"{cell(s.delay_ms_median, '.0f')}/{cell(s.delay_ms_max, '.0f')}" if s is not None and s.delays_s else "–"
     return [
         name, cell(r.us_per_sample, ".2f"), counts, delays, link,
         _frac(r.at_rest), _frac(r.orthogonal), paper,
@@ -298,11 +298,15 @@ def merged_table(m: MergedResults) -> Table:
     for col in ("logs", "events", "det/ miss/ false", "delay ms med/ max", "lag ms med", "link", "per log"):
         table.add_column(col, justify="right")
     for r in m.rows:
-        counts = f"{r.detected}/{r.missed}/{r.false}" if r.detected is not None else "–"
-        delays = f"{cell(r.delay_ms_median, '.0f')}/{cell(r.delay_ms_max, '.0f')}" if r.delays_ms else "–"
+        s = r.score
+        counts = f"{s.detected}/{s.missed}/{s.false}" if s is not None else "–"
+        delays = (
+            f"{cell(s.delay_ms_median, '.0f')}/{cell(s.delay_ms_max, '.0f')}" if s is not None and s.delays_s else "–"
+        )
         logs = f"{r.logs_run}" + (f" (+{r.logs_skipped} skip)" if r.logs_skipped else "")
         per_log = " ".join("–" if e is None else str(e) for e in r.events_per_log)
-        table.add_row(escape(str(r.monitor)), logs, str(r.events), counts, delays, cell(r.lag_ms_median, ".0f"),
+        table.add_row(escape(str(r.monitor)), logs, str(r.events), counts, delays,
+                      cell(s.lag_ms_median if s is not None else None, ".0f"),
                       cell(r.link_accuracy, ".0%"), per_log)  # fmt: skip
     caption = ["per log: events of each log, in order: " + ", ".join(Path(str(p)).name for p in m.logs)]
     caption += list(m.notes)

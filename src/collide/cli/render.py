@@ -204,7 +204,7 @@ def operating_point_table(choice: GridChoice) -> Table:
         mark = "*" if (p.k_o, p.margin) == (choice.k_o, choice.margin) else ""
         table.add_row(
             f"{p.k_o:g}{mark}", f"{p.margin:g}{mark}",
-            f"{p.roc.alarms}/{p.roc.contacts}" if p.roc.contacts else "–",
-            cell(p.roc.false_per_min, ".2f"), cell(p.roc.alarm_delay_ms_median, ".0f"), "r" if p.robust else "",
+            f"{p.roc.score.alarms}/{p.roc.score.n_contacts}" if p.roc.score.n_contacts else "–",
+            cell(p.roc.score.false_per_min, ".2f"), cell(p.roc.score.alarm_delay_ms_median, ".0f"), "r" if p.robust else "",
         )  # fmt: skip
     return table
