@@ -3,7 +3,7 @@
     python benchmarks/doc_tables.py SECTION [SECTION ...]     # print those tables
     python benchmarks/doc_tables.py --list                    # the sections and where they go
     python benchmarks/doc_tables.py --write [SECTION ...]     # rewrite them in place in the docs
-                                                              # (all: also bench_table1.py's)
+                                                              # (all: also bench_table1's, bench_isolate's)
 
 Every table is deterministic (detections, delays, links, ground truth; no timings), computed from
 the shipped sample logs, the franka-tactile data and fresh simulator runs, through the collide
@@ -393,6 +393,54 @@ SECTIONS: dict[str, tuple[Callable[[], str], str]] = {
 SCRIPTS: dict[str, str] = {"bench_table1.py --old-direct": "docs/monitors.md"}
 
 
+# scripts that print several titled tables (*title*, then the table; benchmarks/mdtable.py): the
+# command -> (its doc, titles left alone: wall-clock timings, 1e-15 errors). A table replaces the one below the
+# line *title* in the doc.
+TITLED: dict[str, tuple[str, tuple[str, ...]]] = {
+    "bench_isolate.py --seeds 6 --markdown": ("docs/isolation.md", ("ray casting", "ideal static")),
+}
+
+
+def _unescaped(line: str) -> str:
+    return line.strip().strip("*").replace("\\|", "|")
+
+
+def titled_tables(command: str) -> dict[str, str]:
+    """title -> markdown table of every titled table `python benchmarks/COMMAND` prints."""
+    script, *args = command.split()
+    print(f"$ python benchmarks/{command}", file=sys.stderr, flush=True)
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / script), *args], check=True, capture_output=True, text=True
+    ).stdout.split("\n")
+    tables: dict[str, str] = {}
+    for i, line in enumerate(out):
+        if line.startswith("*") and line.endswith("*") and i + 2 < len(out) and out[i + 2].startswith("|"):
+            end = next((k for k in range(i + 2, len(out)) if not out[k].startswith("|")), len(out))
+            tables[_unescaped(line)] = "\n".join(out[i + 2 : end])
+    return tables
+
+
+def write_titled(command: str) -> None:
+    """Replace each titled table of COMMAND in its doc, below its *title* line."""
+    doc_name, skip = TITLED[command]
+    doc = ROOT / doc_name
+    lines = doc.read_text().split("\n")
+    for title, table in titled_tables(command).items():
+        if title.startswith(skip):
+            continue
+        at = next((i for i, x in enumerate(lines) if x.startswith("*") and _unescaped(x) == title), None)
+        if at is None:
+            print(f"warning: {doc_name} has no table titled *{title}*", file=sys.stderr)
+            continue
+        start = next(j for j in range(at + 1, len(lines)) if lines[j].startswith("|"))
+        end = next((j for j in range(start, len(lines)) if not lines[j].startswith("|")), len(lines))
+        lines[start:end] = table.split("\n")
+    text = "\n".join(lines)
+    if text != doc.read_text():
+        doc.write_text(text)
+        print(f"wrote {command} into {doc_name}", file=sys.stderr)
+
+
 def script_table(command: str) -> str:
     """The first markdown table that `python benchmarks/COMMAND` prints."""
     script, *args = command.split()
@@ -433,6 +481,9 @@ def replace_table(text: str, section: str, table: str) -> tuple[str, bool]:
 def write(sections: Sequence[str]) -> None:
     """Rewrite the sections' tables in every doc that names them."""
     for name in sections:
+        if name in TITLED:
+            write_titled(name)
+            continue
         table = script_table(name) if name in SCRIPTS else SECTIONS[name][0]()
         hit = False
         for doc in DOCS:
@@ -452,7 +503,7 @@ def main() -> None:
     ap.add_argument("--list", action="store_true", help="list the sections and the docs they go into")
     ap.add_argument("--write", action="store_true", help="rewrite the tables in place in the docs")
     args = ap.parse_args()
-    unknown = [s for s in args.sections if s not in SECTIONS]
+    unknown = [s for s in args.sections if s not in SECTIONS and s not in SCRIPTS and s not in TITLED]
     if unknown:
         ap.error(f"unknown section(s) {', '.join(unknown)}; choose from {', '.join(SECTIONS)}")
     if args.list or (not args.sections and not args.write):
@@ -460,12 +511,17 @@ def main() -> None:
             print(f"{name:16s} {doc:24s} {(fn.__doc__ or '').splitlines()[0]}")
         for command, doc in SCRIPTS.items():
             print(f"{'(--write)':16s} {doc:24s} the table of `python benchmarks/{command}`")
+        for command, (doc, _) in TITLED.items():
+            print(f"{'(--write)':16s} {doc:24s} the titled tables of `python benchmarks/{command}`")
         return
     if args.write:
-        write(args.sections or [*SECTIONS, *SCRIPTS])
+        write(args.sections or [*SECTIONS, *SCRIPTS, *TITLED])
         return
     for name in args.sections:
-        print(SECTIONS[name][0]())
+        if name in TITLED:
+            print("\n\n".join(f"*{t}*\n\n{table}" for t, table in titled_tables(name).items()))
+        else:
+            print(script_table(name) if name in SCRIPTS else SECTIONS[name][0]())
         print()
 
 

@@ -17,7 +17,7 @@ def markdown(table: Table) -> str:
     columns = table.columns
     lines = [f"*{_plain(table.title)}*", ""] if table.title else []
     lines.append("| " + " | ".join(_plain(c.header) for c in columns) + " |")
-    lines.append("|" + "|".join("---:" if c.justify == "right" else "---" for c in columns) + "|")
+    lines.append("|" + "---|" * len(columns))
     for row in zip(*(list(c.cells) for c in columns), strict=True):
         lines.append("| " + " | ".join(_plain(x) for x in row) + " |")
     return "\n".join(lines)
