@@ -160,7 +160,8 @@ def nanmedian(get: Callable[[int, int], FloatArray], n: int) -> float:
     column is made; the result is bit for bit np.nanmedian's (the middle value, or np.mean of the
     two middle ones). NaN when no value is finite.
     """
-    if n <= 4 * BLOCK:
+    if n <= min(32 * BLOCK, SPILL_BYTES // 8):  # a copy of up to 2M values (16 MB): one np.nanmedian,
+        # ~5x less CPU than the 5 passes of the selection (a 10-minute log at 1 kHz is 600k values)
         col = np.array(get(0, n), dtype=np.float64)
         col[~np.isfinite(col)] = np.nan
         return float(np.nanmedian(col)) if np.isfinite(col).any() else float("nan")
