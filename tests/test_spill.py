@@ -176,3 +176,28 @@ def test_envelope_by_blocks_is_the_whole_envelope() -> None:
         parts = _envelope(t, y)
     assert whole[0].tobytes() == parts[0].tobytes() and whole[1].tobytes() == parts[1].tobytes()
     assert 40.0 in whole[1] and whole[0].size < 4100
+
+
+def test_a_chunk_packed_130_to_1_stays_on_the_fast_path(tmp_path: Path) -> None:
+    """A 10-hour log's contacts JSON (2.5 MB) packs 130:1 in its chunk: not a damaged size field."""
+    from mcap_ros2.writer import Writer
+
+    from collide.io.mcap_reader import McapSource
+    from collide.sim import writer as sw
+
+    path = tmp_path / "long-notes.mcap"
+    note = {"t_start_s": 1.0, "t_end_s": 1.05, "link": "panda_link4", "link_index": 4, "profile": "half-sine"}
+    text = json.dumps({"contacts": [note] * 25_000}).encode()
+    with open(path, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef(sw.JOINT_STATE, sw.JOINT_STATE_DEFINITION)
+        ch = w._writer.register_channel(topic=sw.TOPIC_CONTACTS, message_encoding="json", schema_id=0)
+        w._writer.add_message(channel_id=ch, log_time=0, publish_time=0, data=text)
+        for k in range(200):
+            msg = {"header": {"stamp": {"sec": 0, "nanosec": k * 1_000_000}, "frame_id": ""}, "name": ["j1"],
+                   "position": [0.1 * k], "velocity": [0.0], "effort": [1.0]}  # fmt: skip
+            w.write_message("/joint_states", schema, msg, log_time=k * 1_000_000, publish_time=k * 1_000_000)
+        w.finish()
+    src = McapSource(str(path))
+    assert "/joint_states" in src.topics() and len(text) > 64 * 20_000
+    assert src.read_path == "MCAP fast path"

@@ -19,7 +19,7 @@ from collide.detect import (
 )
 from collide.errors import MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
-from collide.monitors.base import CHUNK_SAMPLES, can_stream, run_monitor
+from collide.monitors.base import CHUNK_SAMPLES, WindowRunner, can_stream, run_monitor
 from collide.robot import RobotModel
 from collide.scoring import Score
 from collide.signals import Recording
@@ -84,6 +84,7 @@ def run_monitors(
     settings: MonitorSettings,
     include_reference: bool = True,
     chunk_samples: int | None = CHUNK_SAMPLES,
+    windows: WindowRunner | None = None,
 ) -> list[MonitorRun]:
     """The one loop that runs monitors on a log, for analyze, compare and calibrate-threshold.
 
@@ -103,7 +104,7 @@ def run_monitors(
         if reason is None:
             start = time.perf_counter()
             try:
-                result = run_monitor(monitor, rec, robot, settings, chunk_samples)
+                result = run_monitor(monitor, rec, robot, settings, chunk_samples, windows)
             except MonitorError as err:
                 reason = str(err)
         if reason is not None:
@@ -186,6 +187,7 @@ def run_analysis(
     include_reference: bool = True,
     chunk_samples: int | None = CHUNK_SAMPLES,
     isolation: IsolationSettings | None = None,
+    windows: WindowRunner | None = None,
 ) -> Analysis:
     """Run each named monitor on rec, detect and isolate events, and score them when rec has ground truth.
 
@@ -198,13 +200,14 @@ def run_analysis(
     chunk_samples: monitors that stream (momentum, link-momentum; monitors.base.ChunkedMonitor)
     run in time chunks of this many samples, their state carried exactly; None: whole log.
     isolation: the tolerances and virtual sensor frame of contact estimation (isolate.contact).
+    windows: first-order observers run in windows apart, e.g. on a cluster (monitors.base.run_monitor).
     """
     from collide.monitors.base import link_state
 
     tfile = load_thresholds_file(thresholds_file)
     reports = []
     t_s = rec.t_s
-    for run in run_monitors(rec, robot, monitor_names, settings, include_reference, chunk_samples):
+    for run in run_monitors(rec, robot, monitor_names, settings, include_reference, chunk_samples, windows):
         name, result, seconds = run.name, run.result, run.seconds
         if result is None:
             reports.append(MonitorReport(name, None, None, (), None, 0.0, skipped=run.skipped))

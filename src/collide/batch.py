@@ -15,10 +15,11 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from collide.errors import CollideError, ConfigError, LogReadError, MonitorError
 from collide.monitors import MONITORS, MonitorSettings, get_monitor
+from collide.monitors.base import CHUNK_SAMPLES, Window, WindowPart, WindowRunner, run_window
 from collide.thresholds_file import ThresholdsFile, load_thresholds_file
 
 if TYPE_CHECKING:
@@ -352,8 +353,11 @@ class LogOutcome:
         return self.error is None
 
 
-def analyze_recording(rec: Recording, model: RobotModel, job: AnalysisJob) -> Analysis:
-    """run_analysis with the job's monitors (None: the log's default; 'all': every one), thresholds, TCP."""
+def analyze_recording(
+    rec: Recording, model: RobotModel, job: AnalysisJob, windows: WindowRunner | None = None
+) -> Analysis:
+    """run_analysis with the job's monitors (None: the log's default; 'all': every one), thresholds, TCP;
+    windows: the observers' time windows run apart (on a cluster: analyze_on_cluster)."""
     from collide.analysis import run_analysis
     from collide.isolate.contact import IsolationSettings
     from collide.monitors.momentum import default_monitor
@@ -362,7 +366,7 @@ def analyze_recording(rec: Recording, model: RobotModel, job: AnalysisJob) -> An
     names = sorted(MONITORS) if "all" in names else list(dict.fromkeys(names))
     isolation = IsolationSettings(vs_frame=job.sensor_frame) if job.sensor_frame is not None else None
     analysis = run_analysis(
-        rec, model, names, job.settings, job.thresholds, tcp_frame=job.tcp_frame, isolation=isolation
+        rec, model, names, job.settings, job.thresholds, tcp_frame=job.tcp_frame, isolation=isolation, windows=windows
     )
     if analysis.monitors and all(m.skipped is not None for m in analysis.monitors):
         raise MonitorError(no_monitor_ran([(m.name, m.skipped or "") for m in analysis.monitors]))
@@ -375,10 +379,13 @@ def no_monitor_ran(skipped: Sequence[tuple[str, str]]) -> str:
     return f"no monitor could run ({reasons}); bind the signals they need with --signal or pick other --monitor"
 
 
-def analyze_log(path: LogPath, model: RobotModel | CollideError, job: AnalysisJob) -> LogOutcome:
+def analyze_log(
+    path: LogPath, model: RobotModel | CollideError, job: AnalysisJob, windows: WindowRunner | None = None
+) -> LogOutcome:
     """Read and analyse one log; a CollideError becomes the outcome's error line, naming the log.
 
     model: the robot model, or the error that building it raised (every log then fails with it).
+    windows: as analyze_recording's.
     """
     start = time.perf_counter()
     warnings: tuple[str, ...] = ()
@@ -393,7 +400,7 @@ def analyze_log(path: LogPath, model: RobotModel | CollideError, job: AnalysisJo
         rec = read_for(path, model, job)
         surfaces()
         warnings = tuple(recording_warnings(path, rec, model.name))
-        analysis = analyze_recording(rec, model, job)
+        analysis = analyze_recording(rec, model, job, windows)
         written = write_log_outputs(path, analysis, model, job)
     except CollideError as err:
         text = str(err)
@@ -561,6 +568,46 @@ def _cluster_work(path: LogPath, job: AnalysisJob) -> LogOutcome:
     return analyze_log(path, _cluster_model(job), job)
 
 
+CLUSTER_WINDOW_SAMPLES = 2 * CHUNK_SAMPLES  # samples per task when one long log is cut over the workers
+
+
+def load_model_or_error(job: AnalysisJob) -> RobotModel | CollideError:
+    """The job's robot model, or the error building it raised (analyze_log reports it)."""
+    try:
+        return load_model(job)
+    except CollideError as err:
+        return err
+
+
+def _cluster_window(w: Window, job: AnalysisJob) -> WindowPart:
+    """One time window of a long log on a Dask worker: the observer's forced response (run_window)."""
+    model = _cluster_model(job)
+    if isinstance(model, CollideError):
+        raise model
+    result, r_last, pole = run_window(w, model, job.settings)
+    return w.i0, result, r_last, pole
+
+
+class _ClusterWindows:
+    """A WindowRunner on a Dask client: windows submitted as they are cut, at most in_flight at a time
+    (each carries its samples), their parts gathered as they finish."""
+
+    def __init__(self, client: Any, job: Any, window_samples: int, in_flight: int) -> None:
+        self.client, self.job, self.window_samples, self.in_flight = client, job, window_samples, in_flight
+
+    def __call__(self, windows: Iterator[Window]) -> list[WindowPart]:
+        from distributed import as_completed
+
+        out: list[WindowPart] = []
+        pending = as_completed()
+        for w in windows:
+            pending.add(self.client.submit(_cluster_window, w, self.job, pure=False))
+            if pending.count() >= self.in_flight:
+                out.append(next(pending).result())
+        out.extend(f.result() for f in pending)
+        return out
+
+
 def cluster_model_loads() -> int:
     """How many robot models this process built for cluster tasks (Client.run(cluster_model_loads))."""
     return _CLUSTER_LOADS
@@ -607,6 +654,13 @@ def analyze_on_cluster(
                 "pass tcp://HOST:PORT of a running scheduler, or 'local'"
             ) from None
         shared = client.scatter(job, broadcast=True)
+        if len(paths) == 1:
+            # one log: read here, its observers' time windows on the workers (exact: the recursion is linear)
+            runner = _ClusterWindows(client, shared, CLUSTER_WINDOW_SAMPLES, 2 * max(1, len(client.ncores())))
+            outcome = analyze_log(paths[0], load_model_or_error(job), job, runner)
+            if on_result is not None:
+                on_result(0, outcome)
+            return [outcome]
         futures = client.map(_cluster_work, list(paths), job=shared, pure=False)
         out: list[LogOutcome] = []
         for i, f in enumerate(futures):

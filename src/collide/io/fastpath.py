@@ -63,6 +63,7 @@ MAX_PERIOD = 32  # longest record pattern looked for (records of interleaved cha
 MIN_RUN = 16  # records a pattern must cover to count as found (shorter ones happen by chance)
 HEAD = 11  # opcode 1 + length 8 + channel 2: what fixes a record's place in the pattern
 PREFETCH_LOOKAHEAD = 256  # records (message indexes) looked past for the next chunk to prefetch
+MAX_CHUNK_BYTES = 1 << 28  # a chunk's uncompressed size above this and 64x its packed size: a damaged field
 JOINT_STATE = "sensor_msgs/msg/JointState"
 FIELDS = ("position", "velocity", "effort")
 
@@ -499,7 +500,8 @@ def _chunk_body(body: memoryview) -> tuple[memoryview, str, int, int]:
     q += 8
     if q + n > len(body):
         raise Fallback("chunk past end")
-    if usize > 64 * n + (1 << 20):  # no real chunk compresses 64:1; a damaged size field
+    # a damaged size field: more than 64:1 and 256 MB (a 10-hour log's contacts JSON, 2.5 MB, packs 130:1)
+    if usize > 64 * n + (1 << 20) and usize > MAX_CHUNK_BYTES:
         raise Fallback("implausible uncompressed size")
     if comp not in ("zstd", "lz4", ""):
         raise Fallback(f"compression {comp}")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, ClassVar, Protocol, TypeVar
 
@@ -196,13 +196,26 @@ def run_monitor(
     robot: RobotModel,
     settings: MonitorSettings,
     chunk_samples: int | None = CHUNK_SAMPLES,
+    windows: WindowRunner | None = None,
 ) -> MonitorResult:
     """monitor.run(rec), or for a streaming monitor on a log longer than chunk_samples, its
     run_chunk over consecutive chunks with the state carried (ChunkedMonitor): the same result,
     with the temporaries of one chunk instead of the whole log's (the per-sample dynamics terms
     M dq, beta, ... are most of the memory). chunk_samples None: always whole.
+
+    windows: runs windows of a longer log apart (run_window, e.g. on a cluster's workers) and
+    gives their forced responses, joined here (join_windows); a monitor whose state is not a
+    first-order observer's runs in chunks as without it.
     """
     n = rec.n_samples
+    apart = windows is not None and chunk_samples is not None and n > windows.window_samples
+    if apart and windows is not None and chunk_samples is not None and can_stream(monitor, rec, settings):
+        try:
+            parts = windows(windows_of(monitor.name, rec, windows.window_samples, chunk_samples))
+        except NotFirstOrder:
+            pass  # a monitor with another state (ext_observer's): the chunks below
+        else:
+            return join_windows(parts, n)
     if chunk_samples is None or n <= chunk_samples or not can_stream(monitor, rec, settings):
         return monitor.run(rec, robot, settings)
     chunked: ChunkedMonitor = monitor  # type: ignore[assignment]  # can_stream checked the methods
@@ -338,8 +351,110 @@ def first_order_observer_chunk(p: FloatArray, u: FloatArray, k_o: float | FloatA
             n_decay = min(n_decay, math.ceil(UNDERFLOW_LOG / -math.log(slowest)))
         r[:n_decay] += np.power(a, np.arange(1, n_decay + 1, dtype=np.float64)[:, None]) * state.carry["r"]
     if p.shape[0]:
-        state.carry = {"r": r[-1].copy(), "p": p[-1].copy(), "u": u[-1].copy()}
+        pole = np.broadcast_to(np.exp(-np.asarray(k_o, dtype=np.float64) * dt), r.shape[1:]).copy()
+        # "a": the pole, for windows run apart (run_window): the carry is then r alone, decaying as a^k
+        state.carry = {"r": r[-1].copy(), "p": p[-1].copy(), "u": u[-1].copy(), "a": pole}
     return r
+
+
+LINEAR_CARRY = {"r", "p", "u", "a"}  # a first-order observer's carry (first_order_observer_chunk)
+
+
+class NotFirstOrder(MonitorError):
+    """The monitor's chunk state is not a first-order observer's: its windows cannot run apart."""
+
+
+WindowPart = tuple[int, "MonitorResult", FloatArray, FloatArray]  # (i0, forced response, last r, pole a)
+
+
+class WindowRunner(Protocol):
+    """Runs windows apart (run_window on each) and returns their WindowParts, in any order."""
+
+    window_samples: int
+
+    def __call__(self, windows: Iterator[Window]) -> list[WindowPart]: ...
+
+
+@dataclass(frozen=True)
+class Window:
+    """Samples i0..i0 + n - 1 of a log for run_window: the window (views) and the sample before it."""
+
+    monitor: str
+    i0: int
+    chunk: Recording
+    before: Recording | None  # sample i0 - 1 (None for the first window)
+    dt: float  # the whole log's period (ChunkState.dt)
+    chunk_samples: int
+
+
+def run_window(w: Window, robot: RobotModel, settings: MonitorSettings) -> tuple[MonitorResult, FloatArray, FloatArray]:
+    """A first-order observer's forced response on one window: (result, last r, pole a).
+
+    The observer's recursion is linear (eqs. 46, 67): over a window, r_k = a^(k+1) r_prev + f_k,
+    where f is the response to the window's own drive starting from r = 0 (the drive's first
+    difference needs the sample before: its p and u start it). So windows run apart (on the
+    workers of a cluster), each from r = 0, and join_windows adds a^(k+1) r_prev afterwards.
+
+    Raises:
+        NotFirstOrder: the monitor's state is not a first-order observer's r (LINEAR_CARRY).
+    """
+    monitor: ChunkedMonitor = get_monitor(w.monitor)  # type: ignore[assignment]  # the caller checked can_stream
+    state = ChunkState(dt=w.dt)
+    if w.before is not None:
+        monitor.run_chunk(w.before, robot, settings, state)  # p and u of sample i0 - 1 (its r is discarded)
+        if set(state.carry) != LINEAR_CARRY:
+            raise NotFirstOrder(f"monitor '{w.monitor}' keeps more than a first-order observer's state")
+        state.carry["r"] = np.zeros_like(state.carry["r"])
+    n = w.chunk.n_samples
+    parts: list[FloatArray] = []
+    first: MonitorResult | None = None
+    for a in range(0, n, w.chunk_samples):
+        part = monitor.run_chunk(chunk_of(w.chunk, a, min(n, a + w.chunk_samples)), robot, settings, state)
+        if set(state.carry) != LINEAR_CARRY or any(v is not part.residual for v in part.extras.values()):
+            raise NotFirstOrder(f"monitor '{w.monitor}' keeps more than a first-order observer's state")
+        first = first or part
+        parts.append(part.residual)
+    assert first is not None  # n >= 1
+    residual = np.concatenate(parts) if len(parts) > 1 else parts[0]
+    result = replace(first, residual=residual, extras=dict.fromkeys(first.extras, residual))
+    return result, state.carry["r"], state.carry["a"]
+
+
+def join_windows(parts: Sequence[WindowPart], n: int) -> MonitorResult:
+    """The whole log's result from run_window's forced responses (i0, result, last r, a), in any order.
+
+    Window by window in time order: r_prev is the true r before the window (the previous
+    window's last forced r plus a^len r_prev of the one before, eq. 46's recursion), and each
+    window's residual gets a^(k+1) r_prev (until a^k underflows to 0, as first_order_observer_chunk).
+    Equal to the sequential run to rounding (1e-15 relative), not bit for bit.
+    """
+    ordered = sorted(parts, key=lambda p: p[0])
+    first = ordered[0][1]
+    out = series_buffer(n, first.residual.shape[1])
+    r_prev: FloatArray | None = None
+    for i0, res, r_last, a in ordered:
+        k = res.residual.shape[0]
+        out[i0 : i0 + k] = res.residual
+        if r_prev is not None:
+            n_decay = k
+            slowest = float(np.max(a))
+            if 0.0 < slowest < 1.0 and np.all(np.isfinite(r_prev)):
+                n_decay = min(k, math.ceil(UNDERFLOW_LOG / -math.log(slowest)))
+            out[i0 : i0 + n_decay] += np.power(a, np.arange(1, n_decay + 1, dtype=np.float64)[:, None]) * r_prev
+            r_last = r_last + np.power(a, float(k)) * r_prev
+        r_prev = r_last
+    return replace(first, residual=out, extras=dict.fromkeys(first.extras, out))
+
+
+def windows_of(
+    monitor: str, rec: Recording, window_samples: int, chunk_samples: int = CHUNK_SAMPLES
+) -> Iterator[Window]:
+    """rec cut into windows of window_samples for run_window (views of rec, no copies)."""
+    dt = rec.dt_s
+    for i0 in range(0, rec.n_samples, window_samples):
+        i1 = min(rec.n_samples, i0 + window_samples)
+        before = chunk_of(rec, i0 - 1, i0) if i0 else None
+        yield Window(monitor, i0, chunk_of(rec, i0, i1), before, dt, chunk_samples)
 
 
 UNDERFLOW_LOG = 746.0  # -ln of a float64 below the smallest subnormal (4.9e-324 = e^-744.4): a^k is 0 there
