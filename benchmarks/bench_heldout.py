@@ -242,26 +242,17 @@ VARIANTS = (
 
 def calibrated_settings(robot: RobotModel, recs: list, model_error: bool, friction: bool) -> tuple:  # type: ignore[type-arg]
     """As calibrate-threshold LOGS [--payload --static-offset] [--friction]: (settings, ThresholdsFile, note)."""
-    from dataclasses import replace
-
-    from collide.analysis import run_monitors, with_payload
+    from collide.analysis import run_monitors
     from collide.calibration import calibrate, thresholds_file
-    from collide.friction import identify_friction
-    from collide.payload import identify_payload, identify_static_offset
+    from collide.payload import identify_model_error
 
-    settings = MonitorSettings()
+    found = identify_model_error(recs, robot, MonitorSettings(), model_error, friction, model_error)
+    settings = found.settings
     note = ""
-    if model_error:
-        fit = identify_payload(recs, robot, settings)
-        settings = replace(settings, payload=fit.payload)
-        note = f"{fit.payload.mass:+.3f} kg" if fit.payload is not None else "none"
-    corrected = with_payload(robot, settings.payload)
-    if friction:
-        settings = replace(settings, friction=identify_friction(recs, corrected, settings))
-    if model_error:
-        offset = identify_static_offset(recs, corrected, settings).offset
-        settings = replace(settings, static_offset=offset)
-        note += f", offset {offset.basis if offset is not None else 'none'}"
+    if found.payload is not None:
+        note = f"{settings.payload.mass:+.3f} kg" if settings.payload is not None else "none"
+    if found.offset is not None:
+        note += f", offset {settings.static_offset.basis if settings.static_offset is not None else 'none'}"
     runs = [
         make_run(rec, run_monitors(rec, robot, ["momentum"], settings)[0].result.residual, settings.k_o, f"cal{k}")
         for k, rec in enumerate(recs)

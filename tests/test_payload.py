@@ -20,11 +20,10 @@ from collide.analysis import model_error_compensated, run_monitors
 from collide.cli import app
 from collide.cli.options import build_settings
 from collide.errors import ConfigError
-from collide.friction import identify_friction
 from collide.model_error import Payload, StaticOffset, body_parameters, gravity_regressor, physical_problems
 from collide.monitors import MonitorSettings
 from collide.monitors.momentum import momentum_residual
-from collide.payload import _Log, identify_payload, identify_static_offset, payload_columns
+from collide.payload import _Log, identify_model_error, identify_payload, payload_columns
 from collide.sim.dynamics import end_effector_inertia
 from collide.simulate import Effects, Scenario, Trajectory, simulate, write_log
 from collide.thresholds_file import ThresholdsFile
@@ -126,19 +125,21 @@ def test_a_robot_at_rest_says_the_payload_cannot_be_identified(panda):
     assert any("too little pose change" in w for w in fit.warnings)
 
 
-def test_a_static_offset_is_found_and_a_gravity_basis_is_not_overfitted(panda, heavy_logs, heavy_fit):
+def test_a_static_offset_is_found_and_a_gravity_basis_is_not_overfitted(panda, heavy_logs):
     offset = np.array([0.4, -0.6, 0.2, 0.5, -0.3, 0.1, 0.25])
     logs = [replace(r, signals={**r.signals, "tau_m": r["tau_m"] + offset}) for r in heavy_logs[:2]]
-    corrected = heavy_fit.payload.apply(panda)
-    # as calibrate-threshold --payload --friction --static-offset: friction first (else its
-    # asymmetry over the logs is part of what the monitors see at rest), then the offset
-    settings = MonitorSettings(friction=identify_friction(logs, corrected, MonitorSettings()))
-    fit = identify_static_offset(logs, corrected, settings)
-    assert fit.offset is not None and fit.offset.basis == "constant"  # the gravity basis lost on held-out data
-    # within 0.1 Nm: identify_friction has no constant term, so the offset biases its F_c a little first
-    assert np.allclose(fit.offset.constant, offset, atol=0.1)
+    # as calibrate-threshold --payload --friction --static-offset
+    found = identify_model_error(logs, panda, MonitorSettings(), payload=True, friction=True, static_offset=True)
+    fit, settings = found.offset, found.settings
+    assert fit is not None and fit.offset is not None
+    assert fit.offset.basis == "constant"  # the gravity basis lost on held-out data
+    assert np.allclose(fit.offset.constant, offset, atol=0.05)
+    assert found.payload is not None and found.payload.payload is not None
+    assert found.payload.payload.mass == pytest.approx(0.38, rel=0.05)  # the offset did not leak into the mass
+    assert settings.friction is not None and np.allclose(settings.friction.coulomb, 0.5, atol=0.1)
     # analyze subtracts it from the torque before the monitors
-    _, rec, _, note = model_error_compensated(logs[0], corrected, replace(settings, static_offset=fit.offset))
+    robot, rec, _, note = model_error_compensated(logs[0], panda, settings)
+    assert robot.model.inertias[7].mass == pytest.approx(found.payload.payload.parameters[0])
     assert note is not None and "static offset" in note
     assert np.allclose(rec["tau_m"], heavy_logs[0]["tau_m"] + offset - np.asarray(fit.offset.constant))
 

@@ -32,15 +32,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from collide.analysis import offset_compensated, with_payload
 from collide.detect import contact_free_mask
 from collide.errors import ConfigError
-from collide.friction import observed_regressors
+from collide.friction import identify_friction, observed_regressors
 from collide.friction_model import VELOCITY_GRID, friction_regressors
 from collide.model_error import (
     OFFSET_BASES,
@@ -401,9 +402,14 @@ class OffsetFit:
     rms_after: FloatArray
 
 
-def identify_static_offset(recordings: Sequence[Recording], robot: RobotModel, settings: MonitorSettings) -> OffsetFit:
+def identify_static_offset(
+    recordings: Sequence[Recording], robot: RobotModel, settings: MonitorSettings, friction_nuisance: bool = False
+) -> OffsetFit:
     """tau_off(q) = c + Y_g(q) delta on the residual the monitors see (robot with its payload,
     settings.friction compensated), chosen among none / constant / constant+gravity on held-out data.
+
+    friction_nuisance: fit per-joint viscous and Coulomb terms too (not kept), for an offset found
+    before the friction (identify_model_error: a sensor offset would otherwise bias F_c).
 
     Raises:
         ConfigError: no logs, too few collision-free samples, logs that do not fit the robot.
@@ -412,7 +418,15 @@ def identify_static_offset(recordings: Sequence[Recording], robot: RobotModel, s
     gains = joint_gains(settings, robot.n)
     n = robot.n
     y = -_rows(logs, lambda d: _residual(robot, d, settings))
-    ones = _rows(logs, lambda d: observed_regressors(np.ones((*d.q.shape, 1)), d.dt, gains))
+
+    def constant_and_nuisance(d: _Log) -> FloatArray:
+        phi = np.ones((*d.q.shape, 1))
+        if friction_nuisance:
+            phi = np.concatenate([phi, friction_regressors(d.dq, NUISANCE_VELOCITY)], axis=2)
+        return observed_regressors(phi, d.dt, gains)
+
+    ones = _rows(logs, constant_and_nuisance)  # the constant first, then the nuisance
+    nuisance = ones[:, :, 1:]
 
     def body_columns(body: int) -> Callable[[_Log], FloatArray]:
         cols = list(range(4 * body, 4 * body + 4))
@@ -423,7 +437,7 @@ def identify_static_offset(recordings: Sequence[Recording], robot: RobotModel, s
     empty = np.zeros((*y.shape, 0))
     folds = np.concatenate(_folds(logs))
     # levels as shared-column sets over [gravity]; the constant is per joint (none: no joint columns)
-    base = _heldout_ms(_Problem(y, empty, empty, folds), ())
+    base = _heldout_ms(_Problem(y, empty, nuisance, folds), ())
     const = _heldout_ms(_Problem(y, empty, ones, folds), ())
     full = _heldout_ms(_Problem(y, grav, ones, folds), range(grav.shape[2]))
     floor = FLOOR_NM**2
@@ -433,7 +447,7 @@ def identify_static_offset(recordings: Sequence[Recording], robot: RobotModel, s
         if scores[k] < scores[pick] * (1.0 - HELDOUT_GAIN):
             pick = k
     table = tuple(Level(name, s) for name, s in zip(("none", *OFFSET_BASES), scores))
-    rms_before = np.sqrt(np.mean(y**2, axis=0))
+    rms_before = np.sqrt(np.mean((y - _predict(empty, nuisance, *_solve(y, empty, nuisance)[:2])) ** 2, axis=0))
     if pick == 0:
         return OffsetFit(None, table, rms_before, rms_before)
     shared = grav if pick == 2 else empty
@@ -454,4 +468,55 @@ def identify_static_offset(recordings: Sequence[Recording], robot: RobotModel, s
     return OffsetFit(offset, table, rms_before, np.sqrt(np.mean(rest**2, axis=0)))
 
 
-__all__ = ["HELDOUT_GAIN", "Level", "OffsetFit", "PayloadFit", "identify_payload", "identify_static_offset"]
+@dataclass(frozen=True)
+class ModelErrorFit:
+    """identify_model_error's result: the settings to calibrate with, and what each step found."""
+
+    settings: MonitorSettings
+    payload: PayloadFit | None = None
+    offset: OffsetFit | None = None
+
+
+def identify_model_error(
+    recordings: Sequence[Recording],
+    robot: RobotModel,
+    settings: MonitorSettings,
+    payload: bool = True,
+    friction: bool = False,
+    static_offset: bool = True,
+) -> ModelErrorFit:
+    """calibrate-threshold's order: the payload first (friction and an offset as nuisance), then
+    the friction on the corrected model, then the static offset on what the monitors see.
+
+    identify_friction fits no constant, so with both friction and offset asked for, a first
+    offset (with friction as nuisance) is taken out of the logs the friction is fitted on; the
+    offset is then fitted again with that friction compensated. Returns settings with payload,
+    friction and static_offset set as found (None where nothing was kept).
+    """
+    pfit = ofit = None
+    if payload:
+        pfit = identify_payload(recordings, robot, settings)
+        settings = replace(settings, payload=pfit.payload)
+    corrected = with_payload(robot, settings.payload)
+    if friction:
+        fit_on = list(recordings)
+        if static_offset:
+            first = identify_static_offset(recordings, corrected, settings, friction_nuisance=True).offset
+            fit_on = [offset_compensated(r, corrected, first) for r in recordings]
+        settings = replace(settings, friction=identify_friction(fit_on, corrected, settings))
+    if static_offset:
+        ofit = identify_static_offset(recordings, corrected, settings)
+        settings = replace(settings, static_offset=ofit.offset)
+    return ModelErrorFit(settings, pfit, ofit)
+
+
+__all__ = [
+    "HELDOUT_GAIN",
+    "Level",
+    "ModelErrorFit",
+    "OffsetFit",
+    "PayloadFit",
+    "identify_model_error",
+    "identify_payload",
+    "identify_static_offset",
+]

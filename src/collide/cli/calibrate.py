@@ -73,6 +73,7 @@ from collide.monitors.base import uniform_gain
 from collide.monitors.momentum import default_monitor
 from collide.operating import FIRST_ORDER_OBSERVERS, K_O_GRID, GridChoice, choose_operating_point, regain
 from collide.outfile import check_outputs
+from collide.payload import OffsetFit, PayloadFit
 from collide.report import cell, write_atomic
 from collide.robot import RobotModel
 from collide.signals import Recording
@@ -200,18 +201,18 @@ def calibrate_threshold(
         raw_runs, raw_units = _runs(recs, logs, model, settings, names, quiet=True)
         raw_margin = margin if margin is not None else DEFAULT_MARGIN
         uncompensated = [calibrate(n, raw_units[n], rs, raw_margin, margin_rel, bias) for n, rs in raw_runs.items()]
-    if payload:  # first: friction and offset are then identified on the corrected model
-        settings = _identify_payload(recs, model, settings)
-    if friction:
-        # identified on the same collision-free samples (collide.friction), then compensated
-        from collide.analysis import with_payload
-        from collide.friction import identify_friction
+    if friction or payload or static_offset:
+        # payload first, then friction on the corrected model, then the offset (collide.payload)
+        from collide.payload import identify_model_error
 
-        fm = identify_friction(recs, with_payload(model, settings.payload), settings)
-        settings = replace(settings, friction=fm)
-        friction_toml = fm.to_toml()
-    if static_offset:
-        settings = _identify_offset(recs, model, settings)
+        found = identify_model_error(recs, model, settings, payload, friction, static_offset)
+        settings = found.settings
+        if found.payload is not None:
+            _say_payload(found.payload)
+        if found.offset is not None:
+            _say_offset(found.offset)
+        if settings.friction is not None:
+            friction_toml = settings.friction.to_toml()
     runs, units = _runs(recs, logs, model, settings, names)
     if not runs:
         raise ConfigError("no monitor could run on these logs; check --signal and --monitor")
@@ -409,38 +410,29 @@ def _thresholds_table(cals: Sequence[Calibration]) -> Table:
     return table
 
 
-def _identify_payload(recs: Sequence[Recording], model: RobotModel, settings: MonitorSettings) -> MonitorSettings:
-    """settings with the payload identified on recs (collide.payload), its line and warnings printed."""
-    from collide.payload import identify_payload
-
-    fit = identify_payload(recs, model, settings)
+def _say_payload(fit: PayloadFit) -> None:
+    """The identified payload in one line (its warnings on stderr)."""
     for w in fit.warnings:
         warn(w)
     scores = ", ".join(f"{lv.name} {lv.score:.3f}" for lv in fit.levels)
     if fit.payload is None:
         console.print(f"payload: none identified (held-out scores {scores})", highlight=False)
-        return settings
+        return
     std = f" (mass +-{fit.payload.mass_std:.3f} kg)" if math.isfinite(fit.payload.mass_std) else ""
     console.print(
         f"payload: {fit.payload.describe()}{std} identified on {fit.samples} samples; held-out scores {scores} "
         "(mean square / without)",
         highlight=False,
     )
-    return replace(settings, payload=fit.payload)
 
 
-def _identify_offset(recs: Sequence[Recording], model: RobotModel, settings: MonitorSettings) -> MonitorSettings:
-    """settings with the static offset identified on recs (collide.payload), its line printed."""
-    from collide.analysis import with_payload
-    from collide.payload import identify_static_offset
-
-    fit = identify_static_offset(recs, with_payload(model, settings.payload), settings)
+def _say_offset(fit: OffsetFit) -> None:
+    """The identified static offset in one line."""
     scores = ", ".join(f"{lv.name} {lv.score:.3f}" for lv in fit.levels)
     if fit.offset is None:
         console.print(f"static offset: none kept (held-out scores {scores})", highlight=False)
-        return settings
+        return
     console.print(f"{fit.offset.describe()}; held-out scores {scores}", highlight=False)
-    return replace(settings, static_offset=fit.offset)
 
 
 def _friction_table(settings: MonitorSettings) -> Table:
