@@ -176,7 +176,7 @@ def test_leave_one_out_on_a_labelled_log_scores_contacts_and_counts_only_events_
 def test_roc_detections_and_false_events_fall_with_the_margin_and_delays_grow(logs, panda):
     runs = [_run(logs[k], panda) for k in ("free1", "free2", "hit")]
     margins = (0.0, 0.1, 0.3, 1.0, 3.0, 8.0)
-    rows = roc(holdout("momentum", "Nm", runs, margins=margins))
+    rows = roc(holdout("momentum", "Nm", runs, margins=margins, phases=False))  # one level (eq. 54 as written)
     assert [r.margin for r in rows] == list(margins)
     assert all(r.score.n_contacts == 2 for r in rows)
     detected = [r.score.detected for r in rows]

@@ -20,6 +20,7 @@ from collide.detect import (
 from collide.errors import MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.monitors.base import CHUNK_SAMPLES, WindowRunner, can_stream, run_monitor
+from collide.phases import motion_phases
 from collide.robot import RobotModel
 from collide.scoring import Score
 from collide.signals import Recording
@@ -188,6 +189,7 @@ def run_analysis(
     chunk_samples: int | None = CHUNK_SAMPLES,
     isolation: IsolationSettings | None = None,
     windows: WindowRunner | None = None,
+    motion_levels: bool = True,
 ) -> Analysis:
     """Run each named monitor on rec, detect and isolate events, and score them when rec has ground truth.
 
@@ -201,12 +203,15 @@ def run_analysis(
     run in time chunks of this many samples, their state carried exactly; None: whole log.
     isolation: the tolerances and virtual sensor frame of contact estimation (isolate.contact).
     windows: first-order observers run in windows apart, e.g. on a cluster (monitors.base.run_monitor).
+    motion_levels: classify each sample's motion phase (collide.phases) and test it against that
+    phase's level (a file's phase_threshold, or the automatic rule per phase); False: one level.
     """
     from collide.monitors.base import link_state
 
     tfile = load_thresholds_file(thresholds_file)
     reports = []
     t_s = rec.t_s
+    phases = motion_phases(rec) if motion_levels else None
     for run in run_monitors(rec, robot, monitor_names, settings, include_reference, chunk_samples, windows):
         name, result, seconds = run.name, run.result, run.seconds
         if result is None:
@@ -216,15 +221,16 @@ def run_analysis(
         # the robot's own estimate takes the file's thresholds only where the file gives some
         if tfile is None:
             thresholds = auto_thresholds_for(
-                mu, result.unit, result.threshold_floor, robot.effort_limit, t_s=t_s, k_o=settings.k_o
-            )
+                mu, result.unit, result.threshold_floor, robot.effort_limit, t_s=t_s, k_o=settings.k_o,
+                gaps_s=rec.gap_spans_s, phases=phases,
+            )  # fmt: skip
         else:
             thresholds = tfile.thresholds_for(
                 name, mu, result.unit, result.threshold_floor, robot.effort_limit,
-                required=name != REFERENCE, t_s=t_s, k_o=settings.k_o,
+                required=name != REFERENCE, t_s=t_s, k_o=settings.k_o, gaps_s=rec.gap_spans_s, phases=phases,
             )  # fmt: skip
         isolates = result.isolates and result.per_joint
-        events = detect_events(t_s, mu, thresholds, isolates=isolates, k_o=settings.k_o)
+        events = detect_events(t_s, mu, thresholds, isolates=isolates, k_o=settings.k_o, phases=phases)
         contacts: list[EventEstimate | None] = [None] * len(events)
         if isolate_contacts and isolates and events:
             # contact point and force of each isolated event (Sections IV-B, IV-C)

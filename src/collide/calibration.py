@@ -27,8 +27,17 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from collide.detect import Thresholds, contact_free_mask, detect_events, score_events
+from collide.detect import (
+    COLLISION_FACTOR,
+    MIN_PHASE_SAMPLES,
+    Thresholds,
+    contact_free_mask,
+    detect_events,
+    restart_windows,
+    score_events,
+)
 from collide.errors import ConfigError
+from collide.phases import PHASES, motion_phases
 from collide.scoring import Score, median_ms
 from collide.signals import GroundTruth, Recording
 from collide.thresholds_file import MonitorEntry, ThresholdsFile
@@ -67,6 +76,8 @@ class Run:
     truth: GroundTruth | None = None
     what: str = "all samples"
     settle_s: float = 0.0
+    untested_s: tuple[tuple[float, float], ...] = ()  # gaps and the start-ups after them (detect.restart_windows)
+    phase: npt.NDArray[np.int64] | None = None  # (N,) motion phase per sample (phases.motion_phases)
 
     @property
     def n_samples(self) -> int:
@@ -84,11 +95,15 @@ def make_run(rec: Recording, mu: FloatArray, k_o: float, log: str | None = None)
     """The Run of residual mu (N, m) on rec: contact-free samples past 5 / k_O.
 
     Contacts come from rec.ground_truth (simulator ground truth or a label column), each
-    extended by 5 / k_O for the observer's decay (eq. 48).
+    extended by 5 / k_O for the observer's decay (eq. 48). After a gap in the log the observer
+    restarts: the gap and 5 / k_O after it (at least detect.startup_s) are left out too.
     """
     settle = SETTLE_TIME_CONSTANTS / k_o
     t = rec.t_s
+    windows = restart_windows(rec.gap_spans_s, k_o, rec.dt_s) if rec.gap_spans_s else ()
     free = contact_free_mask(rec, k_o) & (t >= settle)
+    for a, b in windows:
+        free &= ~((t >= a) & (t < b))
     rest = None
     if rec.has("dq"):
         rest = np.all(np.abs(np.nan_to_num(rec["dq"], nan=np.inf)) < REST_SPEED_RAD_S, axis=1)
@@ -108,6 +123,8 @@ def make_run(rec: Recording, mu: FloatArray, k_o: float, log: str | None = None)
         truth=truth,
         what=what,
         settle_s=settle,
+        untested_s=windows,
+        phase=motion_phases(rec),
     )
 
 
@@ -157,6 +174,22 @@ class Calibration:
     settle_s: float
     peaks: tuple[Peak, ...]
     samples: tuple[SampleSet, ...]
+    # per motion phase (phases.PHASES), (P, m): max |mu - c_p| and the centre c_p over the phase's
+    # collision-free samples (a phase with too few keeps the whole-log ones: phase_fallback);
+    # None: one level for all phases
+    phase_mu_max: FloatArray | None = None
+    phase_center: FloatArray | None = None
+    phase_samples: tuple[int, ...] = ()
+    phase_fallback: tuple[str, ...] = ()
+    collision_factor: float = COLLISION_FACTOR  # the collision (reflex) level over the contact level
+
+    @property
+    def phase_threshold(self) -> FloatArray | None:
+        """(P, m) the contact level per phase: phase_mu_max + margin + margin_rel * phase_mu_max."""
+        if self.phase_mu_max is None:
+            return None
+        out: FloatArray = self.phase_mu_max * (1.0 + self.margin_rel) + self.margin
+        return out
 
     @property
     def epsilon_safe(self) -> FloatArray:
@@ -176,6 +209,10 @@ class Calibration:
             source=f"calibrated on {len(self.samples)} log(s), margin {self.margin:g} + {self.margin_rel:g} mu_max",
             center=self.center,
             settle_s=self.settle_s,
+            phase_values=self.phase_threshold,
+            phase_center=self.phase_center,
+            collision_values=self.collision_factor * self.threshold,
+            phase_collision=self.collision_factor * self.phase_threshold if self.phase_threshold is not None else None,
         )
 
     def with_margin(self, margin: float) -> Calibration:
@@ -225,8 +262,15 @@ def calibrate(
     margin: float = DEFAULT_MARGIN,
     margin_rel: float = 0.0,
     bias: str = "none",
+    phases: bool = True,
+    collision_factor: float = COLLISION_FACTOR,
 ) -> Calibration:
     """eq. 54 over the collision-free samples of runs: mu_max = max |mu - c|, + epsilon_safe.
+
+    phases (and every run with its motion phases): the same per motion phase, each phase's
+    centre (bias not "none": the median of its collision-free samples) and mu_max from its own
+    samples; a phase with fewer than MIN_PHASE_SAMPLES keeps the whole-log ones. The collision
+    level is collision_factor times the contact level, per phase too.
 
     Raises:
         ConfigError: no runs, runs of different widths, a bad margin or bias, or no
@@ -261,6 +305,13 @@ def calibrate(
                 i = int(idx[arg[j]])
                 peaks[j] = Peak(r.log, i, float(r.t_s[i]), v)
     samples = tuple(SampleSet(r.log, int(r.free.sum()), r.n_samples, r.what) for r in runs)
+    if not 1.0 <= collision_factor < math.inf:
+        raise ConfigError(
+            f"collision factor {collision_factor}: must be a finite number >= 1 (times the contact level)"
+        )
+    per_phase: dict[str, object] = {}
+    if phases and all(r.phase is not None for r in runs):
+        per_phase = _phase_levels(runs, bias, best, center)
     return Calibration(
         monitor=monitor,
         unit=unit,
@@ -272,7 +323,34 @@ def calibrate(
         settle_s=max(r.settle_s for r in runs),
         peaks=tuple(p for p in peaks if p is not None),
         samples=samples,
+        collision_factor=collision_factor,
+        **per_phase,  # type: ignore[arg-type]
     )
+
+
+def _phase_levels(runs: Sequence[Run], bias: str, mu_max: FloatArray, center: FloatArray | None) -> dict[str, object]:
+    """Calibration's per-phase fields: phase_mu_max, phase_center, phase_samples, phase_fallback."""
+    m = mu_max.shape[0]
+    levels = np.tile(mu_max, (len(PHASES), 1))
+    centers = np.tile(center if center is not None else np.zeros(m), (len(PHASES), 1))
+    counts: list[int] = []
+    fallback: list[str] = []
+    for p, name in enumerate(PHASES):
+        pools = [r.mu[r.free & (r.phase == p)] for r in runs if r.phase is not None]
+        pooled = np.concatenate(pools) if pools else np.empty((0, m))
+        counts.append(int(pooled.shape[0]))
+        if pooled.shape[0] < MIN_PHASE_SAMPLES:
+            fallback.append(name)
+            continue
+        if bias != "none":
+            centers[p] = np.median(pooled, axis=0)
+        levels[p] = np.max(np.abs(pooled - centers[p]), axis=0)
+    return {
+        "phase_mu_max": levels,
+        "phase_center": centers if bias != "none" else None,
+        "phase_samples": tuple(counts),
+        "phase_fallback": tuple(fallback),
+    }
 
 
 @dataclass(frozen=True)
@@ -300,8 +378,8 @@ class HeldOut:
 
 
 def _score_run(run: Run, cal: Calibration, in_sample: bool) -> HeldOut:
-    th = cal.thresholds()
-    events = detect_events(run.t_s, run.mu, th, isolates=False)
+    th = replace(cal.thresholds(), untested_s=run.untested_s)
+    events = detect_events(run.t_s, run.mu, th, isolates=False, phases=run.phase)
     if run.truth is not None:
         score = score_events(events, run.truth, t_s=run.t_s, thresholds=th)
         return HeldOut(cal.monitor, run.log, cal.margin, len(events), score, True, in_sample)
@@ -316,6 +394,7 @@ def holdout(
     margins: Sequence[float] = (DEFAULT_MARGIN,),
     margin_rel: float = 0.0,
     bias: str = "none",
+    phases: bool = True,
 ) -> tuple[HeldOut, ...]:
     """Leave-one-log-out: each run scored with thresholds calibrated on the other runs, per margin.
 
@@ -330,7 +409,7 @@ def holdout(
     for i, run in enumerate(runs):
         others = [r for k, r in enumerate(runs) if k != i and r.free.any()]
         in_sample = not others
-        base = calibrate(monitor, unit, others or [run], margins[0], margin_rel, bias)
+        base = calibrate(monitor, unit, others or [run], margins[0], margin_rel, bias, phases)
         for m in margins:
             out.append(_score_run(run, base.with_margin(m), in_sample))
     order = {m: k for k, m in enumerate(margins)}
@@ -568,6 +647,32 @@ def thresholds_file(
             peak_t_s=[float(p.t_s) for p in cal.peaks],
             samples=[s.describe() for s in cal.samples],
         )
+        values["collision_factor"] = float(cal.collision_factor)
+        values["collision_threshold"] = _floats(cal.collision_factor * th)
+        phase_th = cal.phase_threshold
+        if phase_th is not None and not np.all(phase_th > 0):
+            raise ConfigError(
+                f"monitor '{cal.monitor}': a motion phase's threshold is 0 (the residual is exactly 0 there "
+                "and the margin is 0); pass --margin > 0"
+            )
+        if phase_th is not None and cal.phase_mu_max is not None:
+            comments.append(
+                f"# levels per motion phase ({', '.join(PHASES)}; collide.phases), samples "
+                + ", ".join(f"{n} {k}" for n, k in zip(PHASES, cal.phase_samples))
+                + (
+                    f"; whole-log level at {', '.join(cal.phase_fallback)} (too few samples)"
+                    if cal.phase_fallback
+                    else ""
+                )
+            )
+            values["phases"] = list(PHASES)
+            values["phase_threshold"] = [_floats(row) for row in phase_th]
+            if cal.phase_center is not None:
+                values["phase_center"] = [_floats(row) for row in cal.phase_center]
+            values["phase_mu_max"] = [_floats(row) for row in cal.phase_mu_max]
+            values["phase_collision_threshold"] = [_floats(row) for row in cal.collision_factor * phase_th]
+            values["phase_samples"] = [int(n) for n in cal.phase_samples]
+            values["phase_fallback"] = list(cal.phase_fallback)
         op = (operating_points or {}).get(cal.monitor)
         if op is not None:
             comments.append(

@@ -29,6 +29,7 @@ from collide.analysis import Analysis, EventReport, MonitorReport, run_monitors
 from collide.detect import Event, Thresholds, auto_thresholds_for, detect_events, score_events
 from collide.errors import ConfigError, MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
+from collide.phases import motion_phases
 from collide.robot import RobotModel
 from collide.scoring import Score
 from collide.signals import Contact, Recording
@@ -256,9 +257,15 @@ def _thresholds(
 ) -> Thresholds:
     """The file's thresholds for this monitor when it lists them, else the automatic rule (start-up left out)."""
     mu, unit, floor = result.residual, result.unit, result.threshold_floor
+    phases = motion_phases(rec)  # levels per motion phase (collide.phases)
     if tfile is None:
-        return auto_thresholds_for(mu, unit, floor, robot.effort_limit, t_s=rec.t_s, k_o=k_o)
-    return tfile.thresholds_for(name, mu, unit, floor, robot.effort_limit, required=False, t_s=rec.t_s, k_o=k_o)
+        return auto_thresholds_for(
+            mu, unit, floor, robot.effort_limit, t_s=rec.t_s, k_o=k_o, gaps_s=rec.gap_spans_s, phases=phases
+        )
+    return tfile.thresholds_for(
+        name, mu, unit, floor, robot.effort_limit, required=False, t_s=rec.t_s, k_o=k_o, gaps_s=rec.gap_spans_s,
+        phases=phases,
+    )  # fmt: skip
 
 
 @dataclass
@@ -289,7 +296,8 @@ class _Acc:
         self.isolates = result.isolates and result.per_joint
         self.notes.extend(result.notes)
         self.thresholds.add(thr.source)
-        events = detect_events(rec.t_s, result.residual, thr, isolates=self.isolates, k_o=k_o)
+        events = detect_events(rec.t_s, result.residual, thr, isolates=self.isolates, k_o=k_o,
+                               phases=motion_phases(rec))  # fmt: skip
         self.events += len(events)
         score = None
         if rec.ground_truth is not None:

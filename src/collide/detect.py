@@ -8,7 +8,9 @@ auto_thresholds).
 
 Start-up. Every observer starts at r(0) = 0 (eq. 46) and reaches the residual's offset after a
 few 1/K_O; the first startup_s(k_o, dt) = max(5 / K_O, 5 samples) of a log are never tested,
-whatever the thresholds' origin, so no event starts there.
+whatever the thresholds' origin, so no event starts there. After a gap in the log's stamps the
+observers restart (monitors.base.run_monitor), and the gap with the start-up after it,
+restart_windows, is not tested either (Thresholds.untested_s).
 
 Events (detect_events). An event starts at the first sample where some |mu_i - c_i| > eps_i
 (t_detect_s: the first crossing, eq. 54). It ends only once every |mu_i - c_i| has stayed below
@@ -35,6 +37,8 @@ import numpy as np
 import numpy.typing as npt
 
 from collide import spill
+from collide.phases import PHASES
+from collide.phases import REST as REST_PHASE
 from collide.scoring import ContactScore, Score
 from collide.signals import Contact, GroundTruth, Recording
 
@@ -50,6 +54,13 @@ AUTO_MIN_NM = 0.05
 # The observer start-up left out of every log: max(STARTUP_TIME_CONSTANTS / k_O, STARTUP_MIN_SAMPLES).
 STARTUP_TIME_CONSTANTS = 5.0
 STARTUP_MIN_SAMPLES = 5
+# Two levels per joint, as libfranka's setCollisionBehavior sets them: a contact (lower, reported)
+# and a collision (upper, the reflex). Without a calibrated collision level it is this many times
+# the contact level (old thresholds files, the automatic rule).
+COLLISION_FACTOR = 2.0
+# Levels per motion phase (phases.PHASES): a phase with fewer tested samples than this keeps the
+# whole-log level.
+MIN_PHASE_SAMPLES = 100
 # Events closer than this are one event (a residual hovering at the threshold).
 MERGE_GAP_S = 0.05
 # Hysteresis: an event ends when every |mu_i - c_i| < RELEASE_FRACTION * eps_i for HOLD_S.
@@ -86,6 +97,38 @@ class Thresholds:
     source: str
     center: FloatArray | None = None
     settle_s: float = 0.0
+    # (start, end) seconds not tested besides the start-up: each gap in the log and the
+    # observer's start-up after it (restart_windows)
+    untested_s: tuple[tuple[float, float], ...] = ()
+    # per motion phase (phases.PHASES: rest, moving, accelerating), (P, m): the contact level and
+    # the centre in each phase; None: values / center in every phase
+    phase_values: FloatArray | None = None
+    phase_center: FloatArray | None = None
+    # the collision (reflex) level, (m,) and per phase (P, m); None: COLLISION_FACTOR x the contact level
+    collision_values: FloatArray | None = None
+    phase_collision: FloatArray | None = None
+
+    def levels(self, phase: npt.NDArray[np.int64] | None) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(contact level, centre, collision level) at samples of the given phases, each (k, m) or (m,).
+
+        phase: (k,) phase indices of the samples (phases.classify), or None: the whole-log levels.
+        """
+        center: FloatArray = self.center if self.center is not None else np.zeros_like(self.values)
+        if phase is not None and self.phase_values is not None:
+            eps = self.phase_values[phase]
+            if self.phase_center is not None:
+                center = self.phase_center[phase]
+            coll = self.phase_collision[phase] if self.phase_collision is not None else COLLISION_FACTOR * eps
+            return eps, center, coll
+        coll = self.collision_values if self.collision_values is not None else COLLISION_FACTOR * self.values
+        return self.values, center, coll
+
+    def untested(self, t_s: FloatArray) -> npt.NDArray[np.bool_]:
+        """(N,) True at the samples of t_s that are not tested: the start-up and the restart windows."""
+        out: npt.NDArray[np.bool_] = np.asarray(t_s < self.settle_s) if self.settle_s > 0 else np.zeros(t_s.shape, bool)
+        for a, b in self.untested_s:
+            out |= (t_s >= a) & (t_s < b)
+        return out
 
 
 @dataclass(frozen=True)
@@ -110,6 +153,10 @@ class Event:
     peak_residual: tuple[float, ...]
     joints_changed: tuple[int, ...] = ()
     isolation: str = "threshold"
+    # the highest level the event reached: "contact" (the lower threshold, eq. 54) or "collision"
+    # (the upper one, the reflex); the motion phase at its detection (phases.PHASES, "" unknown)
+    level: str = "contact"
+    phase: str = ""
 
 
 def startup_s(k_o: float, dt_s: float) -> float:
@@ -118,12 +165,23 @@ def startup_s(k_o: float, dt_s: float) -> float:
     return max(by_gain, STARTUP_MIN_SAMPLES * max(dt_s, 0.0))
 
 
+def restart_windows(gaps_s: Sequence[tuple[float, float]], k_o: float, dt_s: float) -> tuple[tuple[float, float], ...]:
+    """Per gap (start, end) in seconds, the window not tested: (start, end + startup_s(k_o, dt)).
+
+    The samples inside a gap are interpolated, and the observers restart at its end (eq. 46).
+    """
+    settle = startup_s(k_o, dt_s)
+    return tuple((float(a), float(b) + settle) for a, b in gaps_s)
+
+
 def auto_thresholds(
     mu: FloatArray,
     floor: float | FloatArray = 0.5,
     sigmas: float = AUTO_SIGMAS,
     t_s: FloatArray | None = None,
     settle_s: float = 0.0,
+    untested_s: tuple[tuple[float, float], ...] = (),
+    phases: npt.NDArray[np.int64] | None = None,
 ) -> Thresholds:
     """Thresholds from the log itself: |mu_i - median_i| > sigmas * 1.4826 * MAD_i + floor_i.
 
@@ -132,37 +190,65 @@ def auto_thresholds(
     contacts as long as they cover less than half the log, so collision-free stretches set
     the level (a robust stand-in for mu_max of eq. 54). floor is epsilon_safe, in the
     residual's units: one value or (m,). With t_s, the samples before settle_s (the start-up)
-    neither set the level nor are tested.
+    neither set the level nor are tested, nor those of the windows untested_s (restart_windows).
+    With phases (N,) (phases.motion_phases), the samples at rest get their own centre (the
+    median of the tested samples at rest, when there are MIN_PHASE_SAMPLES of them), every phase
+    the whole log's level (phase_values, phase_center).
     """
     floor_arr = np.broadcast_to(np.asarray(floor, dtype=np.float64), mu.shape[1:])
     n = mu.shape[0]
-    i0 = 0  # the tested samples are i0..N-1 (t_s is a clock: non-decreasing)
-    if t_s is not None and settle_s > 0:
-        first = int(np.searchsorted(t_s, settle_s, side="left"))
-        i0 = first if n - first >= 2 else 0
-    center = np.zeros(mu.shape[1:])
-    spread = np.zeros(mu.shape[1:])
-    for j in range(mu.shape[1]):
-        # one column at a time, given block by block: exact medians without a copy of a long log's column
-        def col(a: int, b: int, j: int = j) -> FloatArray:
-            return np.asarray(mu[i0 + a : i0 + b, j], dtype=np.float64)
+    tested: npt.NDArray[np.bool_] | None = None  # None: every sample
+    if t_s is not None:
+        keep = ~Thresholds(np.zeros(0), "", settle_s=settle_s, untested_s=untested_s).untested(t_s)
+        if np.count_nonzero(keep) >= 2 and not keep.all():
+            tested = keep
 
-        center[j] = np.nan_to_num(spill.nanmedian(col, n - i0))
-        c = center[j]
+    def robust_level(rows: npt.NDArray[np.bool_] | None) -> tuple[FloatArray, FloatArray]:
+        """(centre, level) per column over the samples rows (None: all)."""
+        center = np.zeros(mu.shape[1:])
+        spread = np.zeros(mu.shape[1:])
+        for j in range(mu.shape[1]):
+            # one column at a time, given block by block (the samples left out as NaN): exact
+            # medians without a copy of a long log's column
+            def col(a: int, b: int, j: int = j) -> FloatArray:
+                v = np.asarray(mu[a:b, j], dtype=np.float64)
+                return v if rows is None else np.where(rows[a:b], v, np.nan)
 
-        def dev(a: int, b: int, col: Callable[[int, int], FloatArray] = col, c: float = c) -> FloatArray:
-            out: FloatArray = np.abs(col(a, b) - c)
-            return out
+            center[j] = np.nan_to_num(spill.nanmedian(col, n))
+            c = center[j]
 
-        mad = spill.nanmedian(dev, n - i0)
-        spread[j] = 1.4826 * mad
-    values = sigmas * spread + floor_arr
+            def dev(a: int, b: int, col: Callable[[int, int], FloatArray] = col, c: float = c) -> FloatArray:
+                out: FloatArray = np.abs(col(a, b) - c)
+                return out
+
+            spread[j] = 1.4826 * spill.nanmedian(dev, n)
+        values = sigmas * spread + floor_arr
+        return center, np.where(np.isfinite(values), values, floor_arr)
+
+    center, values = robust_level(tested)
     floors = " ".join(f"{v:.3g}" for v in floor_arr)
+    source = f"auto: |mu - median| > {sigmas:g}*1.4826*MAD + [{floors}]"
+    phase_values = phase_center = None
+    if phases is not None and phases.shape == (n,):
+        all_tested = tested if tested is not None else np.ones(n, dtype=bool)
+        phase_values = np.tile(values, (len(PHASES), 1))
+        phase_center = np.tile(center, (len(PHASES), 1))
+        # at rest its own centre (the offset a model error leaves there differs: static friction),
+        # with the whole log's level (a robust spread over one phase misses the transients at its
+        # edges, a motion's onset); moving and accelerating keep the whole log's centre too: a
+        # push makes the robot accelerate, so without labels a contact's samples would move it
+        rows = all_tested & (phases == REST_PHASE)
+        if np.count_nonzero(rows) >= MIN_PHASE_SAMPLES:
+            phase_center[REST_PHASE], _ = robust_level(rows)
+            source += ", own centre at rest"
     return Thresholds(
-        values=np.where(np.isfinite(values), values, floor_arr),
-        source=f"auto: |mu - median| > {sigmas:g}*1.4826*MAD + [{floors}]",
+        values=values,
+        source=source,
         center=center,
         settle_s=settle_s if t_s is not None else 0.0,
+        untested_s=untested_s if t_s is not None else (),
+        phase_values=phase_values,
+        phase_center=phase_center,
     )
 
 
@@ -175,6 +261,8 @@ def auto_thresholds_for(
     settle_s: float = 0.0,
     per_joint_floor: bool = True,
     k_o: float = 0.0,
+    gaps_s: Sequence[tuple[float, float]] = (),
+    phases: npt.NDArray[np.int64] | None = None,
 ) -> Thresholds:
     """auto_thresholds with epsilon_safe per joint for Nm residuals.
 
@@ -184,27 +272,35 @@ def auto_thresholds_for(
     AUTO_EFFORT_FRACTION * effort_limit_i), model errors growing with the torques a joint
     carries (the survey's VII-E uses 0.05 * tau_max). Other units (W, Nm/s) keep the monitor's
     floor either way. With t_s, the start-up is left out: settle_s, or with k_o at least
-    startup_s(k_o, dt).
+    startup_s(k_o, dt); and so is each gap gaps_s with the start-up after it (restart_windows).
+    phases: levels per motion phase too (auto_thresholds).
     """
+    untested: tuple[tuple[float, float], ...] = ()
     if t_s is not None and k_o > 0 and t_s.shape[0] > 1:
         settle_s = max(settle_s, startup_s(k_o, float(t_s[1] - t_s[0])))
+        untested = restart_windows(gaps_s, k_o, float(t_s[1] - t_s[0]))
     floors = np.full(mu.shape[1], floor)
     if unit == "Nm" and per_joint_floor:
         floors = np.full(mu.shape[1], AUTO_MIN_NM)
     elif unit == "Nm" and effort_limit is not None and effort_limit.shape == floors.shape:
         floors = np.maximum(floors, AUTO_EFFORT_FRACTION * np.nan_to_num(effort_limit))
-    return auto_thresholds(mu, floor=floors, t_s=t_s, settle_s=settle_s)
+    return auto_thresholds(mu, floor=floors, t_s=t_s, settle_s=settle_s, untested_s=untested, phases=phases)
 
 
-def with_startup(thresholds: Thresholds, t_s: FloatArray, k_o: float) -> Thresholds:
-    """The thresholds with at least the start-up startup_s(k_o, dt) of the log t_s left out.
+def with_startup(
+    thresholds: Thresholds, t_s: FloatArray, k_o: float, gaps_s: Sequence[tuple[float, float]] = ()
+) -> Thresholds:
+    """The thresholds with at least the start-up startup_s(k_o, dt) of the log t_s left out,
+    and each gap of gaps_s with the start-up after it (restart_windows).
 
     A file may record a longer settle_s (calibrate-threshold's 5 / K_O at its own K_O), and
     an older one none: either way no event starts during the observer's start-up (eq. 46).
     """
     dt = float(t_s[1] - t_s[0]) if t_s.shape[0] > 1 else 0.0
     settle = startup_s(k_o, dt)
-    return thresholds if thresholds.settle_s >= settle else replace(thresholds, settle_s=settle)
+    out = thresholds if thresholds.settle_s >= settle else replace(thresholds, settle_s=settle)
+    windows = restart_windows(gaps_s, k_o, dt)
+    return replace(out, untested_s=out.untested_s + windows) if windows else out
 
 
 def calibrate_thresholds(mus: Sequence[FloatArray], epsilon_safe: float) -> tuple[FloatArray, FloatArray]:
@@ -230,6 +326,7 @@ def detect_events(
     hold_s: float = HOLD_S,
     min_duration_s: float = MIN_EVENT_S,
     isolation: str = "baseline",
+    phases: npt.NDArray[np.int64] | None = None,
 ) -> list[Event]:
     """Find the intervals where any |mu_i - center_i| > epsilon_i (eq. 54), isolate each (eq. 58).
 
@@ -240,26 +337,32 @@ def detect_events(
     min_duration_s = 0 give the plain intervals over threshold. isolation: "baseline"
     (isolate_link, the default) or "threshold" (i_c = the highest joint over epsilon_i).
     k_o: the residual's gain (where its baseline ends before the event).
+    phases: (N,) the motion phase of each sample (phases.motion_phases): with thresholds that
+    have levels per phase, each sample is tested against its phase's (Thresholds.levels).
+    Each event records the highest level it reached ("collision" when some |mu_i - c_i| went
+    over the collision level, else "contact") and the phase at its detection.
     """
-    eps = thresholds.values
-    offset = thresholds.center if thresholds.center is not None else 0.0
 
-    def levels_at(a: int, b: int) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
-        """On samples a..b-1: (over epsilon (b - a, m), eq. 54; any column over the release level (b - a,))."""
+    def levels_at(a: int, b: int) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+        """On samples a..b-1: (over epsilon (b - a, m), eq. 54; any column over the release level
+        (b - a,); any column over the collision level (b - a,))."""
+        eps, offset, coll = thresholds.levels(phases[a:b] if phases is not None else None)
         dev = np.abs(np.nan_to_num(mu[a:b]) - offset)
         o: npt.NDArray[np.bool_] = dev > eps
         r: npt.NDArray[np.bool_] = np.asarray((dev > release_fraction * eps).any(axis=1) | o.any(axis=1))
-        if thresholds.settle_s > 0:
-            startup = t_s[a:b] < thresholds.settle_s  # the observer's start-up (eq. 46) is not tested
+        c: npt.NDArray[np.bool_] = np.asarray((dev > coll).any(axis=1))
+        if thresholds.settle_s > 0 or thresholds.untested_s:
+            startup = thresholds.untested(t_s[a:b])  # the observer's start-ups (eq. 46) are not tested
             o[startup] = False
             r[startup] = False
-        return o, r
+            c[startup] = False
+        return o, r, c
 
     # in blocks: the (N, m) temporaries of a long log would be several times the residual itself
     hits: list[npt.NDArray[np.bool_]] = [np.zeros(0, bool)]
     releases: list[npt.NDArray[np.bool_]] = [np.zeros(0, bool)]
     for a in range(0, len(t_s), DETECT_BLOCK):
-        o, r = levels_at(a, a + DETECT_BLOCK)
+        o, r, _ = levels_at(a, a + DETECT_BLOCK)
         hits.append(np.asarray(o.any(axis=1)))
         releases.append(r)
     hit, above_release = np.concatenate(hits), np.concatenate(releases)
@@ -287,7 +390,8 @@ def detect_events(
             merged.append([s, e])
     events = []
     for s, e in merged:
-        cols = np.flatnonzero(levels_at(s, e + 1)[0].any(axis=0))
+        over, _, collided = levels_at(s, e + 1)
+        cols = np.flatnonzero(over.any(axis=0))
         joints = tuple(int(c) + 1 for c in cols)
         peak = np.max(np.abs(mu[s : e + 1]), axis=0)
         link, rule = 0, "threshold"
@@ -312,6 +416,8 @@ def detect_events(
                 peak_residual=tuple(float(v) for v in peak),
                 joints_changed=changed,
                 isolation=rule,
+                level="collision" if collided.any() else "contact",
+                phase=PHASES[int(phases[s])] if phases is not None else "",
             )
         )
     return events
@@ -422,9 +528,8 @@ def score_events(
         for c in contacts:  # t_s is a clock: the samples in [lo, hi] are one slice (not N per contact)
             lo, hi = window(c)
             busy[_span(t_s, lo, hi)] = True
-        if thresholds is not None and thresholds.settle_s > 0:
-            # not tested, so no false event can start there
-            busy[: int(np.searchsorted(t_s, thresholds.settle_s, side="left"))] = True
+        if thresholds is not None:
+            busy |= thresholds.untested(t_s)  # not tested, so no false event can start there
         free_s = float(np.count_nonzero(~busy)) * float(t_s[-1] - t_s[0]) / (len(t_s) - 1)
     return Score(
         detected=len(detected),
@@ -472,12 +577,16 @@ def contact_free_mask(rec: Recording, k_o: float, decay_time_constants: float = 
     """(N,) True where the recording is free of known contacts (and of their residual decay).
 
     Contacts come from ground truth or labels; each interval is extended by
-    decay_time_constants / k_O so that the observer's decay (eq. 48) is excluded too.
+    decay_time_constants / k_O so that the observer's decay (eq. 48) is excluded too, and by at
+    least LATE_TOLERANCE_S, the window after a contact in which score_events still credits a
+    detection to it: a fast observer (K_O = 150: 33 ms) would otherwise calibrate on the tail of
+    a touch whose glove label ends before the force does.
     """
     keep = np.ones(rec.n_samples, dtype=bool)
     if rec.ground_truth is None:
         return keep
     t = rec.t_s
+    tail = max(decay_time_constants / k_o, LATE_TOLERANCE_S)
     for c in rec.ground_truth.contacts:
-        keep &= ~((t >= c.t_start_s) & (t <= c.t_end_s + decay_time_constants / k_o))
+        keep &= ~((t >= c.t_start_s) & (t <= c.t_end_s + tail))
     return keep

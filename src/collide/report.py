@@ -61,6 +61,8 @@ def event_dict(report: EventReport) -> dict[str, Any]:
         "contact_point_world_m": point,
         "confidence": confidence,
         "isolation": report.contact.as_dict() if report.contact is not None else None,
+        "level": ev.level,
+        "phase": ev.phase or None,
     }
 
 

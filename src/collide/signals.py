@@ -75,6 +75,9 @@ class Recording:
     t_ns: (N,) int64 nanoseconds, strictly increasing, uniform spacing (see io alignment).
     signals: name -> (N, n) float64, columns in the order of joint_names.
     sources: name -> where it came from, e.g. "/joint_states.position".
+    gaps_ns: gaps in the recorded stamps (io.align.find_gaps), each (last stamp before, first
+    stamp after) in the clock's nanoseconds: the clock runs on uniformly across them, its samples
+    there are interpolated, and the monitors restart at the first sample after each.
     """
 
     t_ns: IntArray
@@ -86,6 +89,7 @@ class Recording:
     ground_truth: GroundTruth | None = None
     warnings: tuple[str, ...] = ()
     meta: Mapping[str, object] = field(default_factory=dict)
+    gaps_ns: tuple[tuple[int, int], ...] = ()
 
     def __post_init__(self) -> None:
         n_samples = self.t_ns.shape[0]
@@ -139,6 +143,23 @@ class Recording:
     @property
     def duration_s(self) -> float:
         return float(self.t_ns[-1] - self.t_ns[0]) * 1e-9 if self.n_samples else 0.0
+
+    @property
+    def gap_spans_s(self) -> tuple[tuple[float, float], ...]:
+        """The gaps inside the clock's span, (start, end) in seconds from the first sample."""
+        if not self.gaps_ns or self.n_samples < 2:
+            return ()
+        t0, t1 = int(self.t_ns[0]), int(self.t_ns[-1])
+        return tuple(((a - t0) * 1e-9, (b - t0) * 1e-9) for a, b in self.gaps_ns if b > t0 and a < t1)
+
+    @property
+    def restart_indices(self) -> tuple[int, ...]:
+        """Sample indices where the observers restart: the first sample at or after each gap's end."""
+        if not self.gaps_ns or self.n_samples < 2:
+            return ()
+        ends = np.asarray([b for _, b in self.gaps_ns], dtype=np.int64)
+        idx = np.searchsorted(self.t_ns, ends, side="left")
+        return tuple(sorted({int(i) for i in idx if 0 < i < self.n_samples}))
 
     def with_signals(self, **signals: FloatArray) -> Recording:
         """Return a copy with signals added or replaced."""

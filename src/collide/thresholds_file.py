@@ -12,7 +12,12 @@ nothing else parses or formats the TOML. It holds
   at another (the residual's noise and its response to a contact, eq. 48, both change);
 - an optional [friction] table (calibrate-threshold --friction), the compensation calibrated with;
 - optional [payload] and [static_offset] tables (calibrate-threshold --payload / --static-offset,
-  collide.model_error): the measured model error the thresholds were calibrated without.
+  collide.model_error): the measured model error the thresholds were calibrated without;
+- optionally, per monitor, the two levels and the levels per motion phase (issue 13 item 7):
+  `phase_threshold` and `phase_center` (rows rest, moving, accelerating: collide.phases),
+  `collision_threshold` (one per column) and `phase_collision_threshold` (per phase). A file
+  without them has one level in every phase, and its collision level is
+  detect.COLLISION_FACTOR times the contact level.
 
 Old files (no settings, `epsilon_safe` a number, `[monitors.name]` without quotes, a flat
 `threshold = 2.0`) load as before. A new recorded setting is one more `Recorded` in RECORDED:
@@ -34,6 +39,7 @@ import numpy.typing as npt
 from collide.detect import Thresholds, auto_thresholds_for, with_startup
 from collide.errors import ConfigError
 from collide.infile import read_input_text
+from collide.phases import PHASES
 
 FloatArray = npt.NDArray[np.float64]
 # a settle_s (the start-up left out) above this is a mistake, not a settling time
@@ -214,7 +220,50 @@ class ThresholdsFile:
                 f"{where}, monitor '{monitor}': settle_s must be a number of seconds in [0, {MAX_SETTLE_S:g}], "
                 f"got {settle!r}"
             )
-        return Thresholds(values=values, source=f"file: {self.path}", center=center, settle_s=float(settle))
+        phase_values = self._matrix(monitor, section, "phase_threshold", n_columns, positive=True)
+        phase_center = self._matrix(monitor, section, "phase_center", n_columns, positive=False)
+        phase_collision = self._matrix(monitor, section, "phase_collision_threshold", n_columns, positive=True)
+        collision = self._matrix(monitor, section, "collision_threshold", n_columns, positive=True, rows=None)
+        return Thresholds(
+            values=values,
+            source=f"file: {self.path}" + (", per motion phase" if phase_values is not None else ""),
+            center=center,
+            settle_s=float(settle),
+            phase_values=phase_values,
+            phase_center=phase_center if phase_values is not None else None,
+            collision_values=collision,
+            phase_collision=phase_collision if phase_values is not None else None,
+        )
+
+    def _matrix(
+        self,
+        monitor: str,
+        section: Mapping[str, object],
+        key: str,
+        n_columns: int,
+        positive: bool,
+        rows: int | None = len(PHASES),
+    ) -> FloatArray | None:
+        """The optional per-phase levels `key = [[...], ...]` (rows x n_columns), or (rows None) one
+        per column; None when absent.
+
+        Raises:
+            ConfigError: values of the wrong shape, not finite, or (positive) not > 0.
+        """
+        raw = section.get(key)
+        if raw is None:
+            return None
+        where = f"thresholds file '{self.path}', monitor '{monitor}'"
+        shape = (n_columns,) if rows is None else (rows, n_columns)
+        what = f"{n_columns} values" if rows is None else f"{rows} rows ({', '.join(PHASES)}) of {n_columns} values"
+        expected = f"{key} must be {what}{', each > 0' if positive else ''}"
+        try:
+            out = np.asarray(raw, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: {expected}, got {raw!r}") from None
+        if out.shape != shape or not np.all(np.isfinite(out)) or (positive and not np.all(out > 0)):
+            raise ConfigError(f"{where}: {expected}, got {out.tolist()}")
+        return out
 
     def _center(self, monitor: str, raw: object, n_columns: int) -> FloatArray | None:
         """The optional ``center = [...]`` (static bias) of a monitor's section, (m,) or None."""
@@ -242,18 +291,21 @@ class ThresholdsFile:
         required: bool = True,
         t_s: FloatArray | None = None,
         k_o: float = 0.0,
+        gaps_s: Sequence[tuple[float, float]] = (),
+        phases: npt.NDArray[np.int64] | None = None,
     ) -> Thresholds:
         """The file's thresholds for monitor `name`, else the automatic rule (detect.auto_thresholds_for).
 
         required: a file that does not list this monitor is a ConfigError (what analyze asks
         for); otherwise the automatic rule fills in (compare, and the robot's own estimate).
         With the log's clock t_s and the gain k_o, at least the observer's start-up
-        (detect.startup_s) is left out either way.
+        (detect.startup_s) is left out either way, and each gap of gaps_s with the start-up after it.
+        phases: the log's motion phases, for the automatic rule's levels per phase.
         """
         if required or self.has(name):
             th = self.thresholds(name, mu.shape[1])
-            return with_startup(th, t_s, k_o) if t_s is not None else th
-        return auto_thresholds_for(mu, unit, floor, effort_limit, t_s=t_s, k_o=k_o)
+            return with_startup(th, t_s, k_o, gaps_s) if t_s is not None else th
+        return auto_thresholds_for(mu, unit, floor, effort_limit, t_s=t_s, k_o=k_o, gaps_s=gaps_s, phases=phases)
 
     # ---- the recorded settings ----
 

@@ -66,7 +66,8 @@ from collide.cli.options import (
     read_recording,
     resolve_monitors,
 )
-from collide.cli.render import operating_point_table
+from collide.cli.render import operating_point_table, phase_levels_table
+from collide.detect import COLLISION_FACTOR, MIN_PHASE_SAMPLES
 from collide.errors import ConfigError
 from collide.monitors import MonitorSettings
 from collide.monitors.base import uniform_gain
@@ -74,6 +75,7 @@ from collide.monitors.momentum import default_monitor
 from collide.operating import FIRST_ORDER_OBSERVERS, K_O_GRID, GridChoice, choose_operating_point, regain
 from collide.outfile import check_outputs
 from collide.payload import OffsetFit, PayloadFit
+from collide.phases import PHASES
 from collide.report import cell, write_atomic
 from collide.robot import RobotModel
 from collide.signals import Recording
@@ -130,6 +132,21 @@ def calibrate_threshold(
     validate: Annotated[
         bool, typer.Option("--validate/--no-validate", help="Leave-one-log-out false positives and the ROC table.")
     ] = True,
+    phases: Annotated[
+        bool,
+        typer.Option(
+            "--phases/--no-phases",
+            help="Levels per motion phase (rest, moving, accelerating: collide.phases), each from that phase's "
+            "collision-free samples; --no-phases: one level for the whole log.",
+        ),
+    ] = True,
+    collision_factor: Annotated[
+        float,
+        typer.Option(
+            "--collision-factor",
+            help="The collision (reflex) level, times the contact level (libfranka's upper vs lower thresholds).",
+        ),
+    ] = COLLISION_FACTOR,
     friction: Annotated[
         bool,
         typer.Option(
@@ -200,7 +217,8 @@ def calibrate_threshold(
     if friction or payload or static_offset:
         raw_runs, raw_units = _runs(recs, logs, model, settings, names, quiet=True)
         raw_margin = margin if margin is not None else DEFAULT_MARGIN
-        uncompensated = [calibrate(n, raw_units[n], rs, raw_margin, margin_rel, bias) for n, rs in raw_runs.items()]
+        uncompensated = [calibrate(n, raw_units[n], rs, raw_margin, margin_rel, bias, phases, collision_factor)
+                         for n, rs in raw_runs.items()]  # fmt: skip
     if friction or payload or static_offset:
         # payload first, then friction on the corrected model, then the offset (collide.payload)
         from collide.payload import identify_model_error
@@ -225,7 +243,7 @@ def calibrate_threshold(
         # one dynamics pass (runs at the default K_O): the others by regain where the observer is linear
         at_gain = _RunsAtGain(recs, logs, model, settings, runs)
         fixed_margins = [margin] if margin is not None else margins
-        rows = {k: roc(holdout(primary, units[primary], at_gain(k)[primary], fixed_margins, margin_rel, bias))
+        rows = {k: roc(holdout(primary, units[primary], at_gain(k)[primary], fixed_margins, margin_rel, bias, phases))
                 for k in gains}  # fmt: skip
         grid = choose_operating_point(rows, max_fp_per_min, fixed=("margin",) if margin is not None else ())
         runs = at_gain(grid.k_o)
@@ -237,11 +255,12 @@ def calibrate_threshold(
         for name, rs in runs.items():
             if name not in chosen:
                 chosen[name] = choose_margin(
-                    roc(holdout(name, units[name], rs, margins, margin_rel, bias)), max_fp_per_min
+                    roc(holdout(name, units[name], rs, margins, margin_rel, bias, phases)), max_fp_per_min
                 )
     margin_of = {name: chosen[name].margin if name in chosen else (margin if margin is not None else DEFAULT_MARGIN)
                  for name in runs}  # fmt: skip
-    cals = [calibrate(name, units[name], rs, margin_of[name], margin_rel, bias) for name, rs in runs.items()]
+    cals = [calibrate(name, units[name], rs, margin_of[name], margin_rel, bias, phases, collision_factor)
+            for name, rs in runs.items()]  # fmt: skip
     margin = margin_of[next(iter(runs))]
     record = {r.key: getattr(settings, r.key) for r in RECORDED}  # what analyze and compare apply
     record["k_o"] = gains_record(settings)  # one gain, or "k_1,...,k_n" for per-joint K_O
@@ -270,6 +289,16 @@ def calibrate_threshold(
             highlight=False,
         )
     console.print(_thresholds_table(cals))
+    for cal in cals:
+        if cal.phase_fallback:
+            counts = ", ".join(f"{n} {p}" for p, n in zip(PHASES, cal.phase_samples))
+            warn(
+                f"{cal.monitor}: fewer than {MIN_PHASE_SAMPLES} collision-free samples at "
+                f"{', '.join(cal.phase_fallback)} ({counts}): the whole-log level is used there"
+            )
+    table = phase_levels_table(cals)
+    if table is not None:
+        console.print(table)
     console.print(_samples_table(cals))
     if settings.friction is not None:
         console.print(_friction_table(settings))
@@ -278,7 +307,7 @@ def calibrate_threshold(
     console.print(f"wrote {escape(str(out))}")
     if not validate:
         return
-    held = [h for name, rs in runs.items() for h in holdout(name, units[name], rs, margins, margin_rel, bias)]
+    held = [h for name, rs in runs.items() for h in holdout(name, units[name], rs, margins, margin_rel, bias, phases)]
     if len(logs) >= 2:
         console.print(_holdout_table([h for h in held if h.margin == margin], margin))
     else:
@@ -352,7 +381,12 @@ class _RunsAtGain:
                 out[name] = [make_run(self.rec_of[r.log], r.mu, k, r.log) for r in rs]
             elif name in FIRST_ORDER_OBSERVERS and linear:
                 out[name] = [
-                    make_run(self.rec_of[r.log], regain(r.mu, self.rec_of[r.log].dt_s, base.k_o, k), k, r.log)
+                    make_run(
+                        self.rec_of[r.log],
+                        regain(r.mu, self.rec_of[r.log].dt_s, base.k_o, k, self.rec_of[r.log].restart_indices),
+                        k,
+                        r.log,
+                    )
                     for r in rs
                 ]
             else:

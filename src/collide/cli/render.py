@@ -19,6 +19,7 @@ from collide.analysis import Analysis
 from collide.report import cell, contact_fields, each_event, short_names
 
 if TYPE_CHECKING:
+    from collide.calibration import Calibration
     from collide.isolate import EventEstimate
     from collide.operating import GridChoice
 
@@ -207,4 +208,34 @@ def operating_point_table(choice: GridChoice) -> Table:
             f"{p.roc.score.alarms}/{p.roc.score.n_contacts}" if p.roc.score.n_contacts else "–",
             cell(p.roc.score.false_per_min, ".2f"), cell(p.roc.score.alarm_delay_ms_median, ".0f"), "r" if p.robust else "",
         )  # fmt: skip
+    return table
+
+
+def phase_levels_table(cals: Sequence[Calibration]) -> Table | None:
+    """Rich table of the contact / collision levels per motion phase and joint, or None without phases."""
+    from collide.phases import PHASES
+
+    rows = [c for c in cals if c.phase_threshold is not None]
+    if not rows:
+        return None
+    table = Table(
+        title="levels per motion phase: contact (reported) / collision (reflex), per joint",
+        title_justify="left",
+        caption="phases (collide.phases): accelerating when some |ddq_i| is large, else at rest when every "
+        "|dq_i| is small, else moving; * whole-log level (too few samples)",
+        caption_justify="left",
+    )
+    for col in ("monitor", "phase", "samples", "contact", "collision"):
+        table.add_column(col, justify="left" if col in ("monitor", "phase") else "right", overflow="fold")
+    for cal in rows:
+        levels = cal.phase_threshold
+        assert levels is not None
+        for p, name in enumerate(PHASES):
+            fallback = name in cal.phase_fallback
+            table.add_row(
+                cal.monitor if p == 0 else "", name + ("*" if fallback else ""),
+                str(cal.phase_samples[p]) if cal.phase_samples else "",
+                " ".join(f"{v:.2f}" for v in levels[p]),
+                " ".join(f"{v:.2f}" for v in cal.collision_factor * levels[p]) + f" {cal.unit}",
+            )  # fmt: skip
     return table

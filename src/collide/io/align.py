@@ -11,7 +11,8 @@ The rule (documented in docs/formats.md):
    (collision_ref) are held from the last sample at or before each clock tick (zero-order hold).
    Never a nearest-neighbour pick.
 4. Gaps longer than 10 periods of a signal's own rate are reported as warnings (the values across
-   them are interpolated linearly, so treat events there with care).
+   them are interpolated linearly) and kept in Recording.gaps_ns (find_gaps): the monitors
+   restart after each gap and its start-up is not tested, as at the log's first sample.
 """
 
 from __future__ import annotations
@@ -107,8 +108,32 @@ def gap_warnings(signal: str, source: str, t_ns: IntArray, t0_ns: int) -> list[s
     return [
         f"signal '{signal}' ({source}): {n_big} gaps longer than {GAP_PERIODS:g} periods "
         f"({period * 1e-6:.3g} ms), the longest {longest * 1e-9:.3g} s at t={(t_ns[worst] - t0_ns) * 1e-9:.3f} s; "
-        "values across gaps are linearly interpolated"
+        "values across gaps are linearly interpolated; the monitors restart after each gap"
     ]
+
+
+def find_gaps(stamps: list[IntArray]) -> tuple[tuple[int, int], ...]:
+    """The gaps of every signal's stamps, merged: (last stamp before, first stamp after), ns.
+
+    A gap is a spacing longer than GAP_PERIODS periods of that signal's own (median) spacing,
+    the rule of gap_warnings; overlapping gaps of several signals are one.
+    """
+    spans: list[tuple[int, int]] = []
+    for t_ns in stamps:
+        if t_ns.shape[0] < 3:
+            continue
+        period = spill.median_diff(t_ns)
+        for a, b in spill.blocks(t_ns.shape[0] - 1):  # block by block: no (M - 1,) differences
+            d = np.diff(t_ns[a : b + 1])
+            for k in np.flatnonzero(d > GAP_PERIODS * period):
+                spans.append((int(t_ns[a + k]), int(t_ns[a + k + 1])))
+    merged: list[list[int]] = []
+    for a, b in sorted(spans):
+        if merged and a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    return tuple((a, b) for a, b in merged)
 
 
 def uniform_clock(file: str, primary_t: IntArray, spans: list[tuple[str, int, int]], rate_hz: float | None) -> IntArray:

@@ -216,6 +216,7 @@ def assemble(
         ground_truth=ground_truth,
         warnings=tuple(dict.fromkeys(warnings)),
         meta=full_meta,
+        gaps_ns=align.find_gaps([cleaned[s][0] for s in order]),
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from itertools import pairwise
 from typing import TYPE_CHECKING, ClassVar, Protocol, TypeVar
 
 import numpy as np
@@ -206,7 +207,15 @@ def run_monitor(
     windows: runs windows of a longer log apart (run_window, e.g. on a cluster's workers) and
     gives their forced responses, joined here (join_windows); a monitor whose state is not a
     first-order observer's runs in chunks as without it.
+
+    A log with gaps (rec.restart_indices) runs segment by segment: every observer starts again
+    at the first sample after a gap (r = 0, eq. 46), as at the log's first, instead of
+    integrating the interpolated samples across it; a monitor whose `restarts_after_gap` is
+    False (one that lines the log up with reference runs by time) runs whole.
     """
+    restarts = rec.restart_indices
+    if restarts and getattr(monitor, "restarts_after_gap", True):
+        return _run_segments(monitor, rec, robot, settings, chunk_samples, restarts, windows)
     n = rec.n_samples
     apart = windows is not None and chunk_samples is not None and n > windows.window_samples
     if apart and windows is not None and chunk_samples is not None and can_stream(monitor, rec, settings):
@@ -238,6 +247,46 @@ def run_monitor(
     if first is None:  # n > chunk_samples > 0: at least one chunk ran
         raise MonitorError(f"monitor '{monitor.name}': no samples to stream")
     return replace(first, residual=series.pop(""), extras=series)
+
+
+def _run_segments(
+    monitor: Monitor,
+    rec: Recording,
+    robot: RobotModel,
+    settings: MonitorSettings,
+    chunk_samples: int | None,
+    restarts: Sequence[int],
+    windows: WindowRunner | None = None,
+) -> MonitorResult:
+    """run_monitor on each stretch between restarts, the residuals (and extras) joined in time.
+
+    A stretch of a single sample gets a zero residual (an observer's first sample, r_0 = 0).
+    """
+    bounds = [0, *restarts, rec.n_samples]
+    parts: list[tuple[int, int, MonitorResult | None]] = []
+    for i0, i1 in pairwise(bounds):
+        whole = replace(chunk_of(rec, i0, i1), gaps_ns=())
+        parts.append(
+            (i0, i1, run_monitor(monitor, whole, robot, settings, chunk_samples, windows) if i1 - i0 > 1 else None)
+        )
+    first = next((p for _, _, p in parts if p is not None), None)
+    if first is None:
+        raise MonitorError(f"monitor '{monitor.name}': no stretch of two samples between the log's gaps")
+    mu = series_buffer(rec.n_samples, first.residual.shape[1])
+    extras = {k: series_buffer(rec.n_samples, v.shape[1]) for k, v in first.extras.items() if v is not first.residual}
+    for i0, i1, part in parts:
+        if part is None:
+            mu[i0:i1] = 0.0
+            for v in extras.values():
+                v[i0:i1] = 0.0
+            continue
+        mu[i0:i1] = part.residual
+        for k, v in extras.items():
+            got = part.extras.get(k)
+            v[i0:i1] = got if got is not None and got.shape == (i1 - i0, v.shape[1]) else np.nan
+    shared = {k: mu for k, v in first.extras.items() if v is first.residual}
+    notes = (*first.notes, f"restarted after {len(restarts)} gap(s) in the log (r = 0 again, eq. 46)")
+    return replace(first, residual=mu, extras={**extras, **shared}, notes=notes)
 
 
 MONITORS: dict[str, Monitor] = {}

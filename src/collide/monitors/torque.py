@@ -158,6 +158,7 @@ class TorqueTube:
 
     name: ClassVar[str] = "torque-tube"
     needs: ClassVar[tuple[str, ...]] = ("tau_m|tau_J", "reference run")
+    restarts_after_gap: ClassVar[bool] = False  # lines the log up with its reference runs by time
     summary: ClassVar[str] = "torque tube, tau_ref(t) - tau(t): model free, needs prior runs"
     Options: ClassVar[type[TubeOptions]] = TubeOptions
 

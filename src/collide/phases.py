@@ -1,0 +1,86 @@
+"""Motion phases of a log: at rest, moving, accelerating (issue 13 item 7). No printing.
+
+libfranka's setCollisionBehavior takes separate thresholds for "acceleration/deceleration and
+constant velocity movement phases", and franka_ros users ask for one more, at rest: the model
+errors a residual carries differ between them (friction is static at rest and flips sign with
+the velocity, an inertia error shows only while accelerating). Each sample gets one phase of
+the whole robot, by simple rules without hysteresis:
+
+- accelerating: some |ddq_i| > ACCEL_RAD_S2;
+- at rest: otherwise, when every |dq_i| < REST_SPEED_RAD_S;
+- moving: otherwise.
+
+dq is the logged link velocity (else the backward difference of q), low-passed causally at
+PHASE_FILTER_HZ (first order) so that encoder noise does not flip the phase; ddq is the
+backward difference of that filtered velocity. Both are causal: a robot could classify online.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from collide.signals import Recording
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+PHASES = ("rest", "moving", "accelerating")
+REST, MOVING, ACCELERATING = 0, 1, 2
+REST_SPEED_RAD_S = 0.05  # every |dq_i| below: at rest (calibration's --bias rest uses the same)
+ACCEL_RAD_S2 = 0.5  # some |ddq_i| above: accelerating
+PHASE_FILTER_HZ = 5.0  # corner of the causal low-pass on dq before the rules
+
+
+def _lowpass(x: FloatArray, dt: float, hz: float) -> FloatArray:
+    """y_k = a y_{k-1} + (1 - a) x_k, y_0 = x_0 (causal first order, corner hz)."""
+    from scipy.signal import lfilter
+
+    if x.shape[0] < 2:
+        return x.copy()
+    a = math.exp(-2.0 * math.pi * hz * dt)
+    out: FloatArray = lfilter([1.0 - a], [1.0, -a], x, axis=0, zi=(a * x[0])[None, :])[0]
+    return out
+
+
+def classify(dq: FloatArray, dt: float) -> IntArray:
+    """(N,) phase index (REST, MOVING, ACCELERATING) of each sample from the velocity dq (N, n)."""
+    n = dq.shape[0]
+    if n == 0 or dt <= 0:
+        return np.full(n, MOVING, dtype=np.int64)
+    v = _lowpass(np.nan_to_num(np.asarray(dq, dtype=np.float64)), dt, PHASE_FILTER_HZ)
+    acc = np.zeros_like(v)
+    acc[1:] = np.diff(v, axis=0) / dt
+    phase = np.full(n, MOVING, dtype=np.int64)
+    phase[np.all(np.abs(v) < REST_SPEED_RAD_S, axis=1)] = REST
+    phase[np.any(np.abs(acc) > ACCEL_RAD_S2, axis=1)] = ACCELERATING
+    return phase
+
+
+def motion_phases(rec: Recording) -> IntArray | None:
+    """The phase of every sample of rec (classify), from dq, else the backward difference of q; None without either."""
+    if rec.n_samples < 2:
+        return None
+    if rec.has("dq"):
+        dq = rec["dq"]
+    elif rec.has("q"):
+        dq = np.zeros_like(rec["q"])
+        dq[1:] = np.diff(rec["q"], axis=0) / rec.dt_s
+    else:
+        return None
+    return classify(dq, rec.dt_s)
+
+
+__all__ = [
+    "ACCELERATING",
+    "ACCEL_RAD_S2",
+    "MOVING",
+    "PHASES",
+    "PHASE_FILTER_HZ",
+    "REST",
+    "REST_SPEED_RAD_S",
+    "classify",
+    "motion_phases",
+]
