@@ -56,6 +56,11 @@ def set_threads(n: int) -> None:
     _THREADS = max(1, int(n))
 
 
+# Threads of collide.kinetics' pass. One: its numpy loops are short (2048 samples), so a second
+# thread spends much of its time waiting for the GIL; on this shared 2-core machine (load 5-6) the
+# link-momentum monitor of 600k samples took 2.1-2.6 s wall / 1.2-1.3 CPU s with one thread and
+# 2.8-4.0 s / 1.3-1.7 s with two.
+KINETICS_THREADS = 1
 RNEA_CHUNK = 1 << 16  # samples per rneaInParallel call (bounds its temporary (n, chunk) arrays)
 MDOT_STEP = 2e-6  # step of the directional derivative of M along dq: balances O(h^2) truncation and
 # round-off (eps |p| / h); beta within ~4e-10 Nm of the exact C^T dq at |dq| ~ 1.7 rad/s (1e-6: 7e-10)
@@ -273,7 +278,7 @@ class RobotModel:
         Mdot dq = (g + C dq) - (C dq + C^T dq): three batched RNEA calls.
         """
         if kinetics.supported(self.model):
-            _, g, ctq = kinetics.momentum_gravity_coriolis_t(self.model, q, dq, _THREADS)
+            _, g, ctq = kinetics.momentum_gravity_coriolis_t(self.model, q, dq, KINETICS_THREADS)
             return g - ctq
         return self._rnea(q, dq, np.zeros_like(q)) - self.mass_matrix_dot_times(q, dq)
 
@@ -285,7 +290,7 @@ class RobotModel:
         Otherwise momentum_and_beta_rnea.
         """
         if kinetics.supported(self.model):
-            p, g, ctq = kinetics.momentum_gravity_coriolis_t(self.model, q, dq, _THREADS)
+            p, g, ctq = kinetics.momentum_gravity_coriolis_t(self.model, q, dq, KINETICS_THREADS)
             return p, g - ctq
         return self.momentum_and_beta_rnea(q, dq)
 
