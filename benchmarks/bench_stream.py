@@ -11,7 +11,7 @@ same file), by default with /joint_states (q, dq, tau_J) and the contacts only, 
 10-hour one (36M samples) fits the disk: 6.6 GB of log, ~9 GB of spilled series while it is
 analysed (collide.spill, in TMPDIR). Peak RssAnon is sampled every 20 ms in the child
 (bench_replay.run_cli); the file pages of the mapped log and of the spilled series are not
-anonymous memory. Nothing is asserted: the target (issue 16) is <= 1 GB at 1 h and at 10 h,
+anonymous memory. CPU s is the child's user + system time (steadier than wall on a shared machine). Nothing is asserted: the target (issue 16) is <= 1 GB at 1 h and at 10 h,
 and flat CPU time per sample.
 """
 
@@ -39,8 +39,8 @@ def main() -> None:
     args = ap.parse_args()
     table = Table(title="collide analyze end to end (fresh process, 1 kHz, 7-DoF Panda, default monitor)",
                   title_justify="left")  # fmt: skip
-    for col in ("log", "samples", "log MB", "wall s", "samples/s", "µs/sample", "peak RSS MB", "peak RssAnon MB",
-                "events"):  # fmt: skip
+    for col in ("log", "samples", "log MB", "wall s", "samples/s", "CPU s", "CPU µs/sample", "peak RSS MB",
+                "peak RssAnon MB", "events"):  # fmt: skip
         table.add_column(col, justify="left" if col == "log" else "right")
     console = Console(width=150)
     for n in args.samples:
@@ -49,10 +49,10 @@ def main() -> None:
             console.print(f"wrote {path} in {made['write_s']:.0f} s")
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "a.json"
-            wall, rss, code, anon = br.run_cli(["analyze", str(path), "--json", str(out), *args.extra])
+            wall, rss, code, anon, cpu = br.run_cli(["analyze", str(path), "--json", str(out), *args.extra])
             events = str(br.analyze_events(out)) if code == 0 else f"exit {code}"
         table.add_row(path.name, f"{n:,}", f"{path.stat().st_size / 1e6:.0f}", f"{wall:.1f}", br._rate(n, wall),
-                      f"{wall / n * 1e6:.2f}", f"{rss:.0f}", f"{anon:.0f}", events)  # fmt: skip
+                      f"{cpu:.1f}", f"{cpu / n * 1e6:.2f}", f"{rss:.0f}", f"{anon:.0f}", events)  # fmt: skip
         console.print(table)
 
 

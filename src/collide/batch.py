@@ -627,7 +627,10 @@ def analyze_on_cluster(
     worker processes (0: one per CPU) of one thread each. The job is sent to every worker once;
     each worker builds the robot model on its first log and keeps it. Workers read the logs
     themselves, so on a remote cluster pass paths the workers see (URLs: s3://...), and the same
-    for --plot / --out-mcap outputs, which the workers write.
+    for --plot / --out-mcap outputs, which the workers write. One log is read here instead (this
+    process must see it) and cut into time windows of CLUSTER_WINDOW_SAMPLES for the workers
+    (monitors.base.run_window: the observers' recursion is linear, so the windows join exactly);
+    its outputs are written here.
 
     Raises:
         ConfigError: distributed is not installed, or the scheduler cannot be reached.
