@@ -201,3 +201,39 @@ def test_a_chunk_packed_130_to_1_stays_on_the_fast_path(tmp_path: Path) -> None:
     src = McapSource(str(path))
     assert "/joint_states" in src.topics() and len(text) > 64 * 20_000
     assert src.read_path == "MCAP fast path"
+
+
+def test_scoring_many_events_against_many_contacts_keeps_the_pairwise_rule() -> None:
+    """score_events matches events and contacts as arrays: the same as the pairwise definition."""
+    from collide.detect import LATE_TOLERANCE_S, ONSET_TOLERANCE_S, Event, score_events
+    from collide.signals import Contact, GroundTruth
+
+    rng = np.random.default_rng(7)
+    nan3 = (float("nan"),) * 3
+    starts = np.sort(rng.uniform(0, 300, 120))
+    contacts = tuple(
+        Contact(float(s), float(s + rng.uniform(0.02, 1.5)), f"l{k}", int(k), nan3, nan3, nan3)
+        for s, k in zip(starts, rng.integers(1, 8, 120))
+    )
+    t0 = np.sort(rng.uniform(0, 300, 150))
+    events = [
+        Event(float(t), None if i == 149 else float(t + rng.uniform(0.01, 2.0)), i, i, (1,), int(k), (0.0,))
+        for i, (t, k) in enumerate(zip(t0, rng.integers(1, 8, 150)))
+    ]
+    score = score_events(events, GroundTruth(contacts=contacts))
+
+    def covers(ev: Event, c: Contact) -> bool:
+        end = ev.t_end_s if ev.t_end_s is not None else np.inf
+        return ev.t_detect_s <= c.t_end_s + LATE_TOLERANCE_S and end >= c.t_start_s - ONSET_TOLERANCE_S
+
+    def starts_in(ev: Event, c: Contact) -> bool:
+        return c.t_start_s - ONSET_TOLERANCE_S <= ev.t_detect_s <= c.t_end_s + LATE_TOLERANCE_S
+
+    is_true = [any(starts_in(ev, c) for c in contacts if covers(ev, c)) for ev in events]
+    first = [next((k for k, ev in enumerate(events) if is_true[k] and covers(ev, c)), None) for c in contacts]
+    assert score.false == sum(not t for t in is_true) and 0 < score.false < len(events)
+    assert score.detected == sum(k is not None for k in first) and 0 < score.detected < len(contacts)
+    for cs, k in zip(score.contacts, first):
+        assert cs.detected == (k is not None)
+        if k is not None:
+            assert cs.link_index == events[k].link_index

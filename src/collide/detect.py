@@ -492,24 +492,31 @@ def score_events(
     def window(c: Contact) -> tuple[float, float]:
         return c.t_start_s - ONSET_TOLERANCE_S, c.t_end_s + late_tolerance_s
 
-    def covers(ev: Event, c: Contact) -> bool:
-        lo, hi = window(c)
-        end = ev.t_end_s if ev.t_end_s is not None else np.inf
-        return ev.t_detect_s <= hi and end >= lo
-
     def starts_in(ev: Event, c: Contact) -> bool:
         lo, hi = window(c)
         return lo <= ev.t_detect_s <= hi
 
     contacts = truth.contacts
     visible = _visible_onsets(truth, t_s, thresholds)
-    covered = [[c for c in contacts if covers(ev, c)] for ev in events]
-    is_true = [any(starts_in(ev, c) for c in cs) for ev, cs in zip(events, covered)]
+    # for every (event, contact) pair as arrays (a long log has thousands of each): the event covers the
+    # contact when t_detect <= hi and its end (inf while running) >= lo; it starts in it when lo <= t_detect <= hi
+    lo_w = np.array([window(c)[0] for c in contacts], dtype=np.float64)
+    hi_w = np.array([window(c)[1] for c in contacts], dtype=np.float64)
+    t_ev = np.array([ev.t_detect_s for ev in events], dtype=np.float64)
+    end_ev = np.array([ev.t_end_s if ev.t_end_s is not None else np.inf for ev in events], dtype=np.float64)
+    covered_idx = [np.flatnonzero((t <= hi_w) & (e >= lo_w)) for t, e in zip(t_ev, end_ev)]
+    covered = [[contacts[j] for j in idx] for idx in covered_idx]
+    is_true_arr = np.array(
+        [bool(((lo_w[idx] <= t) & (t <= hi_w[idx])).any()) for t, idx in zip(t_ev, covered_idx)], dtype=bool
+    )
+    is_true = is_true_arr.tolist()
     scores = []
     for i, c in enumerate(contacts):
         t_visible = visible[i] if visible is not None else None
         seen = None if visible is None else t_visible is not None
-        k = next((k for k, ev in enumerate(events) if is_true[k] and covers(ev, c)), None)
+        # the first true event covering c
+        hit = np.flatnonzero(is_true_arr & (t_ev <= hi_w[i]) & (end_ev >= lo_w[i])) if events else np.zeros(0, int)
+        k = int(hit[0]) if hit.size else None
         if k is None:
             scores.append(ContactScore(c, False, None, None, None, None, seen))
             continue
