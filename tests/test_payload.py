@@ -74,6 +74,15 @@ def test_the_payload_of_a_heavier_hand_is_found(panda, heavy_fit):
     assert np.all(heavy_fit.rms_after < heavy_fit.rms_before)
 
 
+def test_noise_free_logs_determine_all_ten_parameters(panda):
+    logs = [_run(panda, seed, Effects(ee_mass_factor=FACTOR), duration=2.0).recording for seed in (311, 312)]
+    fit = identify_payload(logs, panda, MonitorSettings())
+    assert fit.payload is not None and fit.payload.level == "inertia" and not fit.warnings
+    hand = end_effector_inertia(panda)
+    truth = body_parameters(panda) + (FACTOR - 1.0) * np.asarray(hand.toDynamicParameters())
+    assert np.allclose(fit.payload.parameters, truth, rtol=1e-3, atol=2e-5)  # kg, kg m, kg m^2
+
+
 def test_compensation_shrinks_the_residual_on_a_held_out_log(panda, heavy_logs, heavy_fit):
     held = heavy_logs[2]
     settle = held.t_s >= 0.1
