@@ -393,11 +393,12 @@ SECTIONS: dict[str, tuple[Callable[[], str], str]] = {
 SCRIPTS: dict[str, str] = {"bench_table1.py --old-direct": "docs/monitors.md"}
 
 
-# scripts that print several titled tables (*title*, then the table; benchmarks/mdtable.py): the
+# scripts that print several titled tables (*title* or **title** ..., a blank line, the table): the
 # command -> (its doc, titles left alone: wall-clock timings, 1e-15 errors). A table replaces the one below the
 # line *title* in the doc.
 TITLED: dict[str, tuple[str, tuple[str, ...]]] = {
     "bench_isolate.py --seeds 6 --markdown": ("docs/isolation.md", ("ray casting", "ideal static")),
+    "compare_observers.py": ("docs/monitors.md", ()),
 }
 
 
@@ -414,7 +415,7 @@ def titled_tables(command: str) -> dict[str, str]:
     ).stdout.split("\n")
     tables: dict[str, str] = {}
     for i, line in enumerate(out):
-        if line.startswith("*") and line.endswith("*") and i + 2 < len(out) and out[i + 2].startswith("|"):
+        if line.startswith("*") and i + 2 < len(out) and not out[i + 1] and out[i + 2].startswith("|"):
             end = next((k for k in range(i + 2, len(out)) if not out[k].startswith("|")), len(out))
             tables[_unescaped(line)] = "\n".join(out[i + 2 : end])
     return tables

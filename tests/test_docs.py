@@ -53,7 +53,9 @@ def test_every_named_benchmark_exists_with_its_options(doc: str, script: str, ar
         assert f'"{flag}"' in source, f"{doc}: `python {script} {args}`: {script} has no option {flag}"
     if script == "benchmarks/doc_tables.py":
         words = [a for a in args.split() if not a.startswith("-")]
-        unknown = [w for w in words if w not in _sections()]
+        scripts = [w for w in words if w.endswith(".py")]  # --write SCRIPT.py: a script it regenerates
+        assert all((ROOT / "benchmarks" / w).is_file() for w in scripts), f"{doc}: no benchmarks/{scripts}"
+        unknown = [w for w in words if w not in _sections() and w not in scripts]
         assert not unknown, f"{doc}: doc_tables.py has no section {unknown} (it has {sorted(_sections())})"
 
 
