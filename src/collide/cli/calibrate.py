@@ -12,10 +12,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 from rich.markup import escape
-from rich.table import Table
 
 from collide.analysis import REFERENCE, run_monitors
 from collide.calibration import (
@@ -24,10 +22,7 @@ from collide.calibration import (
     DEFAULT_MAX_FP_PER_MIN,
     ROC_MARGINS,
     Calibration,
-    HeldOut,
     OperatingPoint,
-    Paired,
-    RocRow,
     Run,
     calibrate,
     choose_margin,
@@ -66,7 +61,17 @@ from collide.cli.options import (
     read_recording,
     resolve_monitors,
 )
-from collide.cli.render import operating_point_table, phase_levels_table
+from collide.cli.render import (
+    compensation_table,
+    friction_table,
+    holdout_table,
+    operating_point_table,
+    paired_line,
+    phase_levels_table,
+    roc_table,
+    samples_table,
+    thresholds_table,
+)
 from collide.detect import COLLISION_FACTOR, MIN_PHASE_SAMPLES
 from collide.errors import ConfigError
 from collide.monitors import MonitorSettings
@@ -76,7 +81,7 @@ from collide.operating import FIRST_ORDER_OBSERVERS, K_O_GRID, GridChoice, choos
 from collide.outfile import check_outputs
 from collide.payload import OffsetFit, PayloadFit
 from collide.phases import PHASES
-from collide.report import cell, write_atomic
+from collide.report import write_atomic
 from collide.robot import RobotModel
 from collide.signals import Recording
 from collide.thresholds_file import RECORDED
@@ -288,7 +293,7 @@ def calibrate_threshold(
             f"{'' if op.within_budget else '; no margin kept the budget: fewest false alarms'})",
             highlight=False,
         )
-    console.print(_thresholds_table(cals))
+    console.print(thresholds_table(cals))
     for cal in cals:
         if cal.phase_fallback:
             counts = ", ".join(f"{n} {p}" for p, n in zip(PHASES, cal.phase_samples))
@@ -299,24 +304,24 @@ def calibrate_threshold(
     table = phase_levels_table(cals)
     if table is not None:
         console.print(table)
-    console.print(_samples_table(cals))
+    console.print(samples_table(cals))
     if settings.friction is not None:
-        console.print(_friction_table(settings))
+        console.print(friction_table(settings.friction))
     if uncompensated:
-        console.print(_drop_table(settings, uncompensated, cals))
+        console.print(compensation_table(settings, uncompensated, cals))
     console.print(f"wrote {escape(str(out))}")
     if not validate:
         return
     held = [h for name, rs in runs.items() for h in holdout(name, units[name], rs, margins, margin_rel, bias, phases)]
     if len(logs) >= 2:
-        console.print(_holdout_table([h for h in held if h.margin == margin], margin))
+        console.print(holdout_table([h for h in held if h.margin == margin], margin))
     else:
         warn("one log: no leave-one-log-out; the ROC table below scores the log with its own calibration")
-    console.print(_roc_table(roc(held), margin))
+    console.print(roc_table(roc(held), margin))
     pairs = [paired(held, name, REFERENCE, margin) for name in runs if name != REFERENCE and REFERENCE in runs]
     for p in pairs:
         if p is not None:
-            console.print(_paired_line(p))
+            console.print(paired_line(p))
 
 
 def _margins(text: str, margin: float) -> list[float]:
@@ -420,30 +425,6 @@ def _runs(
     return runs, units
 
 
-def _thresholds_table(cals: Sequence[Calibration]) -> Table:
-    first = cals[0]
-    rel = f" + {first.margin_rel:g} mu_max" if first.margin_rel else ""
-    table = Table(
-        title=f"thresholds (eq. 54): |mu - centre| > mu_max + epsilon_safe, epsilon_safe = {first.margin:g}{rel}, "
-        f"bias {first.bias}",
-        title_justify="left",
-    )
-    for col in ("monitor", "joint", "centre", "mu_max", "threshold", "mu_max set by (log, sample, t)"):
-        table.add_column(col, justify="left" if col in ("monitor", "mu_max set by (log, sample, t)") else "right")
-    for cal in cals:
-        center = cal.center if cal.center is not None else np.zeros_like(cal.mu_max)
-        for j, p in enumerate(cal.peaks):
-            table.add_row(
-                cal.monitor if j == 0 else "",
-                str(j + 1),
-                f"{center[j]:+.3f}",
-                f"{cal.mu_max[j]:.3f}",
-                f"{cal.threshold[j]:.3f} {cal.unit}",
-                escape(f"{p.log}  #{p.index}  t = {p.t_s:.3f} s"),
-            )
-    return table
-
-
 def _say_payload(fit: PayloadFit) -> None:
     """The identified payload in one line (its warnings on stderr)."""
     for w in fit.warnings:
@@ -467,98 +448,3 @@ def _say_offset(fit: OffsetFit) -> None:
         console.print(f"static offset: none kept (held-out scores {scores})", highlight=False)
         return
     console.print(f"{fit.offset.describe()}; held-out scores {scores}", highlight=False)
-
-
-def _friction_table(settings: MonitorSettings) -> Table:
-    """The identified friction per joint."""
-    fm = settings.friction
-    assert fm is not None
-    table = Table(title=escape(f"friction tau_F = F_v dq + F_c tanh(dq / v_s): {fm.source}"), title_justify="left")
-    for col in ("joint", r"F_v \[Nm s/rad]", r"F_c \[Nm]", r"v_s \[rad/s]"):
-        table.add_column(col, justify="right")
-    for j in range(fm.n):
-        table.add_row(str(j + 1), f"{fm.viscous[j]:.3f}", f"{fm.coulomb[j]:.3f}", f"{fm.velocity[j]:g}")
-    return table
-
-
-def _drop_table(settings: MonitorSettings, before: Sequence[Calibration], after: Sequence[Calibration]) -> Table:
-    """Each monitor's thresholds without and with the compensation (friction, payload, static offset)."""
-    what = [name for name, on in (("friction", settings.friction), ("payload", settings.payload),
-                                  ("static offset", settings.static_offset)) if on is not None]  # fmt: skip
-    pairs = [(b, a) for b in before for a in after if a.monitor == b.monitor and a.monitor != REFERENCE]
-    drop = Table(title=f"thresholds without -> with {' + '.join(what) or 'no'} compensation", title_justify="left")
-    for col in ("monitor", "without", "with", "change"):
-        drop.add_column(col, justify="left" if col == "monitor" else "right")
-    for b, a in pairs:
-        change = (a.threshold - b.threshold) / b.threshold
-        drop.add_row(
-            a.monitor,
-            " ".join(f"{v:.3f}" for v in b.threshold),
-            " ".join(f"{v:.3f}" for v in a.threshold) + f" {a.unit}",
-            " ".join(f"{v:+.0%}" for v in change),
-        )
-    return drop
-
-
-def _samples_table(cals: Sequence[Calibration]) -> Table:
-    table = Table(title="calibration samples (collision-free, past the observer start-up)", title_justify="left")
-    for col in ("log", "samples", "used", "of", "share"):
-        table.add_column(col, justify="left" if col in ("log", "samples") else "right")
-    seen = dict.fromkeys(s for c in cals for s in c.samples)
-    for s in seen:
-        table.add_row(escape(s.log), s.what, str(s.used), str(s.total), f"{s.fraction:.0%}")
-    first = cals[0]
-    table.caption = f"start-up left out: first {first.settle_s:g} s of each log (5 / k_O)"
-    return table
-
-
-def _holdout_table(held: Sequence[HeldOut], margin: float) -> Table:
-    table = Table(
-        title=f"leave-one-log-out at margin {margin:g}: each log with thresholds from the others", title_justify="left"
-    )
-    for col in ("monitor", "held-out log", "events", "false", "free min", "false/min", "found", r"delay med \[ms]"):
-        table.add_column(col, justify="left" if col in ("monitor", "held-out log") else "right", no_wrap=True)
-    for h in held:
-        s = h.score
-        table.add_row(
-            h.monitor, escape(h.log) + (" (in-sample)" if h.in_sample else ""), str(h.events), str(s.false),
-            f"{h.minutes:.2f}", cell(s.false_per_min, ".2f"),
-            f"{s.detected}/{s.n_contacts}" if h.truth else "–",
-            cell(s.delay_ms_median, ".0f"),
-        )  # fmt: skip
-    return table
-
-
-def _paired_line(p: Paired) -> str:
-    """One line: the monitor against the robot's own estimate, touch by touch, at the chosen margin."""
-    return (
-        f"{p.monitor} vs {p.reference} at margin {p.margin:g}, contact by contact: found by both {p.both} "
-        f"(earlier {p.earlier}, same sample {p.same}, later {p.later}; median difference "
-        f"{cell(p.difference_ms_median, '+.0f')} ms), only by {p.monitor} {p.only_monitor}, "
-        f"only by {p.reference} {p.only_reference}"
-    )
-
-
-def _roc_table(rows: Sequence[RocRow], margin: float) -> Table:
-    in_sample = any(r.in_sample for r in rows)
-    how = "in-sample (one log)" if in_sample else "leave-one-log-out"
-    table = Table(
-        title=f"detection vs false positives across margins ({how}); * the chosen margin", title_justify="left"
-    )
-    for col in ("monitor", "margin", "found", "rate", "false", "false/min", r"delay med \[ms]", r"delay p90 \[ms]"):
-        table.add_column(col, justify="left" if col == "monitor" else "right", no_wrap=True)
-    last = ""
-    for r in rows:
-        s = r.score
-        table.add_row(
-            r.monitor if r.monitor != last else "",
-            f"{r.margin:g}" + ("*" if r.margin == margin else ""),
-            f"{s.detected}/{s.n_contacts}" if s.n_contacts else "–",
-            cell(s.detection_rate, ".0%"),
-            str(s.false),
-            cell(s.false_per_min, ".2f"),
-            cell(s.delay_ms_median, ".0f"),
-            cell(s.delay_ms_p90, ".0f"),
-        )
-        last = r.monitor
-    return table

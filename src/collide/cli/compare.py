@@ -10,9 +10,6 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich import box
-from rich.markup import escape
-from rich.table import Table
 
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity
 from collide.cli.options import (
@@ -46,90 +43,13 @@ from collide.cli.options import (
     robot_name,
     say_model_error,
 )
-from collide.compare import CompareRow, Comparison, compare_monitors, comparison_csv_rows
+from collide.cli.render import comparison_table, merged_table
+from collide.compare import Comparison, compare_monitors, comparison_csv_rows
 from collide.errors import ConfigError, MonitorError
-from collide.merge import MergedResults, is_result_file
+from collide.merge import is_result_file
 from collide.outfile import check_outputs
 from collide.plot import plot_paths, write_comparison_plot
-from collide.report import cell, write_atomic
-
-
-def _frac(x: tuple[int, int] | None) -> str:
-    return "–" if x is None else f"{x[0]}/{x[1]}"
-
-
-WIDE = 150  # terminal columns from which the table also lists each monitor's needs
-
-
-def _stars(x: str | None) -> str:
-    """'*****' -> '5' (the survey's rating, * = very low .. ***** = very high); words pass."""
-    if x is None:
-        return "–"
-    return str(len(x)) if set(x) == {"*"} else x
-
-
-def comparison_table(c: Comparison, width: int = 80) -> Table:
-    """Rich table: one row per monitor, measured columns, then the survey's rated ones.
-
-    Skipped monitors show "skipped" and their reasons go in the caption; from WIDE columns on,
-    the signals each monitor needs get a column of their own.
-    """
-    wide = width >= WIDE
-    logs = ", ".join(Path(p).name for p in c.logs)
-    table = Table(title=escape(f"compare on {logs} (robot {c.robot})"), title_justify="left", box=box.SIMPLE_HEAD)
-    name_width = max(len(r.name) + (8 if r.reference else 0) for r in c.rows) if c.rows else 8
-    table.add_column("monitor", no_wrap=True, min_width=name_width)
-    if wide:
-        table.add_column("needs")
-    for col, w in ((r"µs/ smp", 5), ("det/ miss/ false", 5), ("delay ms med/ max", 7), ("link", 4),
-                   ("rest", 4), ("orth.", 5)):  # fmt: skip
-        table.add_column(col, justify="right", min_width=w)
-    table.add_column("paper", no_wrap=True)
-    skipped = []
-    for r in c.rows:
-        cells = _cells(r, wide)
-        if wide:
-            cells.insert(1, ", ".join(r.needs))
-        table.add_row(*cells)
-        if r.skipped is not None:
-            skipped.append(escape(f"{r.name}: {r.skipped.split(' (log has ')[0]}"))  # full reason in --json
-    caption = []
-    if skipped:
-        caption.append("skipped: " + "; ".join(skipped))
-    if c.ground_truth:
-        caption.append(
-            "rest / orth.: contacts detected / total at rest, and with F orthogonal to V_c (eq. 30), "
-            "classed from the ground truth" + (f": {c.contact_classes}" if wide else " (--json: contact_classes)")
-        )
-    if not c.ground_truth:
-        caption.append("no ground truth: det/miss/false shows the number of events found (ev.)")
-    caption.append(
-        "paper: Table I complexity/memory/dual use"
-        + ("" if wide else " (y, p = partly, n)")
-        + "/overall, 1 = very low .. 5 = very high"
-    )
-    table.caption = "\n".join(caption)
-    table.caption_justify = "left"
-    return table
-
-
-def _cells(r: CompareRow, wide: bool = False) -> list[str]:
-    p = r.rated
-    paper = "–"
-    if p and p.complexity:
-        dual = p.dual_use if wide else {"no": "n", "yes": "y", "partly": "p"}.get(p.dual_use or "", "–")
-        paper = "/".join(_stars(x) for x in (p.complexity, p.memory, dual, p.overall))
-    name = f"{r.name} (robot)" if r.reference else r.name
-    if r.skipped is not None:
-        return [name, "[dim]skip[/]", "", "", "", "", "", paper]
-    s = r.score
-    link = ("none" if not r.isolates else cell(r.link_accuracy, ".0%")) if s is not None else "–"
-    counts = f"{s.detected}/{s.missed}/{s.false}" if s is not None else f"{r.events} ev."
-    delays = f"{cell(s.delay_ms_median, '.0f')}/{cell(s.delay_ms_max, '.0f')}" if s is not None and s.delays_s else "–"
-    return [
-        name, cell(r.us_per_sample, ".2f"), counts, delays, link,
-        _frac(r.at_rest), _frac(r.orthogonal), paper,
-    ]  # fmt: skip
+from collide.report import write_atomic
 
 
 def comparison_json(c: Comparison) -> str:
@@ -287,30 +207,3 @@ def merge_results(paths: list[Path], monitor: list[str] | None, json_out: Path |
     for out, text in ((json_out, merged_json), (csv_out, merged_csv), (md_out, merged_markdown)):
         if out is not None:
             write_atomic(out, text(merged))
-
-
-def merged_table(m: MergedResults) -> Table:
-    """Rich table of merged results: one row per monitor; events per log in the order of the caption."""
-    table = Table(title=escape(f"{len(m.logs)} logs merged from {len(m.sources)} result files "
-                               f"(robot {', '.join(map(str, m.robots)) or '?'})"),
-                  title_justify="left", box=box.SIMPLE_HEAD)  # fmt: skip
-    table.add_column("monitor", no_wrap=True)
-    for col in ("logs", "events", "det/ miss/ false", "delay ms med/ max", "lag ms med", "link", "per log"):
-        table.add_column(col, justify="right")
-    for r in m.rows:
-        s = r.score
-        counts = f"{s.detected}/{s.missed}/{s.false}" if s is not None else "–"
-        delays = (
-            f"{cell(s.delay_ms_median, '.0f')}/{cell(s.delay_ms_max, '.0f')}" if s is not None and s.delays_s else "–"
-        )
-        logs = f"{r.logs_run}" + (f" (+{r.logs_skipped} skip)" if r.logs_skipped else "")
-        per_log = " ".join("–" if e is None else str(e) for e in r.events_per_log)
-        table.add_row(escape(str(r.monitor)), logs, str(r.events), counts, delays,
-                      cell(s.lag_ms_median if s is not None else None, ".0f"),
-                      cell(r.link_accuracy, ".0%"), per_log)  # fmt: skip
-    caption = ["per log: events of each log, in order: " + ", ".join(Path(str(p)).name for p in m.logs)]
-    caption += list(m.notes)
-    caption = [escape(c) for c in caption]
-    table.caption = "\n".join(caption)
-    table.caption_justify = "left"
-    return table

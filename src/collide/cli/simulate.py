@@ -9,10 +9,10 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.markup import escape
-from rich.table import Table
 
 from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity
 from collide.cli.options import PackageDirOpt, RobotOpt, UrdfOpt, build_robot
+from collide.cli.render import presets_table
 from collide.errors import ConfigError
 from collide.outfile import atomic_output, check_outputs, is_special
 
@@ -67,15 +67,7 @@ def simulate(
     model = build_robot(robot, urdf, package_dir)
     if list_presets:
         presets, missing = presets_with_reasons(model)
-        table = Table(title=f"simulate presets for {model.name}")
-        table.add_column("preset", no_wrap=True)
-        table.add_column("model", no_wrap=True)
-        table.add_column("\\[s]", justify="right")
-        table.add_column("description")
-        for name, sc in presets.items():
-            kind = ("flexible" if sc.flexible else "rigid") + (", realistic" if sc.effects.active else "")
-            table.add_row(name, kind, f"{sc.duration_s:g}", sc.description)
-        console.print(table)
+        console.print(presets_table(model.name, presets))
         for name, why in missing.items():
             console.print(escape(f"not for {model.name}: {name} ({why})"), highlight=False, soft_wrap=True)
         return
