@@ -237,3 +237,40 @@ def test_scoring_many_events_against_many_contacts_keeps_the_pairwise_rule() -> 
         assert cs.detected == (k is not None)
         if k is not None:
             assert cs.link_index == events[k].link_index
+
+
+def test_the_json_written_as_it_is_encoded_is_analyses_json(
+    logs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, panda
+) -> None:  # type: ignore[no-untyped-def]
+    from collide import report
+    from collide.analysis import run_analysis
+    from collide.monitors import MonitorSettings
+
+    analysis = run_analysis(read_log(logs["rigid"]), panda, ["momentum"], MonitorSettings())
+    assert analysis.monitors[0].events
+    monkeypatch.setattr(report._Sink, "PIECES", 7)  # written every 7 pieces
+    for several, failed in ((None, ()), (True, (("bad.mcap", "error: x"),))):
+        out = tmp_path / "a.json"
+        report.write_analyses_json(out, [analysis], failed, several=several)
+        assert out.read_bytes() == report.analyses_json([analysis], failed, several=several).encode()
+
+
+def test_motion_phases_by_blocks_are_the_whole_log_rules(spilled: None) -> None:
+    """phases.classify continues its low-pass and ddq across blocks: the whole-array result."""
+    from collide import phases
+
+    t = np.arange(3000) * 1e-3
+    rng = np.random.default_rng(8)
+    dq = np.where((t > 1.0) & (t < 2.2), np.sin(4 * t), 0.0)[:, None] * np.ones(7) + 1e-3 * rng.normal(size=(3000, 7))
+    dq[700] = np.nan
+    a = np.exp(-2 * np.pi * phases.PHASE_FILTER_HZ * 1e-3)
+    x = np.nan_to_num(dq)
+    v = phases._lowpass(x, 1e-3, phases.PHASE_FILTER_HZ)
+    acc = np.zeros_like(v)
+    acc[1:] = np.diff(v, axis=0) / 1e-3
+    want = np.full(3000, phases.MOVING)
+    want[np.all(np.abs(v) < phases.REST_SPEED_RAD_S, axis=1)] = phases.REST
+    want[np.any(np.abs(acc) > phases.ACCEL_RAD_S2, axis=1)] = phases.ACCELERATING
+    got = phases.classify(dq, 1e-3)
+    assert 0 < a < 1 and spill.is_spilled(got) and np.array_equal(got, want)
+    assert set(np.unique(got)) == {phases.REST, phases.MOVING, phases.ACCELERATING}

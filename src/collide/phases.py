@@ -22,6 +22,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from collide import spill
 from collide.signals import Recording
 
 FloatArray = npt.NDArray[np.float64]
@@ -46,14 +47,40 @@ def _lowpass(x: FloatArray, dt: float, hz: float) -> FloatArray:
 
 
 def classify(dq: FloatArray, dt: float) -> IntArray:
-    """(N,) phase index (REST, MOVING, ACCELERATING) of each sample from the velocity dq (N, n)."""
+    """(N,) phase index (REST, MOVING, ACCELERATING) of each sample from the velocity dq (N, n).
+
+    Block by block (collide.spill): the low-pass continues its state from block to block
+    (scipy's lfilter zi / zf, the same recursion) and ddq takes the previous block's last
+    velocity, so a long log's result is the whole-array one and its temporaries one block's.
+    """
+    from scipy.signal import lfilter
+
     n = dq.shape[0]
     if n == 0 or dt <= 0:
         return np.full(n, MOVING, dtype=np.int64)
-    v = _lowpass(np.nan_to_num(np.asarray(dq, dtype=np.float64)), dt, PHASE_FILTER_HZ)
-    acc = np.zeros_like(v)
-    acc[1:] = np.diff(v, axis=0) / dt
-    phase = np.full(n, MOVING, dtype=np.int64)
+    if n < 2:
+        return _phase(np.nan_to_num(np.asarray(dq, dtype=np.float64)), np.zeros(dq.shape))
+    a = math.exp(-2.0 * math.pi * PHASE_FILTER_HZ * dt)
+    phase: IntArray = spill.empty((n,), np.int64)
+    zi: FloatArray | None = None
+    v_last: FloatArray | None = None
+    for i0, i1 in spill.blocks(n):
+        x = np.nan_to_num(np.asarray(dq[i0:i1], dtype=np.float64))
+        if zi is None:
+            zi = (a * x[0])[None, :]  # y_0 = x_0 (_lowpass)
+        v, zi = lfilter([1.0 - a], [1.0, -a], x, axis=0, zi=zi)
+        acc = np.zeros_like(v)
+        if v_last is not None:
+            acc[0] = (v[0] - v_last) / dt
+        acc[1:] = np.diff(v, axis=0) / dt
+        v_last = v[-1].copy()
+        phase[i0:i1] = _phase(v, acc)
+    return phase
+
+
+def _phase(v: FloatArray, acc: FloatArray) -> IntArray:
+    """The rules of the module doc on the filtered velocity v and acceleration acc (k, n)."""
+    phase = np.full(v.shape[0], MOVING, dtype=np.int64)
     phase[np.all(np.abs(v) < REST_SPEED_RAD_S, axis=1)] = REST
     phase[np.any(np.abs(acc) > ACCEL_RAD_S2, axis=1)] = ACCELERATING
     return phase

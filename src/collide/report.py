@@ -9,7 +9,7 @@ import json
 import os
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -175,7 +175,30 @@ def _scalar(o: object) -> str | None:
 _INFINITIES = (float("inf"), float("-inf"))
 
 
-def _encode(o: object, depth: int, out: list[str]) -> None:
+class _Pieces(Protocol):
+    def append(self, text: str, /) -> None: ...
+
+
+class _Sink:
+    """Pieces of text written to a binary stream every PIECES pieces (UTF-8), not kept."""
+
+    PIECES = 1 << 14
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+        self.pieces: list[str] = []
+
+    def append(self, text: str, /) -> None:
+        self.pieces.append(text)
+        if len(self.pieces) >= self.PIECES:
+            self.flush()
+
+    def flush(self) -> None:
+        self.stream.write("".join(self.pieces).encode())
+        self.pieces.clear()
+
+
+def _encode(o: object, depth: int, out: _Pieces) -> None:
     """Append o's JSON text as json.dumps(o, indent=2) writes it (its C encoder does not indent)."""
     text = _scalar(o)
     if text is not None:
@@ -238,13 +261,29 @@ def analyses_json(
     layout lists them as "failed": [{"log", "error"}]. several: force the layout (default: more
     than one log, failed ones included, so a batch keeps its layout when all but one fail).
     """
+    return dumps_indented(_analyses_doc(analyses, failed, several)) + "\n"
+
+
+def write_analyses_json(
+    path: str | Path, analyses: Iterable[Analysis], failed: Sequence[tuple[str, str]] = (), several: bool | None = None
+) -> None:
+    """analyses_json's text written to path (atomically) as it is encoded, the same bytes: a long
+    log's JSON (~70 kB per event with isolation, 260 MB for 3600 events) is not also held as text."""
+    doc = _analyses_doc(analyses, failed, several)
+    with atomic_output(path) as stream:
+        sink = _Sink(stream)
+        _encode(doc, 0, sink)
+        sink.append("\n")
+        sink.flush()
+
+
+def _analyses_doc(analyses: Iterable[Analysis], failed: Sequence[tuple[str, str]], several: bool | None) -> object:
     docs = [analysis_dict(a) for a in analyses]
     if several is None:
         several = len(docs) + len(failed) != 1
     if not several:
-        return dumps_indented(docs[0]) + "\n"
-    doc = {"logs": docs, "failed": [{"log": log, "error": error} for log, error in failed]}
-    return dumps_indented(doc) + "\n"
+        return docs[0]
+    return {"logs": docs, "failed": [{"log": log, "error": error} for log, error in failed]}
 
 
 CSV_COLUMNS = (

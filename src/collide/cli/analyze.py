@@ -76,7 +76,7 @@ from collide.errors import ConfigError, LogReadError
 from collide.io.remote import url_child, url_of
 from collide.outfile import check_outputs, is_folder, is_special, numbered
 from collide.plot import plot_paths
-from collide.report import analyses_csv, analyses_json, short_names, tracks_csv, write_atomic
+from collide.report import analyses_csv, short_names, tracks_csv, write_analyses_json, write_atomic
 from collide.robot import RobotModel
 
 
@@ -246,7 +246,7 @@ def analyze(
                     verbose_details(a)
     several = len(paths) > 1
     if json_out is not None:
-        write_atomic(json_out, analyses_json(analyses, failed, several=several))
+        write_analyses_json(json_out, analyses, failed, several=several)
     if csv_out is not None:
         write_atomic(csv_out, analyses_csv(analyses))
     if track_csv is not None:
