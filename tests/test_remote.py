@@ -165,3 +165,27 @@ def test_an_http_folder_is_searched_without_following_a_link_loop(http_root: tup
     assert expand_logs([url]) == [f"{url}day1/a.mcap"]
     rec = read_log(f"{url}day1/a.mcap")
     assert rec.n_samples == 401 and rec.path == f"{url}day1/a.mcap"
+
+
+def test_compare_and_calibrate_take_s3_folders_and_globs_as_analyze_does(s3: dict[str, Path], tmp_path: Path) -> None:
+    """compare on s3://.../run/ (a folder) gives the rows of compare on the same logs read locally, and
+    calibrate-threshold on an S3 glob writes the thresholds of the local file."""
+    run = f"s3://{BUCKET}/run/"
+    local_logs = [str(s3["a.mcap"]), str(s3["bag2"]), str(s3["sub/b.mcap"])]
+    docs = []
+    for args, name in (([run], "remote"), (local_logs, "local")):
+        out = tmp_path / f"{name}.json"
+        r = CliRunner().invoke(_app(), ["compare", *args, "-m", "momentum", "--json", str(out), "-q"])
+        assert r.exit_code == 0, r.output
+        doc = json.loads(out.read_text())
+        for row in doc["monitors"]:
+            row.pop("us_per_sample", None)
+        docs.append(doc["monitors"])
+    assert docs[0] == docs[1] and docs[0][0]["name"] == "momentum"
+    texts = []
+    for arg, name in ((f"s3://{BUCKET}/run/sub/*.mcap", "remote"), (str(s3["sub/b.mcap"]), "local")):
+        out = tmp_path / f"{name}.toml"
+        r = CliRunner().invoke(_app(), ["calibrate-threshold", arg, "--out", str(out), "-m", "momentum", "-q"])
+        assert r.exit_code == 0, r.output
+        texts.append([ln for ln in out.read_text().splitlines() if ln and not ln.startswith("#")])
+    assert texts[0] == texts[1] and any(ln.startswith("threshold = ") for ln in texts[0])

@@ -16,6 +16,7 @@ import typer
 from rich.markup import escape
 
 from collide.analysis import REFERENCE, run_monitors
+from collide.batch import LogPath, expand_logs
 from collide.calibration import (
     BIAS_MODES,
     DEFAULT_MARGIN,
@@ -91,8 +92,11 @@ from collide.thresholds_file import RECORDED
 @handles_errors
 def calibrate_threshold(
     logs: Annotated[
-        list[Path],
-        typer.Argument(help="Collision-free logs, or labelled ones (their label==0 / contact-free part calibrates)."),
+        list[str],
+        typer.Argument(
+            help="Collision-free logs, or labelled ones (their label==0 / contact-free part calibrates); folders "
+            "searched for them, quoted globs or fsspec URLs as for analyze."
+        ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="TOML file to write.")] = Path("thresholds.toml"),
     margin: Annotated[
@@ -205,7 +209,11 @@ def calibrate_threshold(
         raise ConfigError(f"--bias '{bias}' unknown (known: {', '.join(BIAS_MODES)})")
     margins = _margins(roc_margins, margin if margin is not None else DEFAULT_MARGIN)
     gains = _gains(k_o_grid)
-    check_outputs([("--out", out)], [*logs, *([urdf] if urdf is not None else [])])
+    skipped: list[str] = []
+    paths = expand_logs(logs, skipped)  # folders, globs and URLs, as analyze takes them
+    for note in skipped:
+        warn(note)
+    check_outputs([("--out", out)], [*paths, *([urdf] if urdf is not None else [])])
     model = build_robot(robot or "panda", urdf, package_dir, lock_joint)
     bindings = parse_bindings(signal)
     cols = parse_joint_names(columns, "--columns")
@@ -215,12 +223,12 @@ def calibrate_threshold(
     )
     settings = build_settings(model, k_o, beta_method, variant, stiffness, None, parse_option_items(option),
                               motor_inertia, references)  # fmt: skip
-    recs = [read_recording(path, model, bindings, time, parse_joint_names(joint_names), kt, cols) for path in logs]
+    recs = [read_recording(path, model, bindings, time, parse_joint_names(joint_names), kt, cols) for path in paths]
     names = resolve_monitors(monitor, default_monitor(recs[0]))
     uncompensated: list[Calibration] = []
     friction_toml: dict[str, list[float]] | None = None
     if friction or payload or static_offset:
-        raw_runs, raw_units = _runs(recs, logs, model, settings, names, quiet=True)
+        raw_runs, raw_units = _runs(recs, paths, model, settings, names, quiet=True)
         raw_margin = margin if margin is not None else DEFAULT_MARGIN
         uncompensated = [calibrate(n, raw_units[n], rs, raw_margin, margin_rel, bias, phases, collision_factor)
                          for n, rs in raw_runs.items()]  # fmt: skip
@@ -236,17 +244,17 @@ def calibrate_threshold(
             _say_offset(found.offset)
         if settings.friction is not None:
             friction_toml = settings.friction.to_toml()
-    runs, units = _runs(recs, logs, model, settings, names)
+    runs, units = _runs(recs, paths, model, settings, names)
     if not runs:
         raise ConfigError("no monitor could run on these logs; check --signal and --monitor")
     # the operating point: K_O and the margin from the grid by leave-one-log-out, unless --k-o / --margin fix them
-    labelled = len(logs) >= 2 and any(r.truth is not None and r.truth.contacts for rs in runs.values() for r in rs)
+    labelled = len(paths) >= 2 and any(r.truth is not None and r.truth.contacts for rs in runs.values() for r in rs)
     chosen: dict[str, OperatingPoint] = {}
     grid: GridChoice | None = None
     primary = next((name for name in runs if name != REFERENCE), None)
     if labelled and k_o is None and primary is not None:
         # one dynamics pass (runs at the default K_O): the others by regain where the observer is linear
-        at_gain = _RunsAtGain(recs, logs, model, settings, runs)
+        at_gain = _RunsAtGain(recs, paths, model, settings, runs)
         fixed_margins = [margin] if margin is not None else margins
         rows = {k: roc(holdout(primary, units[primary], at_gain(k)[primary], fixed_margins, margin_rel, bias, phases))
                 for k in gains}  # fmt: skip
@@ -313,7 +321,7 @@ def calibrate_threshold(
     if not validate:
         return
     held = [h for name, rs in runs.items() for h in holdout(name, units[name], rs, margins, margin_rel, bias, phases)]
-    if len(logs) >= 2:
+    if len(paths) >= 2:
         console.print(holdout_table([h for h in held if h.margin == margin], margin))
     else:
         warn("one log: no leave-one-log-out; the ROC table below scores the log with its own calibration")
@@ -365,14 +373,14 @@ class _RunsAtGain:
     def __init__(
         self,
         recs: Sequence[Recording],
-        logs: Sequence[Path],
+        logs: Sequence[LogPath],
         model: RobotModel,
         settings: MonitorSettings,
         runs: dict[str, list[Run]],
     ) -> None:
         self.recs, self.logs, self.model, self.settings, self.runs = recs, logs, model, settings, runs
-        unique = len({p.name for p in logs}) == len(logs)
-        self.rec_of = {(p.name if unique else str(p)): rec for p, rec in zip(logs, recs)}
+        unique = len({Path(p).name for p in logs}) == len(logs)
+        self.rec_of = {(Path(p).name if unique else str(p)): rec for p, rec in zip(logs, recs)}
         self.cache: dict[float, dict[str, list[Run]]] = {settings.k_o: runs}
 
     def __call__(self, k: float) -> dict[str, list[Run]]:
@@ -403,7 +411,7 @@ class _RunsAtGain:
 
 def _runs(
     recs: Sequence[Recording],
-    logs: Sequence[Path],
+    logs: Sequence[LogPath],
     model: RobotModel,
     settings: MonitorSettings,
     names: list[str],
@@ -412,9 +420,9 @@ def _runs(
     """Each monitor's residual on each log (and the robot's own estimate where logged), as Runs."""
     runs: dict[str, list[Run]] = {}
     units: dict[str, str] = {}
-    unique = len({p.name for p in logs}) == len(logs)  # file names in reports, full paths when they clash
+    unique = len({Path(p).name for p in logs}) == len(logs)  # file names in reports, full paths when they clash
     for path, rec in zip(logs, recs):
-        label = path.name if unique else str(path)
+        label = Path(path).name if unique else str(path)
         for run in run_monitors(rec, model, names, settings):  # the robot's own estimate last, where logged
             if run.result is None:
                 if not quiet:

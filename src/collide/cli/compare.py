@@ -11,7 +11,8 @@ from typing import Annotated
 
 import typer
 
-from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity
+from collide.batch import expand_logs
+from collide.cli.app import QuietOpt, VerboseOpt, app, console, detail, handles_errors, set_verbosity, warn
 from collide.cli.options import (
     BetaOpt,
     ColumnsOpt,
@@ -68,10 +69,11 @@ def comparison_csv(c: Comparison) -> str:
 @handles_errors
 def compare(
     logs: Annotated[
-        list[Path],
+        list[str],
         typer.Argument(
-            help="Log files (MCAP, .bag, rosbag2 folder, CSV), or analyze --json result files (.json) to "
-            "merge into one table; not both in one call."
+            help="Log files (MCAP, .bag, rosbag2 folder, CSV), folders searched for them, quoted globs or "
+            "fsspec URLs (s3://bucket/prefix/), or analyze --json result files (.json) to merge into one "
+            "table; not both in one call."
         ),
     ],
     monitor: MonitorOpt = None,
@@ -130,13 +132,17 @@ def compare(
         if given:
             raise ConfigError(f"{', '.join(given)}: for logs only; result files are merged as analyze wrote them")
         check_outputs([("--json", json_out), ("--csv", csv_out), ("--md", md_out)], results)
-        merge_results(results, monitor, json_out, csv_out, md_out)
+        merge_results([Path(p) for p in results], monitor, json_out, csv_out, md_out)
         return
+    skipped: list[str] = []
+    paths = expand_logs(logs, skipped)  # folders, globs and URLs, as analyze takes them
+    for note in skipped:
+        warn(note)
     if plot is not None:
         plot_paths(plot, [])  # a bad --plot path fails before the work
     elif plot_event != 1:
         raise ConfigError("--plot-event needs --plot OUT.png")
-    inputs = [*logs, *(reference or ()), *(p for p in (thresholds, urdf) if p is not None)]
+    inputs = [*paths, *(reference or ()), *(p for p in (thresholds, urdf) if p is not None)]
     check_outputs([("--json", json_out), ("--csv", csv_out), ("--md", md_out), ("--plot", plot)], inputs)
     tfile = read_thresholds(thresholds)
     model = build_robot(robot_name(robot, urdf, tfile), urdf, package_dir, lock_joint)
@@ -155,7 +161,7 @@ def compare(
             parse_floats(torque_constant, "--torque-constant"),
             parse_joint_names(columns, "--columns"),
         )
-        for p in logs
+        for p in paths
     ]
     for rec in recordings:
         detail(f"{rec.path}: " + ", ".join(f"{k} <- {v}" for k, v in rec.sources.items()))
