@@ -11,7 +11,7 @@ K_O_GRID x ROC_MARGINS, budget 0.3 false/min), on two sets:
 - the four real franka-tactile files (glove labels), link-momentum.
 Each set: the grid scored by leave-one-log-out, the choice, and what the choice gives held out
 (detection with an alarm of its own, false events per minute of contact-free time, median
-delay), with the levels per motion phase (--phases, the default) and with one level.
+delay), with the levels per motion phase (--phases) and with one level (the default).
 """
 
 from __future__ import annotations

@@ -77,7 +77,7 @@ def test_calibration_per_phase_falls_back_to_the_whole_log_where_a_phase_has_too
     phase[1000 : 1000 + MIN_PHASE_SAMPLES - 1] = ACCELERATING  # one sample short
     mu = rng.normal(0.0, 0.1, (n, 2))
     mu[phase == REST, 0] += 1.0  # an offset at rest
-    cal = calibrate("m", "Nm", [_run("a", mu, phase)], margin=0.2, bias="median")
+    cal = calibrate("m", "Nm", [_run("a", mu, phase)], margin=0.2, bias="median", phases=True)
     assert cal.phase_fallback == ("accelerating",)
     assert cal.phase_samples == (1000, n - 1000 - MIN_PHASE_SAMPLES + 1, MIN_PHASE_SAMPLES - 1)
     assert cal.phase_center is not None and cal.phase_center[REST, 0] == pytest.approx(1.0, abs=0.05)
@@ -96,7 +96,7 @@ def test_calibration_per_phase_falls_back_to_the_whole_log_where_a_phase_has_too
 def test_the_levels_round_trip_through_the_file_and_an_old_file_has_one_level(tmp_path):
     rng = np.random.default_rng(1)
     phase = np.repeat([REST, MOVING, ACCELERATING], 400)
-    cal = calibrate("m", "Nm", [_run("a", rng.normal(0, 0.1, (1200, 2)), phase)], margin=0.2, bias="median")
+    cal = calibrate("m", "Nm", [_run("a", rng.normal(0, 0.1, (1200, 2)), phase)], margin=0.2, bias="median", phases=True)
     path = tmp_path / "th.toml"
     path.write_text(thresholds_file("panda", [cal]).dumps())
     th = ThresholdsFile.load(path).thresholds("m", 2)

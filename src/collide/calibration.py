@@ -262,7 +262,7 @@ def calibrate(
     margin: float = DEFAULT_MARGIN,
     margin_rel: float = 0.0,
     bias: str = "none",
-    phases: bool = True,
+    phases: bool = False,
     collision_factor: float = COLLISION_FACTOR,
 ) -> Calibration:
     """eq. 54 over the collision-free samples of runs: mu_max = max |mu - c|, + epsilon_safe.
@@ -394,7 +394,7 @@ def holdout(
     margins: Sequence[float] = (DEFAULT_MARGIN,),
     margin_rel: float = 0.0,
     bias: str = "none",
-    phases: bool = True,
+    phases: bool = False,
 ) -> tuple[HeldOut, ...]:
     """Leave-one-log-out: each run scored with thresholds calibrated on the other runs, per margin.
 

@@ -146,9 +146,10 @@ def calibrate_threshold(
         typer.Option(
             "--phases/--no-phases",
             help="Levels per motion phase (rest, moving, accelerating: collide.phases), each from that phase's "
-            "collision-free samples; --no-phases: one level for the whole log.",
+            "collision-free samples; --no-phases (the default): one level for the whole log, which did as well "
+            "or better on the held-out logs (docs/calibration.md).",
         ),
-    ] = True,
+    ] = False,
     collision_factor: Annotated[
         float,
         typer.Option(
