@@ -96,7 +96,9 @@ def test_calibration_per_phase_falls_back_to_the_whole_log_where_a_phase_has_too
 def test_the_levels_round_trip_through_the_file_and_an_old_file_has_one_level(tmp_path):
     rng = np.random.default_rng(1)
     phase = np.repeat([REST, MOVING, ACCELERATING], 400)
-    cal = calibrate("m", "Nm", [_run("a", rng.normal(0, 0.1, (1200, 2)), phase)], margin=0.2, bias="median", phases=True)
+    cal = calibrate(
+        "m", "Nm", [_run("a", rng.normal(0, 0.1, (1200, 2)), phase)], margin=0.2, bias="median", phases=True
+    )
     path = tmp_path / "th.toml"
     path.write_text(thresholds_file("panda", [cal]).dumps())
     th = ThresholdsFile.load(path).thresholds("m", 2)
