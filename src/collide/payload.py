@@ -312,10 +312,8 @@ def identify_payload(recordings: Sequence[Recording], robot: RobotModel, setting
         ConfigError: no logs, too few collision-free samples, logs that do not fit the robot.
         MonitorError: a log lacks the link state.
     """
-    raw = MonitorSettings(
-        k_o=settings.k_o, k_o_joints=settings.k_o_joints, beta_method=settings.beta_method,
-        joint_stiffness=settings.joint_stiffness, motor_inertia=settings.motor_inertia, options=settings.options,
-    )  # fmt: skip
+    # the fit's own residual: mu = r (raw), no compensation, no reference runs; every other setting kept
+    raw = replace(settings, variant="raw", reference_runs=(), friction=None, payload=None, static_offset=None)
     logs = _logs(recordings, robot, raw, "payload")
     gains = joint_gains(raw, robot.n)
     y = -_rows(logs, lambda d: _residual(robot, d, raw))
