@@ -96,23 +96,42 @@ class _Samples:
     dt: float
 
 
-def _samples(rec: Recording, robot: RobotModel, settings: MonitorSettings, highpass_hz: float) -> _Samples:
+def identification_state(
+    rec: Recording, robot: RobotModel, settings: MonitorSettings, subject: str
+) -> tuple[str, FloatArray, FloatArray]:
+    """The monitor's torque signal name and the link state (q, dq) a model-error fit (friction here,
+    the payload and the static offset in collide.payload) is identified against.
+
+    Raises:
+        ConfigError: the log has no torque signal, or not the robot's number of joints.
+    """
     name = torque_name(rec, settings, "friction")
     if name is None:
         raise ConfigError(
-            f"{rec.path or 'log'} has neither tau_J nor tau_m: friction is identified against the "
+            f"{rec.path or 'log'} has neither tau_J nor tau_m: {subject} is identified against the "
             "monitor's torque; bind one with --signal tau_m=/topic.field"
         )
     q, dq, _ = link_state(rec, settings)
     if q.shape[1] != robot.n:
         raise ConfigError(f"{rec.path or 'log'} has {q.shape[1]} joints, the robot model {robot.n}; pass --robot")
+    return name, q, dq
+
+
+def shrink_kept(keep: npt.NDArray[np.bool_], m: int) -> npt.NDArray[np.bool_]:
+    """keep, less every sample within m samples of a dropped one or of the log's ends (where a
+    zero-phase filter of length ~m smears what was left out)."""
+    near = np.convolve(np.pad(~keep, m, constant_values=True).astype(np.float64), np.ones(2 * m + 1), "valid")
+    kept: npt.NDArray[np.bool_] = near == 0
+    return kept
+
+
+def _samples(rec: Recording, robot: RobotModel, settings: MonitorSettings, highpass_hz: float) -> _Samples:
+    name, q, dq = identification_state(rec, robot, settings, "friction")
     r = momentum_residual(robot, q, dq, rec[name], rec.dt_s, settings)  # eq. 46 (or 67 with tau_J)
     keep = contact_free_mask(rec, settings.k_o)
     keep_hp = keep.copy()
     if highpass_hz > 0:  # the zero-phase filter smears a contact (and the log ends) over ~1/f
-        m = int(math.ceil(1.0 / (highpass_hz * rec.dt_s)))
-        near = np.convolve(np.pad(~keep, m, constant_values=True).astype(np.float64), np.ones(2 * m + 1), "valid")
-        keep_hp = near == 0
+        keep_hp = shrink_kept(keep, int(math.ceil(1.0 / (highpass_hz * rec.dt_s))))
     return _Samples(dq=dq, r=r, keep=keep, keep_hp=keep_hp, dt=rec.dt_s)
 
 

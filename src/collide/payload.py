@@ -41,7 +41,7 @@ import pinocchio as pin
 from collide.analysis import offset_compensated, with_payload
 from collide.detect import contact_free_mask
 from collide.errors import ConfigError
-from collide.friction import identify_friction, observed_regressors
+from collide.friction import identification_state, identify_friction, observed_regressors, shrink_kept
 from collide.friction_model import VELOCITY_GRID, friction_regressors
 from collide.model_error import (
     OFFSET_BASES,
@@ -52,7 +52,7 @@ from collide.model_error import (
     last_body,
     physical_problems,
 )
-from collide.monitors.base import MonitorSettings, joint_gains, link_state
+from collide.monitors.base import MonitorSettings, joint_gains
 from collide.monitors.common import friction_compensated, torque_name
 from collide.monitors.momentum import momentum_residual
 from collide.robot import RobotModel
@@ -94,21 +94,9 @@ def _logs(recordings: Sequence[Recording], robot: RobotModel, settings: MonitorS
         raise ConfigError(f"{what} identification needs at least one collision-free log")
     out = []
     for rec in recordings:
-        name = torque_name(rec, settings, "friction")
-        if name is None:
-            raise ConfigError(
-                f"{rec.path or 'log'} has neither tau_J nor tau_m: the {what} is identified against the "
-                "monitor's torque; bind one with --signal tau_m=/topic.field"
-            )
-        q, dq, _ = link_state(rec, settings)
-        if q.shape[1] != robot.n:
-            raise ConfigError(f"{rec.path or 'log'} has {q.shape[1]} joints, the robot model {robot.n}; pass --robot")
+        name, q, dq = identification_state(rec, robot, settings, f"the {what}")
         keep = contact_free_mask(rec, settings.k_o) & np.all(np.isfinite(rec[name]), axis=1)
-        margin = int(math.ceil(0.5 / (LOWPASS_HZ * rec.dt_s)))
-        near = np.convolve(
-            np.pad(~keep, margin, constant_values=True).astype(np.float64), np.ones(2 * margin + 1), "valid"
-        )
-        keep = near == 0
+        keep = shrink_kept(keep, int(math.ceil(0.5 / (LOWPASS_HZ * rec.dt_s))))
         out.append(_Log(rec.path or "log", q, dq, rec[name], rec.dt_s, keep))
     total = sum(int(d.keep.sum()) for d in out)
     if total < MIN_SAMPLES:
