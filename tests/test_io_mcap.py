@@ -286,3 +286,26 @@ def test_default_field_with_varying_length_dropped_with_warning(tmp_path: Path) 
     assert any("tau_m=/js.effort skipped" in w and "varying length" in w for w in rec.warnings)
     with pytest.raises(LogReadError, match="varying length"):
         read_log(p, bindings={"tau_m": "/js.effort"})
+
+
+def test_a_gap_is_a_pause_in_the_stamps_not_a_repeated_value_nor_a_held_flag(tmp_path: Path) -> None:
+    """io.align.signal_gaps: a robot at rest (one value repeated at 1 kHz) has no gap; a flag published
+    only on change (bursts of toggles, then pauses of 0.7 s) is held, not a stream that paused; a
+    50 ms pause in the joint stream is one gap."""
+    t0 = 1_000_000_000
+    rest = uniform_js("/js", 2000, 1000.0, fn=lambda t: np.full(7, 0.3) if t < 1.0 else 0.3 + 0.1 * np.sin(t - 1.0 + np.arange(7)))  # fmt: skip
+    changes = [(0.0, 0)] + [(0.5 + 0.002 * k, k % 2) for k in range(6)] + [(1.2 + 0.002 * k, 1 - k % 2) for k in range(6)]
+    flags = [(t0 + round(s * 1e9), js_msg(t0 + round(s * 1e9), PANDA_JOINTS, eff=np.full(7, v))) for s, v in changes + [(1.999, 0)]]  # fmt: skip
+    bind = {"q": "/js.position", "dq": "/js.velocity", "tau_m": "/js.effort", "collision_ref": "/flags.effort"}
+    rec = read_log(write_ros2_mcap(tmp_path / "hold.mcap", {"/js": rest, "/flags": flags}), bindings=bind)
+    assert rec.gaps_ns == () and rec.restart_indices == () and not [w for w in rec.warnings if "gap" in w]
+    assert rec["collision_ref"][500:511, 0].max() == 1.0  # the flag is there, held (zero-order)
+    paused = rest[:1200] + rest[1250:]
+    rec = read_log(write_ros2_mcap(tmp_path / "pause.mcap", {"/js": paused, "/flags": flags}), bindings=bind)
+    assert rec.gaps_ns == ((t0 + 1_199_000_000, t0 + 1_250_000_000),)
+    gaps = [w for w in rec.warnings if "gap" in w]
+    assert len(gaps) == 3 and not [w for w in gaps if "collision_ref" in w]  # q, dq, tau_m: one each
+    assert gaps[0] == (
+        "signal 'q' (/js.position): 1 gaps longer than 10 periods (1 ms), the longest 0.051 s at t=1.199 s; "
+        "values across gaps are linearly interpolated; the monitors restart after each gap"
+    )

@@ -10,12 +10,17 @@ The rule (documented in docs/formats.md):
 3. Each signal is linearly interpolated onto it (np.interp per column); flag signals
    (collision_ref) are held from the last sample at or before each clock tick (zero-order hold).
    Never a nearest-neighbour pick.
-4. Gaps longer than 10 periods of a signal's own rate are reported as warnings (the values across
-   them are interpolated linearly) and kept in Recording.gaps_ns (find_gaps): the monitors
-   restart after each gap and its start-up is not tested, as at the log's first sample.
+4. A gap is a pause in a signal's stamps longer than 10 of its expected periods (the median
+   spacing; signal_gaps): the stamps decide, not the values, so a stream of one repeated value
+   (a robot at rest) has none. Held signals (HOLD_SIGNALS, flags published on change) have no
+   expected period: their pauses are holds, not gaps. Gaps are reported as warnings (the values
+   across them are interpolated linearly) and kept in Recording.gaps_ns (find_gaps): the
+   monitors restart after each gap and its start-up is not tested, as at the log's first sample.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
 
 import numpy as np
 import numpy.typing as npt
@@ -28,6 +33,8 @@ IntArray = npt.NDArray[np.int64]
 
 NONFINITE_DROP_FRACTION = 0.01
 GAP_PERIODS = 10.0
+# Signals held from their last sample (zero-order hold, rule 3): flags, published on change.
+HOLD_SIGNALS = ("collision_ref",)
 
 
 def clean(
@@ -91,42 +98,42 @@ def clean(
     return t_ns, values
 
 
-def gap_warnings(signal: str, source: str, t_ns: IntArray, t0_ns: int) -> list[str]:
-    """Warn about gaps longer than GAP_PERIODS periods of the signal's own (median) spacing."""
+def signal_gaps(signal: str, t_ns: IntArray) -> tuple[float, list[tuple[int, int]]]:
+    """(the expected period [ns], the gaps) of one signal's stamps: the one rule of gap_warnings and find_gaps.
+
+    The expected period is the median spacing of the stamps; a gap is a spacing longer than
+    GAP_PERIODS of it, as (last stamp before, first stamp after) in ns. Only the stamps count: a
+    stream that repeats one value (a robot at rest) has no gap, a stream that pauses has one
+    whatever its values. A held signal (HOLD_SIGNALS: flags, published on change) has no
+    expected period, so its pauses are holds, never gaps; nor has a signal of fewer than 3 stamps.
+    """
+    if signal in HOLD_SIGNALS or t_ns.shape[0] < 3:
+        return 0.0, []
     period = spill.median_diff(t_ns)
-    n_big, worst, longest = 0, -1, 0
+    spans: list[tuple[int, int]] = []
     for a, b in spill.blocks(t_ns.shape[0] - 1):  # block by block: no (M - 1,) differences
         d = np.diff(t_ns[a : b + 1])
-        big = np.flatnonzero(d > GAP_PERIODS * period)
-        if big.size:
-            n_big += int(big.size)
-            j = int(big[np.argmax(d[big])])
-            if worst < 0 or int(d[j]) > longest:  # the first of the longest, as np.argmax
-                worst, longest = a + j, int(d[j])
-    if n_big == 0:
+        spans.extend((int(t_ns[a + k]), int(t_ns[a + k + 1])) for k in np.flatnonzero(d > GAP_PERIODS * period))
+    return period, spans
+
+
+def gap_warnings(signal: str, source: str, t_ns: IntArray, t0_ns: int) -> list[str]:
+    """Warn about the gaps of one signal (signal_gaps), naming the first of the longest."""
+    period, gaps = signal_gaps(signal, t_ns)
+    if not gaps:
         return []
+    start, end = max(gaps, key=lambda g: g[1] - g[0])  # the first of the longest
     return [
-        f"signal '{signal}' ({source}): {n_big} gaps longer than {GAP_PERIODS:g} periods "
-        f"({period * 1e-6:.3g} ms), the longest {longest * 1e-9:.3g} s at t={(t_ns[worst] - t0_ns) * 1e-9:.3f} s; "
+        f"signal '{signal}' ({source}): {len(gaps)} gaps longer than {GAP_PERIODS:g} periods "
+        f"({period * 1e-6:.3g} ms), the longest {(end - start) * 1e-9:.3g} s at t={(start - t0_ns) * 1e-9:.3f} s; "
         "values across gaps are linearly interpolated; the monitors restart after each gap"
     ]
 
 
-def find_gaps(stamps: list[IntArray]) -> tuple[tuple[int, int], ...]:
-    """The gaps of every signal's stamps, merged: (last stamp before, first stamp after), ns.
-
-    A gap is a spacing longer than GAP_PERIODS periods of that signal's own (median) spacing,
-    the rule of gap_warnings; overlapping gaps of several signals are one.
-    """
-    spans: list[tuple[int, int]] = []
-    for t_ns in stamps:
-        if t_ns.shape[0] < 3:
-            continue
-        period = spill.median_diff(t_ns)
-        for a, b in spill.blocks(t_ns.shape[0] - 1):  # block by block: no (M - 1,) differences
-            d = np.diff(t_ns[a : b + 1])
-            for k in np.flatnonzero(d > GAP_PERIODS * period):
-                spans.append((int(t_ns[a + k]), int(t_ns[a + k + 1])))
+def find_gaps(stamps: Mapping[str, IntArray]) -> tuple[tuple[int, int], ...]:
+    """The gaps of every signal's stamps (signal -> (M,) ns, signal_gaps), merged: overlapping
+    gaps of several signals are one. Each is (last stamp before, first stamp after), ns."""
+    spans = [g for signal, t_ns in stamps.items() for g in signal_gaps(signal, t_ns)[1]]
     merged: list[list[int]] = []
     for a, b in sorted(spans):
         if merged and a <= merged[-1][1]:

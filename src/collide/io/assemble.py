@@ -21,7 +21,7 @@ from collide.io.source import JointLimits
 from collide.robot import robots_matching
 from collide.signals import SIGNAL_NAMES, Recording
 
-HOLD_SIGNALS = ("collision_ref",)
+HOLD_SIGNALS = align.HOLD_SIGNALS
 ZERO_CHECKED = ("tau_m", "tau_J")  # torque signals that are dropped when zero in every sample
 SLOW_RATE_HZ = 100.0
 # |value| above this in any signal (rad, rad/s, Nm, N) is not a measurement: refused, since the
@@ -216,7 +216,7 @@ def assemble(
         ground_truth=ground_truth,
         warnings=tuple(dict.fromkeys(warnings)),
         meta=full_meta,
-        gaps_ns=align.find_gaps([cleaned[s][0] for s in order]),
+        gaps_ns=align.find_gaps({s: cleaned[s][0] for s in order}),
     )
 
 
