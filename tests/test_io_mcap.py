@@ -294,7 +294,9 @@ def test_a_gap_is_a_pause_in_the_stamps_not_a_repeated_value_nor_a_held_flag(tmp
     50 ms pause in the joint stream is one gap."""
     t0 = 1_000_000_000
     rest = uniform_js("/js", 2000, 1000.0, fn=lambda t: np.full(7, 0.3) if t < 1.0 else 0.3 + 0.1 * np.sin(t - 1.0 + np.arange(7)))  # fmt: skip
-    changes = [(0.0, 0)] + [(0.5 + 0.002 * k, k % 2) for k in range(6)] + [(1.2 + 0.002 * k, 1 - k % 2) for k in range(6)]
+    changes = (
+        [(0.0, 0)] + [(0.5 + 0.002 * k, k % 2) for k in range(6)] + [(1.2 + 0.002 * k, 1 - k % 2) for k in range(6)]
+    )
     flags = [(t0 + round(s * 1e9), js_msg(t0 + round(s * 1e9), PANDA_JOINTS, eff=np.full(7, v))) for s, v in changes + [(1.999, 0)]]  # fmt: skip
     bind = {"q": "/js.position", "dq": "/js.velocity", "tau_m": "/js.effort", "collision_ref": "/flags.effort"}
     rec = read_log(write_ros2_mcap(tmp_path / "hold.mcap", {"/js": rest, "/flags": flags}), bindings=bind)

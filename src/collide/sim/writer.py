@@ -150,7 +150,7 @@ def write_mcap(res: SimulationResult, stream: BinaryIO, chunk_size: int = 1 << 2
     tau_ext = rec.ground_truth.tau_ext if rec.ground_truth is not None else None
     if tau_ext is None:
         tau_ext = np.zeros((rec.n_samples, rec.n_joints))
-    gt_cols = [None, None, np.asarray(tau_ext).tolist()]
+    tau_ext_rows: list[list[float]] = np.asarray(tau_ext).tolist()
 
     writer = Ros2Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
     schema = writer.register_msgdef(JOINT_STATE, JOINT_STATE_DEFINITION)
@@ -178,7 +178,7 @@ def write_mcap(res: SimulationResult, stream: BinaryIO, chunk_size: int = 1 << 2
         writer.write_message(
             TOPIC_TAU_EXT,
             schema,
-            {"header": header, "name": names, "position": empty, "velocity": empty, "effort": gt_cols[2][k]},
+            {"header": header, "name": names, "position": empty, "velocity": empty, "effort": tau_ext_rows[k]},
             log_time=stamp,
             publish_time=stamp,
             sequence=k,
