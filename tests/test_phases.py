@@ -30,6 +30,29 @@ def test_each_sample_gets_its_phase_from_the_velocity_and_its_rate():
     assert classify(-dq, DT).tolist() == phase.tolist()  # the sign of the motion does not matter
 
 
+def test_the_velocity_low_pass_is_the_causal_first_order_recursion_and_needs_no_scipy():
+    """y_0 = x_0, y_k = a y_{k-1} + (1 - a) x_k (scipy's lfilter with that initial state), block by block
+    from collide.recursion: the phases of a log are computed without importing scipy.signal (~0.5 s)."""
+    import subprocess
+    import sys
+
+    from scipy.signal import lfilter
+
+    from collide import phases
+
+    rng = np.random.default_rng(3)
+    x = np.cumsum(rng.normal(size=(5000, 3)), axis=0) * 1e-3
+    a = np.exp(-2 * np.pi * phases.PHASE_FILTER_HZ * DT)
+    want = lfilter([1 - a], [1, -a], x, axis=0, zi=(a * x[0])[None, :])[0]
+    np.testing.assert_allclose(phases._lowpass(x, DT, phases.PHASE_FILTER_HZ), want, rtol=0, atol=1e-12)
+    code = (
+        "import sys, numpy as np; from collide.analysis import run_analysis; from collide.phases import classify; "
+        "classify(np.ones((10, 7)), 1e-3); print('scipy.signal' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False", out.stderr
+
+
 def _th(**kw):
     return Thresholds(values=np.array([1.0, 1.0]), source="test", **kw)
 

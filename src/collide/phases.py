@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from collide import spill
+from collide.recursion import first_order_filter
 from collide.signals import Recording
 
 FloatArray = npt.NDArray[np.float64]
@@ -37,24 +38,27 @@ PHASE_FILTER_HZ = 5.0  # corner of the causal low-pass on dq before the rules
 
 def _lowpass(x: FloatArray, dt: float, hz: float) -> FloatArray:
     """y_k = a y_{k-1} + (1 - a) x_k, y_0 = x_0 (causal first order, corner hz)."""
-    from scipy.signal import lfilter
-
     if x.shape[0] < 2:
         return x.copy()
     a = math.exp(-2.0 * math.pi * hz * dt)
-    out: FloatArray = lfilter([1.0 - a], [1.0, -a], x, axis=0, zi=(a * x[0])[None, :])[0]
+    return _settled(x, a, x[0])
+
+
+def _settled(x: FloatArray, a: float, y_prev: FloatArray) -> FloatArray:
+    """y_k = a y_{k-1} + (1 - a) x_k from y_{-1} = y_prev: with z = y - y_prev, z_k = a z_{k-1} +
+    (1 - a)(x_k - y_prev) from z_{-1} = 0 (first_order_filter); y_prev = x_0 gives y_0 = x_0."""
+    out: FloatArray = first_order_filter(x - y_prev, a)
+    out += y_prev
     return out
 
 
 def classify(dq: FloatArray, dt: float) -> IntArray:
     """(N,) phase index (REST, MOVING, ACCELERATING) of each sample from the velocity dq (N, n).
 
-    Block by block (collide.spill): the low-pass continues its state from block to block
-    (scipy's lfilter zi / zf, the same recursion) and ddq takes the previous block's last
-    velocity, so a long log's result is the whole-array one and its temporaries one block's.
+    Block by block (collide.spill): the low-pass continues from the previous block's last
+    filtered velocity (the same recursion) and ddq takes that velocity too, so a long log's
+    result is the whole-array one and its temporaries one block's.
     """
-    from scipy.signal import lfilter
-
     n = dq.shape[0]
     if n == 0 or dt <= 0:
         return np.full(n, MOVING, dtype=np.int64)
@@ -62,13 +66,10 @@ def classify(dq: FloatArray, dt: float) -> IntArray:
         return _phase(np.nan_to_num(np.asarray(dq, dtype=np.float64)), np.zeros(dq.shape))
     a = math.exp(-2.0 * math.pi * PHASE_FILTER_HZ * dt)
     phase: IntArray = spill.empty((n,), np.int64)
-    zi: FloatArray | None = None
     v_last: FloatArray | None = None
     for i0, i1 in spill.blocks(n):
         x = np.nan_to_num(np.asarray(dq[i0:i1], dtype=np.float64))
-        if zi is None:
-            zi = (a * x[0])[None, :]  # y_0 = x_0 (_lowpass)
-        v, zi = lfilter([1.0 - a], [1.0, -a], x, axis=0, zi=zi)
+        v = _settled(x, a, x[0] if v_last is None else v_last)  # y_0 = x_0 (_lowpass)
         acc = np.zeros_like(v)
         if v_last is not None:
             acc[0] = (v[0] - v_last) / dt

@@ -13,6 +13,7 @@ import numpy.typing as npt
 
 from collide.errors import MonitorError
 from collide.monitors.optiontypes import OPTION_TYPES, MonitorOptions, NoOptions, parse_options
+from collide.recursion import first_order_filter as first_order_filter  # re-exported: monitors filter with it
 from collide.robot import RobotModel
 from collide.signals import Recording
 
@@ -507,43 +508,6 @@ def windows_of(
 
 
 UNDERFLOW_LOG = 746.0  # -ln of a float64 below the smallest subnormal (4.9e-324 = e^-744.4): a^k is 0 there
-FILTER_SEGMENT = 1 << 16  # samples per pass of first_order_filter (whole blocks)
-
-
-def first_order_filter(x: FloatArray, a: float, b: float | None = None) -> FloatArray:
-    """y_k = a y_{k-1} + b x_k (b = 1 - a by default), y_{-1} = 0, along axis 0 of (N, m) x.
-
-    Vectorised without a per-sample loop: in blocks of L samples, short enough that
-    a^-L stays below e^30, y = a^k * cumsum(a^-j b x_j); the block end states are then
-    carried forward (a loop over N / L blocks). Equal to scipy.signal.lfilter([b], [1, -a], x).
-    """
-    if not 0.0 <= a < 1.0:
-        raise MonitorError(f"first-order filter pole must be in [0, 1), got {a}")
-    gain = 1.0 - a if b is None else b
-    x = np.asarray(x, dtype=np.float64)
-    n = x.shape[0]
-    if a == 0.0 or n == 0:
-        return gain * x
-    block = int(max(1, min(n, 30.0 // -np.log(a))))
-    powers = a ** np.arange(block, dtype=np.float64)  # a^j within a block
-    shape = (1, block) + (1,) * (x.ndim - 1)
-    step = (a * powers).reshape(shape[1:])
-    out = np.empty_like(x)
-    carry = np.zeros(x.shape[1:])
-    # segments of whole blocks (~64k samples), so the temporaries stay small on long inputs;
-    # the blocks and the carried state are the same as over the whole input at once
-    segment = block * max(1, FILTER_SEGMENT // block)
-    for s0 in range(0, n, segment):
-        xs = x[s0 : s0 + segment]
-        m = xs.shape[0]
-        pad = (-m) % block
-        xb = np.concatenate([xs, np.zeros((pad,) + x.shape[1:])]).reshape((-1, block) + x.shape[1:])
-        local = powers.reshape(shape) * np.cumsum(xb / powers.reshape(shape), axis=1) * gain
-        for k in range(local.shape[0]):  # N / L iterations: carry each block's end state
-            local[k] += step * carry
-            carry = local[k, -1].copy()
-        out[s0 : s0 + m] = local.reshape((-1,) + x.shape[1:])[:m]
-    return out
 
 
 def high_pass(mu: FloatArray, dt: float, k_o: float | FloatArray) -> FloatArray:
