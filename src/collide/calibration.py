@@ -100,10 +100,7 @@ def make_run(rec: Recording, mu: FloatArray, k_o: float, log: str | None = None)
     """
     settle = SETTLE_TIME_CONSTANTS / k_o
     t = rec.t_s
-    windows = restart_windows(rec.gap_spans_s, k_o, rec.dt_s) if rec.gap_spans_s else ()
-    free = contact_free_mask(rec, k_o) & (t >= settle)
-    for a, b in windows:
-        free &= ~((t >= a) & (t < b))
+    free = contact_free_mask(rec, k_o) & (t >= settle)  # the gaps and their restarts are out too
     rest = None
     if rec.has("dq"):
         rest = np.all(np.abs(np.nan_to_num(rec["dq"], nan=np.inf)) < REST_SPEED_RAD_S, axis=1)
@@ -123,7 +120,7 @@ def make_run(rec: Recording, mu: FloatArray, k_o: float, log: str | None = None)
         truth=truth,
         what=what,
         settle_s=settle,
-        untested_s=windows,
+        untested_s=restart_windows(rec.gap_spans_s, k_o, rec.dt_s),
         phase=motion_phases(rec),
     )
 

@@ -581,18 +581,27 @@ def _span(t_s: FloatArray, lo: float, hi: float) -> slice:
 
 
 def contact_free_mask(rec: Recording, k_o: float, decay_time_constants: float = 5.0) -> npt.NDArray[np.bool_]:
-    """(N,) True where the recording is free of known contacts (and of their residual decay).
+    """(N,) True where the recording is free of known contacts (and of their residual decay) and
+    of its gaps (and the observer's start-up after each): the samples every fit and the
+    calibration may use.
 
     Contacts come from ground truth or labels; each interval is extended by
     decay_time_constants / k_O so that the observer's decay (eq. 48) is excluded too, and by at
     least LATE_TOLERANCE_S, the window after a contact in which score_events still credits a
     detection to it: a fast observer (K_O = 150: 33 ms) would otherwise calibrate on the tail of
-    a touch whose glove label ends before the force does.
+    a touch whose glove label ends before the force does. Each gap of rec.gap_spans_s is left out
+    with the start-up after it (restart_windows): its samples are interpolated, not measured, and
+    the observers restart at its end (eq. 46); the log's own start-up is the caller's to leave out.
     """
     keep = np.ones(rec.n_samples, dtype=bool)
-    if rec.ground_truth is None:
+    windows = restart_windows(rec.gap_spans_s, k_o, rec.dt_s)
+    if rec.ground_truth is None and not windows:
         return keep
     t = rec.t_s
+    for a, b in windows:
+        keep &= ~((t >= a) & (t < b))
+    if rec.ground_truth is None:
+        return keep
     tail = max(decay_time_constants / k_o, LATE_TOLERANCE_S)
     for c in rec.ground_truth.contacts:
         keep &= ~((t >= c.t_start_s) & (t <= c.t_end_s + tail))

@@ -204,7 +204,7 @@ def identify_friction(recordings: Sequence[Recording], robot: RobotModel, settin
     Least squares of the momentum residual (eq. 46 on tau_m, eq. 67 on tau_J; k_O and the beta
     method from settings) on the observer-filtered regressors [dq, tanh(dq / v_s)], over the
     contact-free samples of every log (detect.contact_free_mask: ground-truth or labelled
-    contacts and their decay are left out), F_v, F_c >= 0. v_s: the best of VELOCITY_GRID per
+    contacts and their decay are left out, and each gap with the start-up after it), F_v, F_c >= 0. v_s: the best of VELOCITY_GRID per
     joint, or option friction_velocity for all.
 
     By default (option friction_highpass_hz = HIGHPASS_HZ = 0) one fit of F_v and

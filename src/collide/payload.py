@@ -70,8 +70,8 @@ MIN_INDEPENDENT = 1e-4  # mass and centre columns must keep this share of their 
 # Both sides of the fit are low-passed (zero-phase) at this cutoff [Hz]: the relation stays exact
 # (the same linear filter on y and every column), while the noise that differentiated, quantized
 # encoder positions put into p = M q' (flat above K_O at the observer's output, and in y and the
-# inertial columns alike: errors in variables) drops out. Samples within 1 / (2 f) of a contact or
-# a log end are left out (the filter smears them).
+# inertial columns alike: errors in variables) drops out. Samples within 1 / (2 f) of a contact, a
+# gap (detect.contact_free_mask) or a log end are left out (the filter smears them).
 LOWPASS_HZ = 2.0
 NUISANCE_VELOCITY = VELOCITY_GRID[2]  # rad/s, the friction nuisance's tanh smoothing
 _MASS_COM = (0, 1, 2, 3)
