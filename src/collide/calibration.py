@@ -29,6 +29,7 @@ import numpy.typing as npt
 
 from collide.detect import (
     COLLISION_FACTOR,
+    LATE_TOLERANCE_S,
     MIN_PHASE_SAMPLES,
     Thresholds,
     contact_free_mask,
@@ -37,6 +38,16 @@ from collide.detect import (
     score_events,
 )
 from collide.errors import ConfigError
+from collide.extremes import (
+    HORIZON_H,
+    MIN_WINDOWS,
+    RISK,
+    WINDOW_S,
+    GumbelFit,
+    fit_gumbel,
+    horizon_windows,
+    window_peaks,
+)
 from collide.phases import PHASES, motion_phases
 from collide.scoring import Score, median_ms
 from collide.signals import GroundTruth, Recording
@@ -178,7 +189,20 @@ class Calibration:
     phase_center: FloatArray | None = None
     phase_samples: tuple[int, ...] = ()
     phase_fallback: tuple[str, ...] = ()
-    collision_factor: float = COLLISION_FACTOR  # the collision (reflex) level over the contact level
+    # The collision (reflex) level (collision_threshold). collision_factor set: that many times the
+    # contact level (--collision-factor). None: the Gumbel rule (collision_levels): collision_mu_max
+    # (m,) is the |mu - c| that collision-free motion reaches with probability collision_risk in
+    # collision_horizon_h hours, extrapolated from its window peaks (collide.extremes), per phase
+    # phase_collision_mu_max (P, m); where too few peaks were fitted (None) the factor applies.
+    collision_factor: float | None = None
+    collision_mu_max: FloatArray | None = None
+    phase_collision_mu_max: FloatArray | None = None
+    gumbel: GumbelFit | None = None
+    collision_horizon_h: float = HORIZON_H
+    collision_risk: float = RISK
+    phase_collision_windows: tuple[int, ...] = ()
+    # labelled contacts whose |mu - c| reached the collision level, of those labelled (None: no labels)
+    collision_reached: tuple[int, int] | None = None
 
     @property
     def phase_threshold(self) -> FloatArray | None:
@@ -186,6 +210,37 @@ class Calibration:
         if self.phase_mu_max is None:
             return None
         out: FloatArray = self.phase_mu_max * (1.0 + self.margin_rel) + self.margin
+        return out
+
+    @property
+    def collision_rule(self) -> str:
+        """ "gumbel" (the extrapolated level, + epsilon_safe) or "factor" (a multiple of the contact level)."""
+        return "gumbel" if self.collision_factor is None and self.collision_mu_max is not None else "factor"
+
+    @property
+    def factor(self) -> float:
+        """The collision factor the "factor" rule uses: --collision-factor, else detect.COLLISION_FACTOR."""
+        return self.collision_factor if self.collision_factor is not None else COLLISION_FACTOR
+
+    @property
+    def collision_threshold(self) -> FloatArray:
+        """(m,) the collision level: max(collision_mu_max, mu_max) + epsilon_safe, or factor x threshold."""
+        if self.collision_rule == "factor" or self.collision_mu_max is None:
+            return self.factor * self.threshold
+        top = np.maximum(self.collision_mu_max, self.mu_max)
+        out: FloatArray = top * (1.0 + self.margin_rel) + self.margin
+        return out
+
+    @property
+    def phase_collision_threshold(self) -> FloatArray | None:
+        """(P, m) the collision level per phase (None without phases), as collision_threshold."""
+        levels = self.phase_threshold
+        if levels is None or self.phase_mu_max is None:
+            return None
+        if self.collision_rule == "factor" or self.phase_collision_mu_max is None:
+            return self.factor * levels
+        top = np.maximum(self.phase_collision_mu_max, self.phase_mu_max)
+        out: FloatArray = top * (1.0 + self.margin_rel) + self.margin
         return out
 
     @property
@@ -208,12 +263,13 @@ class Calibration:
             settle_s=self.settle_s,
             phase_values=self.phase_threshold,
             phase_center=self.phase_center,
-            collision_values=self.collision_factor * self.threshold,
-            phase_collision=self.collision_factor * self.phase_threshold if self.phase_threshold is not None else None,
+            collision_values=self.collision_threshold,
+            phase_collision=self.phase_collision_threshold,
         )
 
     def with_margin(self, margin: float) -> Calibration:
-        return replace(self, margin=margin)
+        """The calibration at another margin (collision_reached, counted at this one, dropped)."""
+        return replace(self, margin=margin, collision_reached=None)
 
 
 def _check_margins(margin: float, margin_rel: float) -> None:
@@ -260,14 +316,21 @@ def calibrate(
     margin_rel: float = 0.0,
     bias: str = "none",
     phases: bool = False,
-    collision_factor: float = COLLISION_FACTOR,
+    collision_factor: float | None = None,
+    horizon_h: float = HORIZON_H,
+    risk: float = RISK,
 ) -> Calibration:
     """eq. 54 over the collision-free samples of runs: mu_max = max |mu - c|, + epsilon_safe.
 
     phases (and every run with its motion phases): the same per motion phase, each phase's
     centre (bias not "none": the median of its collision-free samples) and mu_max from its own
-    samples; a phase with fewer than MIN_PHASE_SAMPLES keeps the whole-log ones. The collision
-    level is collision_factor times the contact level, per phase too.
+    samples; a phase with fewer than MIN_PHASE_SAMPLES keeps the whole-log ones.
+
+    The collision (reflex) level: collision_factor times the contact level when given; else
+    (collision_levels) max(x, mu_max) + epsilon_safe per column, x the |mu - c| that the
+    collision-free motion exceeds with probability risk in horizon_h hours by a Gumbel fit of
+    its window peaks, per phase too (a fit needs extremes.MIN_WINDOWS peaks; fewer: the factor
+    detect.COLLISION_FACTOR). Labelled contacts that reached it are counted (collision_reached).
 
     Raises:
         ConfigError: no runs, runs of different widths, a bad margin or bias, or no
@@ -302,14 +365,29 @@ def calibrate(
                 i = int(idx[arg[j]])
                 peaks[j] = Peak(r.log, i, float(r.t_s[i]), v)
     samples = tuple(SampleSet(r.log, int(r.free.sum()), r.n_samples, r.what) for r in runs)
-    if not 1.0 <= collision_factor < math.inf:
+    if collision_factor is not None and not 1.0 <= collision_factor < math.inf:
         raise ConfigError(
             f"collision factor {collision_factor}: must be a finite number >= 1 (times the contact level)"
+        )
+    if not (0 < horizon_h < math.inf and 0 < risk < 1):
+        raise ConfigError(
+            f"collision horizon {horizon_h} h, risk {risk}: the horizon must be > 0 hours and the risk in (0, 1)"
         )
     per_phase: dict[str, object] = {}
     if phases and all(r.phase is not None for r in runs):
         per_phase = _phase_levels(runs, bias, best, center)
-    return Calibration(
+    collision: dict[str, object] = {}
+    if collision_factor is None:
+        phase_center = per_phase.get("phase_center") if per_phase else None
+        collision = collision_levels(
+            runs,
+            center,
+            horizon_h,
+            risk,
+            bool(per_phase),
+            phase_center,  # type: ignore[arg-type]
+        )
+    cal = Calibration(
         monitor=monitor,
         unit=unit,
         bias=bias,
@@ -321,8 +399,81 @@ def calibrate(
         peaks=tuple(p for p in peaks if p is not None),
         samples=samples,
         collision_factor=collision_factor,
+        collision_horizon_h=horizon_h,
+        collision_risk=risk,
         **per_phase,  # type: ignore[arg-type]
+        **collision,  # type: ignore[arg-type]
     )
+    return replace(cal, collision_reached=collision_reached(runs, cal.thresholds()))
+
+
+def collision_levels(
+    runs: Sequence[Run],
+    center: FloatArray | None,
+    horizon_h: float = HORIZON_H,
+    risk: float = RISK,
+    phases: bool = False,
+    phase_center: FloatArray | None = None,
+) -> dict[str, object]:
+    """Calibration's Gumbel collision fields: gumbel, collision_mu_max (m,), and with phases
+    phase_collision_mu_max (P, m) and phase_collision_windows (collide.extremes).
+
+    The peaks of |mu - c| over windows of extremes.WINDOW_S of collision-free samples (those of
+    every run pooled) are fitted by a Gumbel law; collision_mu_max is its level for the number of
+    windows in horizon_h hours at the given risk. Per phase: the peaks over each window's samples
+    of that phase (about its centre), the horizon the phase's share of the collision-free time;
+    a phase with fewer than MIN_WINDOWS peaks keeps the whole-log level. Empty: too few peaks.
+    """
+    c = center if center is not None else 0.0
+    peaks = [window_peaks(r.t_s, np.abs(r.mu - c), r.free) for r in runs if r.free.any()]
+    pooled = np.concatenate(peaks) if peaks else np.empty((0, 0))
+    if pooled.shape[0] < MIN_WINDOWS:
+        return {}
+    loc, scale = fit_gumbel(pooled)
+    fit = GumbelFit(loc, scale, int(pooled.shape[0]), WINDOW_S)
+    level = fit.level(horizon_windows(horizon_h, WINDOW_S), risk)
+    out: dict[str, object] = {"gumbel": fit, "collision_mu_max": level}
+    if not phases or any(r.phase is None for r in runs):
+        return out
+    free_total = sum(int(r.free.sum()) for r in runs)
+    rows = np.tile(level, (len(PHASES), 1))
+    counts: list[int] = []
+    for p in range(len(PHASES)):
+        cp = phase_center[p] if phase_center is not None else c
+        in_phase = [r.free & (r.phase == p) for r in runs]
+        found = [window_peaks(r.t_s, np.abs(r.mu - cp), use) for r, use in zip(runs, in_phase) if use.any()]
+        got = np.concatenate(found) if found else np.empty((0, level.shape[0]))
+        counts.append(int(got.shape[0]))
+        if got.shape[0] < MIN_WINDOWS:
+            continue
+        share = sum(int(u.sum()) for u in in_phase) / max(free_total, 1)
+        ploc, pscale = fit_gumbel(got)
+        rows[p] = GumbelFit(ploc, pscale, int(got.shape[0]), WINDOW_S).level(
+            horizon_windows(horizon_h, WINDOW_S, share), risk
+        )
+    out.update(phase_collision_mu_max=rows, phase_collision_windows=tuple(counts))
+    return out
+
+
+def collision_reached(runs: Sequence[Run], th: Thresholds) -> tuple[int, int] | None:
+    """(how many labelled contacts reached the collision level, how many there are); None: no labels.
+
+    A contact reached it when some |mu_i - c_i| exceeded the collision level of its phase between
+    its start and its end plus the observer's decay (max(settle_s, LATE_TOLERANCE_S): 5 / K_O)."""
+    reached = total = 0
+    for r in runs:
+        if r.truth is None:
+            continue
+        tail = max(r.settle_s, LATE_TOLERANCE_S)
+        for contact in r.truth.contacts:
+            lo = int(np.searchsorted(r.t_s, max(contact.t_start_s, r.settle_s), side="left"))
+            hi = int(np.searchsorted(r.t_s, contact.t_end_s + tail, side="right"))
+            total += 1
+            if hi <= lo:
+                continue
+            _, offset, coll = th.levels(r.phase[lo:hi] if r.phase is not None else None)
+            reached += bool(np.any(np.abs(np.nan_to_num(r.mu[lo:hi]) - offset) > coll))
+    return (reached, total) if total else None
 
 
 def _phase_levels(runs: Sequence[Run], bias: str, mu_max: FloatArray, center: FloatArray | None) -> dict[str, object]:
@@ -406,7 +557,8 @@ def holdout(
     for i, run in enumerate(runs):
         others = [r for k, r in enumerate(runs) if k != i and r.free.any()]
         in_sample = not others
-        base = calibrate(monitor, unit, others or [run], margins[0], margin_rel, bias, phases)
+        # the collision level does not change what is detected: the factor saves the fit
+        base = calibrate(monitor, unit, others or [run], margins[0], margin_rel, bias, phases, COLLISION_FACTOR)
         for m in margins:
             out.append(_score_run(run, base.with_margin(m), in_sample))
     order = {m: k for k, m in enumerate(margins)}
@@ -644,8 +796,8 @@ def thresholds_file(
             peak_t_s=[float(p.t_s) for p in cal.peaks],
             samples=[s.describe() for s in cal.samples],
         )
-        values["collision_factor"] = float(cal.collision_factor)
-        values["collision_threshold"] = _floats(cal.collision_factor * th)
+        values.update(_collision_record(cal))
+        comments.append(_collision_comment(cal))
         phase_th = cal.phase_threshold
         if phase_th is not None and not np.all(phase_th > 0):
             raise ConfigError(
@@ -667,7 +819,12 @@ def thresholds_file(
             if cal.phase_center is not None:
                 values["phase_center"] = [_floats(row) for row in cal.phase_center]
             values["phase_mu_max"] = [_floats(row) for row in cal.phase_mu_max]
-            values["phase_collision_threshold"] = [_floats(row) for row in cal.collision_factor * phase_th]
+            phase_coll = cal.phase_collision_threshold
+            assert phase_coll is not None
+            values["phase_collision_threshold"] = [_floats(row) for row in phase_coll]
+            if cal.collision_rule == "gumbel" and cal.phase_collision_mu_max is not None:
+                values["phase_collision_mu_max"] = [_floats(row) for row in cal.phase_collision_mu_max]
+                values["phase_collision_windows"] = [int(n) for n in cal.phase_collision_windows]
             values["phase_samples"] = [int(n) for n in cal.phase_samples]
             values["phase_fallback"] = list(cal.phase_fallback)
         op = (operating_points or {}).get(cal.monitor)
@@ -695,6 +852,48 @@ def thresholds_file(
         friction={k: _floats(v) for k, v in friction.items()} if friction else None,
         header=header,
     )
+
+
+def _collision_record(cal: Calibration) -> dict[str, object]:
+    """The collision level's keys of a monitor's section: the level, its rule and its numbers."""
+    out: dict[str, object] = {"collision_rule": cal.collision_rule}
+    if cal.collision_rule == "factor":
+        out["collision_factor"] = float(cal.factor)
+    out["collision_threshold"] = _floats(cal.collision_threshold)
+    if cal.collision_rule == "gumbel" and cal.gumbel is not None and cal.collision_mu_max is not None:
+        out.update(
+            collision_horizon_h=float(cal.collision_horizon_h),
+            collision_risk=float(cal.collision_risk),
+            collision_window_s=float(cal.gumbel.window_s),
+            collision_windows=int(cal.gumbel.windows),
+            gumbel_loc=_floats(cal.gumbel.loc),
+            gumbel_scale=_floats(cal.gumbel.scale),
+            collision_mu_max=_floats(cal.collision_mu_max),
+        )
+    if cal.collision_reached is not None:
+        out["collision_contacts_reached"] = int(cal.collision_reached[0])
+        out["collision_contacts"] = int(cal.collision_reached[1])
+    return out
+
+
+def _collision_comment(cal: Calibration) -> str:
+    """One comment line that says how the collision (reflex) level was set."""
+    if cal.collision_rule == "gumbel" and cal.gumbel is not None:
+        text = (
+            f"# collision (reflex) level = max(x, mu_max) + epsilon_safe, x: the |mu - center| that collision-free "
+            f"motion exceeds with probability {cal.collision_risk:g} in {cal.collision_horizon_h:g} h (Gumbel fit "
+            f"of {cal.gumbel.windows} peaks of {cal.gumbel.window_s:g} s windows, collide.extremes)"
+        )
+    elif cal.collision_factor is not None:
+        text = f"# collision (reflex) level = {cal.factor:g} x the contact level (--collision-factor)"
+    else:
+        text = (
+            f"# collision (reflex) level = {cal.factor:g} x the contact level (fewer than {MIN_WINDOWS} "
+            f"collision-free windows of {WINDOW_S:g} s for a Gumbel fit)"
+        )
+    if cal.collision_reached is not None:
+        text += f"; {cal.collision_reached[0]} of {cal.collision_reached[1]} labelled contacts reached it"
+    return text
 
 
 def _floats(x: Sequence[float] | FloatArray) -> list[float]:

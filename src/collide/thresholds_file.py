@@ -15,9 +15,10 @@ nothing else parses or formats the TOML. It holds
   collide.model_error): the measured model error the thresholds were calibrated without;
 - optionally, per monitor, the two levels and the levels per motion phase (issue 13 item 7):
   `phase_threshold` and `phase_center` (rows rest, moving, accelerating: collide.phases),
-  `collision_threshold` (one per column) and `phase_collision_threshold` (per phase). A file
-  without them has one level in every phase, and its collision level is
-  detect.COLLISION_FACTOR times the contact level.
+  `collision_threshold` (one per column) and `phase_collision_threshold` (per phase), with the
+  rule that set them (`collision_rule`: "gumbel", the extreme-value fit of calibration.collision_levels
+  whose numbers are recorded beside it, or "factor") for the record. A file without them has one
+  level in every phase, and its collision level is detect.COLLISION_FACTOR times the contact level.
 
 Old files (no settings, `epsilon_safe` a number, `[monitors.name]` without quotes, a flat
 `threshold = 2.0`) load as before. A new recorded setting is one more `Recorded` in RECORDED:

@@ -63,6 +63,7 @@ from collide.cli.options import (
     resolve_monitors,
 )
 from collide.cli.render import (
+    collision_line,
     compensation_table,
     friction_table,
     holdout_table,
@@ -73,8 +74,9 @@ from collide.cli.render import (
     samples_table,
     thresholds_table,
 )
-from collide.detect import COLLISION_FACTOR, MIN_PHASE_SAMPLES
+from collide.detect import MIN_PHASE_SAMPLES
 from collide.errors import ConfigError
+from collide.extremes import HORIZON_H, RISK
 from collide.monitors import MonitorSettings
 from collide.monitors.base import uniform_gain
 from collide.monitors.momentum import default_monitor
@@ -151,12 +153,26 @@ def calibrate_threshold(
         ),
     ] = False,
     collision_factor: Annotated[
-        float,
+        float | None,
         typer.Option(
             "--collision-factor",
-            help="The collision (reflex) level, times the contact level (libfranka's upper vs lower thresholds).",
+            help="The collision (reflex) level as this many times the contact level (libfranka's upper vs lower "
+            "thresholds). Default: the level collision-free motion reaches with probability --collision-risk in "
+            "--collision-horizon hours (a Gumbel fit of its 0.25 s peaks, per joint and phase) + the margin, "
+            "never below the contact level.",
         ),
-    ] = COLLISION_FACTOR,
+    ] = None,
+    collision_horizon: Annotated[
+        float,
+        typer.Option("--collision-horizon", help="Hours of collision-free motion the collision level must hold for."),
+    ] = HORIZON_H,
+    collision_risk: Annotated[
+        float,
+        typer.Option(
+            "--collision-risk",
+            help="Probability that collision-free motion reaches the collision level once in --collision-horizon.",
+        ),
+    ] = RISK,
     friction: Annotated[
         bool,
         typer.Option(
@@ -231,8 +247,8 @@ def calibrate_threshold(
     if friction or payload or static_offset:
         raw_runs, raw_units = _runs(recs, paths, model, settings, names, quiet=True)
         raw_margin = margin if margin is not None else DEFAULT_MARGIN
-        uncompensated = [calibrate(n, raw_units[n], rs, raw_margin, margin_rel, bias, phases, collision_factor)
-                         for n, rs in raw_runs.items()]  # fmt: skip
+        uncompensated = [calibrate(n, raw_units[n], rs, raw_margin, margin_rel, bias, phases, collision_factor,
+                                   collision_horizon, collision_risk) for n, rs in raw_runs.items()]  # fmt: skip
     if friction or payload or static_offset:
         # payload first, then friction on the corrected model, then the offset (collide.payload)
         from collide.payload import identify_model_error
@@ -273,8 +289,8 @@ def calibrate_threshold(
                 )
     margin_of = {name: chosen[name].margin if name in chosen else (margin if margin is not None else DEFAULT_MARGIN)
                  for name in runs}  # fmt: skip
-    cals = [calibrate(name, units[name], rs, margin_of[name], margin_rel, bias, phases, collision_factor)
-            for name, rs in runs.items()]  # fmt: skip
+    cals = [calibrate(name, units[name], rs, margin_of[name], margin_rel, bias, phases, collision_factor,
+                      collision_horizon, collision_risk) for name, rs in runs.items()]  # fmt: skip
     margin = margin_of[next(iter(runs))]
     record = {r.key: getattr(settings, r.key) for r in RECORDED}  # what analyze and compare apply
     record["k_o"] = gains_record(settings)  # one gain, or "k_1,...,k_n" for per-joint K_O
@@ -303,6 +319,8 @@ def calibrate_threshold(
             highlight=False,
         )
     console.print(thresholds_table(cals))
+    for cal in cals:
+        console.print(escape(collision_line(cal)), highlight=False)
     for cal in cals:
         if cal.phase_fallback:
             counts = ", ".join(f"{n} {p}" for p, n in zip(PHASES, cal.phase_samples))

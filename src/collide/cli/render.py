@@ -351,15 +351,15 @@ def phase_levels_table(cals: Sequence[Calibration]) -> Table | None:
     for col in ("monitor", "phase", "samples", "contact", "collision"):
         table.add_column(col, justify="left" if col in ("monitor", "phase") else "right", overflow="fold")
     for cal in rows:
-        levels = cal.phase_threshold
-        assert levels is not None
+        levels, collision = cal.phase_threshold, cal.phase_collision_threshold
+        assert levels is not None and collision is not None
         for p, name in enumerate(PHASES):
             fallback = name in cal.phase_fallback
             table.add_row(
                 cal.monitor if p == 0 else "", name + ("*" if fallback else ""),
                 str(cal.phase_samples[p]) if cal.phase_samples else "",
                 " ".join(f"{v:.2f}" for v in levels[p]),
-                " ".join(f"{v:.2f}" for v in cal.collision_factor * levels[p]) + f" {cal.unit}",
+                " ".join(f"{v:.2f}" for v in collision[p]) + f" {cal.unit}",
             )  # fmt: skip
     return table
 
@@ -372,10 +372,11 @@ def thresholds_table(cals: Sequence[Calibration]) -> Table:
         f"bias {first.bias}",
         title_justify="left",
     )
-    for col in ("monitor", "joint", "centre", "mu_max", "threshold", "mu_max set by (log, sample, t)"):
+    for col in ("monitor", "joint", "centre", "mu_max", "threshold", "collision", "mu_max set by (log, sample, t)"):
         table.add_column(col, justify="left" if col in ("monitor", "mu_max set by (log, sample, t)") else "right")
     for cal in cals:
         center = cal.center if cal.center is not None else np.zeros_like(cal.mu_max)
+        collision = cal.collision_threshold
         for j, p in enumerate(cal.peaks):
             table.add_row(
                 cal.monitor if j == 0 else "",
@@ -383,9 +384,28 @@ def thresholds_table(cals: Sequence[Calibration]) -> Table:
                 f"{center[j]:+.3f}",
                 f"{cal.mu_max[j]:.3f}",
                 f"{cal.threshold[j]:.3f} {cal.unit}",
+                f"{collision[j]:.3f}",
                 escape(f"{p.log}  #{p.index}  t = {p.t_s:.3f} s"),
             )
     return table
+
+
+def collision_line(cal: Calibration) -> str:
+    """How the monitor's collision (reflex) level was set, in one line."""
+    if cal.collision_rule == "gumbel" and cal.gumbel is not None:
+        how = (
+            f"max(x, mu_max) + epsilon_safe, x reached by collision-free motion with probability "
+            f"{cal.collision_risk:g} in {cal.collision_horizon_h:g} h (Gumbel fit of {cal.gumbel.windows} "
+            f"{cal.gumbel.window_s:g} s peaks)"
+        )
+    elif cal.collision_factor is not None:
+        how = f"{cal.factor:g} x the contact level (--collision-factor)"
+    else:
+        how = f"{cal.factor:g} x the contact level (too few collision-free windows for a Gumbel fit)"
+    reached = ""
+    if cal.collision_reached is not None:
+        reached = f"; {cal.collision_reached[0]} of {cal.collision_reached[1]} labelled contacts reached it"
+    return f"{cal.monitor}: collision (reflex) level = {how}{reached}"
 
 
 def samples_table(cals: Sequence[Calibration]) -> Table:
