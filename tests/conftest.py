@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("COLUMNS", "200")
 os.environ.setdefault("NO_COLOR", "1")
+if "COLLIDE_CACHE_DIR" not in os.environ:  # the link-surface cache (isolate.meshes) of this test run, not ~/.cache
+    _CACHE = tempfile.mkdtemp(prefix="collide-test-cache-")
+    os.environ["COLLIDE_CACHE_DIR"] = _CACHE
+    atexit.register(shutil.rmtree, _CACHE, True)
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"

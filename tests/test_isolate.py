@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -284,6 +286,57 @@ def test_embree_and_moller_trumbore_agree(robot: RobotModel) -> None:
     w = min(a.t.shape[1], b.t.shape[1])
     np.testing.assert_allclose(a.t[:, :w], b.t[:, :w], atol=1e-6, equal_nan=True)
     np.testing.assert_allclose(a.normal_dot[:, :w], b.normal_dot[:, :w], atol=1e-6, equal_nan=True)
+
+
+def test_embree_rays_without_trimesh_hit_what_trimesh_hits_bit_for_bit(robot: RobotModel) -> None:
+    """meshes._embree_hits (embreex alone) gives trimesh's RayMeshIntersector.intersects_location, every link."""
+    from collide.isolate import meshes
+
+    rng = np.random.default_rng(4)
+    for link in range(1, 8):
+        surface = link_surface(robot, link)
+        center = 0.5 * (surface.vertices.min(axis=0) + surface.vertices.max(axis=0))
+        p = center + rng.normal(scale=0.1, size=(500, 3))
+        d = rng.normal(size=(500, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        got = meshes._embree_hits(surface, p, d)
+        want = surface.mesh.ray.intersects_location(p, d, multiple_hits=True)
+        assert got[0].shape[0] > 50
+        for a, b in zip(got, want):
+            assert a.dtype == b.dtype and np.array_equal(a, b)
+
+
+def test_link_surfaces_read_from_the_cache_are_the_built_ones_and_need_no_trimesh(
+    robot: RobotModel, tmp_path: Path
+) -> None:
+    """A fresh process reads the surfaces and their search grids from the cache file: the same arrays as
+    built with trimesh, and isolation's ray queries run without importing it (nor scipy, networkx)."""
+    import subprocess
+    import sys
+
+    from collide.isolate import meshes
+
+    env = {**os.environ, "COLLIDE_CACHE_DIR": str(tmp_path)}
+    code = (
+        "import sys, numpy as np; from collide.robot import load_robot; from collide.isolate import meshes; "
+        "r = load_robot('panda'); s = meshes.link_surface(r, 7); pts, nrm = s.grid(); "
+        "h = meshes.intersect(s, pts[:50] + 0.05 * nrm[:50], -nrm[:50]); "
+        "np.savez(sys.argv[1], v=s.vertices, n=s.normals, e=s.edges, rn=s.ray_normals, g=pts, gn=nrm, t=h.t); "
+        "print(sorted(m for m in ('trimesh', 'scipy', 'networkx') if m in sys.modules))"
+    )
+    runs = []
+    for i in range(2):  # the first builds and writes the cache, the second reads it
+        out = subprocess.run([sys.executable, "-c", code, str(tmp_path / f"{i}.npz")], env=env,
+                             capture_output=True, text=True, check=True)  # fmt: skip
+        runs.append(out.stdout.strip())
+    assert runs[0] == "['networkx', 'scipy', 'trimesh']" and runs[1] == "[]", runs
+    assert len(list(tmp_path.glob("surfaces-*.npz"))) == 1
+    first, second = (np.load(tmp_path / f"{i}.npz") for i in range(2))
+    for k in first.files:
+        assert np.array_equal(first[k], second[k], equal_nan=True), k
+    built = link_surface(robot, 7)  # this process's own build (or its cache): the same geometry
+    assert np.array_equal(built.vertices, second["v"]) and np.array_equal(built.ray_normals, second["rn"])
+    assert IsolationSettings().grid_spacing_m == meshes.GRID_SPACING_M
 
 
 def test_nearest_to_lines_matches_dense_sampling(robot: RobotModel) -> None:

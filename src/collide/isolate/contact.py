@@ -26,7 +26,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from collide.errors import ModelError
-from collide.isolate.meshes import LinkSurface, intersect, link_surface, nearest_to_lines
+from collide.isolate.meshes import GRID_SPACING_M, LinkSurface, intersect, link_surface, nearest_to_lines
 from collide.robot import RobotModel
 
 FloatArray = npt.NDArray[np.float64]
@@ -59,7 +59,7 @@ class IsolationSettings:
     max_miss_m: float = 0.05
     min_force_n: float = 1e-6
     vs_frame: str | None = None
-    grid_spacing_m: float = 0.004
+    grid_spacing_m: float = GRID_SPACING_M  # its grids are cached with the surfaces (isolate.meshes)
     max_ambiguity_m: float = 0.02
 
 

@@ -16,10 +16,16 @@ attained on the triangle's boundary).
 from __future__ import annotations
 
 import contextlib
+import functools
+import hashlib
+import json
+import os
+import tempfile
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -53,7 +59,21 @@ class LinkSurface:
     normals: FloatArray
     edges: FloatArray
     parts: tuple[str, ...]
-    mesh: object = field(default=None, compare=False, repr=False)  # trimesh.Trimesh, ray cache
+    # what trimesh's ray query on Trimesh(vertices, faces, process=False) uses: that mesh's own face
+    # normals and its scale (the diagonal of its bounding box), kept so that a surface read from the
+    # cache casts rays without importing trimesh (~0.75 CPU-s with scipy.spatial and networkx)
+    ray_normals: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), compare=False, repr=False)
+    scale: float = 1.0
+
+    @property
+    def mesh(self) -> trimesh.Trimesh:
+        """The surface as a trimesh.Trimesh (process=False), made on first use (it imports trimesh)."""
+        import trimesh
+
+        got = _MESHES.get(id(self))
+        if got is None or got[0] is not self:
+            got = _MESHES[id(self)] = (self, trimesh.Trimesh(self.vertices, self.faces, process=False))
+        return got[1]
 
     def sample(self, count: int, seed: int = 0) -> tuple[FloatArray, FloatArray]:
         """Return count points uniformly on the surface and their outward normals, joint frame."""
@@ -62,7 +82,7 @@ class LinkSurface:
         points, face_idx = trimesh.sample.sample_surface(self.mesh, count, seed=seed)
         return np.asarray(points, dtype=np.float64), self.normals[face_idx]
 
-    def grid(self, spacing_m: float = 0.004) -> tuple[FloatArray, FloatArray]:
+    def grid(self, spacing_m: float = 0.004) -> tuple[FloatArray, FloatArray]:  # 0.004: GRID_SPACING_M
         """Surface points about spacing_m apart (deterministic, cached) and their normals.
 
         Only points on the outside of the merged surface are kept: a point inside another
@@ -70,7 +90,7 @@ class LinkSurface:
         """
         key = (id(self), spacing_m)
         if key not in _GRIDS:
-            area = float(self.mesh.area)  # type: ignore[attr-defined]
+            area = float(self.mesh.area)
             count = max(200, int(area / spacing_m**2))
             pts, nrm = self.sample(count, seed=0)
             # inside another closed part iff the ray along the outward normal crosses the
@@ -84,6 +104,7 @@ class LinkSurface:
 
 
 _GRIDS: dict[tuple[int, float], tuple[LinkSurface, FloatArray, FloatArray]] = {}
+_MESHES: dict[int, tuple[LinkSurface, trimesh.Trimesh]] = {}  # by id(surface), the surface kept alive
 
 
 @dataclass(frozen=True)
@@ -167,7 +188,8 @@ def _build_surfaces(robot: RobotModel) -> dict[int, LinkSurface]:
         vertices = np.asarray(merged.vertices, dtype=np.float64)
         faces = np.asarray(merged.faces, dtype=np.int64)
         edges_idx = np.asarray(merged.edges_unique, dtype=np.int64)
-        surfaces[joint_id] = LinkSurface(
+        ray_mesh = trimesh.Trimesh(vertices, faces, process=False)
+        surface = LinkSurface(
             joint_id=joint_id,
             vertices=vertices,
             faces=faces,
@@ -175,8 +197,131 @@ def _build_surfaces(robot: RobotModel) -> dict[int, LinkSurface]:
             normals=np.asarray(merged.face_normals, dtype=np.float64),
             edges=vertices[edges_idx],
             parts=tuple(name for name, _ in parts),
-            mesh=trimesh.Trimesh(vertices, faces, process=False),
+            ray_normals=np.asarray(ray_mesh.face_normals, dtype=np.float64),
+            scale=float(ray_mesh.scale),
         )
+        _MESHES[id(surface)] = (surface, ray_mesh)
+        surfaces[joint_id] = surface
+    return surfaces
+
+
+# ---- the surfaces on disk: a fresh process reads them instead of importing trimesh ----
+
+SURFACE_CACHE_VERSION = 1  # bump when what is stored, or how it is built, changes
+GRID_SPACING_M = 0.004  # the surface search's grid spacing (IsolationSettings.grid_spacing_m): cached too
+
+
+def cache_dir() -> Path | None:
+    """Where built link surfaces are kept: $COLLIDE_CACHE_DIR, else $XDG_CACHE_HOME/collide or
+    ~/.cache/collide; COLLIDE_CACHE_DIR set to "" turns the cache off (None)."""
+    chosen = os.environ.get("COLLIDE_CACHE_DIR")
+    if chosen is not None:
+        return Path(chosen) if chosen else None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "collide"
+
+
+def _version(package: str) -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(package)
+    except PackageNotFoundError:
+        return ""
+
+
+def _cache_file(robot: RobotModel, key: tuple[object, ...]) -> Path | None:
+    """The cache file of these surfaces: named by the geometry, the mesh files' size and time,
+    and the versions of what builds them (trimesh: loading, merging; embreex: the grid's rays)."""
+    folder = cache_dir()
+    if folder is None or robot.collision_model is None:
+        return None
+    files = []
+    for g in robot.collision_model.geometryObjects:
+        path = str(g.meshPath)
+        with contextlib.suppress(OSError):
+            st = os.stat(path) if path else None
+            files.append((path, st.st_size, st.st_mtime_ns) if st is not None else (path,))
+    ident = repr((SURFACE_CACHE_VERSION, key, files, _version("trimesh"), _version("embreex"), has_embree()))
+    return folder / f"surfaces-{hashlib.sha1(ident.encode()).hexdigest()[:20]}.npz"
+
+
+_FIELDS = ("vertices", "faces", "normals", "edges", "ray_normals", "grid_points", "grid_normals")
+
+
+def _read_cache(path: Path) -> dict[int, LinkSurface] | None:
+    """The surfaces stored in path (and their grids at GRID_SPACING_M into _GRIDS), or None."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(str(arrays.pop("meta")))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # a damaged file: built again
+        return None
+    if meta.get("version") != SURFACE_CACHE_VERSION:
+        return None
+    surfaces: dict[int, LinkSurface] = {}
+    try:
+        for j in meta["joints"]:
+            a = {f: arrays[f"{j}/{f}"] for f in _FIELDS}
+            vertices = a["vertices"]
+            faces = a["faces"]
+            surface = LinkSurface(
+                joint_id=int(j),
+                vertices=vertices,
+                faces=faces,
+                triangles=vertices[faces],
+                normals=a["normals"],
+                edges=a["edges"],
+                parts=tuple(meta["parts"][str(j)]),
+                ray_normals=a["ray_normals"],
+                scale=float(meta["scale"][str(j)]),
+            )
+            _GRIDS[(id(surface), GRID_SPACING_M)] = (surface, a["grid_points"], a["grid_normals"])
+            surfaces[int(j)] = surface
+    except (KeyError, IndexError, TypeError, ValueError):
+        return None
+    return surfaces
+
+
+def _write_cache(path: Path, surfaces: dict[int, LinkSurface]) -> None:
+    """Store the surfaces and their grids at GRID_SPACING_M (made now) in path; a folder that cannot
+    be written leaves the cache out (the next process builds the surfaces again)."""
+    arrays: dict[str, npt.NDArray[Any]] = {}
+    for j, surface in surfaces.items():
+        pts, nrm = surface.grid(GRID_SPACING_M)
+        got = {"vertices": surface.vertices, "faces": surface.faces, "normals": surface.normals,
+               "edges": surface.edges, "ray_normals": surface.ray_normals, "grid_points": pts, "grid_normals": nrm}  # fmt: skip
+        arrays.update({f"{j}/{f}": v for f, v in got.items()})
+    meta = {
+        "version": SURFACE_CACHE_VERSION,
+        "joints": sorted(surfaces),
+        "parts": {str(j): list(s.parts) for j, s in surfaces.items()},
+        "scale": {str(j): s.scale for j, s in surfaces.items()},
+    }
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError:
+        return
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)  # type: ignore[arg-type]
+        os.replace(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+
+
+def _surfaces_of(robot: RobotModel, key: tuple[object, ...]) -> dict[int, LinkSurface]:
+    """The link surfaces from the cache file when it holds them, else built (trimesh) and stored."""
+    path = _cache_file(robot, key)
+    if path is not None and path.is_file():
+        got = _read_cache(path)
+        if got is not None:
+            return got
+    surfaces = _build_surfaces(robot)
+    if path is not None:
+        _write_cache(path, surfaces)
     return surfaces
 
 
@@ -220,7 +365,7 @@ def link_surface(robot: RobotModel, link_index: int) -> LinkSurface:
     if surfaces is None:
         if len(_SURFACES) >= 8:
             _SURFACES.clear()
-        surfaces = _SURFACES[key] = _build_surfaces(robot)
+        surfaces = _SURFACES[key] = _surfaces_of(robot, key)
     if joint_id not in surfaces:
         raise ModelError(
             f"link {link_index} ('{robot.link_frames[link_index - 1]}') has no collision geometry "
@@ -268,14 +413,13 @@ def intersect_lines(surface: LinkSurface, points: FloatArray, directions: FloatA
 
 
 def intersect_lines_embree(surface: LinkSurface, points: FloatArray, directions: FloatArray) -> LineHits:
-    """Same as intersect_lines with trimesh + embreex (float32 inside: hits agree to ~1e-7 m)."""
-    caster = surface.mesh.ray  # type: ignore[attr-defined]  # embree when embreex is installed
+    """Same as intersect_lines with embree (float32 inside: hits agree to ~1e-7 m)."""
     # Start each ray just outside the surface's bounding sphere, on the line (float32 precision).
     center = 0.5 * (surface.vertices.min(axis=0) + surface.vertices.max(axis=0))
     radius = float(np.linalg.norm(surface.vertices - center, axis=1).max()) + 0.05
     along = np.einsum("bk,bk->b", center[None] - points, directions)
     origins = points + (along - radius)[:, None] * directions
-    locs, ray_idx, tri_idx = caster.intersects_location(origins, directions, multiple_hits=True)
+    locs, ray_idx, tri_idx = _embree_hits(surface, origins, directions)
     b = points.shape[0]
     t_all = np.einsum("ik,ik->i", locs - points[ray_idx], directions[ray_idx])
     counts = np.bincount(ray_idx, minlength=b)
@@ -288,6 +432,97 @@ def intersect_lines_embree(surface: LinkSurface, points: FloatArray, directions:
     t_out[ray_idx[order], slot] = t_all[order]
     n_out[ray_idx[order], slot] = ndot[order]
     return LineHits(t=t_out, normal_dot=n_out)
+
+
+# trimesh's ray_pyembree (5.x) RayMeshIntersector, done here with embreex itself so that casting
+# rays does not import trimesh: the same scene (vertices shifted to their minimum, scaled to a box
+# of ~100, float32) and the same loop of re-cast rays, so the same hits, bit for bit.
+_RAY_OFFSET_FACTOR = 1e-6
+_RAY_OFFSET_FLOOR = 1e-8
+_MAX_HITS = 100
+_TOL_ZERO = float(np.finfo(np.float64).resolution * 100)
+_SCENES: dict[int, tuple[LinkSurface, object, FloatArray, float]] = {}  # id(surface) -> (surface, scene, origin, scale)
+
+
+def _unit_rows(v: FloatArray) -> FloatArray:
+    """trimesh.util.unitize of (n, 3) rows (rows below _TOL_ZERO left as they are)."""
+    norm = np.sqrt(np.dot(v * v, [1.0] * v.shape[1]))
+    valid = norm > _TOL_ZERO
+    norm[valid] **= -1
+    out: FloatArray = v * norm.reshape((-1, 1))
+    return out
+
+
+def _scene(surface: LinkSurface) -> tuple[object, FloatArray, float]:
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    got = _SCENES.get(id(surface))
+    if got is None or got[0] is not surface:
+        scale = 100.0 / surface.scale
+        shifted = np.array(surface.vertices, dtype=np.float64)
+        origin = shifted.min(axis=0)
+        shifted = (shifted - origin) * scale
+        scene = rtcore_scene.EmbreeScene()
+        TriangleMesh(scene=scene, vertices=shifted.astype(np.float32), indices=surface.faces.astype(np.int32))
+        got = _SCENES[id(surface)] = (surface, scene, origin, scale)
+    return got[1], got[2], got[3]
+
+
+def _embree_hits(
+    surface: LinkSurface, origins: FloatArray, directions: FloatArray
+) -> tuple[FloatArray, IntArray, IntArray]:
+    """Every hit of the rays: (locations (m, 3), ray index (m,), triangle index (m,)), as trimesh's
+    RayMeshIntersector.intersects_location(origins, directions, multiple_hits=True) gives them."""
+    scene, origin, scale = _scene(surface)
+
+    def run(o: FloatArray, d: FloatArray) -> IntArray:
+        shifted = (np.array(o, dtype=np.float64) - origin) * scale
+        hit: IntArray = scene.run(shifted.astype(np.float32), d.astype(np.float32))  # type: ignore[attr-defined]
+        return hit
+
+    ray_origins = np.array(origins, dtype=np.float64)
+    ray_directions = _unit_rows(np.array(directions, dtype=np.float64))
+    tris: list[IntArray] = [np.zeros(0, dtype=np.int64)]
+    rays: list[IntArray] = [np.zeros(0, dtype=np.int64)]
+    locations: list[FloatArray] = [np.zeros((0, 3), dtype=np.float64)]
+    base_offset = max(_RAY_OFFSET_FLOOR, surface.scale * _RAY_OFFSET_FACTOR)
+    ray_offsets = ray_directions * base_offset
+    plane_origins = surface.triangles[:, 0, :]
+    plane_normals = surface.ray_normals
+    last_hit = np.full(len(ray_origins), -1, dtype=np.int64)
+    live = np.arange(len(ray_origins))
+    for _depth in range(_MAX_HITS):
+        query = run(ray_origins[live], ray_directions[live])
+        hit = query != -1
+        if not hit.any():
+            break
+        hit_rays = live[hit]
+        hit_tris = query[hit]
+        dupe = last_hit[hit_rays] == hit_tris
+        last_hit[hit_rays] = hit_tris
+        ok_rays = hit_rays[~dupe]
+        ok_tris = hit_tris[~dupe]
+        dupe_rays = hit_rays[dupe]
+        # trimesh.intersections.planes_lines: each ray with its triangle's plane
+        origin_vectors = plane_origins[ok_tris] - ray_origins[ok_rays]
+        normals = plane_normals[ok_tris]
+        projection_ori = np.dot(origin_vectors * normals, [1.0] * 3)
+        projection_dir = np.dot(ray_directions[ok_rays] * normals, [1.0] * 3)
+        valid = np.abs(projection_dir) > 1e-5
+        distance = np.divide(projection_ori[valid], projection_dir[valid])
+        new_origins = ray_directions[ok_rays][valid] * distance.reshape((-1, 1))
+        new_origins += ray_origins[ok_rays][valid]
+        ok_rays, ok_tris = ok_rays[valid], ok_tris[valid]
+        locations.append(new_origins)
+        tris.append(ok_tris)
+        rays.append(ok_rays)
+        ray_origins[ok_rays] = new_origins + ray_offsets[ok_rays]
+        ray_offsets[ok_rays] = ray_directions[ok_rays] * base_offset
+        ray_offsets[dupe_rays] *= 2.0
+        ray_origins[dupe_rays] += ray_offsets[dupe_rays]
+        live = np.concatenate([ok_rays, dupe_rays])
+    return np.concatenate(locations), np.concatenate(rays), np.concatenate(tris)
 
 
 def nearest_to_lines(
@@ -318,13 +553,15 @@ def nearest_to_lines(
     return seg[rows, best], t[rows, best], dist[rows, best]
 
 
+@functools.cache
 def has_embree() -> bool:
-    """Return True when trimesh can cast rays with embreex."""
+    """Return True when rays can be cast with embreex (what trimesh's ray_pyembree needs too)."""
     try:
-        from trimesh.ray import has_embree as flag
+        import embreex.mesh_construction
+        import embreex.rtcore_scene  # noqa: F401  # both, as trimesh's ray_pyembree
     except ImportError:
         return False
-    return bool(flag)
+    return True
 
 
 def intersect(surface: LinkSurface, points: FloatArray, directions: FloatArray) -> LineHits:
