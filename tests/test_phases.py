@@ -44,7 +44,7 @@ def test_the_velocity_low_pass_is_the_causal_first_order_recursion_and_needs_no_
     x = np.cumsum(rng.normal(size=(5000, 3)), axis=0) * 1e-3
     a = np.exp(-2 * np.pi * phases.PHASE_FILTER_HZ * DT)
     want = lfilter([1 - a], [1, -a], x, axis=0, zi=(a * x[0])[None, :])[0]
-    np.testing.assert_allclose(phases._lowpass(x, DT, phases.PHASE_FILTER_HZ), want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(phases._settled(x, a, x[0]), want, rtol=0, atol=1e-12)  # classify's recursion
     code = (
         "import sys, numpy as np; from collide.analysis import run_analysis; from collide.phases import classify; "
         "classify(np.ones((10, 7)), 1e-3); print('scipy.signal' in sys.modules)"

@@ -257,6 +257,8 @@ def test_the_json_written_as_it_is_encoded_is_analyses_json(
 
 def test_motion_phases_by_blocks_are_the_whole_log_rules(spilled: None) -> None:
     """phases.classify continues its low-pass and ddq across blocks: the whole-array result."""
+    from scipy.signal import lfilter
+
     from collide import phases
 
     t = np.arange(3000) * 1e-3
@@ -265,7 +267,7 @@ def test_motion_phases_by_blocks_are_the_whole_log_rules(spilled: None) -> None:
     dq[700] = np.nan
     a = np.exp(-2 * np.pi * phases.PHASE_FILTER_HZ * 1e-3)
     x = np.nan_to_num(dq)
-    v = phases._lowpass(x, 1e-3, phases.PHASE_FILTER_HZ)
+    v = lfilter([1.0 - a], [1.0, -a], x, axis=0, zi=(a * x[0])[None, :])[0]  # the module's recursion, whole log
     acc = np.zeros_like(v)
     acc[1:] = np.diff(v, axis=0) / 1e-3
     want = np.full(3000, phases.MOVING)

@@ -48,7 +48,7 @@ from collide.extremes import (
     horizon_windows,
     window_peaks,
 )
-from collide.phases import PHASES, motion_phases
+from collide.phases import PHASES, REST_SPEED_RAD_S, motion_phases
 from collide.scoring import Score, median_ms
 from collide.signals import GroundTruth, Recording
 from collide.thresholds_file import MonitorEntry, ThresholdsFile
@@ -63,8 +63,6 @@ ROC_MARGINS = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
 # after 5 time constants 99.3 % of it is there. Samples before are left out of calibration and
 # are not tested by the thresholds calibrated here (Thresholds.settle_s).
 SETTLE_TIME_CONSTANTS = 5.0
-# A sample is at rest (bias "rest") when every joint moves slower than this.
-REST_SPEED_RAD_S = 0.05
 MIN_BIAS_SAMPLES = 10
 
 
@@ -112,7 +110,7 @@ def make_run(rec: Recording, mu: FloatArray, k_o: float, log: str | None = None)
     settle = SETTLE_TIME_CONSTANTS / k_o
     t = rec.t_s
     free = contact_free_mask(rec, k_o) & (t >= settle)  # the gaps and their restarts are out too
-    rest = None
+    rest = None  # bias "rest": every joint slower than phases' rest speed (on dq itself, not low-passed)
     if rec.has("dq"):
         rest = np.all(np.abs(np.nan_to_num(rec["dq"], nan=np.inf)) < REST_SPEED_RAD_S, axis=1)
     truth = rec.ground_truth

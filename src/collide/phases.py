@@ -11,7 +11,8 @@ the whole robot, by simple rules without hysteresis:
 - moving: otherwise.
 
 dq is the logged link velocity (else the backward difference of q), low-passed causally at
-PHASE_FILTER_HZ (first order) so that encoder noise does not flip the phase; ddq is the
+PHASE_FILTER_HZ (first order: y_k = a y_(k-1) + (1 - a) x_k, y_0 = x_0, a = exp(-2 pi f dt)) so
+that encoder noise does not flip the phase; ddq is the
 backward difference of that filtered velocity. Both are causal: a robot could classify online.
 """
 
@@ -31,17 +32,9 @@ IntArray = npt.NDArray[np.int64]
 
 PHASES = ("rest", "moving", "accelerating")
 REST, MOVING, ACCELERATING = 0, 1, 2
-REST_SPEED_RAD_S = 0.05  # every |dq_i| below: at rest (calibration's --bias rest uses the same)
+REST_SPEED_RAD_S = 0.05  # every |dq_i| below: at rest (also calibration's --bias rest and units' check)
 ACCEL_RAD_S2 = 0.5  # some |ddq_i| above: accelerating
 PHASE_FILTER_HZ = 5.0  # corner of the causal low-pass on dq before the rules
-
-
-def _lowpass(x: FloatArray, dt: float, hz: float) -> FloatArray:
-    """y_k = a y_{k-1} + (1 - a) x_k, y_0 = x_0 (causal first order, corner hz)."""
-    if x.shape[0] < 2:
-        return x.copy()
-    a = math.exp(-2.0 * math.pi * hz * dt)
-    return _settled(x, a, x[0])
 
 
 def _settled(x: FloatArray, a: float, y_prev: FloatArray) -> FloatArray:
@@ -69,7 +62,7 @@ def classify(dq: FloatArray, dt: float) -> IntArray:
     v_last: FloatArray | None = None
     for i0, i1 in spill.blocks(n):
         x = np.nan_to_num(np.asarray(dq[i0:i1], dtype=np.float64))
-        v = _settled(x, a, x[0] if v_last is None else v_last)  # y_0 = x_0 (_lowpass)
+        v = _settled(x, a, x[0] if v_last is None else v_last)  # y_0 = x_0
         acc = np.zeros_like(v)
         if v_last is not None:
             acc[0] = (v[0] - v_last) / dt

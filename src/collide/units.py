@@ -17,13 +17,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from collide.errors import ConfigError, SignalError
+from collide.phases import REST_SPEED_RAD_S
 from collide.signals import Recording
 
 if TYPE_CHECKING:
     from collide.robot import RobotModel
 
 UNIT_FACTOR = 3.0  # |gain| >= 3 or <= 1/3 against g(q): another unit
-REST_SPEED = 0.05  # rad/s: every joint slower than this is a sample at rest
 MIN_REST_SAMPLES = 20
 CLEAR_GRAVITY_NM = 1.0  # a joint with a clear gravity torque: median |g_i| above this ...
 CLEAR_GRAVITY_REL = 0.2  # ... and above this fraction of the largest joint's
@@ -71,7 +71,7 @@ def gravity_unit_warning(rec: Recording, model: RobotModel, bound: Sequence[str]
     """A one-line warning when the torque signal disagrees with g(q) by a factor >= 3, else None.
 
     Per joint with a clear gravity torque, the least-squares gain k_i = <tau_i, g_i> / <g_i, g_i>
-    over the samples at rest (all joints slower than REST_SPEED), or over the log when it never
+    over the samples at rest (all joints slower than phases.REST_SPEED_RAD_S), or over the log when it never
     rests; the median gain decides.
     """
     name = torque_signal(rec, bound)
@@ -82,7 +82,7 @@ def gravity_unit_warning(rec: Recording, model: RobotModel, bound: Sequence[str]
     q, tau = rec["q"][idx], rec[name][idx]
     where = "over the log"
     if rec.has("dq"):
-        rest = np.abs(rec["dq"][idx]).max(axis=1) < REST_SPEED
+        rest = np.abs(rec["dq"][idx]).max(axis=1) < REST_SPEED_RAD_S
         if int(rest.sum()) >= MIN_REST_SAMPLES:
             q, tau, where = q[rest], tau[rest], "at rest"
     g = model.gravity(q)
