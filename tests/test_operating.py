@@ -179,3 +179,99 @@ def test_collision_free_logs_keep_todays_calibration(tmp_path, panda):
     assert r.exit_code == 0, r.output
     tf = ThresholdsFile.load(out)
     assert tf.settings["k_o"] == 50.0 and "operating_point_table" not in tf.monitors["momentum"].values
+
+
+def _synthetic_runs(noise, k_o, seed, n_logs=4, dt=0.001):
+    """Runs of a first-order observer (eq. 48) at gain k_o on logs with two 3 Nm, 0.3 s contacts each:
+    the drive is tau_ext plus white noise of `noise` Nm, the same drive (seed) at every gain."""
+    from collide.calibration import Run
+    from collide.monitors.base import first_order_filter
+    from collide.signals import GroundTruth
+
+    runs = []
+    t = np.arange(0.0, 6.0, dt)
+    for log in range(n_logs):
+        rng = np.random.default_rng(seed + log)
+        starts = (1.5 + 0.5 * rng.random(), 4.0 + 0.5 * rng.random())
+        tau = np.zeros((t.size, 2))
+        for s in starts:
+            tau[(t >= s) & (t < s + 0.3), log % 2] = 3.0
+        mu = first_order_filter(tau + rng.normal(0.0, noise, tau.shape), np.exp(-k_o * dt))
+        contacts = tuple(Contact(s, s + 0.3, "", 0, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3) for s in starts)
+        settle = 5.0 / k_o
+        free = t >= settle
+        for s in starts:
+            free &= ~((t >= s) & (t <= s + 0.3 + max(settle, 0.1)))
+        truth = GroundTruth(contacts, meta={"source": "label column"})
+        runs.append(Run(f"log{log}", t, mu, free, None, truth=truth, settle_s=settle))
+    return runs
+
+
+def test_each_monitor_gets_its_own_k_o_and_a_noisier_one_a_lower_k_o():
+    """Two monitors on the same contacts, one with 60 times the other's noise: the quiet one keeps a
+    fast observer (short delay), the noisy one needs a slow one to find the contacts within the budget,
+    and the quiet one's K_O would lose contacts for it (item 5: the choice is made per monitor)."""
+    from collide.operating import HeldOutAt, choose_per_monitor
+
+    gains = (10.0, 25.0, 50.0, 150.0)
+    noise = {"quiet": 0.1, "noisy": 6.0}
+    runs_at = {k: {name: _synthetic_runs(sigma, k, seed=7) for name, sigma in noise.items()} for k in gains}
+    held = HeldOutAt(runs_at.__getitem__, {"quiet": "Nm", "noisy": "Nm"}, bias="median")
+    grids = choose_per_monitor(held, ["quiet", "noisy"], gains, (0.1, 0.3, 0.5, 1.0), 0.3)
+    quiet, noisy = grids["quiet"], grids["noisy"]
+    assert quiet.k_o > noisy.k_o
+    assert quiet.within_budget and noisy.within_budget
+    assert noisy.chosen.roc.score.alarms == 8  # every held-out contact, with an alarm of its own
+    at_quiet_k = [p for p in noisy.points if p.k_o == quiet.k_o and p.fp_per_min <= 0.3]
+    assert max((p.roc.score.alarms for p in at_quiet_k), default=0) < noisy.chosen.roc.score.alarms
+    assert held("noisy", noisy.k_o, (0.1, 0.3, 0.5, 1.0)) is held("noisy", noisy.k_o, [0.1, 0.3, 0.5, 1.0])
+
+
+def test_analyze_and_compare_run_each_monitor_at_the_k_o_the_file_chose_for_it(panda, hit_log, tmp_path):
+    from collide.analysis import run_analysis
+    from collide.calibration import calibrate, make_run, thresholds_file
+    from collide.compare import compare_monitors
+
+    own = {"momentum": 25.0, "energy": 75.0}  # as calibrate-threshold writes them: k_o in each section
+    cals, expected = [], {}
+    for name, k in own.items():
+        result = get_monitor(name).run(hit_log, panda, MonitorSettings(k_o=k))
+        expected[name] = result.residual
+        cals.append(calibrate(name, result.unit, [make_run(hit_log, result.residual, k)], margin=0.3))
+    path = tmp_path / "th.toml"
+    path.write_text(
+        thresholds_file(panda.name, cals, {"k_o": 50.0}, extra={n: {"k_o": k} for n, k in own.items()}).dumps()
+    )
+    tf = ThresholdsFile.load(path)
+    assert tf.monitor_gains(["momentum", "energy", "direct"]) == own
+    a = run_analysis(hit_log, panda, list(own), MonitorSettings(k_o=50.0), tf, isolate_contacts=False,
+                     include_reference=False)  # fmt: skip
+    c = compare_monitors([hit_log], panda, list(own), MonitorSettings(k_o=50.0), tf, keep_analyses=True)
+    for rep in (*a.monitors, *c.analyses[0].monitors):
+        assert rep.result is not None and rep.thresholds is not None
+        assert np.allclose(rep.result.residual, expected[rep.name], rtol=1e-9, atol=1e-12), rep.name
+        assert rep.thresholds.settle_s >= 5.0 / own[rep.name] - 1e-12
+    log = tmp_path / "hit.mcap"
+    write_log(simulate(Scenario(duration_s=1.0, rate_hz=500.0, trajectory=Trajectory(t0_s=0.1, T_s=0.8), seed=3,
+                                effects=Effects(torque_noise_nm=0.2))), log)  # fmt: skip
+    r = runner.invoke(app, ["analyze", str(log), "-m", "momentum", "--thresholds", str(path)])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["analyze", str(log), "-m", "momentum", "--thresholds", str(path), "--k-o", "50"])
+    assert r.exit_code != 0 and "monitor 'momentum' calibrated at k_o = 25" in r.output
+
+
+def test_calibrate_threshold_chooses_k_o_per_monitor_and_writes_each_choice_with_its_table(labelled_logs, tmp_path):
+    out = tmp_path / "th.toml"
+    r = runner.invoke(app, ["calibrate-threshold", *labelled_logs, "-m", "momentum", "-m", "energy", "--out", str(out),
+                            "--roc-margins", "0.1,0.3,1", "--k-o-grid", "15,50,150"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    tf = ThresholdsFile.load(out)
+    for name in ("momentum", "energy"):
+        entry = tf.monitors[name].values
+        table = entry["operating_point_table"]
+        assert entry["k_o"] == entry["operating_point_k_o"] and tf.k_o_of(name) == entry["k_o"]
+        within = [row for row in table if row["fp_per_min"] <= 0.3]
+        pick = next(row for row in table if (row["k_o"], row["margin"]) == (entry["k_o"], entry["margin"]))
+        assert pick["detected"] == max(row["detected"] for row in within), name
+        assert f"{name}: K_O {entry['k_o']:g} 1/s" in r.output
+    assert tf.settings["k_o"] == tf.k_o_of("momentum")  # the top-level k_o: the first monitor's

@@ -3,20 +3,14 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from collide.detect import (
-    Event,
-    Thresholds,
-    auto_thresholds_for,
-    detect_events,
-    score_events,
-)
+from collide.detect import Event, Thresholds, detect_events, score_events
 from collide.errors import MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.monitors.base import CHUNK_SAMPLES, WindowRunner, can_stream, run_monitor
@@ -24,7 +18,7 @@ from collide.phases import motion_phases
 from collide.robot import RobotModel
 from collide.scoring import Score
 from collide.signals import Recording
-from collide.thresholds_file import ThresholdsFile, load_thresholds_file
+from collide.thresholds_file import ThresholdsFile, load_thresholds_file, thresholds_for
 
 if TYPE_CHECKING:
     from collide.isolate import EventEstimate
@@ -76,6 +70,7 @@ class MonitorRun:
     seconds: float = 0.0
     skipped: str | None = None
     streamed: bool | None = None  # as MonitorReport.streamed
+    k_o: float = 50.0  # the observer gain it ran at [1/s] (settings.k_o, or its own: run_monitors' k_o_of)
 
 
 def run_monitors(
@@ -86,8 +81,12 @@ def run_monitors(
     include_reference: bool = True,
     chunk_samples: int | None = CHUNK_SAMPLES,
     windows: WindowRunner | None = None,
+    k_o_of: Mapping[str, float] | None = None,
 ) -> list[MonitorRun]:
     """The one loop that runs monitors on a log, for analyze, compare and calibrate-threshold.
+
+    k_o_of: monitors that run at a K_O of their own (a thresholds file's choice per monitor,
+    ThresholdsFile.monitor_gains) instead of settings.k_o; each MonitorRun says its k_o.
 
     Error policy: a monitor that cannot run on this log is skipped with its one-line reason,
     whether its `missing()` says so before the run or the run raises a MonitorError (a signal
@@ -99,8 +98,11 @@ def run_monitors(
     out: list[MonitorRun] = []
     raw = rec  # the robot's own estimate is read from the log as it is
     robot, rec, settings, note = model_error_compensated(rec, robot, settings)
+    common = settings
     for name in names:
         monitor = get_monitor(name)
+        own = (k_o_of or {}).get(name)
+        settings = replace(common, k_o=own) if own is not None and common.k_o_joints is None else common
         reason = monitor.missing(rec, settings)
         if reason is None:
             start = time.perf_counter()
@@ -109,18 +111,18 @@ def run_monitors(
             except MonitorError as err:
                 reason = str(err)
         if reason is not None:
-            out.append(MonitorRun(name, None, 0.0, reason))
+            out.append(MonitorRun(name, None, 0.0, reason, k_o=settings.k_o))
             continue
         if note:
             result = replace(result, notes=(*result.notes, note))
         streamed = (
             can_stream(monitor, rec, settings) if chunk_samples is not None and rec.n_samples > chunk_samples else None
         )
-        out.append(MonitorRun(name, result, time.perf_counter() - start, streamed=streamed))
+        out.append(MonitorRun(name, result, time.perf_counter() - start, streamed=streamed, k_o=settings.k_o))
     rec = raw
     if include_reference and rec.has(REFERENCE):
         note = f"from {rec.sources.get(REFERENCE, 'the log')}"
-        out.append(MonitorRun(REFERENCE, MonitorResult(REFERENCE, rec[REFERENCE], notes=(note,))))
+        out.append(MonitorRun(REFERENCE, MonitorResult(REFERENCE, rec[REFERENCE], notes=(note,)), k_o=common.k_o))
     return out
 
 
@@ -212,25 +214,20 @@ def run_analysis(
     reports = []
     t_s = rec.t_s
     phases = motion_phases(rec) if motion_levels else None
-    for run in run_monitors(rec, robot, monitor_names, settings, include_reference, chunk_samples, windows):
-        name, result, seconds = run.name, run.result, run.seconds
+    gains = tfile.monitor_gains(monitor_names) if tfile is not None else None  # the file's K_O per monitor
+    for run in run_monitors(rec, robot, monitor_names, settings, include_reference, chunk_samples, windows, gains):
+        name, result, seconds, k_o = run.name, run.result, run.seconds, run.k_o
         if result is None:
             reports.append(MonitorReport(name, None, None, (), None, 0.0, skipped=run.skipped))
             continue
         mu = result.residual
         # the robot's own estimate takes the file's thresholds only where the file gives some
-        if tfile is None:
-            thresholds = auto_thresholds_for(
-                mu, result.unit, result.threshold_floor, robot.effort_limit, t_s=t_s, k_o=settings.k_o,
-                gaps_s=rec.gap_spans_s, phases=phases,
-            )  # fmt: skip
-        else:
-            thresholds = tfile.thresholds_for(
-                name, mu, result.unit, result.threshold_floor, robot.effort_limit,
-                required=name != REFERENCE, t_s=t_s, k_o=settings.k_o, gaps_s=rec.gap_spans_s, phases=phases,
-            )  # fmt: skip
+        thresholds = thresholds_for(
+            tfile, name, mu, result.unit, result.threshold_floor, robot.effort_limit, required=name != REFERENCE,
+            t_s=t_s, k_o=k_o, gaps_s=rec.gap_spans_s, phases=phases,
+        )  # fmt: skip
         isolates = result.isolates and result.per_joint
-        events = detect_events(t_s, mu, thresholds, isolates=isolates, k_o=settings.k_o, phases=phases)
+        events = detect_events(t_s, mu, thresholds, isolates=isolates, k_o=k_o, phases=phases)
         contacts: list[EventEstimate | None] = [None] * len(events)
         if isolate_contacts and isolates and events:
             # contact point and force of each isolated event (Sections IV-B, IV-C)
@@ -238,7 +235,7 @@ def run_analysis(
 
             q, _, _ = link_state(rec, settings)
             contacts = [
-                estimate_event(robot, q, mu, t_s, ev.i_detect, ev.i_end, ev.link_index, settings.k_o,
+                estimate_event(robot, q, mu, t_s, ev.i_detect, ev.i_end, ev.link_index, k_o,
                                tcp_frame=tcp_frame, settings=isolation)
                 if ev.link_index > 0 else None
                 for ev in events

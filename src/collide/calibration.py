@@ -100,12 +100,21 @@ class Run:
         return max(0.0, float(self.t_s[-1]) - self.settle_s) / 60.0
 
 
-def make_run(rec: Recording, mu: FloatArray, k_o: float, log: str | None = None) -> Run:
+def make_run(
+    rec: Recording,
+    mu: FloatArray,
+    k_o: float,
+    log: str | None = None,
+    phases: bool = True,
+    phase: npt.NDArray[np.int64] | None = None,
+) -> Run:
     """The Run of residual mu (N, m) on rec: contact-free samples past 5 / k_O.
 
     Contacts come from rec.ground_truth (simulator ground truth or a label column), each
     extended by 5 / k_O for the observer's decay (eq. 48). After a gap in the log the observer
     restarts: the gap and 5 / k_O after it (at least detect.startup_s) are left out too.
+    phase: the log's motion phases when already classified (the same log at another K_O); else
+    classified here when phases (phases.motion_phases), or None.
     """
     settle = SETTLE_TIME_CONSTANTS / k_o
     t = rec.t_s
@@ -130,7 +139,7 @@ def make_run(rec: Recording, mu: FloatArray, k_o: float, log: str | None = None)
         what=what,
         settle_s=settle,
         untested_s=restart_windows(rec.gap_spans_s, k_o, rec.dt_s),
-        phase=motion_phases(rec),
+        phase=phase if phase is not None else (motion_phases(rec) if phases else None),
     )
 
 
@@ -839,7 +848,7 @@ def thresholds_file(
             if "operating_point_k_o" in more:
                 comments.append(
                     f"# K_O {more['operating_point_k_o']:g} 1/s chosen with the margin by leave-one-log-out "
-                    "over operating_point_table (top-level k_o)"
+                    "over operating_point_table (k_o: analyze and compare run this monitor at it)"
                 )
             values.update(more)
         monitors[cal.monitor] = MonitorEntry(values, tuple(comments))

@@ -26,14 +26,14 @@ import numpy as np
 import pinocchio as pin
 
 from collide.analysis import Analysis, EventReport, MonitorReport, run_monitors
-from collide.detect import Event, Thresholds, auto_thresholds_for, detect_events, score_events
+from collide.detect import Event, Thresholds, detect_events, score_events
 from collide.errors import ConfigError, MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
-from collide.phases import motion_phases
+from collide.phases import IntArray, motion_phases
 from collide.robot import RobotModel
 from collide.scoring import Score
 from collide.signals import Contact, Recording
-from collide.thresholds_file import ThresholdsFile, load_thresholds_file
+from collide.thresholds_file import ThresholdsFile, load_thresholds_file, thresholds_for
 
 REST_SPEED_M_S = 0.01
 REST_JOINT_SPEED_RAD_S = 1e-3  # labels without a link: at rest if every commanded joint is slower
@@ -252,22 +252,6 @@ def classify_contact(robot: RobotModel, rec: Recording, contact: Contact) -> Con
 # ---- running ----
 
 
-def _thresholds(
-    tfile: ThresholdsFile | None, name: str, result: MonitorResult, robot: RobotModel, rec: Recording, k_o: float
-) -> Thresholds:
-    """The file's thresholds for this monitor when it lists them, else the automatic rule (start-up left out)."""
-    mu, unit, floor = result.residual, result.unit, result.threshold_floor
-    phases = motion_phases(rec)  # levels per motion phase (collide.phases)
-    if tfile is None:
-        return auto_thresholds_for(
-            mu, unit, floor, robot.effort_limit, t_s=rec.t_s, k_o=k_o, gaps_s=rec.gap_spans_s, phases=phases
-        )
-    return tfile.thresholds_for(
-        name, mu, unit, floor, robot.effort_limit, required=False, t_s=rec.t_s, k_o=k_o, gaps_s=rec.gap_spans_s,
-        phases=phases,
-    )  # fmt: skip
-
-
 @dataclass
 class _Acc:
     """Accumulates one monitor's results over logs."""
@@ -285,10 +269,11 @@ class _Acc:
     skipped: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
-    def add_result(self, rec: Recording, result: MonitorResult, thr: Thresholds,
-                   classes: Sequence[ContactClass], k_o: float = 50.0) -> tuple[list[Event], Score | None]:  # fmt: skip
+    def add_result(self, rec: Recording, result: MonitorResult, thr: Thresholds, classes: Sequence[ContactClass],
+                   k_o: float = 50.0, phases: IntArray | None = None) -> tuple[list[Event], Score | None]:  # fmt: skip
         """Count one log's run: its samples, thresholds, events, and their score against ground truth.
 
+        phases: the log's motion phases (phases.motion_phases, classified once per log).
         Returns the events and the score (None without ground truth)."""
         self.logs += 1
         self.samples += rec.n_samples
@@ -296,8 +281,7 @@ class _Acc:
         self.isolates = result.isolates and result.per_joint
         self.notes.extend(result.notes)
         self.thresholds.add(thr.source)
-        events = detect_events(rec.t_s, result.residual, thr, isolates=self.isolates, k_o=k_o,
-                               phases=motion_phases(rec))  # fmt: skip
+        events = detect_events(rec.t_s, result.residual, thr, isolates=self.isolates, k_o=k_o, phases=phases)
         self.events += len(events)
         score = None
         if rec.ground_truth is not None:
@@ -401,13 +385,15 @@ def compare_monitors(
     _warm_up(recordings, robot, monitors, settings)
     sources: set[str] = set()
     analyses: list[Analysis] = []
+    gains = tfile.monitor_gains(names) if tfile is not None else None  # the file's K_O per monitor
     for rec in recordings:
         reports: list[MonitorReport] = []
         classes: list[ContactClass] = []
         if rec.ground_truth is not None:
             classes = [classify_contact(robot, rec, c) for c in rec.ground_truth.contacts]
             sources.add("q_d, dq_d" if rec.has("q_d", "dq_d") else "q, dq")
-        for run in run_monitors(rec, robot, [m.name for m in monitors], settings):  # analysis.run_monitors
+        phases = motion_phases(rec)  # once per log: every monitor's levels per motion phase
+        for run in run_monitors(rec, robot, [m.name for m in monitors], settings, k_o_of=gains):
             acc = ref_acc if run.name == REFERENCE_ROW else accs[run.name]
             result = run.result
             if result is None:
@@ -415,8 +401,12 @@ def compare_monitors(
                 reports.append(MonitorReport(run.name, None, None, (), None, 0.0, skipped=run.skipped))
                 continue
             acc.seconds += run.seconds
-            thr = _thresholds(tfile, run.name, result, robot, rec, settings.k_o)
-            events, score = acc.add_result(rec, result, thr, classes, settings.k_o)
+            # the file's thresholds for the monitors it lists, else the automatic rule
+            thr = thresholds_for(
+                tfile, run.name, result.residual, result.unit, result.threshold_floor, robot.effort_limit,
+                required=False, t_s=rec.t_s, k_o=run.k_o, gaps_s=rec.gap_spans_s, phases=phases,
+            )  # fmt: skip
+            events, score = acc.add_result(rec, result, thr, classes, run.k_o, phases)
             reports.append(_report(run.name, result, thr, events, score, run.seconds, robot))
         if keep_analyses:
             analyses.append(Analysis(recording=rec, robot=robot.name, monitors=tuple(reports)))

@@ -7,6 +7,10 @@ calibrate-threshold picks them together from a grid (K_O_GRID x the margins), ea
 by leave-one-log-out (calibration.holdout: thresholds from the other logs' collision-free
 samples, events scored on the held-out log's labels or ground truth).
 
+Each monitor gets its own choice (calibrate-threshold runs the grid per monitor: their noise and
+their response to a contact differ), written into its section with the table (GridChoice.record);
+analyze and compare run each monitor at its section's k_o.
+
 The choice (choose_operating_point): the most contacts detected, each by an alarm of its own
 (an event starting in its window: one that runs on from an earlier contact raises none), within
 the false-alarm budget
@@ -25,13 +29,13 @@ are not such an observer (or a non-raw variant, or per-joint gains) are run agai
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from collide.calibration import DEFAULT_MAX_FP_PER_MIN, RocRow
+from collide.calibration import DEFAULT_MAX_FP_PER_MIN, HeldOut, RocRow, Run, holdout, roc
 from collide.errors import ConfigError
 from collide.monitors.base import first_order_filter
 
@@ -123,7 +127,10 @@ class GridChoice:
         return tuple(p.roc for p in self.points if p.k_o == self.k_o)
 
     def record(self) -> dict[str, object]:
-        """TOML keys of the choice and its table: operating_point_table is a list of rows."""
+        """TOML keys of the choice and its table: operating_point_table is a list of rows.
+
+        k_o: the monitor's own K_O, which analyze and compare run it at (ThresholdsFile.k_o_of).
+        """
 
         def num(x: float | None) -> float:
             return float("nan") if x is None else float(x)
@@ -141,6 +148,7 @@ class GridChoice:
             for p in self.points
         ]
         return {
+            "k_o": float(self.k_o),
             "operating_point_k_o": float(self.k_o),
             "operating_point_margin": float(self.margin),
             "operating_point_budget_per_min": float(self.budget_per_min),
@@ -215,4 +223,62 @@ def choose_operating_point(
     )
 
 
-__all__ = ["FIRST_ORDER_OBSERVERS", "K_O_GRID", "GridChoice", "GridPoint", "choose_operating_point", "regain"]
+class HeldOutAt:
+    """Leave-one-log-out results per (monitor, K_O, margins), each computed once.
+
+    runs_at(k): every monitor's Runs at K_O k (e.g. by regain from one dynamics pass); units: each
+    monitor's residual unit. The K_O grid, the margin's choice and the validation table of
+    calibrate-threshold all read the same held-out results from here.
+    """
+
+    def __init__(
+        self,
+        runs_at: Callable[[float], Mapping[str, Sequence[Run]]],
+        units: Mapping[str, str],
+        margin_rel: float = 0.0,
+        bias: str = "none",
+        phases: bool = False,
+    ) -> None:
+        self.runs_at, self.units = runs_at, units
+        self.margin_rel, self.bias, self.phases = margin_rel, bias, phases
+        self._done: dict[tuple[str, float, tuple[float, ...]], tuple[HeldOut, ...]] = {}
+
+    def __call__(self, monitor: str, k_o: float, margins: Sequence[float]) -> tuple[HeldOut, ...]:
+        key = (monitor, float(k_o), tuple(float(m) for m in margins))
+        if key not in self._done:
+            runs = self.runs_at(k_o)[monitor]
+            self._done[key] = holdout(monitor, self.units[monitor], runs, key[2], self.margin_rel, self.bias,
+                                      self.phases)  # fmt: skip
+        return self._done[key]
+
+
+def choose_per_monitor(
+    held: Callable[[str, float, Sequence[float]], Sequence[HeldOut]],
+    monitors: Sequence[str],
+    gains: Sequence[float],
+    margins: Sequence[float],
+    max_fp_per_min: float = DEFAULT_MAX_FP_PER_MIN,
+    fixed: Sequence[str] = (),
+) -> dict[str, GridChoice]:
+    """Each monitor's own (K_O, margin) from the grid gains x margins (choose_operating_point).
+
+    held(monitor, k_o, margins): its leave-one-log-out results there (HeldOutAt). The monitors'
+    noise and their response to a contact differ (a residual filtered harder needs a lower K_O
+    to keep the budget), so one monitor's choice is not another's.
+    """
+    return {
+        name: choose_operating_point({k: roc(held(name, k, margins)) for k in gains}, max_fp_per_min, fixed)
+        for name in monitors
+    }
+
+
+__all__ = [
+    "FIRST_ORDER_OBSERVERS",
+    "K_O_GRID",
+    "GridChoice",
+    "GridPoint",
+    "HeldOutAt",
+    "choose_operating_point",
+    "choose_per_monitor",
+    "regain",
+]

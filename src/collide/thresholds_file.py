@@ -20,6 +20,10 @@ nothing else parses or formats the TOML. It holds
   whose numbers are recorded beside it, or "factor") for the record. A file without them has one
   level in every phase, and its collision level is detect.COLLISION_FACTOR times the contact level.
 
+- optionally, per monitor, its own `k_o` (calibrate-threshold's operating point, chosen per
+  monitor on labelled logs: k_o_of): analyze and compare run that monitor at it; the top-level
+  k_o (the first monitor's) applies to the others, and an explicit --k-o must agree with both.
+
 Old files (no settings, `epsilon_safe` a number, `[monitors.name]` without quotes, a flat
 `threshold = 2.0`) load as before. A new recorded setting is one more `Recorded` in RECORDED:
 the calibration writes it, analyze and compare apply and check it.
@@ -310,6 +314,38 @@ class ThresholdsFile:
 
     # ---- the recorded settings ----
 
+    def k_o_of(self, monitor: str) -> float | None:
+        """The K_O [1/s] chosen for this monitor (its section's `k_o`, calibrate-threshold's choice per
+        monitor), or None: the file's top-level k_o (or the default) applies.
+
+        Raises:
+            ConfigError: a section k_o that is not a number > 0.
+        """
+        entry = self.monitors.get(monitor)
+        value = entry.values.get("k_o") if entry is not None else None
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+            raise ConfigError(f"{self.name}, monitor '{monitor}': k_o must be a gain > 0 in 1/s, got {value!r}")
+        return float(value)
+
+    def monitor_gains(self, monitors: Sequence[str]) -> dict[str, float]:
+        """The monitors of `monitors` that the file gives a K_O of their own, and that K_O."""
+        return {name: k for name in monitors for k in [self.k_o_of(name)] if k is not None}
+
+    def check_k_o(self, given: float | str | None) -> None:
+        """ConfigError when an explicit --k-o contradicts the K_O a monitor of the file was calibrated at."""
+        if given is None:
+            return
+        for name in self.monitors:
+            k = self.k_o_of(name)
+            if k is not None and not _same(given, k):
+                raise ConfigError(
+                    f"--k-o {_text(given)} contradicts {self.name}, monitor '{name}' calibrated at k_o = {k:g}: "
+                    f"drop --k-o (each monitor runs at the K_O it was calibrated at), or calibrate again with "
+                    f"--k-o {_text(given)}"
+                )
+
     def resolve(self, key: str, given: float | str | None) -> float | str:
         """The value of RECORDED setting `key`: the option given, else the file's, else the default.
 
@@ -370,6 +406,31 @@ class ThresholdsFile:
         return "\n".join(lines)
 
 
+def thresholds_for(
+    tfile: ThresholdsFile | None,
+    name: str,
+    mu: FloatArray,
+    unit: str,
+    floor: float,
+    effort_limit: FloatArray | None = None,
+    required: bool = True,
+    t_s: FloatArray | None = None,
+    k_o: float = 0.0,
+    gaps_s: Sequence[tuple[float, float]] = (),
+    phases: npt.NDArray[np.int64] | None = None,
+) -> Thresholds:
+    """A monitor's thresholds: the file's (ThresholdsFile.thresholds_for; required: it must list the
+    monitor), or without a file the automatic rule (detect.auto_thresholds_for), the start-up and
+    each gap's restart left out either way. The one place analyze and compare get them."""
+    if tfile is None:
+        return auto_thresholds_for(
+            mu, unit, floor, effort_limit, t_s=t_s, k_o=k_o, gaps_s=gaps_s, phases=phases
+        )
+    return tfile.thresholds_for(
+        name, mu, unit, floor, effort_limit, required=required, t_s=t_s, k_o=k_o, gaps_s=gaps_s, phases=phases
+    )
+
+
 def load_thresholds_file(path: str | Path | ThresholdsFile | None) -> ThresholdsFile | None:
     """A ThresholdsFile from a path (read), or the file itself, or None."""
     if path is None or isinstance(path, ThresholdsFile):
@@ -426,4 +487,4 @@ def _toml_value(value: object) -> str:
     raise ConfigError(f"thresholds file: cannot write {value!r} ({type(value).__name__})")
 
 
-__all__ = ["RECORDED", "MonitorEntry", "Recorded", "ThresholdsFile", "load_thresholds_file"]
+__all__ = ["RECORDED", "MonitorEntry", "Recorded", "ThresholdsFile", "load_thresholds_file", "thresholds_for"]

@@ -27,7 +27,6 @@ from collide.calibration import (
     Run,
     calibrate,
     choose_margin,
-    holdout,
     make_run,
     paired,
     roc,
@@ -80,10 +79,10 @@ from collide.extremes import HORIZON_H, RISK
 from collide.monitors import MonitorSettings
 from collide.monitors.base import uniform_gain
 from collide.monitors.momentum import default_monitor
-from collide.operating import FIRST_ORDER_OBSERVERS, K_O_GRID, GridChoice, choose_operating_point, regain
+from collide.operating import FIRST_ORDER_OBSERVERS, K_O_GRID, GridChoice, HeldOutAt, choose_per_monitor, regain
 from collide.outfile import check_outputs
 from collide.payload import OffsetFit, PayloadFit
-from collide.phases import PHASES
+from collide.phases import PHASES, motion_phases
 from collide.report import write_atomic
 from collide.robot import RobotModel
 from collide.signals import Recording
@@ -245,7 +244,7 @@ def calibrate_threshold(
     uncompensated: list[Calibration] = []
     friction_toml: dict[str, list[float]] | None = None
     if friction or payload or static_offset:
-        raw_runs, raw_units = _runs(recs, paths, model, settings, names, quiet=True)
+        raw_runs, raw_units = _runs(recs, paths, model, settings, names, quiet=True, phases=phases)
         raw_margin = margin if margin is not None else DEFAULT_MARGIN
         uncompensated = [calibrate(n, raw_units[n], rs, raw_margin, margin_rel, bias, phases, collision_factor,
                                    collision_horizon, collision_risk) for n, rs in raw_runs.items()]  # fmt: skip
@@ -261,32 +260,33 @@ def calibrate_threshold(
             _say_offset(found.offset)
         if settings.friction is not None:
             friction_toml = settings.friction.to_toml()
-    runs, units = _runs(recs, paths, model, settings, names)
+    runs, units = _runs(recs, paths, model, settings, names, phases=phases)
     if not runs:
         raise ConfigError("no monitor could run on these logs; check --signal and --monitor")
     # the operating point: K_O and the margin from the grid by leave-one-log-out, unless --k-o / --margin fix them
     labelled = len(paths) >= 2 and any(r.truth is not None and r.truth.contacts for rs in runs.values() for r in rs)
     chosen: dict[str, OperatingPoint] = {}
-    grid: GridChoice | None = None
-    primary = next((name for name in runs if name != REFERENCE), None)
-    if labelled and k_o is None and primary is not None:
-        # one dynamics pass (runs at the default K_O): the others by regain where the observer is linear
-        at_gain = _RunsAtGain(recs, paths, model, settings, runs)
+    grids: dict[str, GridChoice] = {}  # per monitor: its K_O (and margin) chosen from the grid
+    at_gain = _RunsAtGain(recs, paths, model, settings, runs, phases)
+    held = HeldOutAt(at_gain, units, margin_rel, bias, phases)  # each leave-one-log-out computed once
+    if labelled and k_o is None:
+        # one dynamics pass (runs at the default K_O): the others by regain where the observer is linear;
+        # every monitor gets its own K_O (the robot's own estimate has none: its margin only, below)
         fixed_margins = [margin] if margin is not None else margins
-        rows = {k: roc(holdout(primary, units[primary], at_gain(k)[primary], fixed_margins, margin_rel, bias, phases))
-                for k in gains}  # fmt: skip
-        grid = choose_operating_point(rows, max_fp_per_min, fixed=("margin",) if margin is not None else ())
-        runs = at_gain(grid.k_o)
-        settings = replace(settings, k_o=grid.k_o)
+        observers = [name for name in runs if name != REFERENCE]
+        grids = choose_per_monitor(held, observers, gains, fixed_margins, max_fp_per_min,
+                                   fixed=("margin",) if margin is not None else ())  # fmt: skip
         if margin is None:
-            chosen[primary] = OperatingPoint(primary, grid.margin, max_fp_per_min, grid.rows_at_k_o(),
-                                             grid.within_budget, grid.robust)  # fmt: skip
+            chosen = {name: OperatingPoint(name, g.margin, max_fp_per_min, g.rows_at_k_o(), g.within_budget, g.robust)
+                      for name, g in grids.items()}  # fmt: skip
+    k_top = grids[next(iter(grids))].k_o if grids else settings.k_o  # the file's top-level k_o: the first monitor's
+    k_of = {name: grids[name].k_o if name in grids else k_top for name in runs}
+    runs = {name: at_gain(k_of[name])[name] for name in runs}
+    settings = replace(settings, k_o=k_top)
     if margin is None and labelled:
-        for name, rs in runs.items():
+        for name in runs:
             if name not in chosen:
-                chosen[name] = choose_margin(
-                    roc(holdout(name, units[name], rs, margins, margin_rel, bias, phases)), max_fp_per_min
-                )
+                chosen[name] = choose_margin(roc(held(name, k_of[name], margins)), max_fp_per_min)
     margin_of = {name: chosen[name].margin if name in chosen else (margin if margin is not None else DEFAULT_MARGIN)
                  for name in runs}  # fmt: skip
     cals = [calibrate(name, units[name], rs, margin_of[name], margin_rel, bias, phases, collision_factor,
@@ -294,7 +294,7 @@ def calibrate_threshold(
     margin = margin_of[next(iter(runs))]
     record = {r.key: getattr(settings, r.key) for r in RECORDED}  # what analyze and compare apply
     record["k_o"] = gains_record(settings)  # one gain, or "k_1,...,k_n" for per-joint K_O
-    extra = {grid.monitor: grid.record()} if grid is not None else None
+    extra = {name: g.record() for name, g in grids.items()} or None
     tfile = thresholds_file(model.name, cals, record, friction_toml, chosen, extra)
     tfile = replace(
         tfile,
@@ -302,7 +302,7 @@ def calibrate_threshold(
         static_offset=settings.static_offset.to_toml() if settings.static_offset is not None else None,
     )
     write_atomic(out, tfile.dumps())
-    if grid is not None:
+    for grid in grids.values():
         console.print(operating_point_table(grid))
         how = "K_O" if grid.fixed else "K_O and margin"
         console.print(
@@ -339,13 +339,13 @@ def calibrate_threshold(
     console.print(f"wrote {escape(str(out))}")
     if not validate:
         return
-    held = [h for name, rs in runs.items() for h in holdout(name, units[name], rs, margins, margin_rel, bias, phases)]
+    held_all = [h for name in runs for h in held(name, k_of[name], margins)]
     if len(paths) >= 2:
-        console.print(holdout_table([h for h in held if h.margin == margin], margin))
+        console.print(holdout_table([h for h in held_all if h.margin == margin], margin))
     else:
         warn("one log: no leave-one-log-out; the ROC table below scores the log with its own calibration")
-    console.print(roc_table(roc(held), margin))
-    pairs = [paired(held, name, REFERENCE, margin) for name in runs if name != REFERENCE and REFERENCE in runs]
+    console.print(roc_table(roc(held_all), margin))
+    pairs = [paired(held_all, name, REFERENCE, margin) for name in runs if name != REFERENCE and REFERENCE in runs]
     for p in pairs:
         if p is not None:
             console.print(paired_line(p))
@@ -381,12 +381,19 @@ def _gains(text: str) -> list[float]:
     return values
 
 
+def _log_labels(logs: Sequence[LogPath]) -> list[str]:
+    """How reports and Runs name each log: its file name, or its full path where file names clash."""
+    unique = len({Path(p).name for p in logs}) == len(logs)
+    return [Path(p).name if unique else str(p) for p in logs]
+
+
 class _RunsAtGain:
     """Every monitor's Runs at another K_O, from the runs at settings.k_o (cached per K_O).
 
     A first-order observer (operating.FIRST_ORDER_OBSERVERS, variant raw, one gain) is refiltered
     (operating.regain, exact: the observer is linear in its drive); any other monitor runs again;
     the robot's own estimate does not depend on K_O (only its start-up and contact windows do).
+    Each log's motion phases are the base runs' (classified once, and only with phases).
     """
 
     def __init__(
@@ -396,10 +403,11 @@ class _RunsAtGain:
         model: RobotModel,
         settings: MonitorSettings,
         runs: dict[str, list[Run]],
+        phases: bool = False,
     ) -> None:
         self.recs, self.logs, self.model, self.settings, self.runs = recs, logs, model, settings, runs
-        unique = len({Path(p).name for p in logs}) == len(logs)
-        self.rec_of = {(Path(p).name if unique else str(p)): rec for p, rec in zip(logs, recs)}
+        self.phases = phases
+        self.rec_of = dict(zip(_log_labels(logs), recs))  # Run.log is one of these labels (_runs)
         self.cache: dict[float, dict[str, list[Run]]] = {settings.k_o: runs}
 
     def __call__(self, k: float) -> dict[str, list[Run]]:
@@ -409,20 +417,14 @@ class _RunsAtGain:
         linear = base.variant == "raw" and uniform_gain(base)
         out: dict[str, list[Run]] = {}
         for name, rs in self.runs.items():
-            if name == REFERENCE:
-                out[name] = [make_run(self.rec_of[r.log], r.mu, k, r.log) for r in rs]
-            elif name in FIRST_ORDER_OBSERVERS and linear:
-                out[name] = [
-                    make_run(
-                        self.rec_of[r.log],
-                        regain(r.mu, self.rec_of[r.log].dt_s, base.k_o, k, self.rec_of[r.log].restart_indices),
-                        k,
-                        r.log,
-                    )
-                    for r in rs
-                ]
+            if name == REFERENCE or (name in FIRST_ORDER_OBSERVERS and linear):
+                out[name] = []
+                for r in rs:
+                    rec = self.rec_of[r.log]
+                    mu = r.mu if name == REFERENCE else regain(r.mu, rec.dt_s, base.k_o, k, rec.restart_indices)
+                    out[name].append(make_run(rec, mu, k, r.log, phases=False, phase=r.phase))
             else:
-                again, _ = _runs(self.recs, self.logs, self.model, replace(base, k_o=k), [name], quiet=True)
+                again, _ = _runs(self.recs, self.logs, self.model, replace(base, k_o=k), [name], True, self.phases)
                 out[name] = again.get(name, [])
         self.cache[k] = out
         return out
@@ -435,19 +437,23 @@ def _runs(
     settings: MonitorSettings,
     names: list[str],
     quiet: bool = False,
+    phases: bool = False,
 ) -> tuple[dict[str, list[Run]], dict[str, str]]:
-    """Each monitor's residual on each log (and the robot's own estimate where logged), as Runs."""
+    """Each monitor's residual on each log (and the robot's own estimate where logged), as Runs.
+
+    phases: each log's motion phases classified once, for every monitor's Run (else None)."""
     runs: dict[str, list[Run]] = {}
     units: dict[str, str] = {}
-    unique = len({Path(p).name for p in logs}) == len(logs)  # file names in reports, full paths when they clash
-    for path, rec in zip(logs, recs):
-        label = Path(path).name if unique else str(path)
+    for path, rec, label in zip(logs, recs, _log_labels(logs)):  # file names, full paths when they clash
+        phase = motion_phases(rec) if phases else None
         for run in run_monitors(rec, model, names, settings):  # the robot's own estimate last, where logged
             if run.result is None:
                 if not quiet:
                     warn(f"{path}: monitor '{run.name}' skipped: {run.skipped}")
                 continue
-            runs.setdefault(run.name, []).append(make_run(rec, run.result.residual, settings.k_o, label))
+            runs.setdefault(run.name, []).append(
+                make_run(rec, run.result.residual, settings.k_o, label, phases=False, phase=phase)
+            )
             units[run.name] = run.result.unit
     return runs, units
 

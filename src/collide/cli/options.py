@@ -335,6 +335,7 @@ def build_settings(
     tfile.check_robot(robot.name)
     given = None if k_o is None else _gains_value(str(k_o))
     k_o = tfile.resolve("k_o", given)
+    tfile.check_k_o(given)  # nor the K_O a monitor of the file was chosen at (calibrate-threshold per monitor)
     beta_method = str(tfile.resolve("beta_method", beta_method))
     variant = str(tfile.resolve("variant", variant))
     try:
