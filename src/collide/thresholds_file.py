@@ -423,9 +423,7 @@ def thresholds_for(
     monitor), or without a file the automatic rule (detect.auto_thresholds_for), the start-up and
     each gap's restart left out either way. The one place analyze and compare get them."""
     if tfile is None:
-        return auto_thresholds_for(
-            mu, unit, floor, effort_limit, t_s=t_s, k_o=k_o, gaps_s=gaps_s, phases=phases
-        )
+        return auto_thresholds_for(mu, unit, floor, effort_limit, t_s=t_s, k_o=k_o, gaps_s=gaps_s, phases=phases)
     return tfile.thresholds_for(
         name, mu, unit, floor, effort_limit, required=required, t_s=t_s, k_o=k_o, gaps_s=gaps_s, phases=phases
     )
