@@ -253,10 +253,16 @@ def test_interleaved_channels_go_fast_and_agree(
     topics = TOPICS4[:k]
     n = 1500
     p = _write(tmp_path / "i.mcap", _interleaved(n, topics), compression=compression, chunk_size=50_000)
+    # the chunks decompressed end to end into one batch: one periodic run across them all (each
+    # chunk start is a record of it), the first records (between Channel records) stepped one by one
     st, chunks = _stats(p), _n_chunks(p)
-    # one periodic run per chunk (chunk_size is no multiple of the group: chunks start mid-group),
-    # only the incomplete group at a chunk's end stepped one by one
-    assert chunks >= 4 and st.groups == chunks and st.max_period == k
+    assert chunks >= 4 and st.groups == 1 and st.max_period == k
+    assert st.single <= 2 * k and st.periodic + st.single == n * k
+    # a batch per chunk: one periodic run per chunk (chunk_size is no multiple of the group:
+    # chunks start mid-group), only the incomplete group at a chunk's end stepped one by one
+    monkeypatch.setattr(fastpath, "BATCH_BYTES", 1)
+    st = _stats(p)
+    assert st.groups == chunks and st.max_period == k
     assert st.single < k * chunks and st.periodic + st.single == n * k
     first: dict[int, tuple[int, str]] = {}  # chunk -> (offset, topic) of its first message
     for c in fastpath.scan(str(p), lambda *a: True).channels.values():
@@ -264,7 +270,8 @@ def test_interleaved_channels_go_fast_and_agree(
             for key in blk.keys.tolist():
                 region, off = key >> 40, key & ((1 << 40) - 1)
                 first[region] = min(first.get(region, (off, c.topic)), (off, c.topic))
-    assert {t for _, t in first.values()} != {topics[0]}  # some chunks start in the middle of a group
+    assert len(first) == chunks and {t for _, t in first.values()} != {topics[0]}  # some chunks start mid-group
+    monkeypatch.undo()
     for topic in topics:
         assert _count_fast(p, topic) == (n, 0)
     a, b = _both(monkeypatch, p, bindings=BIND4 if k == 4 else BIND2)
@@ -332,7 +339,8 @@ def test_interleaved_irregular_agrees(tmp_path: Path, case: str, monkeypatch: py
     p = _write(tmp_path / "irr.mcap", _interleaved(n, TOPICS4, IRREGULAR[case]), chunk_size=20_000)
     st = _stats(p)
     assert st.periodic > 0.9 * (st.periodic + st.single)  # the pattern is found again after each break
-    assert st.max_period == (29 if case == "non-JointState channel" else 4)  # 4 x 7 JointState + 1 Float64
+    # a Float64 every 7th sample: the 4 JointStates between them (k >= MIN_RUN records), or 4 x 7 + 1
+    assert st.max_period in ((4, 29) if case == "non-JointState channel" else (4,))
     counts = {t: _count_fast(p, t) for t in TOPICS4}
     if case == "big-endian":  # never matches a little-endian template: the exact decoder takes it
         assert counts["/joint_states"] == counts["/tau_ext"] == (n - 1, 1)
@@ -574,3 +582,105 @@ def test_a_fallback_is_counted_and_verbose_says_why(tmp_path: Path) -> None:
     assert "read by: MCAP exact reader (the fast path fell back: " in r.stderr
     r = CliRunner().invoke(app, ["analyze", str(SAMPLE_LOGS / "hit-link6.mcap"), "-m", "momentum", "--verbose"])
     assert "read by: MCAP fast path" in r.stderr
+
+
+# ---- chunks parsed in batches (the records of consecutive chunks end to end in one buffer) ----
+
+
+def _chunk_records(data: bytes, at: int) -> tuple[int, int]:
+    """(offset, length) of the records inside the uncompressed Chunk record at `at`."""
+    import struct
+
+    body = at + 9
+    (clen,) = struct.unpack_from("<I", data, body + 28)
+    (rlen,) = struct.unpack_from("<Q", data, body + 32 + clen)
+    return body + 40 + clen, rlen
+
+
+def _inner_records(data: bytes, start: int, length: int) -> list[tuple[int, int]]:
+    import struct
+
+    out, p = [], start
+    while p < start + length:
+        (n,) = struct.unpack_from("<Q", data, p + 1)
+        out.append((p, n))
+        p += 9 + n
+    return out
+
+
+def _fix_crcs(data: bytearray, chunk_at: int) -> None:
+    """The chunk's CRC recomputed, the data section CRC cleared (0: not checked)."""
+    import struct
+    import zlib
+
+    start, length = _chunk_records(bytes(data), chunk_at)
+    struct.pack_into("<I", data, chunk_at + 9 + 24, zlib.crc32(bytes(data[start : start + length])))
+    end = next(at for op, at, _ in _top_records(bytes(data)) if op == 0x0F)
+    struct.pack_into("<I", data, end + 9, 0)
+
+
+def test_batches_span_chunks_and_agree(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Small batches (a few chunks each, not a whole number of them): the same Recording as one
+    batch per chunk and as the exact path, every message on the fast path."""
+    p = _write(tmp_path / "b.mcap", _interleaved(1200, TOPICS4), compression="zstd", chunk_size=30_000)
+    chunks = _n_chunks(p)
+    whole = read_log(p, bindings=BIND4)
+    for batch in (1, 70_000, 250_000):
+        monkeypatch.setattr(fastpath, "BATCH_BYTES", batch)
+        st = _stats(p)
+        assert st.periodic + st.single == 1200 * 4
+        assert (st.groups == chunks) if batch == 1 else (st.groups < chunks)
+        assert all(_count_fast(p, t) == (1200, 0) for t in TOPICS4)
+        _assert_same(read_log(p, bindings=BIND4), whole)
+    _assert_same(*_both(monkeypatch, p, bindings=BIND4))
+
+
+def test_record_past_its_chunk_end_goes_exact(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A chunk's last record made longer by the next chunk's first record: in a batch the records
+    still line up end to end (it would swallow that message), but read chunk by chunk it runs past
+    its chunk: mcap's reader then reads what the chunk holds of it (the whole message here)."""
+    from collide.io.mcap_reader import FALLBACKS
+
+    ev = [("/joint_states", 10**9 + i * 10**6, _regular(i, 10**9 + i * 10**6)) for i in range(600)]
+    p = write_raw_cdr_mcap(tmp_path / "ok.mcap", ev, compression="none", chunk_size=20_000)
+    data = bytearray(p.read_bytes())
+    c1, c2 = [at for op, at, _ in _top_records(bytes(data)) if op == 0x06][:2]
+    last_at, last_len = _inner_records(bytes(data), *_chunk_records(bytes(data), c1))[-1]
+    first_at, first_len = _inner_records(bytes(data), *_chunk_records(bytes(data), c2))[0]
+    assert data[last_at] == data[first_at] == 0x05  # message records
+    data[last_at + 1 : last_at + 9] = (last_len + 9 + first_len).to_bytes(8, "little")
+    _fix_crcs(data, c1)
+    q = tmp_path / "long.mcap"
+    q.write_bytes(bytes(data))
+    before = FALLBACKS["Fallback: record past its chunk's end"]
+    a, b = _both(monkeypatch, q)
+    assert not isinstance(a, str) and a.n_samples == 600  # type: ignore[attr-defined]
+    _assert_same(a, b)
+    assert FALLBACKS["Fallback: record past its chunk's end"] == before + 1
+    _assert_same(*_both(monkeypatch, p))  # the undamaged file
+
+
+def test_message_before_its_channel_same_as_exact(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """No chunks: a message whose Channel record comes after it is refused as the exact path refuses
+    it (the fast path used to hand messages to channels only at the end of the data section)."""
+    p = _write(tmp_path / "u.mcap", _interleaved(200, TOPICS4[:2]), use_chunking=False)
+    data = bytearray(p.read_bytes())
+    recs = _top_records(bytes(data))
+    i = next(j for j, r in enumerate(recs) if r[0] == 0x04 and b"/tau_ext" in data[r[1] : r[1] + 9 + r[2]])
+    (_, c_at, c_len), (op, m_at, m_len) = recs[i], recs[i + 1]
+    assert op == 0x05
+    channel, message = bytes(data[c_at : c_at + 9 + c_len]), bytes(data[m_at : m_at + 9 + m_len])
+    data[c_at : m_at + 9 + m_len] = message + channel  # the /tau_ext message first
+    _fix_crcs_unchunked(data)
+    q = tmp_path / "late.mcap"
+    q.write_bytes(bytes(data))
+    a, b = _both(monkeypatch, q, bindings=BIND2)
+    assert isinstance(b, str) and "unknown channel" in b
+    _assert_same(a, b)
+
+
+def _fix_crcs_unchunked(data: bytearray) -> None:
+    import struct
+
+    end = next(at for op, at, _ in _top_records(bytes(data)) if op == 0x0F)
+    struct.pack_into("<I", data, end + 9, 0)

@@ -50,7 +50,7 @@ class Appender:
         self._f: Any = tempfile.TemporaryFile(prefix="collide-spill-")  # noqa: SIM115 - open until array()
 
     def append(self, a: npt.NDArray[Any]) -> None:
-        self._f.write(np.ascontiguousarray(a, dtype=self.dtype).tobytes())
+        self._f.write(np.ascontiguousarray(a, dtype=self.dtype).data)  # the array's own bytes, no copy
         self.n += int(a.shape[0])
 
     def array(self) -> npt.NDArray[Any]:

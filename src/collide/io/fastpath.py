@@ -40,6 +40,7 @@ from __future__ import annotations
 import gc
 import os
 import struct
+import sys
 import zlib
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -54,7 +55,7 @@ from collide.mcap_internals import parse_record
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 0x07, 0x0C, 0x0F
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_METADATA, OP_DATA_END = 0x07, 0x08, 0x0C, 0x0F
 # header, chunk index, attachment, attachment index, statistics, metadata index, summary offset
 MCAP_PARSED = (0x01, 0x08, 0x09, 0x0A, 0x0B, 0x0D, 0x0E)
 MSG_HEADER = 31  # opcode 1 + length 8 + channel 2 + sequence 4 + log_time 8 + publish_time 8
@@ -62,11 +63,13 @@ MAX_TEMPLATES = 4
 MAX_PERIOD = 32  # longest record pattern looked for (records of interleaved channels per group)
 MIN_RUN = 16  # records a pattern must cover to count as found (shorter ones happen by chance)
 HEAD = 11  # opcode 1 + length 8 + channel 2: what fixes a record's place in the pattern
-PREFETCH_LOOKAHEAD = 256  # records (message indexes) looked past for the next chunk to prefetch
+SEPARATE_ROWS = 256  # a run of at least this many records is matched on its own (a view, not copied)
+BATCH_BYTES = 16 << 20  # decompressed chunk records parsed together (one numpy pass per channel and batch)
 MAX_CHUNK_BYTES = 1 << 28  # a chunk's uncompressed size above this and 64x its packed size: a damaged field
 JOINT_STATE = "sensor_msgs/msg/JointState"
 FIELDS = ("position", "velocity", "effort")
 
+LITTLE_ENDIAN = sys.byteorder == "little"  # CDR's little-endian float64 bytes are this machine's floats
 ENABLED = True  # tests switch it off to compare with the exact path
 
 U8 = npt.NDArray[np.uint8]
@@ -90,53 +93,61 @@ class Template:
 
 @dataclass(frozen=True)
 class _Words:
-    """The segments of a template as 8-byte words: which words, their wanted bits and masks."""
+    """A template's bytes on the grid of 8-byte words from the payload start (data offset 4).
 
-    columns: npt.NDArray[np.intp]  # word indices (into the message's whole words) touching a segment
-    want: npt.NDArray[np.uint64]
-    mask: npt.NDArray[np.uint64]
-    tail_want: int  # the last 8 bytes when the length is not a multiple of 8 (overlapping word)
-    tail_mask: int
+    CDR aligns float64 arrays to 8 bytes from the payload start, and the stamp (sec, nanosec)
+    is its first 8 bytes: on this grid the stamp and every float array are whole words, so each
+    other word lies wholly inside the template's segments and is compared whole (no masks).
+    """
+
+    n: int  # whole words after the encapsulation header
+    header: int  # the encapsulation header (data bytes 0..4) as a little-endian uint32
+    columns: tuple[int, ...]  # the words to compare (not the stamp, not a float)
+    want: tuple[np.uint64, ...]
+    tail: bytes  # the bytes after the last whole word (compared bytewise)
 
 
 def _words(tmpl: Template) -> _Words:
     size = len(tmpl.data)
-    mask = np.zeros(size, dtype=np.uint8)
-    for a, b in tmpl.segments:
-        mask[a:b] = 0xFF
-    want = np.frombuffer(tmpl.data, dtype=np.uint8) & mask
-    nw = size // 8
-    m_w = mask[: 8 * nw].view("<u8")
-    w_w = want[: 8 * nw].view("<u8")
-    cols = np.flatnonzero(m_w)
-    tail_m = int(mask[size - 8 :].view("<u8")[0]) if size % 8 else 0
-    tail_w = int(want[size - 8 :].view("<u8")[0]) if size % 8 else 0
-    return _Words(cols, w_w[cols].copy(), m_w[cols].copy(), tail_w, tail_m)
+    n = (size - 4) // 8
+    floats = {0} | {(o - 4) // 8 + j for o, c in tmpl.arrays for j in range(c)}
+    cols = tuple(j for j in range(n) if j not in floats)
+    grid = np.frombuffer(tmpl.data, dtype="<u8", count=n, offset=4)
+    (header,) = struct.unpack_from("<I", tmpl.data, 0)
+    return _Words(n, header, cols, tuple(grid[j] for j in cols), tmpl.data[4 + 8 * n :])
+
+
+def _grid(rows: U8, off: int, w: _Words) -> npt.NDArray[np.uint64]:
+    """(k, w.n) uint64 view of the messages at rows[:, off:] on their payload's word grid."""
+    grid: npt.NDArray[np.uint64] = rows[:, off + 4 : off + 4 + 8 * w.n].view("<u8")
+    return grid
 
 
 def template_match(rows: U8, off: int, tmpl: Template) -> npt.NDArray[np.bool_]:
     """(k,) rows[:, off:off+len(tmpl.data)] equal tmpl.data on every segment (not the stamp, not the floats).
 
-    The test of _segment_equal on each segment, in one pass over 8-byte words: (word ^ wanted)
-    & mask must be 0 for the words that touch a segment (and for an overlapping last word when
-    the length is not a multiple of 8). rows may be a strided view; its last axis is contiguous.
+    The test of _segment_equal on each segment, word by word on the payload's grid (_Words):
+    the OR of word ^ wanted over the compared words is 0, one column of k words at a time
+    (two in-place ufuncs each, no (k, words) temporaries). rows may be a strided view; its last
+    axis is contiguous.
     """
-    size = len(tmpl.data)
-    if size < 8:
-        ok = np.ones(rows.shape[0], dtype=bool)
-        for a, b in tmpl.segments:
-            ok &= _segment_equal(rows, off + a, tmpl.data[a:b])
-        return ok
+    if len(tmpl.data) != rows.shape[1] - off:
+        return np.zeros(rows.shape[0], dtype=bool)
     if tmpl.words is None:
         tmpl.words = _words(tmpl)
     w = tmpl.words
-    nw = size // 8
-    words = rows[:, off : off + 8 * nw].view("<u8")[:, w.columns]  # (k, words touching a segment)
-    bad: npt.NDArray[np.bool_] = np.any((words ^ w.want) & w.mask, axis=1)
-    if w.tail_mask:
-        tail = rows[:, off + size - 8 : off + size].view("<u8")[:, 0]
-        bad = bad | (((tail ^ np.uint64(w.tail_want)) & np.uint64(w.tail_mask)) != 0)
-    return np.logical_not(bad)
+    k = rows.shape[0]
+    acc = (rows[:, off : off + 4].view("<u4")[:, 0] ^ np.uint32(w.header)).astype(np.uint64)
+    if w.columns:
+        grid = _grid(rows, off, w)
+        tmp = np.empty(k, dtype=np.uint64)
+        for c, want in zip(w.columns, w.want):
+            np.bitwise_xor(grid[:, c], want, out=tmp)
+            np.bitwise_or(acc, tmp, out=acc)
+    ok: npt.NDArray[np.bool_] = acc == 0
+    if w.tail:
+        ok &= _segment_equal(rows, off + len(tmpl.data) - len(w.tail), w.tail)
+    return ok
 
 
 @dataclass
@@ -190,11 +201,11 @@ class _Store:
         self.arrays = [spill.Appender((w,), np.float64) for w in widths]
 
     def add(self, blocks: list[Block]) -> None:
-        keys = np.concatenate([b.keys for b in blocks])
+        keys = np.concatenate([b.keys for b in blocks]) if len(blocks) > 1 else blocks[0].keys
         order = None if bool((np.diff(keys) > 0).all()) else np.argsort(keys, kind="stable")
 
         def put(app: Any, parts: list[npt.NDArray[Any]]) -> None:
-            a = np.concatenate(parts)
+            a = np.concatenate(parts) if len(parts) > 1 else parts[0]
             app.append(a if order is None else a[order])
 
         put(self.keys, [keys])
@@ -352,9 +363,21 @@ def _segment_equal(rows: U8, off: int, want: bytes) -> npt.NDArray[np.bool_]:
     return ok
 
 
-def _f8(rows: U8, a: int, b: int) -> npt.NDArray[np.float64]:
-    """(k, (b - a) // 8) float64 copy of rows[:, a:b] (never a view into the chunk or the mapping)."""
-    return rows[:, a:b].copy().view("<f8").astype(np.float64, copy=False)
+def _floats(m: U8, tmpl: Template) -> tuple[npt.NDArray[np.float64], ...]:
+    """The (k, count) float64 arrays of rows m matching tmpl: copies (never views into the batch)."""
+    if tmpl.words is None:
+        tmpl.words = _words(tmpl)
+    grid = _grid(m, MSG_HEADER, tmpl.words)
+    out = []
+    for o, c in tmpl.arrays:
+        j = (o - 4) // 8  # whole words of the grid (CDR aligns float64 from the payload start)
+        a = np.empty((m.shape[0], c), dtype=np.float64)
+        if c and LITTLE_ENDIAN:  # each row's c floats as one opaque item: a plain copy, ~3x faster
+            a.view(f"V{8 * c}")[:, 0] = grid[:, j : j + c].view(f"V{8 * c}")[:, 0]
+        else:
+            a[...] = grid[:, j : j + c].view("<f8")
+        out.append(a)
+    return tuple(out)
 
 
 _DECODERS: dict[tuple[str, str, str, bytes], Callable[[bytes], Any] | None] = {}
@@ -478,9 +501,7 @@ def _match_joint_states(ch: ChannelScan, rows: U8, keys: npt.NDArray[np.int64], 
             continue
         sec = m[:, MSG_HEADER + 4 : MSG_HEADER + 8].view("<i4")[:, 0].astype(np.int64)
         nsec = m[:, MSG_HEADER + 8 : MSG_HEADER + 12].view("<u4")[:, 0].astype(np.int64)
-        arrays = tuple(
-            _f8(m, MSG_HEADER + o, MSG_HEADER + o + 8 * c) if c else np.zeros((m.shape[0], 0)) for o, c in tmpl.arrays
-        )
+        arrays = _floats(m, tmpl)
         ch.blocks.append(Block(keys[idx], log_t[idx], sec * 1_000_000_000 + nsec, tmpl.names, arrays))
         ch.last = tmpl
         pending = pending[~ok]
@@ -508,24 +529,84 @@ def _chunk_body(body: memoryview) -> tuple[memoryview, str, int, int]:
     return body[q : q + n], comp, usize, crc
 
 
-def _inflate(packed: memoryview, comp: str, usize: int, crc: int) -> bytes | memoryview:
-    """The chunk's records, decompressed and CRC-checked (zstd and zlib release the GIL).
+def _inflate(packed: memoryview, comp: str, usize: int, crc: int, out: U8) -> None:
+    """Decompress the chunk's records into out (usize bytes of a batch's buffer) and check its CRC.
+
+    zstd and lz4 decompress as the exact reader does (mcap's breakup_chunk); the copy into out,
+    zstd, lz4 and the CRC release the GIL, so the workers run beside the main thread's numpy.
 
     Raises:
         Fallback: size or CRC mismatch.
     """
-    out: bytes | memoryview = packed
+    data: bytes | memoryview = packed
     if comp == "zstd":
         import zstandard
 
-        out = zstandard.decompress(packed, usize)
+        data = zstandard.decompress(packed, usize)
     elif comp == "lz4":
         import lz4.frame
 
-        out = lz4.frame.decompress(packed)
-    if len(out) != usize or (crc != 0 and zlib.crc32(out) != crc):
+        data = lz4.frame.decompress(packed)
+    if len(data) != usize:
         raise Fallback("chunk CRC or size")
-    return out
+    out[:] = np.frombuffer(data, dtype=np.uint8)
+    if crc != 0 and zlib.crc32(out.data) != crc:
+        raise Fallback("chunk CRC or size")
+
+
+@dataclass
+class _Batch:
+    """Consecutive chunks decompressed end to end into one buffer, parsed as one record sequence
+    (one numpy pass per channel for them all, not one per chunk)."""
+
+    buf: U8
+    size: int = 0
+    starts: list[int] = field(default_factory=list)  # where each chunk's records begin in buf
+    jobs: list[Future[None]] = field(default_factory=list)
+
+
+def _plain_chunk_index(body: memoryview) -> bool:
+    """Does mcap's ChunkIndex.read take this body within its length, without an error?
+
+    Its fields: four uint64, the message index offsets (uint32 byte length, then (uint16,
+    uint64) pairs, read while short of that length), uint64, a uint32-prefixed UTF-8 string,
+    two uint64; the rest of the record is padding.
+    """
+    n = len(body)
+    if n < 36:
+        return False
+    (pairs,) = struct.unpack_from("<I", body, 32)
+    q = 36 + pairs
+    if pairs % 10 or q + 12 > n:
+        return False
+    (slen,) = struct.unpack_from("<I", body, q + 8)
+    q += 12
+    if q + slen + 16 > n:
+        return False
+    try:
+        bytes(body[q : q + slen]).decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    return True
+
+
+def _summary_for_mcap(buf: Any, p: int, size: int) -> bytes:
+    """The records from p to the end of the file without the chunk indexes mcap reads without
+    an error (_plain_chunk_index): the same records for its StreamReader (they hold nothing the
+    scan keeps), a few hundred µs less each (one per chunk: 800 in a 10-minute log)."""
+    kept: list[memoryview] = []
+    q = p
+    while q + 9 <= size:
+        op = buf[q]
+        (length,) = struct.unpack_from("<Q", buf, q + 1)
+        end = q + 9 + length
+        if op == OP_FOOTER or end > size:
+            break
+        if op != OP_CHUNK_INDEX or not _plain_chunk_index(memoryview(buf)[q + 9 : end]):
+            kept.append(buf[q:end])
+        q = end
+    kept.append(buf[q:size])  # the footer and magic, or whatever mcap makes of the rest
+    return b"".join(kept)
 
 
 def _mcap_parse(op: int, buf: Any, p: int, end: int) -> None:
@@ -561,41 +642,71 @@ class _Scanner:
         self.region = 0
         self.stats = ScanStats()
         self.stop = 0  # offset of the DataEnd / Footer record that ended the data section
-        # one worker thread decompresses and CRC-checks the next chunk while numpy parses this one
-        self._pool: ThreadPoolExecutor | None = ThreadPoolExecutor(1) if (os.cpu_count() or 1) > 1 else None
-        self._ahead: dict[int, Future[bytes | memoryview]] = {}
+        self._born: dict[int, tuple[int, int]] = {}  # channel id -> (region, offset) of its first Channel record
+        # chunks decompress on worker threads (the GIL released) while the main thread parses the
+        # batch before: one batch fills, the one before it is parsed
+        workers = min(2, os.cpu_count() or 1)
+        self._pool: ThreadPoolExecutor | None = ThreadPoolExecutor(workers) if workers > 1 else None
+        self._batch: _Batch | None = None
+        self._full: list[_Batch] = []  # filled batches not parsed yet (their chunks decompressing)
+        self._free: list[U8] = []  # buffers of parsed batches, for the next ones
 
     def close(self) -> None:
-        """Wait for the worker and drop what it prefetched (views of the file's mapping)."""
+        """Wait for the workers and drop the batches (their jobs hold views of the file's mapping)."""
         if self._pool is not None:
-            for fut in self._ahead.values():
-                fut.cancel()
+            for b in [*self._full, *([self._batch] if self._batch else [])]:
+                for fut in b.jobs:
+                    fut.cancel()
             self._pool.shutdown(wait=True)
             self._pool = None
-        self._ahead.clear()
+        self._full.clear()
+        self._batch = None
+        self._free.clear()
 
-    def _prefetch(self, buf: Any, p: int) -> None:
-        """Start inflating the next chunk: the record at p, or after the message indexes there."""
+    def _add_chunk(self, body: memoryview) -> None:
+        """Put the chunk's records into the filling batch (decompressed by a worker)."""
+        packed, comp, usize, crc = _chunk_body(body)
+        b = self._batch
+        if b is not None and b.size + usize > len(b.buf) and b.size:
+            self._close_batch()
+            b = None
+        if b is None:
+            cap = max(BATCH_BYTES, usize)
+            buf = self._free.pop() if self._free and len(self._free[-1]) >= cap else np.empty(cap, dtype=np.uint8)
+            b = self._batch = _Batch(buf)
+        out = b.buf[b.size : b.size + usize]
+        b.starts.append(b.size)
+        b.size += usize
         if self._pool is None:
-            return
-        size = len(buf)
-        for _ in range(PREFETCH_LOOKAHEAD):  # a chunk is followed by one message index per channel
-            if p + 9 > size:
-                return
-            (length,) = struct.unpack_from("<Q", buf, p + 1)
-            end = p + 9 + length
-            if end > size or buf[p] not in (OP_CHUNK, OP_MESSAGE_INDEX):
-                return
-            if buf[p] == OP_CHUNK:
-                break
-            p = end
+            _inflate(packed, comp, usize, crc, out)
         else:
-            return
-        try:
-            args = _chunk_body(memoryview(buf)[p + 9 : end])
-        except Exception:  # noqa: BLE001 - the walk meets this record next and decides there
-            return
-        self._ahead[p + 9] = self._pool.submit(_inflate, *args)
+            b.jobs.append(self._pool.submit(_inflate, packed, comp, usize, crc, out))
+
+    def _close_batch(self) -> None:
+        """The filling batch is full: parse the one before it (its chunks are decompressed by now)."""
+        if self._batch is not None:
+            self._full.append(self._batch)
+            self._batch = None
+        while len(self._full) > 1:
+            self._parse_batch(self._full.pop(0))
+
+    def flush(self) -> None:
+        """Parse every batch (before a record outside the chunks, and at the end of the data)."""
+        if self._batch is not None:
+            self._full.append(self._batch)
+            self._batch = None
+        while self._full:
+            self._parse_batch(self._full.pop(0))
+
+    def _parse_batch(self, b: _Batch) -> None:
+        for fut in b.jobs:
+            fut.result()
+        b.jobs.clear()
+        self.records(b.buf, 0, b.size, in_chunk=True, bounds=b.starts[1:])
+        if self.spill:
+            for ch in self.channels.values():
+                _spill_blocks(ch)
+        self._free.append(b.buf)
 
     # records other than messages
     def _record(self, op: int, buf: Any, p: int, end: int, in_chunk: bool) -> bool:
@@ -608,6 +719,11 @@ class _Scanner:
         checked to parse within its length.
         """
         body = memoryview(buf)[p:end]  # no copy: chunks are parsed in place
+        if not in_chunk and op == OP_CHUNK:
+            self._add_chunk(body)
+            return True
+        if not in_chunk and op != OP_MESSAGE_INDEX:
+            self.flush()  # the chunks before this record are parsed before it (channels defined in order)
         if op == OP_SCHEMA:
             (sid,) = struct.unpack_from("<H", body, 0)
             name, q = _str(body, 2)
@@ -623,17 +739,9 @@ class _Scanner:
             _, q = _map(body, q)
             if in_chunk and q != len(body):
                 raise Fallback("channel record with padding inside a chunk")
-            self._channel(cid, sid, topic, enc)
+            self._channel(cid, sid, topic, enc, p)
         elif in_chunk:
             return True  # mcap's breakup_chunk skips every other record type
-        elif op == OP_CHUNK:
-            ahead = self._ahead.pop(p, None)
-            packed = ahead.result() if ahead is not None else _inflate(*_chunk_body(body))
-            self._prefetch(buf, end)  # the next chunk decompresses while this one is parsed
-            self.records(packed, 0, len(packed), in_chunk=True)
-            if self.spill:
-                for ch in self.channels.values():
-                    _spill_blocks(ch)
         elif op == OP_METADATA:
             name, q = _str(body, 0)
             m, q = _map(body, q)
@@ -654,8 +762,9 @@ class _Scanner:
     def _schema(self, sid: int, name: str, enc: str, data: bytes) -> None:
         self.schemas[sid] = (name, enc, data)
 
-    def _channel(self, cid: int, sid: int, topic: str, enc: str) -> None:
+    def _channel(self, cid: int, sid: int, topic: str, enc: str, at: int = -1) -> None:
         if cid not in self.channels:
+            self._born[cid] = (self.region, at)
             name, senc, sdata = self.schemas.get(sid, ("", "", b""))
             if sid != 0 and sid not in self.schemas:
                 raise Fallback("channel before its schema")
@@ -674,7 +783,7 @@ class _Scanner:
             (crc,) = struct.unpack_from("<I", buf, p + 9)
             if crc != 0 and zlib.crc32(buf[:p]) != crc:
                 raise Fallback("data section CRC")
-        reader = StreamReader(BytesIO(bytes(buf[p:size])), skip_magic=True, record_size_limit=size + 1)
+        reader = StreamReader(BytesIO(_summary_for_mcap(buf, p, size)), skip_magic=True, record_size_limit=size + 1)
         for rec in reader.records:
             if isinstance(rec, Schema):
                 self._schema(rec.id, rec.name, rec.encoding, bytes(rec.data))
@@ -685,19 +794,31 @@ class _Scanner:
             elif isinstance(rec, Message):  # a chunk or message after the data section
                 raise Fallback("messages after the data section")
 
-    def records(self, buf: Any, start: int, end: int, in_chunk: bool = False) -> bool:
+    def records(self, buf: Any, start: int, end: int, in_chunk: bool = False, bounds: list[int] | None = None) -> bool:
         """Scan a record sequence; messages are gathered into periodic runs and handled by numpy.
+
+        bounds: where the chunks of a batch begin (after the first): each must be the start of a
+        record, as when every chunk is read on its own (a record running past its chunk's end is
+        an error there).
 
         Returns:
             False when a DataEnd or Footer record ended it (its offset is self.stop).
         """
         self.region += 1
+        region = self.region
         arr = np.frombuffer(buf, dtype=np.uint8)
         runs: list[Run] = []
+        cuts = bounds or []
+        nb = len(cuts)
+        bi = 0  # the next chunk start not passed yet
         p = start
         skip = 0  # message records to step over one by one before looking for a pattern again
         backoff = 0
         while p < end:
+            while bi < nb and cuts[bi] <= p:
+                if cuts[bi] < p:
+                    raise Fallback("record past its chunk's end")
+                bi += 1
             if p + 9 > end:
                 raise Fallback("record header past end")
             op = buf[p]
@@ -709,6 +830,7 @@ class _Scanner:
                 if length < MSG_HEADER - 9:
                     raise Fallback("short message")
                 if skip == 0:
+                    n_runs = len(runs)
                     q, irregular = self._periodic(arr, buf, p, end, runs)
                     if irregular:  # look less often
                         backoff = min(MAX_PERIOD, 2 * backoff or 1)
@@ -716,6 +838,10 @@ class _Scanner:
                     else:
                         backoff = 0
                     if q:
+                        while bi < nb and cuts[bi] < q:  # chunk starts inside the runs: at a record of them
+                            if not _starts_record(runs[n_runs:], cuts[bi]):
+                                raise Fallback("record past its chunk's end")
+                            bi += 1
                         p = q
                         continue
                 else:
@@ -726,11 +852,13 @@ class _Scanner:
                 p = rec_end
                 continue
             if not self._record(op, buf, p + 9, rec_end, in_chunk):
-                self._messages(arr, runs)
+                self._messages(arr, runs, region)
                 self.stop = p
                 return False
             p = rec_end
-        self._messages(arr, runs)
+        if bi < nb and cuts[bi] < end:
+            raise Fallback("record past its chunk's end")
+        self._messages(arr, runs, region)
         return True
 
     def _periodic(self, arr: U8, buf: Any, p: int, end: int, runs: list[Run]) -> tuple[int, bool]:
@@ -798,7 +926,7 @@ class _Scanner:
         self.stats.max_period = max(self.stats.max_period, period)
         return offs[lead] + k * group
 
-    def _messages(self, arr: U8, runs: list[Run]) -> None:
+    def _messages(self, arr: U8, runs: list[Run], region: int) -> None:
         """Hand the messages of one record sequence to their channels, per (channel, record size)."""
         by_key: dict[tuple[int, int], list[Run]] = {}
         for r in runs:
@@ -808,7 +936,10 @@ class _Scanner:
             if ch is None:
                 raise Fallback("message on unknown channel")
             offs, pieces = _gather(arr, items, size)
-            keys = (self.region << 40) + offs
+            born = self._born[c]
+            if born[0] == region and int(offs.min()) < born[1]:
+                raise Fallback("message before its channel")  # the exact reader meets an unknown channel
+            keys = (region << 40) + offs
             stamps = [pc[:, 15:23] for pc in pieces]  # log_time bytes, (k_i, 8) views
             ts = (np.concatenate(stamps) if len(stamps) > 1 else np.ascontiguousarray(stamps[0])).view("<u8")[:, 0]
             if int(ts.max()) >= 2**63:
@@ -822,16 +953,42 @@ class _Scanner:
                 ch.keep = self.keep(ch.topic, ch.schema_name, ch.encoding)
             if not ch.keep:
                 continue
-            rows = np.concatenate(pieces) if len(pieces) > 1 else pieces[0]  # (k, size), may be a strided view
-            if offs.size > 1 and not bool((np.diff(offs) > 0).all()):
-                # one channel twice in a period: runs interleave, put the rows back in file order
-                order = np.argsort(offs, kind="stable")
-                rows, keys, log_t = rows[order], keys[order], log_t[order]
-            if ch.is_joint_state_cdr:
-                _match_joint_states(ch, rows, keys, log_t)
-            else:
-                for i in range(rows.shape[0]):
-                    ch.raw.append((int(keys[i]), int(log_t[i]), bytes(rows[i, MSG_HEADER:])))
+            # a periodic run's rows stay a strided view of the batch (no copy of its records): the
+            # long runs are matched each on its own, the short pieces (single records) together;
+            # their blocks need not be in file order (the readers order blocks by key)
+            ends = np.cumsum([pc.shape[0] for pc in pieces]).tolist()
+            parts = [(a, b) for a, b in zip([0, *ends[:-1]], ends) if b - a >= SEPARATE_ROWS]
+            small = [i for i, pc in enumerate(pieces) if pc.shape[0] < SEPARATE_ROWS]
+            for a, b in parts:
+                self._rows(ch, pieces[ends.index(b)], keys[a:b], log_t[a:b], offs[a:b])
+            if small:
+                at = np.concatenate([np.arange(ends[i] - pieces[i].shape[0], ends[i]) for i in small])
+                rows = np.concatenate([pieces[i] for i in small]) if len(small) > 1 else pieces[small[0]]
+                self._rows(ch, rows, keys[at], log_t[at], offs[at])
+
+    def _rows(
+        self,
+        ch: ChannelScan,
+        rows: U8,
+        keys: npt.NDArray[np.int64],
+        log_t: npt.NDArray[np.int64],
+        offs: npt.NDArray[np.int64],
+    ) -> None:
+        """Rows (k, record size) of one channel to its template blocks, or raw for the exact decoder."""
+        if offs.size > 1 and not bool((np.diff(offs) > 0).all()):
+            # one channel twice in a period: runs interleave, put the rows back in file order
+            order = np.argsort(offs, kind="stable")
+            rows, keys, log_t = rows[order], keys[order], log_t[order]
+        if ch.is_joint_state_cdr:
+            _match_joint_states(ch, rows, keys, log_t)
+        else:
+            for i in range(rows.shape[0]):
+                ch.raw.append((int(keys[i]), int(log_t[i]), bytes(rows[i, MSG_HEADER:])))
+
+
+def _starts_record(runs: list[Run], at: int) -> bool:
+    """Does one of the runs have a record starting at offset at?"""
+    return any(at == p or (step and p <= at < p + k * step and (at - p) % step == 0) for p, step, k, _, _ in runs)
 
 
 def _groups(arr: U8, start: int, group: int, heads: list[int], kmax: int) -> int:
