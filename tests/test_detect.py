@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from collide.detect import (
     AUTO_MIN_NM,
+    RELEASE_FRACTION,
     Thresholds,
     auto_thresholds,
     auto_thresholds_for,
@@ -247,3 +250,81 @@ def test_joints_above_the_contact_stay_unchanged_eq57():
 def test_isolation_without_a_baseline_falls_back_to_the_thresholds():
     t = np.arange(1000) * DT
     assert isolate_link(t, np.zeros((1000, 7)), 40, 200, 50.0) is None  # 3/K_O = 60 samples before it
+
+
+def _friction_log(n=4000, seed=3, sigma=0.1, amp=0.4, k_o=50.0):
+    """A collision-free residual as Coulomb friction leaves it: +-amp flipping with a 0.5 Hz
+    velocity's sign, smoothed by the observer (eq. 47, 1/K_O), plus noise sigma."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * DT
+    step = amp * np.sign(np.sin(2 * np.pi * 0.5 * t + 0.3))[:, None] * np.ones((1, 3))
+    a = k_o * DT  # the observer's first-order filter, exactly discretised enough at 1 kHz
+    slow = np.empty_like(step)
+    slow[0] = step[0]
+    for k in range(1, n):
+        slow[k] = slow[k - 1] + a * (step[k] - slow[k - 1])
+    return t, slow + rng.normal(0, sigma, (n, 3))
+
+
+def test_second_pass_is_the_free_max_plus_a_noise_margin():
+    """Friction's +-0.4 Nm offset: its MAD is ~0.4, so 7 x 1.4826 MAD is ~4.4 Nm; the second pass
+    takes the largest excursion about the middle of the range (0.4 + ~3.7 sigma of the 0.1 Nm
+    noise over 4000 samples) plus 3 sigma of the high-passed residual: ~0.4 + 7 x 0.1."""
+    t, mu = _friction_log()
+    first = auto_thresholds_for(mu, "Nm", 0.5)  # no clock: the robust first pass alone
+    th = auto_thresholds_for(mu, "Nm", 0.5, t_s=t, k_o=50.0)
+    assert np.all(first.values > 3.5)
+    assert np.all(th.values > 0.4 + 0.05 + 5 * 0.1) and np.all(th.values < 0.4 + 0.05 + 9 * 0.1)
+    assert np.all(np.abs(th.center) < 0.1)  # the middle of the +-0.4 swing, not one of its levels
+    assert detect_events(t, mu, th, k_o=50.0) == []  # still no false event on the free log
+
+
+def test_second_pass_detects_an_impact_sooner_than_the_robust_rule():
+    t, mu = _friction_log()
+    hit = (t >= 2.2) & (t < 2.25)
+    mu[hit, :] += 8.0 * np.sin(np.pi * (t[hit] - 2.2) / 0.05)[:, None] * (1.0 - np.exp(-50.0 * (t[hit] - 2.2)))[:, None]
+    th = auto_thresholds_for(mu, "Nm", 0.5, t_s=t, k_o=50.0)
+    (ev,) = detect_events(t, mu, th, k_o=50.0)
+    first = auto_thresholds_for(mu, "Nm", 0.5)
+    (late,) = detect_events(t, mu, replace(first, settle_s=th.settle_s), k_o=50.0)
+    assert ev.t_detect_s >= 2.2
+    assert late.t_detect_s > ev.t_detect_s + 0.005
+
+
+def test_second_pass_leaves_out_the_contacts_and_keeps_the_minimum_on_a_noise_free_log():
+    t = np.arange(5000) * DT
+    mu = np.zeros((5000, 2))
+    mu[:, 1] = 1e-13 * np.random.default_rng(4).standard_normal(5000)  # round-off only
+    mu[(t >= 1.0) & (t < 3.0), 0] = 5.0  # a push over 40 % of the log
+    th = auto_thresholds_for(mu, "Nm", 0.5, t_s=t, k_o=50.0)
+    assert th.values == pytest.approx([AUTO_MIN_NM, AUTO_MIN_NM], rel=1e-6)
+    (ev,) = detect_events(t, mu, th, k_o=50.0)
+    assert ev.t_detect_s == pytest.approx(1.0)
+
+
+def test_second_pass_never_raises_the_robust_level():
+    """A contact the first pass missed stays in the 'free' part: the level cannot exceed the first pass."""
+    rng = np.random.default_rng(5)
+    t = np.arange(3000) * DT
+    mu = rng.normal(0, 0.05, (3000, 1))
+    mu[(t >= 1.0) & (t < 1.3), 0] += 0.45  # under the first pass's 7 sigma + 0.05
+    first = auto_thresholds_for(mu, "Nm", 0.5)
+    th = auto_thresholds_for(mu, "Nm", 0.5, t_s=t, k_o=50.0)
+    assert np.all(th.values <= first.values + 1e-12)
+
+
+def test_an_event_ends_although_half_the_noise_model_level_lies_inside_the_free_band():
+    """The release level covers the free band (friction's swing): a push ends its event soon after it ends."""
+    t, mu = _friction_log(sigma=0.02)  # as on the Panda's distal joints: friction's swing >> the noise
+    push = (t >= 1.2) & (t < 1.5)
+    mu[push, :] += 10.0  # the first pass (4-8 Nm: MAD of a two-level offset) sees it, so it is left out
+    th = auto_thresholds_for(mu, "Nm", 0.5, t_s=t, k_o=50.0)
+    free = (t > 0.1) & ((t < 0.9) | (t > 1.6))
+    # half epsilon lies inside the band the collision-free residual covers (friction's swing + noise)
+    assert np.all(RELEASE_FRACTION * th.values < np.abs(mu[free] - th.center).max(axis=0))
+    (ev,) = detect_events(t, mu, th, k_o=50.0)
+    assert ev.t_detect_s == pytest.approx(1.2, abs=0.005)
+    assert ev.t_end_s is not None and ev.t_end_s < 1.5 + 5.0 / 50.0
+    # with half epsilon alone the event runs on until friction's next reversal (1.9 s) crosses the centre
+    (late,) = detect_events(t, mu, replace(th, release_band=None), k_o=50.0)
+    assert late.t_end_s is None or late.t_end_s > 1.8

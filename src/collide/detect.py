@@ -4,7 +4,9 @@ the Score type and its metrics are collide.scoring's).
 Thresholds are per residual column. They come from a TOML file (calibrated on collision-free
 motion, eq. 54: epsilon = mu_max + epsilon_safe; collide.thresholds_file reads and writes it),
 or, without one, from the log itself by a robust rule that the contacts cannot inflate (see
-auto_thresholds).
+auto_thresholds), refined for joint torques by a noise model of the log's contact-free part
+(noise_model_thresholds: eq. 54 on the log's contact-free part, epsilon_i = max|mu_i - c_i| there
++ 3 sigma_i + 0.05 Nm, sigma_i the high-passed residual's noise; never above the robust rule).
 
 Start-up. Every observer starts at r(0) = 0 (eq. 46) and reaches the residual's offset after a
 few 1/K_O; the first startup_s(k_o, dt) = max(5 / K_O, 5 samples) of a log are never tested,
@@ -14,8 +16,9 @@ restart_windows, is not tested either (Thresholds.untested_s).
 
 Events (detect_events). An event starts at the first sample where some |mu_i - c_i| > eps_i
 (t_detect_s: the first crossing, eq. 54). It ends only once every |mu_i - c_i| has stayed below
-the release level RELEASE_FRACTION * eps_i for HOLD_S (hysteresis), and events shorter than
-MIN_EVENT_S are dropped (a noise spike). Neither moves t_detect_s.
+the release level RELEASE_FRACTION * eps_i (at least the contact-free band of the second pass,
+Thresholds.release_band) for HOLD_S (hysteresis), and events shorter than MIN_EVENT_S are
+dropped (a noise spike). Neither moves t_detect_s.
 
 Isolation (eq. 58, isolate_link). i_c = max{i : joint i changed, or over its threshold during
 the event (a second contact)}, where "changed" compares the
@@ -51,6 +54,15 @@ AUTO_EFFORT_FRACTION = 0.02
 # The absolute minimum of the automatic rule's epsilon_safe for Nm residuals: a noise-free log
 # must not alarm on round-off (the per-joint spread, from the log, sits above it).
 AUTO_MIN_NM = 0.05
+# The automatic rule's second pass (noise_model_thresholds): the noise is what a moving average
+# over this many 1/K_O leaves; the first pass's events are left out from NOISE_PRE_EVENT_S before
+# their detection (the contact's rise) to max(NOISE_POST_TIME_CONSTANTS / K_O, LATE_TOLERANCE_S)
+# after their end (the observer's decay, eq. 48).
+NOISE_WINDOW_TIME_CONSTANTS = 5.0
+# eq. 54's epsilon_safe on the contact-free part: this many sigma of the high-passed residual (+ AUTO_MIN_NM)
+NOISE_MARGIN_SIGMAS = 3.0
+NOISE_PRE_EVENT_S = 0.3
+NOISE_POST_TIME_CONSTANTS = 5.0
 # The observer start-up left out of every log: max(STARTUP_TIME_CONSTANTS / k_O, STARTUP_MIN_SAMPLES).
 STARTUP_TIME_CONSTANTS = 5.0
 STARTUP_MIN_SAMPLES = 5
@@ -107,6 +119,10 @@ class Thresholds:
     # the collision (reflex) level, (m,) and per phase (P, m); None: COLLISION_FACTOR x the contact level
     collision_values: FloatArray | None = None
     phase_collision: FloatArray | None = None
+    # (m,) the band |mu_i - c_i| stayed in on the log's contact-free part (the automatic rule's
+    # second pass); an event's release level is never below it, or it would not end; None:
+    # release_fraction * epsilon alone
+    release_band: FloatArray | None = None
 
     def levels(self, phase: npt.NDArray[np.int64] | None) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(contact level, centre, collision level) at samples of the given phases, each (k, m) or (m,).
@@ -268,7 +284,8 @@ def auto_thresholds_for(
 
     per_joint_floor (the default): epsilon_safe_i = AUTO_MIN_NM for Nm residuals, so each
     joint's level is set by its own measured spread (AUTO_SIGMAS * 1.4826 * MAD_i) and a noise-free log
-    still does not alarm on round-off. Otherwise the former rule: epsilon_safe_i = max(floor,
+    still does not alarm on round-off; with t_s and k_o that level is then refined by the noise
+    model of the log's contact-free part (noise_model_thresholds). Otherwise the former rule: epsilon_safe_i = max(floor,
     AUTO_EFFORT_FRACTION * effort_limit_i), model errors growing with the torques a joint
     carries (the survey's VII-E uses 0.05 * tau_max). Other units (W, Nm/s) keep the monitor's
     floor either way. With t_s, the start-up is left out: settle_s, or with k_o at least
@@ -284,7 +301,157 @@ def auto_thresholds_for(
         floors = np.full(mu.shape[1], AUTO_MIN_NM)
     elif unit == "Nm" and effort_limit is not None and effort_limit.shape == floors.shape:
         floors = np.maximum(floors, AUTO_EFFORT_FRACTION * np.nan_to_num(effort_limit))
-    return auto_thresholds(mu, floor=floors, t_s=t_s, settle_s=settle_s, untested_s=untested, phases=phases)
+    robust = auto_thresholds(mu, floor=floors, t_s=t_s, settle_s=settle_s, untested_s=untested, phases=phases)
+    if unit == "Nm" and per_joint_floor and t_s is not None and k_o > 0 and t_s.shape[0] > 1:
+        return noise_model_thresholds(mu, t_s, robust, k_o, phases=phases)
+    return robust
+
+
+def noise_model_thresholds(
+    mu: FloatArray,
+    t_s: FloatArray,
+    robust: Thresholds,
+    k_o: float,
+    phases: npt.NDArray[np.int64] | None = None,
+    sigmas: float = NOISE_MARGIN_SIGMAS,
+    floor: float = AUTO_MIN_NM,
+) -> Thresholds:
+    """The automatic rule's second pass: eq. 54 on the log's own contact-free part, with a noise margin.
+
+    A model error (Coulomb friction flipping with the velocity's sign, a heavier hand) makes the
+    collision-free residual a slowly varying offset plus fast noise. Its MAD about the median is
+    then about the offset's amplitude, and the first pass (auto_thresholds: 7 x 1.4826 MAD) sets
+    epsilon at ~10x that amplitude, which delays every alarm. Here the contact-free part is the
+    tested samples outside the first pass's events (from NOISE_PRE_EVENT_S before the detection,
+    the contact's rise, to max(5 / K_O, LATE_TOLERANCE_S) after the end, its decay, eq. 48).
+    There, per column: mu_max_i, the half-width of the range of mu_i - c_i (the band is centred
+    on the middle of that range, not on the median, which sits in one of friction's two levels),
+    and the noise s_i = 1.4826 MAD of the high-passed residual mu_i - lp_i (lp: the moving
+    average over NOISE_WINDOW_TIME_CONSTANTS / K_O, so the drift stays out of s_i). Then
+        epsilon_i = min(first pass, mu_max_i + sigmas * s_i + floor)
+    eq. 54 with epsilon_safe = sigmas * s_i + floor for what the contact-free part did not show.
+    Never above the first pass, so a contact the first pass missed cannot raise it; a log with
+    fewer than MIN_PHASE_SAMPLES contact-free samples keeps the first pass. The release level of
+    the hysteresis is kept above mu_max_i + floor (Thresholds.release_band).
+
+    mu: (N, m); t_s: (N,) seconds; robust: the first pass (its centres, start-up and restart
+    windows are kept); phases: as in detect_events.
+    """
+    n, m = mu.shape
+    dt = float(t_s[1] - t_s[0])
+    if not dt > 0:
+        return robust
+    events = detect_events(t_s, mu, robust, isolates=False, k_o=k_o, phases=phases)
+    windows = _EventWindows.of(t_s, events, k_o)
+    half = max(1, int(round(NOISE_WINDOW_TIME_CONSTANTS / (k_o * dt) / 2)))
+
+    def free_rows(a: int, b: int) -> npt.NDArray[np.bool_]:
+        """(b - a,) the contact-free tested samples among a..b-1."""
+        tb = t_s[a:b]
+        out: npt.NDArray[np.bool_] = ~robust.untested(tb) & ~windows.inside(tb)
+        return out
+
+    def high_passed(j: int, a: int, b: int) -> tuple[FloatArray, FloatArray]:
+        """(lp - c, mu - lp) of column j on rows a..b-1: the centred moving average over 2 half + 1 samples."""
+        lo_r, hi_r = max(0, a - half), min(n, b + half)
+        v = np.nan_to_num(np.asarray(mu[lo_r:hi_r, j], dtype=np.float64))
+        csum = np.concatenate(([0.0], np.cumsum(v)))
+        rows = np.arange(a, b)
+        first, last = np.maximum(rows - half, 0) - lo_r, np.minimum(rows + half, n - 1) - lo_r
+        lp = (csum[last + 1] - csum[first]) / (last - first + 1)
+        _, center, _ = robust.levels(phases[a:b] if phases is not None else None)
+        c = center[..., j] if center.ndim == 2 else np.full(b - a, center[j])
+        return lp - c, v[a - lo_r : b - lo_r] - lp
+
+    values = robust.values.copy()
+    n_free = sum(int(np.count_nonzero(free_rows(a, b))) for a, b in spill.blocks(n))
+    if n_free < MIN_PHASE_SAMPLES:
+        return robust
+    above, below, noise = np.full(m, -np.inf), np.full(m, -np.inf), np.zeros(m)
+    for j in range(m):
+        for a, b in spill.blocks(n):
+            keep = free_rows(a, b)
+            if keep.any():
+                slow, quick = high_passed(j, a, b)
+                off = (slow + quick)[keep]  # mu_i - c_i
+                above[j] = max(above[j], float(np.nanmax(off)))
+                below[j] = max(below[j], float(np.nanmax(-off)))
+
+        def fast(a: int, b: int, j: int = j) -> FloatArray:
+            _, f = high_passed(j, a, b)
+            return np.where(free_rows(a, b), f, np.nan)
+
+        med = spill.nanmedian(fast, n)
+
+        def dev(a: int, b: int, fast: Callable[[int, int], FloatArray] = fast, med: float = med) -> FloatArray:
+            out: FloatArray = np.abs(fast(a, b) - med)
+            return out
+
+        noise[j] = 1.4826 * spill.nanmedian(dev, n)
+    # the band centred on the middle of the free residual's range: every contact-free mu_i - c_i
+    # lies in [-below_i, above_i], so |mu_i - (c_i + shift_i)| <= (above_i + below_i) / 2 = mu_max_i
+    # (a median sits in one of friction's two levels, and the band would have to reach across both)
+    mu_max = (above + below) / 2
+    level = mu_max + sigmas * noise + floor
+    lower = np.isfinite(level) & (level < values)
+    shift = np.where(lower, (above - below) / 2, 0.0)
+    values = np.where(lower, level, values)
+    # the collision-free residual stays within mu_max: a release level of half epsilon would sit
+    # inside that band (friction's swing), and an event would never end
+    band = np.where(lower, mu_max + floor, 0.0)
+    center = robust.center + shift if robust.center is not None else shift
+    phase_center = None if robust.phase_center is None else robust.phase_center + shift
+    phase_values = None if robust.phase_values is None else np.minimum(robust.phase_values, values)
+    source = (
+        f"auto: |mu - c| > max|mu - c| + {sigmas:g}*1.4826*MAD(high-passed) + {floor:g} on the contact-free part, "
+        f"at most {robust.source.removeprefix('auto: ')}"
+    )
+    return replace(
+        robust,
+        values=values,
+        center=center,
+        phase_values=phase_values,
+        phase_center=phase_center,
+        source=source,
+        release_band=band,
+    )
+
+
+@dataclass(frozen=True)
+class _EventWindows:
+    """Each event's span with its contact's rise and decay: [t_detect - NOISE_PRE_EVENT_S, t_end + tail]."""
+
+    lo: FloatArray  # (E,) seconds, in time order
+    reach: FloatArray  # (E,) the latest window end among the first k + 1
+
+    @staticmethod
+    def of(t_s: FloatArray, events: Sequence[Event], k_o: float) -> _EventWindows:
+        tail = max(NOISE_POST_TIME_CONSTANTS / k_o, LATE_TOLERANCE_S) if k_o > 0 else LATE_TOLERANCE_S
+        lo = np.array([t_s[e.i_detect] - NOISE_PRE_EVENT_S for e in events], dtype=np.float64)
+        hi = np.array([(t_s[e.i_end] if e.t_end_s is not None else t_s[-1]) + tail for e in events], dtype=np.float64)
+        return _EventWindows(lo, np.maximum.accumulate(hi) if hi.size else hi)
+
+    def inside(self, t: FloatArray) -> npt.NDArray[np.bool_]:
+        """(k,) True at the times t inside some window."""
+        if not self.lo.size:
+            return np.zeros(t.shape, dtype=bool)
+        k = np.searchsorted(self.lo, t, side="right") - 1
+        out: npt.NDArray[np.bool_] = (k >= 0) & (t <= self.reach[np.maximum(k, 0)])
+        return out
+
+
+def event_free_mask(
+    t_s: FloatArray, events: Sequence[Event], thresholds: Thresholds, k_o: float
+) -> npt.NDArray[np.bool_]:
+    """(N,) True at the tested samples outside every event and its contact's rise and decay.
+
+    The windows are noise_model_thresholds': NOISE_PRE_EVENT_S before each detection to
+    max(NOISE_POST_TIME_CONSTANTS / K_O, LATE_TOLERANCE_S) after its end; the start-up and the
+    restart windows (Thresholds.untested) are not free either. The samples a model-error fit
+    may use (isolate.estimate_event's friction baseline).
+    """
+    windows = _EventWindows.of(t_s, events, k_o)
+    return spill.fill((t_s.shape[0],), lambda a, b: ~windows.inside(t_s[a:b]) & ~thresholds.untested(t_s[a:b]), bool)
 
 
 def with_startup(
@@ -349,7 +516,10 @@ def detect_events(
         eps, offset, coll = thresholds.levels(phases[a:b] if phases is not None else None)
         dev = np.abs(np.nan_to_num(mu[a:b]) - offset)
         o: npt.NDArray[np.bool_] = dev > eps
-        r: npt.NDArray[np.bool_] = np.asarray((dev > release_fraction * eps).any(axis=1) | o.any(axis=1))
+        release = release_fraction * eps
+        if thresholds.release_band is not None:
+            release = np.maximum(release, np.minimum(thresholds.release_band, eps))
+        r: npt.NDArray[np.bool_] = np.asarray((dev > release).any(axis=1) | o.any(axis=1))
         c: npt.NDArray[np.bool_] = np.asarray((dev > coll).any(axis=1))
         if thresholds.settle_s > 0 or thresholds.untested_s:
             startup = thresholds.untested(t_s[a:b])  # the observer's start-ups (eq. 46) are not tested
