@@ -6,7 +6,7 @@ motion, eq. 54: epsilon = mu_max + epsilon_safe; collide.thresholds_file reads a
 or, without one, from the log itself by a robust rule that the contacts cannot inflate (see
 auto_thresholds), refined for joint torques by a noise model of the log's contact-free part
 (noise_model_thresholds: eq. 54 on the log's contact-free part, epsilon_i = max|mu_i - c_i| there
-+ 3 sigma_i + 0.05 Nm, sigma_i the high-passed residual's noise; never above the robust rule).
++ 3 sigma_i + 0.05 Nm, sigma_i the residual's fast noise; never above the robust rule).
 
 Start-up. Every observer starts at r(0) = 0 (eq. 46) and reaches the residual's offset after a
 few 1/K_O; the first startup_s(k_o, dt) = max(5 / K_O, 5 samples) of a log are never tested,
@@ -54,12 +54,12 @@ AUTO_EFFORT_FRACTION = 0.02
 # The absolute minimum of the automatic rule's epsilon_safe for Nm residuals: a noise-free log
 # must not alarm on round-off (the per-joint spread, from the log, sits above it).
 AUTO_MIN_NM = 0.05
-# The automatic rule's second pass (noise_model_thresholds): the noise is what a moving average
-# over this many 1/K_O leaves; the first pass's events are left out from NOISE_PRE_EVENT_S before
+# The automatic rule's second pass (noise_model_thresholds): the noise is measured on differences
+# over this many 1/K_O; the first pass's events are left out from NOISE_PRE_EVENT_S before
 # their detection (the contact's rise) to max(NOISE_POST_TIME_CONSTANTS / K_O, LATE_TOLERANCE_S)
 # after their end (the observer's decay, eq. 48).
 NOISE_WINDOW_TIME_CONSTANTS = 5.0
-# eq. 54's epsilon_safe on the contact-free part: this many sigma of the high-passed residual (+ AUTO_MIN_NM)
+# eq. 54's epsilon_safe on the contact-free part: this many sigma of the residual's noise (+ AUTO_MIN_NM)
 NOISE_MARGIN_SIGMAS = 3.0
 NOISE_PRE_EVENT_S = 0.3
 NOISE_POST_TIME_CONSTANTS = 5.0
@@ -326,8 +326,8 @@ def noise_model_thresholds(
     the contact's rise, to max(5 / K_O, LATE_TOLERANCE_S) after the end, its decay, eq. 48).
     There, per column: mu_max_i, the half-width of the range of mu_i - c_i (the band is centred
     on the middle of that range, not on the median, which sits in one of friction's two levels),
-    and the noise s_i = 1.4826 MAD of the high-passed residual mu_i - lp_i (lp: the moving
-    average over NOISE_WINDOW_TIME_CONSTANTS / K_O, so the drift stays out of s_i). Then
+    and the noise s_i = 1.4826 MAD / sqrt(2) of mu_i(t) - mu_i(t - L), L =
+    NOISE_WINDOW_TIME_CONSTANTS / K_O (the noise decorrelates over L, the drift stays out). Then
         epsilon_i = min(first pass, mu_max_i + sigmas * s_i + floor)
     eq. 54 with epsilon_safe = sigmas * s_i + floor for what the contact-free part did not show.
     Never above the first pass, so a contact the first pass missed cannot raise it; a log with
@@ -343,7 +343,7 @@ def noise_model_thresholds(
         return robust
     events = detect_events(t_s, mu, robust, isolates=False, k_o=k_o, phases=phases)
     windows = _EventWindows.of(t_s, events, k_o)
-    half = max(1, int(round(NOISE_WINDOW_TIME_CONSTANTS / (k_o * dt) / 2)))
+    lag = max(1, int(round(NOISE_WINDOW_TIME_CONSTANTS / (k_o * dt))))
 
     def free_rows(a: int, b: int) -> npt.NDArray[np.bool_]:
         """(b - a,) the contact-free tested samples among a..b-1."""
@@ -351,17 +351,26 @@ def noise_model_thresholds(
         out: npt.NDArray[np.bool_] = ~robust.untested(tb) & ~windows.inside(tb)
         return out
 
-    def high_passed(j: int, a: int, b: int) -> tuple[FloatArray, FloatArray]:
-        """(lp - c, mu - lp) of column j on rows a..b-1: the centred moving average over 2 half + 1 samples."""
-        lo_r, hi_r = max(0, a - half), min(n, b + half)
-        v = np.nan_to_num(np.asarray(mu[lo_r:hi_r, j], dtype=np.float64))
-        csum = np.concatenate(([0.0], np.cumsum(v)))
-        rows = np.arange(a, b)
-        first, last = np.maximum(rows - half, 0) - lo_r, np.minimum(rows + half, n - 1) - lo_r
-        lp = (csum[last + 1] - csum[first]) / (last - first + 1)
+    def offset(j: int, a: int, b: int) -> FloatArray:
+        """mu_j - c_j on rows a..b-1."""
         _, center, _ = robust.levels(phases[a:b] if phases is not None else None)
-        c = center[..., j] if center.ndim == 2 else np.full(b - a, center[j])
-        return lp - c, v[a - lo_r : b - lo_r] - lp
+        c = center[..., j] if center.ndim == 2 else center[j]
+        out: FloatArray = np.asarray(mu[a:b, j], dtype=np.float64) - c
+        return out
+
+    def step(j: int, a: int, b: int) -> FloatArray:
+        """mu_j(t) - mu_j(t - lag) on rows a..b-1 where both samples are contact-free, else NaN.
+
+        Over lag = NOISE_WINDOW_TIME_CONSTANTS / K_O the observer's noise (correlated over 1/K_O,
+        eq. 47) decorrelates while the drift barely moves: its spread is sqrt(2) sigma.
+        """
+        out = np.full(b - a, np.nan)
+        lo = max(a, lag)
+        if lo < b:
+            both = free_rows(lo, b) & free_rows(lo - lag, b - lag)
+            d = np.asarray(mu[lo:b, j], dtype=np.float64) - np.asarray(mu[lo - lag : b - lag, j], dtype=np.float64)
+            out[lo - a :] = np.where(both, d, np.nan)
+        return out
 
     values = robust.values.copy()
     n_free = sum(int(np.count_nonzero(free_rows(a, b))) for a, b in spill.blocks(n))
@@ -372,14 +381,12 @@ def noise_model_thresholds(
         for a, b in spill.blocks(n):
             keep = free_rows(a, b)
             if keep.any():
-                slow, quick = high_passed(j, a, b)
-                off = (slow + quick)[keep]  # mu_i - c_i
+                off = offset(j, a, b)[keep]
                 above[j] = max(above[j], float(np.nanmax(off)))
                 below[j] = max(below[j], float(np.nanmax(-off)))
 
         def fast(a: int, b: int, j: int = j) -> FloatArray:
-            _, f = high_passed(j, a, b)
-            return np.where(free_rows(a, b), f, np.nan)
+            return step(j, a, b)
 
         med = spill.nanmedian(fast, n)
 
@@ -387,7 +394,7 @@ def noise_model_thresholds(
             out: FloatArray = np.abs(fast(a, b) - med)
             return out
 
-        noise[j] = 1.4826 * spill.nanmedian(dev, n)
+        noise[j] = 1.4826 * spill.nanmedian(dev, n) / math.sqrt(2.0)
     # the band centred on the middle of the free residual's range: every contact-free mu_i - c_i
     # lies in [-below_i, above_i], so |mu_i - (c_i + shift_i)| <= (above_i + below_i) / 2 = mu_max_i
     # (a median sits in one of friction's two levels, and the band would have to reach across both)
@@ -403,7 +410,7 @@ def noise_model_thresholds(
     phase_center = None if robust.phase_center is None else robust.phase_center + shift
     phase_values = None if robust.phase_values is None else np.minimum(robust.phase_values, values)
     source = (
-        f"auto: |mu - c| > max|mu - c| + {sigmas:g}*1.4826*MAD(high-passed) + {floor:g} on the contact-free part, "
+        f"auto: |mu - c| > max|mu - c| + {sigmas:g} sigma + {floor:g} on the contact-free part, "
         f"at most {robust.source.removeprefix('auto: ')}"
     )
     return replace(
