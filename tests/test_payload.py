@@ -16,6 +16,7 @@ import pinocchio as pin
 import pytest
 from typer.testing import CliRunner
 
+import collide.payload as payload_module
 from collide.analysis import model_error_compensated, run_monitors
 from collide.cli import app
 from collide.cli.options import build_settings
@@ -23,7 +24,8 @@ from collide.errors import ConfigError
 from collide.model_error import Payload, StaticOffset, body_parameters, gravity_regressor, physical_problems
 from collide.monitors import MonitorSettings
 from collide.monitors.momentum import momentum_residual
-from collide.payload import _Log, identify_model_error, identify_payload, payload_columns
+from collide.payload import _Log, _logs, identify_model_error, identify_payload, identify_static_offset, payload_columns
+from collide.signals import Recording
 from collide.sim.dynamics import end_effector_inertia
 from collide.simulate import Effects, Scenario, Trajectory, simulate, write_log
 from collide.thresholds_file import ThresholdsFile
@@ -210,3 +212,68 @@ def test_calibrate_writes_them_and_analyze_says_so(heavy_runs, tmp_path):
     a = runner.invoke(app, ["analyze", str(paths[0]), "--thresholds", str(out)])
     assert a.exit_code == 0, a.output
     assert "payload: +0.3" in a.output and "from thresholds file" in a.output
+
+
+def _heavy_exact_log(panda, seconds: float, rate_hz: float) -> Recording:
+    """A rigid log with tau_m = M ddq + C dq + g of the hand 50 % heavier exactly (eq. 1), no contact."""
+    t = np.arange(int(seconds * rate_hz) + 1) / rate_hz
+    w = 2 * np.pi * np.array([0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6])
+    q0 = np.array([0.0, -0.35, 0.0, -2.2, 0.0, 1.9, 0.785])
+    q = q0 + 0.4 * np.sin(w * t[:, None])
+    dq = 0.4 * w * np.cos(w * t[:, None])
+    ddq = -0.4 * w**2 * np.sin(w * t[:, None])
+    model = panda.model.copy()
+    extra = (FACTOR - 1.0) * np.asarray(end_effector_inertia(panda).toDynamicParameters())
+    model.inertias[7] = pin.Inertia.FromDynamicParameters(body_parameters(panda) + extra)
+    tau = replace(panda, model=model, _pool=None, _pool_free=None).inverse_dynamics(q, dq, ddq)
+    return Recording(t_ns=(t * 1e9).round().astype(np.int64), signals={"q": q, "dq": dq, "tau_m": tau},
+                     joint_names=panda.joint_names)  # fmt: skip
+
+
+def test_the_fits_in_windows_are_the_whole_log_fits(panda, monkeypatch):
+    """A 12 s log in 4 s windows (each computed over 3.4 s more on either side): payload, scores and offset
+    equal the whole-array fit to 1e-9."""
+    rec = _heavy_exact_log(panda, 12.0, rate_hz=250.0)
+    settings = MonitorSettings()
+    whole = identify_payload([rec], panda, settings)
+    assert whole.payload is not None
+    whole_offset = identify_static_offset([rec], panda, replace(settings, payload=whole.payload))
+    monkeypatch.setattr(payload_module, "CHUNK_S", 4.0)
+    windows = payload_module._windows(rec.n_samples, rec.dt_s, np.full(7, settings.k_o))
+    assert len(windows) == 4 and windows[1] == (155, 1000, 2000, 2845)  # 3001 rows; a window inside the log
+    windowed = identify_payload([rec], panda, settings)
+    assert windowed.payload is not None and windowed.payload.level == whole.payload.level
+    np.testing.assert_allclose(windowed.payload.parameters, whole.payload.parameters, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose([lv.score for lv in windowed.levels], [lv.score for lv in whole.levels], rtol=1e-9)
+    np.testing.assert_allclose(windowed.rms_after, whole.rms_after, rtol=1e-9, atol=1e-12)
+    offset = identify_static_offset([rec], panda, replace(settings, payload=windowed.payload))
+    assert (offset.offset is None) == (whole_offset.offset is None)
+    np.testing.assert_allclose([lv.score for lv in offset.levels], [lv.score for lv in whole_offset.levels], rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_the_payload_regressors_of_a_long_log_are_computed_window_by_window(panda, monkeypatch):
+    """The (N, n, 10) columns of a log are never all in memory: in 10 s windows, the peak numpy
+    allocation of the fit rows (every 20th row kept) is the same on a 60 s log as on a 30 s one,
+    and the rows are the whole log's."""
+    import tracemalloc
+
+    settings = MonitorSettings()
+    gains = np.full(7, settings.k_o)
+
+    def rows_and_peak(seconds: float) -> tuple[np.ndarray, int]:
+        logs = _logs([_heavy_exact_log(panda, seconds, rate_hz=250.0)], panda, settings, "payload")
+        logs = [replace(d, keep=d.keep & (np.arange(d.keep.size) % 20 == 0)) for d in logs]
+        tracemalloc.start()
+        rows = payload_module._rows(logs, lambda d: payload_columns(panda, d, settings), gains)
+        size = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        return rows, size
+
+    whole, whole_peak = rows_and_peak(30.0)  # one window (CHUNK_S = 60 s)
+    monkeypatch.setattr(payload_module, "CHUNK_S", 10.0)
+    rows, short_peak = rows_and_peak(30.0)
+    _, long_peak = rows_and_peak(60.0)
+    np.testing.assert_allclose(rows, whole, rtol=0, atol=1e-9 * np.abs(whole).max())
+    # measured: 9.5 and 9.7 MB; 16.8 MB as one window (a window is 16.8 s of rows of the 30 s)
+    assert long_peak < 1.15 * short_peak and short_peak < 0.75 * whole_peak, (whole_peak, short_peak, long_peak)

@@ -73,6 +73,14 @@ MIN_INDEPENDENT = 1e-4  # mass and centre columns must keep this share of their 
 # inertial columns alike: errors in variables) drops out. Samples within 1 / (2 f) of a contact, a
 # gap (detect.contact_free_mask) or a log end are left out (the filter smears them).
 LOWPASS_HZ = 2.0
+# A log is run through the observers and the low-pass in windows (_rows): CHUNK_S of its rows each,
+# computed over MARGIN_DECAYS decay times more on either side, where a window's own start (the
+# observer at r = 0: the difference decays as exp(-k_O t), eq. 48) and its edges in the zero-phase
+# low-pass (the Butterworth's poles decay as exp(-2 pi f t / sqrt 2)) have faded to e^-30 ~ 1e-13:
+# the rows are the whole log's to round-off, and memory holds one window's (n, 10) regressors, not
+# the whole log's. A log up to CHUNK_S long is one window: the whole-array computation itself.
+CHUNK_S = 60.0
+MARGIN_DECAYS = 30.0
 NUISANCE_VELOCITY = VELOCITY_GRID[2]  # rad/s, the friction nuisance's tanh smoothing
 _MASS_COM = (0, 1, 2, 3)
 
@@ -279,9 +287,35 @@ def _lowpass(x: FloatArray, dt: float) -> FloatArray:
     return out
 
 
-def _rows(logs: Sequence[_Log], make: Callable[[_Log], FloatArray]) -> FloatArray:
-    """make(log) low-passed (LOWPASS_HZ) over the whole log, at the kept rows, stacked over the logs."""
-    return np.concatenate([_lowpass(make(d), d.dt)[d.keep] for d in logs])
+def _windows(n: int, dt: float, gains: FloatArray) -> list[tuple[int, int, int, int]]:
+    """(lo, a, b, hi) per window of a log of n rows: rows a..b-1 are kept from the rows lo..hi-1 it
+    is computed over (CHUNK_S, MARGIN_DECAYS); one window (0, 0, n, n) for a log up to CHUNK_S."""
+    core = max(1, int(round(CHUNK_S / dt)))
+    if n <= core:
+        return [(0, 0, n, n)]
+    decay = min(float(np.min(gains)), 2.0 * math.pi * LOWPASS_HZ / math.sqrt(2.0))  # slowest [1/s]
+    m = int(math.ceil(MARGIN_DECAYS / (decay * dt)))
+    return [(max(0, a - m), a, min(n, a + core), min(n, a + core + m)) for a in range(0, n, core)]
+
+
+def _rows(logs: Sequence[_Log], make: Callable[[_Log], FloatArray], gains: FloatArray) -> FloatArray:
+    """make(log) low-passed (LOWPASS_HZ) over the whole log, at the kept rows, stacked over the logs.
+
+    Window by window (_windows), so that a long log's (N, n, ...) columns are never all in memory;
+    gains: the observer gains (joint_gains), which set how long a window's start takes to fade.
+    """
+    parts = []
+    for d in logs:
+        for lo, a, b, hi in _windows(d.keep.size, d.dt, gains):
+            if not d.keep[a:b].any():
+                continue
+            w = (
+                d
+                if (lo, hi) == (0, d.keep.size)
+                else _Log(d.name, d.q[lo:hi], d.dq[lo:hi], d.tau[lo:hi], d.dt, d.keep[lo:hi])
+            )
+            parts.append(_lowpass(make(w), d.dt)[a - lo : b - lo][d.keep[a:b]])
+    return np.concatenate(parts)
 
 
 def _variance_inflation(settings: MonitorSettings, dt: float) -> float:
@@ -304,14 +338,14 @@ def identify_payload(recordings: Sequence[Recording], robot: RobotModel, setting
     raw = replace(settings, variant="raw", reference_runs=(), friction=None, payload=None, static_offset=None)
     logs = _logs(recordings, robot, raw, "payload")
     gains = joint_gains(raw, robot.n)
-    y = -_rows(logs, lambda d: _residual(robot, d, raw))
-    shared = _rows(logs, lambda d: payload_columns(robot, d, raw))
+    y = -_rows(logs, lambda d: _residual(robot, d, raw), gains)
+    shared = _rows(logs, lambda d: payload_columns(robot, d, raw), gains)
 
     def nuisance(d: _Log) -> FloatArray:
         phi = np.concatenate([friction_regressors(d.dq, NUISANCE_VELOCITY), np.ones((*d.q.shape, 1))], axis=2)
         return observed_regressors(phi, d.dt, gains)
 
-    joint = _rows(logs, nuisance)
+    joint = _rows(logs, nuisance, gains)
     problem = _Problem(y, shared, joint, np.concatenate(_folds(logs)))
     levels = (("none", ()), ("mass+com", _MASS_COM), ("inertia", tuple(range(10))))
     pick, table = _choose(problem, levels)
@@ -403,7 +437,7 @@ def identify_static_offset(
     logs = _logs(recordings, robot, settings, "static offset")
     gains = joint_gains(settings, robot.n)
     n = robot.n
-    y = -_rows(logs, lambda d: _residual(robot, d, settings))
+    y = -_rows(logs, lambda d: _residual(robot, d, settings), gains)
 
     def constant_and_nuisance(d: _Log) -> FloatArray:
         phi = np.ones((*d.q.shape, 1))
@@ -411,15 +445,15 @@ def identify_static_offset(
             phi = np.concatenate([phi, friction_regressors(d.dq, NUISANCE_VELOCITY)], axis=2)
         return observed_regressors(phi, d.dt, gains)
 
-    ones = _rows(logs, constant_and_nuisance)  # the constant first, then the nuisance
+    ones = _rows(logs, constant_and_nuisance, gains)  # the constant first, then the nuisance
     nuisance = ones[:, :, 1:]
 
     def body_columns(body: int) -> Callable[[_Log], FloatArray]:
         cols = list(range(4 * body, 4 * body + 4))
         return lambda d: observed_regressors(gravity_regressor(robot, d.q, cols), d.dt, gains)
 
-    # body by body: (N, n, 4 n) of a long log would not fit in memory
-    grav = np.concatenate([_rows(logs, body_columns(b)) for b in range(n)], axis=2)
+    # body by body: a window's (n, 4 n) would be n times its (n, 4)
+    grav = np.concatenate([_rows(logs, body_columns(b), gains) for b in range(n)], axis=2)
     empty = np.zeros((*y.shape, 0))
     folds = np.concatenate(_folds(logs))
     # levels as shared-column sets over [gravity]; the constant is per joint (none: no joint columns)
