@@ -40,7 +40,10 @@ from bench_heldout import DATA, HELDOUT_EFFECTS, scenario
 
 
 def _false_reflexes(run: Run, events: list) -> int:  # type: ignore[type-arg]
-    windows = [(c.t_start_s - ONSET_TOLERANCE_S, c.t_end_s + LATE_TOLERANCE_S) for c in (run.truth.contacts if run.truth else ())]
+    windows = [
+        (c.t_start_s - ONSET_TOLERANCE_S, c.t_end_s + LATE_TOLERANCE_S)
+        for c in (run.truth.contacts if run.truth else ())
+    ]
     return sum(
         1 for ev in events if ev.level == "collision" and not any(lo <= ev.t_detect_s <= hi for lo, hi in windows)
     )
