@@ -438,6 +438,37 @@ def test_pre_event_baseline_removes_a_model_offset(robot: RobotModel) -> None:
     assert early.baseline_nm is None and any("baseline" in n for n in early.settled.notes)
 
 
+def test_friction_baseline_follows_the_friction_a_push_flips(robot: RobotModel) -> None:
+    """Coulomb friction flips with each joint's velocity during a push: a constant pre-event baseline
+    leaves that flip in mu and moves the point; the friction model fitted on the contact-free samples
+    around the event (eq. 1's tau_F through the observer's filter, eq. 47) removes it."""
+    link = 7
+    q0, p_w, f_w = _ideal_cases(robot, link, 1, seed=41)[0]
+    dt, k_o = 0.001, 50.0
+    t = np.arange(3000) * dt
+    profile = np.clip((t - 1.3) / 0.05, 0, 1) * np.clip((1.75 - t) / 0.05, 0, 1)
+    tau = np.outer(profile, _point_jacobian(robot, q0, link, p_w).T @ f_w)
+    # every joint reverses about every 0.6 s, so the push (1.3-1.75 s) sees some flip
+    dq = 0.3 * np.sin(2 * np.pi * 0.8 * t[:, None] + np.linspace(0.0, 3.0, 7))
+    friction = 0.5 * np.tanh(dq / 0.02)  # tau_F of eq. 1 (the simulator's smoothing velocity)
+    offset = np.array([0.8, -1.2, 0.5, 0.9, -0.3, 0.4, 0.1])
+    mu = _filtered(tau - friction, k_o, dt) + offset  # the residual sees -tau_F as external torque
+    q = np.tile(q0, (t.size, 1))
+    free = np.ones(t.size, dtype=bool)
+    free[1150:1900] = False  # the event with its rise and decay
+    i_detect, i_end = 1305, 1800
+    fit = estimate_event(robot, q, mu, t, i_detect, i_end, link, k_o, baseline="friction", dq=dq, free=free)
+    pre = estimate_event(robot, q, mu, t, i_detect, i_end, link, k_o)
+    assert np.linalg.norm(fit.settled.contact_point_world_m - p_w) < 1e-3
+    assert pre.settled.contact_point_world_m is None or np.linalg.norm(pre.settled.contact_point_world_m - p_w) > 5e-3
+    w = slice(fit.window[0], fit.window[1] + 1)
+    np.testing.assert_allclose(fit.baseline_nm, offset + _filtered(-friction, k_o, dt)[w].mean(axis=0), atol=0.02)
+    # without the velocity: the pre-event baseline, said in the notes
+    blind = estimate_event(robot, q, mu, t, i_detect, i_end, link, k_o, baseline="friction")
+    np.testing.assert_allclose(blind.baseline_nm, pre.baseline_nm)
+    assert any("no link velocity" in n for n in blind.settled.notes)
+
+
 def test_without_collision_meshes_the_force_remains(robot: RobotModel) -> None:
     bare = RobotModel(
         name="panda-bare",

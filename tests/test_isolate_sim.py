@@ -96,3 +96,33 @@ def test_proximal_link_is_reported_unobservable(robot: RobotModel) -> None:
     s = estimate_event(robot, rec["q"], mu, rec.t_s, e.i_detect, e.i_end, 4, K_O).settled
     assert s.jacobian_rank == 4 and s.unobservable is not None
     assert s.contact_point_world_m is None and s.force_world_n is None and s.confidence == 0.0
+
+
+def test_analyze_locates_a_push_whose_friction_flip_a_constant_baseline_misses(robot: RobotModel) -> None:
+    """The issue's realistic mix (noise, 12 bit, 300 Hz, 1 ms, 20-bit encoders, 0.5 Nm Coulomb
+    friction, hand +10 %), all joints moving, a 40 N push on link 6: the push stops joints whose
+    friction then flips. analyze's friction baseline keeps the point within 5 mm; the constant
+    pre-event baseline on the same event misses by cm."""
+    from collide.analysis import run_analysis
+    from collide.simulate import Trajectory
+
+    effects = Effects(
+        encoder_increments=2**20, gear_ratio=1.0, torque_noise_nm=0.3, torque_bits=12, filter_hz=300.0,
+        delay_s=1e-3, link_friction_nm=0.5, ee_mass_factor=1.1,
+    )  # fmt: skip
+    sc = Scenario(
+        duration_s=3.0,
+        trajectory=Trajectory(kind="sine", amplitude=(0.3,) * 7, frequency_hz=(0.3, 0.25, 0.35, 0.3, 0.4, 0.35, 0.3)),
+        contacts=(ContactSpec(link=6, peak_force_n=40.0, t_start_s=1.3, duration_s=0.4),),
+        effects=effects,
+    )
+    rec = simulate(sc, seed=1, robot=robot).recording
+    rep = run_analysis(rec, robot, ["momentum"], MonitorSettings(k_o=K_O)).monitors[0]
+    assert rep.score is not None and rep.score.false == 0
+    (found,) = [e for e in rep.events if e.event.link_index == 6]
+    gt = np.asarray(rec.ground_truth.contacts[0].point_link_m)
+    assert found.contact is not None and found.contact.settled.contact_point_link_m is not None
+    assert np.linalg.norm(found.contact.settled.contact_point_link_m - gt) < 0.005
+    e = found.event
+    pre = estimate_event(robot, rec["q"], rep.result.residual, rec.t_s, e.i_detect, e.i_end, 6, K_O).settled
+    assert pre.contact_point_link_m is None or np.linalg.norm(pre.contact_point_link_m - gt) > 0.02

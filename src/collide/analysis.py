@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from collide.detect import Event, Thresholds, detect_events, score_events
+from collide.detect import Event, Thresholds, detect_events, event_free_mask, score_events
 from collide.errors import MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.monitors.base import CHUNK_SAMPLES, WindowRunner, can_stream, run_monitor
@@ -233,10 +233,12 @@ def run_analysis(
             # contact point and force of each isolated event (Sections IV-B, IV-C)
             from collide.isolate import estimate_event
 
-            q, _, _ = link_state(rec, settings)
+            q, dq, _ = link_state(rec, settings)
+            # the friction that a contact's push flips is fitted on the samples outside every event
+            free = event_free_mask(t_s, events, thresholds, k_o)
             contacts = [
                 estimate_event(robot, q, mu, t_s, ev.i_detect, ev.i_end, ev.link_index, k_o,
-                               tcp_frame=tcp_frame, settings=isolation)
+                               tcp_frame=tcp_frame, settings=isolation, baseline="friction", dq=dq, free=free)
                 if ev.link_index > 0 else None
                 for ev in events
             ]  # fmt: skip

@@ -61,7 +61,7 @@ AUTO_MIN_NM = 0.05
 NOISE_WINDOW_TIME_CONSTANTS = 5.0
 # eq. 54's epsilon_safe on the contact-free part: this many sigma of the residual's noise (+ AUTO_MIN_NM)
 NOISE_MARGIN_SIGMAS = 3.0
-NOISE_PRE_EVENT_S = 0.3
+NOISE_PRE_EVENT_S = 0.1
 NOISE_POST_TIME_CONSTANTS = 5.0
 # The observer start-up left out of every log: max(STARTUP_TIME_CONSTANTS / k_O, STARTUP_MIN_SAMPLES).
 STARTUP_TIME_CONSTANTS = 5.0

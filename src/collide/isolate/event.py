@@ -15,6 +15,18 @@ wrench would absorb as a spurious force (on the simulator's realistic effects it
 point by 1-2 cm). With baseline="pre-event" the median of mu over
 [i_detect - 3/K_O - 0.1 s, i_detect - 3/K_O) (before the contact's rise) is subtracted first;
 skipped with a note when fewer than 10 samples precede the event.
+
+A contact stops or reverses the joints it pushes, and Coulomb friction flips with their
+velocity: on the realistic effects the friction seen by mu changed by 0.4-0.8 Nm between the
+pre-event window and the event on most distal contacts, as much as a push gives joints 5-7, so
+a constant baseline left the point 1-2 cm off. baseline="friction" subtracts, per sample,
+    b_i(t) = c_i + theta_i . Phi~_i(t),   Phi_i = [dq_i, tanh(dq_i / v_s)]
+the friction model of collide.friction_model (survey eq. 1) passed through the observer's
+first-order filter (eq. 47: the residual sees an unmodelled torque filtered by K_O), with
+theta_i <= 0 (friction is dissipative: the residual sees -tau_F) and v_s from VELOCITY_GRID
+fitted by least squares on the contact-free samples (`free`: outside every event, from the
+analysis' detection) within FRICTION_SPAN_S of the event, and c_i the median of mu_i - theta_i .
+Phi~_i over the pre-event window. Without dq it falls back to "pre-event" with a note.
 """
 
 from __future__ import annotations
@@ -26,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from collide.errors import ConfigError, ModelError
+from collide.friction_model import VELOCITY_GRID, friction_regressors
 from collide.isolate.contact import (
     ContactEstimate,
     IsolationSettings,
@@ -35,6 +48,7 @@ from collide.isolate.contact import (
     _estimate_batch,
     contact_jacobian,
 )
+from collide.recursion import first_order_filter
 from collide.robot import RobotModel
 
 FloatArray = npt.NDArray[np.float64]
@@ -43,7 +57,11 @@ SETTLE_TIME_CONSTANTS = 3.0
 WINDOW_FRACTION = 0.5
 BASELINE_S = 0.1
 LAG_SMOOTHING_S = 0.01
-BASELINES = ("pre-event", "none")
+BASELINES = ("pre-event", "none", "friction")
+# baseline="friction": the contact-free samples within this many seconds of an event fit the friction model
+FRICTION_SPAN_S = 2.0
+# ... and fewer of them than this many observer time constants 1/K_O do not
+MIN_FIT_TIME_CONSTANTS = 10.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,7 +70,8 @@ class EventEstimate:
 
     settled: the estimate from the settling window (see module docstring).
     method: "window-mean" or "peak".
-    baseline_nm: (n,) offset subtracted from mu before the estimates, or None.
+    baseline_nm: (n,) offset subtracted from mu before the estimates (baseline "friction": its
+        mean over the settling window), or None.
     window: (first, last) sample indices (inclusive) the settled estimate used.
     i_peak: sample of the largest |mu| in the event.
     t_s: (M,) seconds, samples i_detect..i_end inclusive.
@@ -153,6 +172,8 @@ def estimate_event(
     tcp_frame: str | None = None,
     settings: IsolationSettings | None = None,
     baseline: str = "pre-event",
+    dq: FloatArray | None = None,
+    free: npt.NDArray[np.bool_] | None = None,
 ) -> EventEstimate:
     """Isolate and identify the contact of one detected event.
 
@@ -163,7 +184,12 @@ def estimate_event(
         link_index: isolated link i_c (1-based, eq. 58).
         k_o: observer gain [1/s] of the residual (sets the settling time).
         tcp_frame: see estimate_contact.
-        baseline: "pre-event" (subtract mu's median before the event) or "none".
+        baseline: "pre-event" (subtract mu's median before the event), "friction" (the
+            pre-event median and the friction model fitted around the event, module docstring)
+            or "none".
+        dq: (N, n) link velocities [rad/s], for baseline "friction".
+        free: (N,) the contact-free samples the friction fit may use (detect.event_free_mask);
+            None: all but this event's.
 
     Raises:
         ModelError: shapes do not match, or the event indices are outside the recording.
@@ -183,9 +209,20 @@ def estimate_event(
     if baseline not in BASELINES:
         raise ConfigError(f"baseline '{baseline}' unknown; use one of {', '.join(BASELINES)}")
     dt = float(t_s[1] - t_s[0]) if N > 1 else 0.0
-    offset, note = _baseline(mu, i_detect, k_o, dt) if baseline == "pre-event" else (None, None)
-    # only the event's samples from here on: the cost of an event does not grow with the log
     ev = slice(i_detect, i_end + 1)
+    offset: FloatArray | None = None  # (n,) or (M, n) over the event's samples
+    note: str | None = None
+    if baseline == "friction" and dq is not None:
+        dq = np.asarray(dq, dtype=np.float64)
+        if dq.shape != q.shape or (free is not None and np.shape(free) != (N,)):
+            raise ModelError(f"dq {dq.shape} must be (N, n) as q {q.shape}, and free (N,); pass the log's own")
+        offset, note = _friction_baseline(mu, dq, t_s, i_detect, i_end, k_o, free)
+    elif baseline == "friction":
+        note = "no link velocity given: pre-event baseline without the friction model"
+    if offset is None and baseline in ("pre-event", "friction"):
+        offset, why = _baseline(mu, i_detect, k_o, dt)
+        note = "; ".join(x for x in (note, why) if x) or None
+    # only the event's samples from here on: the cost of an event does not grow with the log
     q_ev, mu_ev = q[ev], mu[ev] if offset is None else mu[ev] - offset
     mu_norm = np.nan_to_num(np.linalg.norm(mu_ev, axis=1), nan=0.0)
     method, first, last, i_peak = settling_window(mu_norm, 0, i_end - i_detect, k_o, dt)
@@ -193,6 +230,8 @@ def estimate_event(
     with np.errstate(invalid="ignore"):
         q_set = np.nanmean(q_ev[sl], axis=0, keepdims=True)
         mu_set = np.nanmean(mu_ev[sl], axis=0, keepdims=True)
+    if offset is not None and offset.ndim == 2:
+        offset = np.nanmean(offset[sl], axis=0)  # reported: the baseline over the settling window
     first, last, i_peak = first + i_detect, last + i_detect, i_peak + i_detect
     b_set = _estimate_batch(robot, q_set, mu_set, link_index, tcp_frame, settings)
     settled = _contact_from_batch(robot, b_set, 0, mu_set[0], link_index, tcp_frame, settings)
@@ -263,6 +302,89 @@ def _baseline(mu: FloatArray, i_detect: int, k_o: float, dt: float) -> tuple[Flo
     if not np.all(np.isfinite(base)):
         return None, "no finite samples before the event: mu used without baseline"
     return base, None
+
+
+def _observed(x: FloatArray, k_o: float, dt: float) -> FloatArray:
+    """x (N, ...) through the observer's first-order filter (eq. 47), started in steady state.
+
+    As friction.observed_regressors (monitors.base.first_order_observer's discretisation: the
+    trapezoid mean of the input, pole exp(-K_O dt)), but from y = x_0: the span starts mid-log.
+    """
+    drive = np.concatenate([x[:1], 0.5 * (x[1:] + x[:-1])], axis=0) - x[:1]
+    out: FloatArray = x[:1] + first_order_filter(drive, math.exp(-k_o * dt))  # linear: x_0 stays x_0
+    return out
+
+
+def _friction_baseline(
+    mu: FloatArray,
+    dq: FloatArray,
+    t_s: FloatArray,
+    i_detect: int,
+    i_end: int,
+    k_o: float,
+    free: npt.NDArray[np.bool_] | None,
+) -> tuple[FloatArray | None, str | None]:
+    """(M, n) baseline over the event's samples: pre-event offset + fitted friction (module docstring).
+
+    None with the reason when too few contact-free samples surround the event.
+    """
+    N, n = mu.shape
+    dt = float(t_s[1] - t_s[0]) if N > 1 else 0.0
+    if not (dt > 0 and k_o > 0):
+        return None, "no clock or gain: pre-event baseline without the friction model"
+    span = int(round(FRICTION_SPAN_S / dt))
+    a, b = max(0, i_detect - span), min(N, i_end + 1 + span)
+    rows = np.ones(b - a, dtype=bool) if free is None else np.asarray(free[a:b], dtype=bool).copy()
+    gap = _settle_samples(k_o, dt)
+    # never this event's own samples, its rise nor its decay (whatever free says)
+    rows[max(0, i_detect - gap - a) : min(b, i_end + 1 + 5 * gap // 3) - a] = False
+    y_all = mu[a:b]
+    rows &= np.all(np.isfinite(y_all), axis=1) & np.all(np.isfinite(dq[a:b]), axis=1)
+    if np.count_nonzero(rows) < MIN_FIT_TIME_CONSTANTS / (k_o * dt):
+        return None, "too few contact-free samples around the event: pre-event baseline without the friction model"
+    dq_span = np.nan_to_num(dq[a:b])
+    model = np.zeros((b - a, n))  # theta . Phi~ per joint, over the span
+    best = np.full(n, math.inf)  # the fits' sums of squares
+    for v_s in VELOCITY_GRID:
+        phi = _observed(friction_regressors(dq_span, v_s), k_o, dt)  # (M, n, 2): [dq, tanh(dq / v_s)]
+        for j in range(n):
+            theta, ssr = _dissipative_fit(phi[rows, j, :], y_all[rows, j])
+            if ssr < best[j]:
+                best[j] = ssr
+                model[:, j] = phi[:, j, :] @ theta
+    stop = i_detect - gap - a
+    pre = slice(max(0, stop - int(round(BASELINE_S / dt))), max(0, stop))
+    if pre.stop - pre.start < 10:
+        return None, "fewer than 10 samples before the event: mu used without baseline"
+    center = np.nanmedian(mu[a:b][pre] - model[pre], axis=0)
+    if not np.all(np.isfinite(center)):
+        return None, "no finite samples before the event: mu used without baseline"
+    out: FloatArray = center + model[i_detect - a : i_end + 1 - a]
+    return out, None
+
+
+def _dissipative_fit(phi: FloatArray, y: FloatArray) -> tuple[FloatArray, float]:
+    """y ~ c + phi @ theta by least squares with theta <= 0 (the residual sees -tau_F): (theta (k,), sum of squares).
+
+    phi: (M, k) with k small (2): every subset of the columns is fitted, the best one whose
+    coefficients all have the dissipative sign wins (the empty one, a constant, always qualifies).
+    """
+    k = phi.shape[1]
+    yc = y - y.mean()
+    best_theta, best_ssr = np.zeros(k), float(yc @ yc)
+    xc = phi - phi.mean(axis=0)
+    for mask in range(1, 1 << k):
+        cols = [c for c in range(k) if mask >> c & 1]
+        coef, *_ = np.linalg.lstsq(xc[:, cols], yc, rcond=None)
+        if np.any(coef > 0):
+            continue
+        r = yc - xc[:, cols] @ coef
+        ssr = float(r @ r)
+        if ssr < best_ssr:
+            best_theta = np.zeros(k)
+            best_theta[cols] = coef
+            best_ssr = ssr
+    return best_theta, best_ssr
 
 
 def _with_note(est: ContactEstimate, note: str) -> ContactEstimate:
