@@ -41,35 +41,24 @@ from collide.mcap_internals import ros2_encoder
 from collide.monitors import MonitorSettings
 from collide.outfile import atomic_output
 from collide.robot import RobotModel
-from collide.sim.writer import JOINT_STATE, JOINT_STATE_DEFINITION
+from collide.sim.writer import HEADER_DEFINITIONS, JOINT_STATE, JOINT_STATE_DEFINITION, SEPARATOR
 
 FloatArray = npt.NDArray[np.float64]
 
 FORMAT_VERSION = "1"
 BOOL = "std_msgs/msg/Bool"
 BOOL_DEFINITION = "bool data\n"
-_SEP = "=" * 80
-_HEADER_DEFS = f"""{_SEP}
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-
-{_SEP}
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
 WRENCH_STAMPED_DEFINITION = f"""std_msgs/Header header
 geometry_msgs/Wrench wrench
 
-{_HEADER_DEFS}
-{_SEP}
+{HEADER_DEFINITIONS}
+{SEPARATOR}
 MSG: geometry_msgs/Wrench
 geometry_msgs/Vector3 force
 geometry_msgs/Vector3 torque
 
-{_SEP}
+{SEPARATOR}
 MSG: geometry_msgs/Vector3
 float64 x
 float64 y
@@ -79,8 +68,8 @@ POINT_STAMPED = "geometry_msgs/msg/PointStamped"
 POINT_STAMPED_DEFINITION = f"""std_msgs/Header header
 geometry_msgs/Point point
 
-{_HEADER_DEFS}
-{_SEP}
+{HEADER_DEFINITIONS}
+{SEPARATOR}
 MSG: geometry_msgs/Point
 float64 x
 float64 y

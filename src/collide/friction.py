@@ -43,7 +43,7 @@ import numpy.typing as npt
 from collide.detect import contact_free_mask
 from collide.errors import ConfigError
 from collide.friction_model import VELOCITY_GRID, FrictionModel, friction_regressors
-from collide.monitors.base import MonitorSettings, first_order_filter, joint_gains, link_state
+from collide.monitors.base import MonitorSettings, filter_per_gain, joint_gains, link_state
 from collide.monitors.common import torque_name
 from collide.monitors.momentum import momentum_residual
 from collide.monitors.optiontypes import FrictionOptions
@@ -75,14 +75,7 @@ def observed_regressors(phi: FloatArray, dt: float, k_o: float | FloatArray) -> 
     if phi.shape[0] < 2:
         return drive
     drive[1:] = 0.5 * (phi[1:] + phi[:-1])
-    gains = np.asarray(k_o, dtype=np.float64)
-    if gains.ndim == 0:
-        return first_order_filter(drive, float(np.exp(-float(gains) * dt)))
-    out = np.empty_like(drive)
-    for gain in np.unique(gains):
-        cols = np.flatnonzero(gains == gain)
-        out[:, cols] = first_order_filter(drive[:, cols], float(np.exp(-gain * dt)))
-    return out
+    return filter_per_gain(drive, np.asarray(k_o, dtype=np.float64), dt)
 
 
 @dataclass(frozen=True)

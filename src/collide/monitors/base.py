@@ -352,11 +352,11 @@ def first_order_observer(p: FloatArray, u: FloatArray, dt: float, k_o: float | F
     mean_u *= 0.5
     drive[1:] -= mean_u
     del mean_u
-    return _filter_per_gain(drive, gains, dt)
+    return filter_per_gain(drive, gains, dt)
 
 
-def _filter_per_gain(drive: FloatArray, gains: FloatArray, dt: float) -> FloatArray:
-    """first_order_filter of (N, m) drive with a = exp(-k_o dt): one gain, or (m,) one per column."""
+def filter_per_gain(drive: FloatArray, gains: FloatArray, dt: float) -> FloatArray:
+    """first_order_filter of (N, m, ...) drive with a = exp(-k_o dt): one gain, or (m,) one per column (axis 1)."""
     if gains.ndim == 0:
         return first_order_filter(drive, float(np.exp(-float(gains) * dt)))
     out = np.empty_like(drive)
@@ -392,7 +392,7 @@ def first_order_observer_chunk(p: FloatArray, u: FloatArray, k_o: float | FloatA
         mean_u *= 0.5
         drive -= mean_u
         del mean_u
-        r = _filter_per_gain(drive, gains, dt)
+        r = filter_per_gain(drive, gains, dt)
         # a^(k+1) r_prev, over the samples until a^(k+1) is exactly 0 (beyond, it adds nothing;
         # a non-finite r_prev reaches every sample, as in the whole-log recursion)
         n_decay = p.shape[0]

@@ -18,7 +18,18 @@ from collide.sim.dynamics import SimulationResult
 
 FORMAT_VERSION = "1"
 JOINT_STATE = "sensor_msgs/msg/JointState"
-_SEP = "=" * 80
+SEPARATOR = "=" * 80  # between a ROS 2 message definition and each of its dependencies
+# the definitions a message with a std_msgs/Header depends on, as they follow its own
+HEADER_DEFINITIONS = f"""{SEPARATOR}
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+
+{SEPARATOR}
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
 JOINT_STATE_DEFINITION = f"""std_msgs/Header header
 
 string[] name
@@ -26,16 +37,7 @@ float64[] position
 float64[] velocity
 float64[] effort
 
-{_SEP}
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-
-{_SEP}
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
+{HEADER_DEFINITIONS}"""
 
 TOPIC_JOINTS = "/joint_states"
 TOPIC_MOTORS = "/motor_states"
