@@ -122,6 +122,37 @@ def test_exact_median_by_radix_selection_is_numpys() -> None:
     assert np.isnan(spill.nanmedian(lambda a, b: np.full(b - a, np.nan), 5000))
 
 
+def test_one_pass_checks_are_the_elementwise_rules(spilled: None) -> None:
+    """clean's finiteness by block sums (also where finite values sum past the float range), the
+    per-joint range and the degrees rule from it equal the elementwise numpy rules."""
+    from collide.io.assemble import degrees_warnings
+
+    rng = np.random.default_rng(5)
+    t = np.arange(300, dtype=np.int64) * 1000
+    huge = np.full((300, 2), 1e308)  # finite, but every block sum overflows to inf
+    assert align.clean("f", "q", "p", t, huge, []) == (t, huge)
+    for bad in (np.nan, np.inf, -np.inf):
+        v = huge.copy()
+        v[123, 1] = bad
+        notes: list[tuple[str, str]] = []
+        tt, vv = align.clean("f", "q", "p", t, v, notes)
+        assert tt.shape == (299,) and np.isfinite(vv).all() and "dropped 1 of 300" in notes[0][1]
+    lower, upper = -np.ones(3), np.ones(3)
+    for scale in (0.5, 1.2, 50.0, 180 / np.pi * 1.04, 200.0):  # within, over, degrees or not
+        v = rng.uniform(-scale, scale, size=(300, 3))
+        mn, mx = spill.col_range(v)
+        assert mn.tobytes() == v.min(axis=0).tobytes() and mx.tobytes() == v.max(axis=0).tobytes()
+        over = ((v < lower - 0.5) | (v > upper + 0.5)).any(axis=0)
+        rad = np.deg2rad(v)
+        deg = bool(((rad >= lower - 0.05) & (rad <= upper + 0.05)).all())
+        got = degrees_warnings({"q": v}, (lower, upper))
+        assert bool(got) == bool(over.any())
+        if got:
+            joints = [int(j) + 1 for j in np.flatnonzero(over)]
+            assert f"joints {joints}" in got[0] and f"{float(np.abs(v).max()):.3g})" in got[0]
+            assert ("look like degrees" in got[0]) == deg
+
+
 def test_blockwise_interpolation_is_np_interp(spilled: None) -> None:
     rng = np.random.default_rng(4)
     t_src = np.cumsum(rng.integers(1, 2000, size=400)).astype(np.int64)

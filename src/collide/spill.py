@@ -108,6 +108,26 @@ def abs_max(a: npt.NDArray[Any]) -> float:
     return max(float(np.max(np.abs(a[i:j]))) for i, j in blocks(a.shape[0]))
 
 
+def col_range(a: npt.NDArray[Any]) -> tuple[npt.NDArray[Any], npt.NDArray[Any]]:
+    """(a.min(axis=0), a.max(axis=0)) of a non-empty (M, k) array, block by block."""
+    k = int(np.prod(a.shape[1:]))
+    mn, mx = np.full(a.shape[1:], np.inf), np.full(a.shape[1:], -np.inf)
+    for i, j in blocks(a.shape[0]):
+        part = a[i:j]
+        wide = (j - i) // 64 * 64
+        if wide and k and part.flags.c_contiguous:
+            # 64 rows side by side: numpy reduces over axis 0 one row at a time, and 7 values a
+            # row leave its inner loop short (5x slower than this); min and max are exact in any order
+            rows = part[:wide].reshape(wide // 64, 64 * k)
+            mn = np.minimum(mn, rows.min(axis=0).reshape(64, *a.shape[1:]).min(axis=0))
+            mx = np.maximum(mx, rows.max(axis=0).reshape(64, *a.shape[1:]).max(axis=0))
+            part = part[wide:]
+        if part.shape[0]:
+            mn = np.minimum(mn, part.min(axis=0))
+            mx = np.maximum(mx, part.max(axis=0))
+    return mn, mx
+
+
 def diff_counts(t: npt.NDArray[np.int64], limit: int = 1 << 20) -> dict[int, int] | None:
     """{spacing: count} of np.diff(t), block by block; None past limit distinct spacings."""
     counts: dict[int, int] = {}
@@ -199,6 +219,7 @@ __all__ = [
     "abs_max",
     "any_nonzero",
     "blocks",
+    "col_range",
     "copy",
     "diff_counts",
     "empty",

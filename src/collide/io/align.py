@@ -51,12 +51,9 @@ def clean(
     """
     m = t_ns.shape[0]
     # block by block first (collide.spill): most logs need no repair, and a long one is not copied
-    bad = sum(int((~np.isfinite(values[a:b]).all(axis=1)).sum()) for a, b in spill.blocks(m))
-    steps = list(spill.blocks(m - 1))
-    n_back = sum(int((np.diff(t_ns[a : b + 1]) < 0).sum()) for a, b in steps)
-    n_dup = sum(int((np.diff(t_ns[a : b + 1]) == 0).sum()) for a, b in steps)
-    if not bad and not n_back and not n_dup and m >= 2:
+    if m >= 2 and _all_finite(values) and _increasing(t_ns):
         return t_ns, values
+    bad = sum(int((~np.isfinite(values[a:b]).all(axis=1)).sum()) for a, b in spill.blocks(m))
     finite = np.isfinite(values).all(axis=1)
     if bad:
         if bad > max(1, int(NONFINITE_DROP_FRACTION * m)):
@@ -115,6 +112,23 @@ def signal_gaps(signal: str, t_ns: IntArray) -> tuple[float, list[tuple[int, int
         d = np.diff(t_ns[a : b + 1])
         spans.extend((int(t_ns[a + k]), int(t_ns[a + k + 1])) for k in np.flatnonzero(d > GAP_PERIODS * period))
     return period, spans
+
+
+def _all_finite(values: FloatArray) -> bool:
+    """Is every value finite? A finite block sum says so in one pass (NaN and inf propagate into
+    it; finite values summing past the float range are then checked one by one)."""
+    for a, b in spill.blocks(values.shape[0]):
+        part = values[a:b]
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow or inf - inf only sends it to the check
+            total = part.sum()
+        if not np.isfinite(total) and not bool(np.isfinite(part).all()):
+            return False
+    return True
+
+
+def _increasing(t_ns: IntArray) -> bool:
+    """Are the stamps strictly increasing (no stamp out of order, none repeated)?"""
+    return all(bool((np.diff(t_ns[a : b + 1]) > 0).all()) for a, b in spill.blocks(t_ns.shape[0] - 1))
 
 
 def gap_warnings(signal: str, source: str, t_ns: IntArray, t0_ns: int) -> list[str]:

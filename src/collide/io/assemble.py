@@ -189,14 +189,16 @@ def assemble(
         warnings.append(
             f"the log runs at {rate:.3g} Hz (below {SLOW_RATE_HZ:g} Hz): detection delays cannot be judged from it"
         )
+    # per joint min and max, one pass over each signal: its largest |value| and the degrees check
+    ranges = {s: spill.col_range(signals[s]) for s in order if signals[s].size}
     for s in order:
-        peak = spill.abs_max(signals[s]) if signals[s].size else 0.0
+        peak = float(max(np.abs(ranges[s][0]).max(), np.abs(ranges[s][1]).max())) if s in ranges else 0.0
         if peak > MAX_MAGNITUDE:  # finite, but the dynamics would overflow to NaN residuals
             raise SignalError(
                 f"{file}: signal '{s}' ({raw[s].path}) holds values up to {peak:.3g}, not a physical value "
                 f"(limit {MAX_MAGNITUDE:g}); the field holds something else or the log is damaged: check --signal {s}=..."
             )
-    warnings.extend(degrees_warnings(signals, joint_limits))
+    warnings.extend(degrees_warnings(signals, joint_limits, ranges))
     ground_truth, gt_meta = gt(t_ns, names) if gt is not None else (None, {})
     full_meta: dict[str, Any] = {}
     for k, v in (meta or {}).items():
@@ -260,8 +262,15 @@ def in_joint_order(file: str, signal: str, s: Series, target: tuple[str, ...] | 
     return v
 
 
-def degrees_warnings(rec_signals: Mapping[str, np.ndarray], limits: JointLimits | None) -> list[str]:
-    """Warn when positions exceed the joint limits by far (0.5 rad), and say if they look like degrees."""
+def degrees_warnings(
+    rec_signals: Mapping[str, np.ndarray],
+    limits: JointLimits | None,
+    ranges: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+) -> list[str]:
+    """Warn when positions exceed the joint limits by far (0.5 rad), and say if they look like degrees.
+
+    ranges: per signal, its (min, max) per joint where already known (spill.col_range).
+    """
     if limits is None:
         return []
     lower = np.asarray(limits[0], dtype=np.float64)
@@ -269,18 +278,16 @@ def degrees_warnings(rec_signals: Mapping[str, np.ndarray], limits: JointLimits 
     out = []
     for name in ("q", "theta", "q_d"):
         v = rec_signals.get(name)
-        if v is None or v.shape[1] != lower.shape[0]:
+        if v is None or v.shape[1] != lower.shape[0] or v.shape[0] == 0:
             continue
-        # block by block (collide.spill): which joints are over, whether all of it reads as degrees, max |v|
-        over_any = np.zeros(lower.shape[0], dtype=bool)
-        looks_deg = True
-        peak = 0.0
-        for a, b in spill.blocks(v.shape[0]):
-            part = v[a:b]
-            over_any |= ((part < lower - 0.5) | (part > upper + 0.5)).any(axis=0)
-            rad = np.deg2rad(part)
-            looks_deg = looks_deg and bool(((rad >= lower - 0.05) & (rad <= upper + 0.05)).all())
-            peak = max(peak, float(np.abs(part).max()))
+        # from each joint's min and max (collide.spill.col_range, one pass): which joints are over,
+        # whether all of it reads as degrees (deg2rad is monotonic: the min and max decide), max |v|
+        mn, mx = (ranges or {}).get(name) or spill.col_range(v)
+        if not (np.isfinite(mn).all() and np.isfinite(mx).all()):
+            continue  # a value NaN or inf: assemble refuses such signals before (align.clean)
+        over_any = (mn < lower - 0.5) | (mx > upper + 0.5)
+        looks_deg = bool(((np.deg2rad(mn) >= lower - 0.05) & (np.deg2rad(mx) <= upper + 0.05)).all())
+        peak = float(max(np.abs(mn).max(), np.abs(mx).max()))
         if not over_any.any():
             continue
         joints = [int(j) + 1 for j in np.flatnonzero(over_any)]

@@ -102,8 +102,8 @@ class _Words:
 
     n: int  # whole words after the encapsulation header
     header: int  # the encapsulation header (data bytes 0..4) as a little-endian uint32
-    columns: tuple[int, ...]  # the words to compare (not the stamp, not a float)
-    want: tuple[np.uint64, ...]
+    spans: tuple[tuple[int, int], ...]  # runs [a, b) of words to compare (not the stamp, not a float)
+    want: tuple[npt.NDArray[np.uint64], ...]  # the template's words of each span
     tail: bytes  # the bytes after the last whole word (compared bytewise)
 
 
@@ -111,10 +111,18 @@ def _words(tmpl: Template) -> _Words:
     size = len(tmpl.data)
     n = (size - 4) // 8
     floats = {0} | {(o - 4) // 8 + j for o, c in tmpl.arrays for j in range(c)}
-    cols = tuple(j for j in range(n) if j not in floats)
+    spans: list[tuple[int, int]] = []
+    for j in range(n):
+        if j in floats:
+            continue
+        if spans and spans[-1][1] == j:
+            spans[-1] = (spans[-1][0], j + 1)
+        else:
+            spans.append((j, j + 1))
     grid = np.frombuffer(tmpl.data, dtype="<u8", count=n, offset=4)
     (header,) = struct.unpack_from("<I", tmpl.data, 0)
-    return _Words(n, header, cols, tuple(grid[j] for j in cols), tmpl.data[4 + 8 * n :])
+    want = tuple(grid[a:b].copy() for a, b in spans)
+    return _Words(n, header, tuple(spans), want, tmpl.data[4 + 8 * n :])
 
 
 def _grid(rows: U8, off: int, w: _Words) -> npt.NDArray[np.uint64]:
@@ -127,24 +135,23 @@ def template_match(rows: U8, off: int, tmpl: Template) -> npt.NDArray[np.bool_]:
     """(k,) rows[:, off:off+len(tmpl.data)] equal tmpl.data on every segment (not the stamp, not the floats).
 
     The test of _segment_equal on each segment, word by word on the payload's grid (_Words):
-    the OR of word ^ wanted over the compared words is 0, one column of k words at a time
-    (two in-place ufuncs each, no (k, words) temporaries). rows may be a strided view; its last
-    axis is contiguous.
+    every compared word equals the template's, a span of adjacent words at a time. rows may be
+    a strided view; its last axis is contiguous.
     """
     if len(tmpl.data) != rows.shape[1] - off:
         return np.zeros(rows.shape[0], dtype=bool)
     if tmpl.words is None:
         tmpl.words = _words(tmpl)
     w = tmpl.words
-    k = rows.shape[0]
-    acc = (rows[:, off : off + 4].view("<u4")[:, 0] ^ np.uint32(w.header)).astype(np.uint64)
-    if w.columns:
+    bad = rows[:, off : off + 4].view("<u4")[:, 0] != np.uint32(w.header)
+    if w.spans:
         grid = _grid(rows, off, w)
-        tmp = np.empty(k, dtype=np.uint64)
-        for c, want in zip(w.columns, w.want):
-            np.bitwise_xor(grid[:, c], want, out=tmp)
-            np.bitwise_or(acc, tmp, out=acc)
-    ok: npt.NDArray[np.bool_] = acc == 0
+        for (a, b), want in zip(w.spans, w.want):
+            if b - a == 1:
+                bad |= grid[:, a] != want[0]
+            else:  # a row's words side by side: each row's cache lines are read once
+                bad |= (grid[:, a:b] != want).any(axis=1)
+    ok: npt.NDArray[np.bool_] = ~bad
     if w.tail:
         ok &= _segment_equal(rows, off + len(tmpl.data) - len(w.tail), w.tail)
     return ok
