@@ -1,6 +1,6 @@
 """The operating point (K_O, margin) chosen by leave-one-log-out, and the levels per motion phase.
 
-Run: python benchmarks/bench_operating.py [--monitor momentum] [--quick] [--no-real]
+Run: python benchmarks/bench_operating.py [--monitor momentum [--monitor energy ...]] [--quick] [--no-real]
 
 What calibrate-threshold does on labelled logs (collide.operating.choose_operating_point over
 K_O_GRID x ROC_MARGINS, budget 0.3 false/min), on two sets:
@@ -26,7 +26,8 @@ from rich.table import Table
 
 from collide.calibration import ROC_MARGINS, Run, holdout, make_run, roc
 from collide.monitors import MonitorSettings, get_monitor
-from collide.operating import K_O_GRID, GridChoice, choose_operating_point, regain
+from collide.operating import FIRST_ORDER_OBSERVERS, K_O_GRID, GridChoice, choose_operating_point, regain
+from collide.phases import motion_phases
 from collide.robot import load_robot
 from collide.signals import Recording
 from collide.simulate import simulate
@@ -37,10 +38,11 @@ from bench_heldout import DATA, HELDOUT_EFFECTS, scenario
 
 def grid(name: str, recs: list[Recording], mus: list, labels: list[str], phases: bool) -> GridChoice:  # type: ignore[type-arg]
     rows = {}
+    phase_of = [motion_phases(rec) if phases else None for rec in recs]  # classified once per log
     for k in K_O_GRID:
         runs: list[Run] = [
-            make_run(rec, regain(mu, rec.dt_s, 50.0, k, rec.restart_indices), k, label)
-            for rec, mu, label in zip(recs, mus, labels)
+            make_run(rec, regain(mu, rec.dt_s, 50.0, k, rec.restart_indices), k, label, phases=False, phase=ph)
+            for rec, mu, label, ph in zip(recs, mus, labels, phase_of)
         ]
         rows[k] = roc(holdout(name, "Nm", runs, ROC_MARGINS, 0.0, "median", phases))
     return choose_operating_point(rows, 0.3)
@@ -48,7 +50,12 @@ def grid(name: str, recs: list[Recording], mus: list, labels: list[str], phases:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--monitor", default="momentum")
+    ap.add_argument(
+        "--monitor",
+        action="append",
+        help="first-order observer(s) on the simulated set (repeatable; default momentum): "
+        "each gets its own K_O (operating.choose_per_monitor, as calibrate-threshold -m A -m B)",
+    )
     ap.add_argument("--quick", action="store_true", help="4 contact logs and 1 free log")
     ap.add_argument("--no-real", action="store_true")
     args = ap.parse_args()
@@ -60,12 +67,12 @@ def main() -> None:
     sets = []
     recs = [simulate(scenario(s, HELDOUT_EFFECTS, True), robot=robot).recording for s in range(1000, 1000 + n_logs)]
     recs += [simulate(scenario(s, HELDOUT_EFFECTS, False), robot=robot).recording for s in range(1500, 1500 + n_free)]
-    mon = get_monitor(args.monitor)
-    mus = [mon.run(r, robot, settings).residual for r in recs]
     labels = [f"sim-{k}" for k in range(len(recs))]
-    sets.append(
-        (f"held-out sim, {args.monitor} ({n_logs} contact + {n_free} free logs)", args.monitor, recs, mus, labels)
-    )
+    for name in args.monitor or ["momentum"]:
+        if name not in FIRST_ORDER_OBSERVERS:
+            ap.error(f"--monitor {name}: the grid here uses regain, for the first-order observers only")
+        mus = [get_monitor(name).run(r, robot, settings).residual for r in recs]
+        sets.append((f"held-out sim, {name} ({n_logs} contact + {n_free} free logs)", name, recs, mus, labels))
     if not args.no_real:
         from collide.io import read_log
 
@@ -75,18 +82,29 @@ def main() -> None:
         sets.append(("real franka-tactile, link-momentum (4 files)", "link-momentum", real,
                      [lm.run(r, robot, settings).residual for r in real], [f.name for f in files]))  # fmt: skip
     table = Table(title="operating point by leave-one-log-out (budget 0.3 false/min), and what it gives held out")
-    for col in ("logs", "levels", "K_O", "margin", "robust", "found (own alarm)", "false/min", "median delay [ms]"):
+    cols = ("logs", "levels", "K_O", "margin", "robust", "found (own alarm)", "false/min", "median delay [ms]",
+            "at the first monitor's K_O")  # fmt: skip
+    for col in cols:
         table.add_column(col, justify="left" if col in ("logs", "levels") else "right")
+    first: dict[tuple[bool, bool], float] = {}  # (simulated, phases) -> the first monitor's K_O there
     for what, name, rs, ms, ls in sets:
         for phases in (True, False):
             c = grid(name, rs, ms, ls, phases)
             p = c.chosen.roc.score
+            key = (what.startswith("held-out sim"), phases)
+            shared = ""
+            if key in first:  # what one K_O for every monitor (the first one's) would have given this one
+                k = first[key]
+                best = max((q for q in c.points if q.k_o == k and q.fp_per_min <= 0.3),
+                           key=lambda q: q.roc.score.alarms, default=None)  # fmt: skip
+                shared = f"K_O {k:g}: " + (f"{best.roc.score.alarms}/{p.n_contacts}" if best else "none in budget")
+            first.setdefault(key, c.k_o)
             table.add_row(
                 what, "per phase" if phases else "one level", f"{c.k_o:g}", f"{c.margin:g}",
                 "yes" if c.robust else "no",
                 f"{p.alarms}/{p.n_contacts} ({100 * p.alarms / max(p.n_contacts, 1):.1f} %)",
                 f"{p.false} in {p.free_min or 0.0:.2f} min ({(p.false_per_min or 0.0):.2f})",
-                f"{p.alarm_delay_ms_median:.0f}" if p.alarm_delay_ms_median is not None else "-",
+                f"{p.alarm_delay_ms_median:.0f}" if p.alarm_delay_ms_median is not None else "-", shared,
             )  # fmt: skip
     console.print(table)
     console.print(f"{time.perf_counter() - start:.0f} s", highlight=False)
