@@ -251,6 +251,15 @@ def test_the_fits_in_windows_are_the_whole_log_fits(panda, monkeypatch):
     np.testing.assert_allclose([lv.score for lv in offset.levels], [lv.score for lv in whole_offset.levels], rtol=1e-9)
 
 
+def test_every_window_is_long_enough_to_low_pass():
+    """_lowpass leaves fewer than 16 rows unfiltered: a 4.1 Hz log whose last window keeps one row
+    (the margin there is 14 rows by the decay rule) still gets 16 rows before it."""
+    n = 2 * round(payload_module.CHUNK_S * 4.1) + 1
+    windows = payload_module._windows(n, 1 / 4.1, np.full(7, 50.0))
+    assert len(windows) == 3 and windows[-1][2] - windows[-1][1] == 1
+    assert min(hi - lo for lo, _, _, hi in windows) >= 16
+
+
 @pytest.mark.slow
 def test_the_payload_regressors_of_a_long_log_are_computed_window_by_window(panda, monkeypatch):
     """The (N, n, 10) columns of a log are never all in memory: in 10 s windows, the peak numpy

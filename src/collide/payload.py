@@ -294,7 +294,7 @@ def _windows(n: int, dt: float, gains: FloatArray) -> list[tuple[int, int, int, 
     if n <= core:
         return [(0, 0, n, n)]
     decay = min(float(np.min(gains)), 2.0 * math.pi * LOWPASS_HZ / math.sqrt(2.0))  # slowest [1/s]
-    m = int(math.ceil(MARGIN_DECAYS / (decay * dt)))
+    m = max(16, int(math.ceil(MARGIN_DECAYS / (decay * dt))))  # _lowpass filters 16 rows or more
     return [(max(0, a - m), a, min(n, a + core), min(n, a + core + m)) for a in range(0, n, core)]
 
 
