@@ -1002,18 +1002,23 @@ def _groups(arr: U8, start: int, group: int, heads: list[int], kmax: int) -> int
     """How many groups of `group` bytes from start repeat the first one's record headers (<= kmax).
 
     heads: offsets of the group's records from start; record headers (opcode, length, channel
-    id) are compared with numpy, a window of groups at a time (growing 8x).
+    id) are compared with numpy, a window of groups at a time (growing 8x). The 11 header bytes
+    are two overlapping 8-byte words (bytes 0..8 and 3..11), compared as strided uint64 views.
     """
-    want = [(o, arr[start + o : start + o + HEAD]) for o in heads]
+    word = np.dtype("<u8")
+    want = [
+        (start + o + d, np.ndarray((), dtype=word, buffer=arr, offset=start + o + d)[()])
+        for o in heads
+        for d in (0, HEAD - 8)
+    ]
     k = 0
     window = 64
     while k < kmax:
         n = min(window, kmax - k)
-        base = start + k * group
+        base = k * group
         ok = np.ones(n, dtype=bool)
-        for o, w in want:
-            got = np.ndarray((n, HEAD), dtype=np.uint8, buffer=arr, offset=base + o, strides=(group, 1))
-            ok &= (got == w).all(axis=1)
+        for at, w in want:
+            ok &= np.ndarray((n,), dtype=word, buffer=arr, offset=at + base, strides=(group,)) == w
         if not ok.all():
             return k + int(np.argmin(ok))
         k += n
