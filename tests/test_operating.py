@@ -254,8 +254,15 @@ def test_analyze_and_compare_run_each_monitor_at_the_k_o_the_file_chose_for_it(p
     log = tmp_path / "hit.mcap"
     write_log(simulate(Scenario(duration_s=1.0, rate_hz=500.0, trajectory=Trajectory(t0_s=0.1, T_s=0.8), seed=3,
                                 effects=Effects(torque_noise_nm=0.2))), log)  # fmt: skip
-    r = runner.invoke(app, ["analyze", str(log), "-m", "momentum", "--thresholds", str(path)])
+    report = tmp_path / "a.json"
+    r = runner.invoke(app, ["analyze", str(log), "-m", "momentum", "--thresholds", str(path), "--json", str(report)])
     assert r.exit_code == 0, r.output
+    import json
+
+    doc = json.loads(report.read_text())["monitors"][0]
+    assert doc["k_o"] == 25.0  # analyze --json says the gain each monitor ran at
+    file_level = tf.monitors["momentum"].values["collision_threshold"]
+    assert np.allclose(doc["collision_thresholds"], file_level, rtol=1e-5)
     r = runner.invoke(app, ["analyze", str(log), "-m", "momentum", "--thresholds", str(path), "--k-o", "50"])
     assert r.exit_code != 0 and "monitor 'momentum' calibrated at k_o = 25" in r.output
 

@@ -47,6 +47,7 @@ class MonitorReport:
     seconds: float
     skipped: str | None = None
     streamed: bool | None = None  # ran in time chunks (True), whole on a log longer than one (False), else None
+    k_o: float | None = None  # the observer gain it ran at [1/s] (a thresholds file may give each monitor its own)
 
 
 @dataclass(frozen=True)
@@ -255,7 +256,9 @@ def run_analysis(
             if rec.ground_truth is not None
             else None
         )
-        reports.append(MonitorReport(name, result, thresholds, event_reports, score, seconds, streamed=run.streamed))
+        reports.append(
+            MonitorReport(name, result, thresholds, event_reports, score, seconds, streamed=run.streamed, k_o=k_o)
+        )
     return Analysis(recording=rec, robot=robot.name, monitors=tuple(reports))
 
 

@@ -407,7 +407,7 @@ def compare_monitors(
                 required=False, t_s=rec.t_s, k_o=run.k_o, gaps_s=rec.gap_spans_s, phases=phases,
             )  # fmt: skip
             events, score = acc.add_result(rec, result, thr, classes, run.k_o, phases)
-            reports.append(_report(run.name, result, thr, events, score, run.seconds, robot))
+            reports.append(replace(_report(run.name, result, thr, events, score, run.seconds, robot), k_o=run.k_o))
         if keep_analyses:
             analyses.append(Analysis(recording=rec, robot=robot.name, monitors=tuple(reports)))
     rows = [_row(m.name, tuple(m.needs), m.summary, accs[m.name], ground_truth) for m in monitors]

@@ -120,6 +120,8 @@ def analysis_dict(a: Analysis) -> dict[str, Any]:
                 "thresholds": _vec(m.thresholds.values) if m.thresholds else None,
                 "threshold_center": _vec(m.thresholds.center) if m.thresholds else None,
                 "threshold_source": m.thresholds.source if m.thresholds else None,
+                "collision_thresholds": _vec(m.thresholds.levels(None)[2]) if m.thresholds else None,
+                "k_o": m.k_o,
                 "compute_s": m.seconds,
                 "events": [event_dict(e) for e in m.events],
                 "score": score_dict(m),

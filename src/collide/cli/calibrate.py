@@ -267,7 +267,7 @@ def calibrate_threshold(
     labelled = len(paths) >= 2 and any(r.truth is not None and r.truth.contacts for rs in runs.values() for r in rs)
     chosen: dict[str, OperatingPoint] = {}
     grids: dict[str, GridChoice] = {}  # per monitor: its K_O (and margin) chosen from the grid
-    at_gain = _RunsAtGain(recs, paths, model, settings, runs, phases)
+    at_gain = _RunsAtGain(recs, paths, model, settings, runs)
     held = HeldOutAt(at_gain, units, margin_rel, bias, phases)  # each leave-one-log-out computed once
     if labelled and k_o is None:
         # one dynamics pass (runs at the default K_O): the others by regain where the observer is linear;
@@ -393,7 +393,7 @@ class _RunsAtGain:
     A first-order observer (operating.FIRST_ORDER_OBSERVERS, variant raw, one gain) is refiltered
     (operating.regain, exact: the observer is linear in its drive); any other monitor runs again;
     the robot's own estimate does not depend on K_O (only its start-up and contact windows do).
-    Each log's motion phases are the base runs' (classified once, and only with phases).
+    Each log's motion phases are the base runs' (classified once by _runs, and only with --phases).
     """
 
     def __init__(
@@ -403,10 +403,8 @@ class _RunsAtGain:
         model: RobotModel,
         settings: MonitorSettings,
         runs: dict[str, list[Run]],
-        phases: bool = False,
     ) -> None:
         self.recs, self.logs, self.model, self.settings, self.runs = recs, logs, model, settings, runs
-        self.phases = phases
         self.rec_of = dict(zip(_log_labels(logs), recs))  # Run.log is one of these labels (_runs)
         self.cache: dict[float, dict[str, list[Run]]] = {settings.k_o: runs}
 
@@ -424,8 +422,9 @@ class _RunsAtGain:
                     mu = r.mu if name == REFERENCE else regain(r.mu, rec.dt_s, base.k_o, k, rec.restart_indices)
                     out[name].append(make_run(rec, mu, k, r.log, phases=False, phase=r.phase))
             else:
-                again, _ = _runs(self.recs, self.logs, self.model, replace(base, k_o=k), [name], True, self.phases)
-                out[name] = again.get(name, [])
+                again, _ = _runs(self.recs, self.logs, self.model, replace(base, k_o=k), [name], True)
+                phase_of = {r.log: r.phase for r in rs}  # the base runs' phases, not classified again
+                out[name] = [replace(r, phase=phase_of.get(r.log)) for r in again.get(name, [])]
         self.cache[k] = out
         return out
 
