@@ -19,6 +19,7 @@ from collide.errors import ConfigError, LogReadError, MonitorError
 from collide.report import analyses_json, analysis_dict, event_dict
 from collide.sim.scenario import ContactSpec
 from collide.simulate import PRESETS, Scenario, simulate, write_log
+from sources_guard import check_unchanged
 from test_io_helpers import PANDA_JOINTS, rosbags_js, typestore, write_bag
 
 HIT_T_S = 0.4  # the 40 N half-sine hit on link 4 of _hit_log starts here
@@ -143,6 +144,7 @@ def _comparable(o: LogOutcome) -> object:
 
 @pytest.mark.slow
 def test_jobs_2_gives_the_results_of_jobs_1_in_input_order(batch) -> None:  # type: ignore[no-untyped-def]
+    check_unchanged()  # the --jobs 2 workers imported the code this process runs
     paths, serial, parallel = batch
     assert [o.path for o in serial] == [o.path for o in parallel] == paths
     assert [_comparable(o) for o in parallel] == [_comparable(o) for o in serial]

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 from collide.batch import AnalysisJob, analyze_logs, analyze_on_cluster, cluster_model_loads
 from collide.errors import ConfigError
 from collide.report import analysis_dict
+from sources_guard import check_unchanged
 from test_batch import _free_log, _hit_log
 
 distributed = pytest.importorskip("distributed")
@@ -39,6 +40,7 @@ def test_a_local_cluster_of_two_workers_gives_the_local_results_and_loads_the_mo
         on_cluster = analyze_logs(paths, job, cluster=lc.scheduler_address)
         with distributed.Client(lc) as client:
             loads = client.run(cluster_model_loads)
+    check_unchanged()  # the workers imported the code this process runs
     assert [o.path for o in on_cluster] == paths  # input order
     assert [_doc(o) for o in on_cluster] == [_doc(o) for o in serial]
     assert on_cluster[2].error is not None and on_cluster[0].analysis.monitors[0].events
@@ -55,6 +57,7 @@ def test_analyze_cluster_local_writes_the_json_of_a_local_run(tmp_path: Path) ->
     c = CliRunner().invoke(app, ["analyze", *logs, "--cluster", "local", "--jobs", "2",
                                  "--json", str(tmp_path / "cluster.json")])  # fmt: skip
     assert c.exit_code == 0, c.output
+    check_unchanged()
     docs = [json.loads((tmp_path / f"{n}.json").read_text()) for n in ("local", "cluster")]
     for doc in docs:
         for d in doc["logs"]:

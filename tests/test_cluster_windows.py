@@ -20,6 +20,7 @@ from collide.monitors.base import Window, WindowPart, run_window
 from collide.report import analysis_dict
 from collide.sim.scenario import ContactSpec
 from collide.simulate import PRESETS, simulate, write_log
+from sources_guard import check_unchanged
 from test_stream import _close
 
 
@@ -109,6 +110,7 @@ def test_one_log_cut_over_a_local_cluster_of_two_workers_gives_the_local_result(
         (cut,) = analyze_on_cluster([logs["flexible"]], job, lc.scheduler_address)
         with distributed.Client(lc) as client:
             loads = client.run(cluster_model_loads)
+    check_unchanged()  # the workers imported the code this process runs
     # the windows ran on the workers, each built the model once
     assert len(loads) == 2 and sum(loads.values()) >= 1 and all(n <= 1 for n in loads.values()), loads
     a, b = local.analysis, cut.analysis
