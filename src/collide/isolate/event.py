@@ -343,15 +343,17 @@ def _friction_baseline(
     if np.count_nonzero(rows) < MIN_FIT_TIME_CONSTANTS / (k_o * dt):
         return None, "too few contact-free samples around the event: pre-event baseline without the friction model"
     dq_span = np.nan_to_num(dq[a:b])
+    # [dq, tanh(dq / v_s) for each v_s of the grid] through the observer's filter, all at once: (M, n, 1 + G)
+    regs = [friction_regressors(dq_span, v_s) for v_s in VELOCITY_GRID]  # each (M, n, 2): [dq, tanh]
+    phis = _observed(np.concatenate([regs[0][..., :1]] + [r[..., 1:] for r in regs], axis=2), k_o, dt)
     model = np.zeros((b - a, n))  # theta . Phi~ per joint, over the span
     best = np.full(n, math.inf)  # the fits' sums of squares
-    for v_s in VELOCITY_GRID:
-        phi = _observed(friction_regressors(dq_span, v_s), k_o, dt)  # (M, n, 2): [dq, tanh(dq / v_s)]
-        for j in range(n):
-            theta, ssr = _dissipative_fit(phi[rows, j, :], y_all[rows, j])
-            if ssr < best[j]:
-                best[j] = ssr
-                model[:, j] = phi[:, j, :] @ theta
+    for g in range(len(VELOCITY_GRID)):
+        phi = phis[..., [0, 1 + g]]  # (M, n, 2): [dq, tanh(dq / v_s)] observed
+        theta, ssr = _dissipative_fit(phi[rows], y_all[rows])
+        better = ssr < best
+        best = np.where(better, ssr, best)
+        model[:, better] = np.einsum("mjk,jk->mj", phi[:, better], theta[better])
     stop = i_detect - gap - a
     pre = slice(max(0, stop - int(round(BASELINE_S / dt))), max(0, stop))
     if pre.stop - pre.start < 10:
@@ -363,27 +365,30 @@ def _friction_baseline(
     return out, None
 
 
-def _dissipative_fit(phi: FloatArray, y: FloatArray) -> tuple[FloatArray, float]:
-    """y ~ c + phi @ theta by least squares with theta <= 0 (the residual sees -tau_F): (theta (k,), sum of squares).
+def _dissipative_fit(phi: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Per column j, y_j ~ c_j + phi_j @ theta_j by least squares with theta_j <= 0 (the residual sees -tau_F).
 
-    phi: (M, k) with k small (2): every subset of the columns is fitted, the best one whose
-    coefficients all have the dissipative sign wins (the empty one, a constant, always qualifies).
+    phi: (R, n, k) regressors (k small: 2), y: (R, n). Every subset of the k columns is fitted
+    (normal equations, all n columns at once); per column the best fit whose coefficients all have
+    the dissipative sign wins (the empty subset, a constant, always qualifies). Returns
+    (theta (n, k), sum of squared residuals (n,)).
     """
-    k = phi.shape[1]
-    yc = y - y.mean()
-    best_theta, best_ssr = np.zeros(k), float(yc @ yc)
+    k = phi.shape[2]
     xc = phi - phi.mean(axis=0)
+    yc = y - y.mean(axis=0)
+    gram = np.einsum("rjk,rjl->jkl", xc, xc)
+    rhs = np.einsum("rjk,rj->jk", xc, yc)
+    total = np.einsum("rj,rj->j", yc, yc)
+    best_ssr, best_theta = total, np.zeros((phi.shape[1], k))
     for mask in range(1, 1 << k):
         cols = [c for c in range(k) if mask >> c & 1]
-        coef, *_ = np.linalg.lstsq(xc[:, cols], yc, rcond=None)
-        if np.any(coef > 0):
-            continue
-        r = yc - xc[:, cols] @ coef
-        ssr = float(r @ r)
-        if ssr < best_ssr:
-            best_theta = np.zeros(k)
-            best_theta[cols] = coef
-            best_ssr = ssr
+        g, r = gram[:, cols][:, :, cols], rhs[:, cols]
+        coef = np.einsum("jkl,jl->jk", np.linalg.pinv(g), r)  # pinv: a column that never moves
+        ssr = total - np.einsum("jk,jk->j", coef, r)  # the residual sum of squares of the LS fit
+        ok = np.all(coef <= 0, axis=1) & (ssr < best_ssr)
+        best_ssr = np.where(ok, ssr, best_ssr)
+        best_theta[ok] = 0.0
+        best_theta[np.ix_(ok, cols)] = coef[ok]
     return best_theta, best_ssr
 
 
