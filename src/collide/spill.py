@@ -66,6 +66,43 @@ class Appender:
             self._f.close()
 
 
+class Rows:
+    """Blocks of rows gathered in order: in memory up to SPILL_BYTES, then in an Appender's file.
+
+    array() is the rows as one (n, *row) array, the same values as np.concatenate of the blocks;
+    a short series stays an ordinary array, a long one is mapped from its temporary file.
+    """
+
+    def __init__(self, row: tuple[int, ...], dtype: Any) -> None:
+        self.row = row
+        self.dtype = np.dtype(dtype)
+        self._parts: list[npt.NDArray[Any]] = []
+        self._bytes = 0
+        self._file: Appender | None = None
+
+    def append(self, a: npt.NDArray[Any]) -> None:
+        if self._file is not None:
+            self._file.append(a)
+            return
+        self._parts.append(a)
+        self._bytes += int(a.nbytes)
+        if self._bytes > SPILL_BYTES:  # from here on the rows go to a temporary file
+            self._file = Appender(self.row, self.dtype)
+            for p in self._parts:
+                self._file.append(p)
+            self._parts = []
+
+    def array(self) -> npt.NDArray[Any]:
+        """The rows appended so far (append no more)."""
+        if self._file is not None:
+            return self._file.array()
+        if not self._parts:
+            return np.zeros((0, *self.row), dtype=self.dtype)
+        out = np.concatenate(self._parts) if len(self._parts) > 1 else self._parts[0]
+        self._parts = []
+        return np.ascontiguousarray(out, dtype=self.dtype)
+
+
 def is_spilled(a: npt.NDArray[Any]) -> bool:
     """Does a (or the array it views) live in a memory-mapped file?"""
     base: Any = a
@@ -216,6 +253,7 @@ __all__ = [
     "BLOCK",
     "SPILL_BYTES",
     "Appender",
+    "Rows",
     "abs_max",
     "any_nonzero",
     "blocks",

@@ -6,13 +6,16 @@ embeds; a rosbag2 bag without embedded definitions falls back to the standard RO
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Generator, Sequence
 from pathlib import Path
 from typing import Any
 
+from collide import spill
 from collide.errors import LogReadError
+from collide.io import messages
 from collide.io.damage import bag_errors
-from collide.io.messages import Series, extract, read_per_topic, restamp
+from collide.io.messages import Series, extract_blocks, read_per_topic, restamp
 from collide.io.paths import MessagePath
 from collide.io.source import TopicInfo, describe
 
@@ -120,8 +123,43 @@ class BagSource:
         self._cache[topic] = out
         return out
 
+    def batches(self, topic: str, time_source: str) -> Generator[list[tuple[int, Any]], None, None]:
+        """(stamp_ns, decoded message) of one topic in file order, MESSAGE_BLOCK messages at a time.
+
+        Only one block is decoded at a time (a long bag's decoded messages are ~1 kB each), so a
+        read's memory is that of one block plus the extracted rows (collide.spill.Rows).
+        """
+        if topic in self._cache:
+            msgs = restamp(self.path, topic, self._cache[topic], time_source)
+            yield from (msgs[a:b] for a, b in spill.blocks(len(msgs), messages.MESSAGE_BLOCK))
+            return
+        reader = self._reader()
+        try:
+            conns = [c for c in reader.connections if c.topic == topic]
+            block: list[tuple[int, Any]] = []
+            for conn, t, raw in reader.messages(connections=conns):
+                try:
+                    block.append((t, reader.deserialize(raw, conn.msgtype)))
+                except bag_errors() as err:
+                    raise LogReadError(
+                        f"{self.path}: a message on '{topic}' ({conn.msgtype}) does not decode "
+                        f"({describe(err)}); the bag is damaged or its definition is missing"
+                    ) from None
+                if len(block) >= messages.MESSAGE_BLOCK:
+                    yield restamp(self.path, topic, block, time_source)
+                    block = []
+            if block:
+                yield restamp(self.path, topic, block, time_source)
+        except LogReadError:
+            raise
+        except bag_errors() as err:
+            raise LogReadError(f"{self.path}: cannot read '{topic}' ({describe(err)}); the bag is damaged") from None
+        finally:
+            reader.close()
+
     def read(self, paths: Sequence[MessagePath], time_source: str) -> list[Series]:
         def read_topic(topic: str, tpaths: list[MessagePath]) -> list[Series]:
-            return extract(self.path, topic, tpaths, restamp(self.path, topic, self.read_raw(topic), time_source))
+            with contextlib.closing(self.batches(topic, time_source)) as blocks:
+                return extract_blocks(self.path, topic, tpaths, blocks)
 
         return read_per_topic(paths, read_topic)

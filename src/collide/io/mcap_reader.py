@@ -15,7 +15,7 @@ import io
 import json
 import os
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from typing import Any
 
 import numpy as np
@@ -23,12 +23,12 @@ import numpy.typing as npt
 
 from collide import spill
 from collide.errors import LogReadError
-from collide.io import fastpath
+from collide.io import fastpath, messages
 from collide.io.damage import mcap_errors
 from collide.io.decoders import make_decoder
 from collide.io.fastpath import FIELDS, ChannelScan
 from collide.io.franka import FRANKA_ROS1, FRANKA_ROS2, IIWA
-from collide.io.messages import Series, extract, read_per_topic, restamp, select_columns, stamp_ns
+from collide.io.messages import Series, extract_blocks, read_per_topic, restamp, select_columns, stamp_ns
 from collide.io.paths import MessagePath
 from collide.io.source import JOINT_STATE_TYPES, TopicInfo, describe
 
@@ -326,6 +326,30 @@ class McapSource:
         self._cache[topic] = out
         return out
 
+    def _batches(self, topic: str, time_source: str) -> Generator[list[tuple[int, Any]], None, None]:
+        """(stamp_ns, decoded message) of one topic in file order, MESSAGE_BLOCK messages at a time.
+
+        A topic on one channel that the exact pass kept (the fast path did not apply) is decoded
+        one block at a time, so its decoded messages (~1 kB each) are never all held; once read,
+        its raw messages are let go (a later read of the topic scans the file again). Any other
+        layout (several channels, fast-path blocks to merge by file order) is decoded whole.
+        """
+        chans = [c for c in self._ensure({topic}).values() if c.topic == topic]
+        if topic in self._cache or len(chans) != 1 or chans[0].blocks:
+            msgs = restamp(self.path, topic, self._decoded(topic), time_source)
+            yield from (msgs[a:b] for a, b in spill.blocks(len(msgs), messages.MESSAGE_BLOCK))
+            return
+        (ch,) = chans
+        raw = ch.raw
+        if raw:
+            raw.sort(key=lambda e: e[0])  # file order (the fast path's leftovers come per chunk); linear when sorted
+            dec = self._decoder(ch)
+            for a, b in spill.blocks(len(raw), messages.MESSAGE_BLOCK):
+                block = [(t, self._decode_one(dec, data, topic, ch, i)) for i, (_, t, data) in enumerate(raw[a:b], a)]
+                yield restamp(self.path, topic, block, time_source)
+        ch.raw = []
+        ch.keep = False
+
     def _decode_one(self, dec: Callable[[bytes], Any], data: bytes, topic: str, ch: ChannelScan, i: int) -> Any:
         try:
             return dec(data)
@@ -413,7 +437,7 @@ class McapSource:
         def read_topic(topic: str, tpaths: list[MessagePath]) -> list[Series]:
             got = self._fast_series(topic, tpaths, time_source)
             if got is None:
-                got = extract(self.path, topic, tpaths, restamp(self.path, topic, self._decoded(topic), time_source))
+                got = extract_blocks(self.path, topic, tpaths, self._batches(topic, time_source))
             return got
 
         return read_per_topic(paths, read_topic)

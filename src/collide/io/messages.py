@@ -6,13 +6,14 @@ fixed-layout JointState CDR lives in fastpath.py and must agree with this one.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from collide import spill
 from collide.errors import LogReadError
 from collide.io.paths import MessagePath
 
@@ -159,14 +160,29 @@ def select_columns(
     return (-values if path.negate else values), names
 
 
+MESSAGE_BLOCK = 1 << 14  # messages decoded and extracted at a time by the streaming readers
+
+
 def extract(
     file: str,
     topic: str,
     paths: Sequence[MessagePath],
     stamps: Sequence[tuple[int, Any]],
 ) -> list[Series]:
-    """Extract every path of one topic from (stamp_ns, decoded message) pairs.
+    """Extract every path of one topic from (stamp_ns, decoded message) pairs (see extract_blocks)."""
+    return extract_blocks(file, topic, paths, (stamps[a:b] for a, b in spill.blocks(len(stamps), MESSAGE_BLOCK)))
 
+
+def extract_blocks(
+    file: str,
+    topic: str,
+    paths: Sequence[MessagePath],
+    batches: Iterable[Sequence[tuple[int, Any]]],
+) -> list[Series]:
+    """Extract every path of one topic from blocks of (stamp_ns, decoded message) pairs, in file order.
+
+    The rows are gathered block by block (collide.spill.Rows: a long series goes to a temporary
+    file), so only one block of decoded messages is held at a time.
     Messages whose row length differs from the most common one are dropped with a note if they
     are at most 1% of the topic; more than that is an error (wrong array length).
     When joint names change between messages, each row is put in the first message's order.
@@ -174,88 +190,125 @@ def extract(
     Raises:
         LogReadError: a field is missing or not numeric, or array lengths vary too much.
     """
-    out: list[Series] = []
-    n_msgs = len(stamps)
-    for path in paths:
-        rows: list[list[float]] = []
-        t: list[int] = []
-        ref_names: tuple[str, ...] | None = None
-        row_names: list[tuple[str, ...] | None] = []
-        lengths: dict[int, int] = {}
-        for t_ns, msg in stamps:
+    got = [_Rows(file, topic, p) for p in paths]
+    for batch in batches:
+        for g in got:
+            g.add(batch)
+    return [g.series() for g in got]
+
+
+class _Rows:
+    """The rows of one path, per row length (in the order first seen), gathered block by block."""
+
+    def __init__(self, file: str, topic: str, path: MessagePath) -> None:
+        self.file, self.topic, self.path = file, topic, path
+        self.lengths: dict[int, int] = {}  # row length -> count, in the order first seen
+        self.rows: dict[int, tuple[spill.Rows, spill.Rows, spill.Rows]] = {}  # values, stamps, names ids
+        self.names: dict[tuple[str, ...], int] = {}  # joint names -> id (-1: none)
+        self.named: dict[int, dict[int, None]] = {}  # length -> ids of names of that length, first seen first
+
+    def add(self, batch: Sequence[tuple[int, Any]]) -> None:
+        path = self.path
+        groups: dict[int, tuple[list[Any], list[int], list[int]]] = {}
+        for t_ns, msg in batch:
             try:
                 leaf = walk(msg, path.fields)
             except KeyError as err:
                 raise MissingFieldError(
-                    f"{file}: topic '{topic}' has no field '{err.args[0]}' for path '{path.text}' "
+                    f"{self.file}: topic '{self.topic}' has no field '{err.args[0]}' for path '{path.text}' "
                     f"(fields there: {', '.join(_fields_at(msg, path.fields, err.args[0])) or 'none'}); "
                     "fix the --signal path"
                 ) from None
             row = to_row(leaf)
             if row is None:
                 raise LogReadError(
-                    f"{file}: '{path.text}' is a {type(leaf).__name__}, not numbers; "
+                    f"{self.file}: '{path.text}' is a {type(leaf).__name__}, not numbers; "
                     "bind a numeric array or scalar field"
                 )
-            row_names.append(names_for(msg, path))
-            rows.append(row)
-            t.append(t_ns)
-            lengths[len(row)] = lengths.get(len(row), 0) + 1
+            nm = names_for(msg, path)
+            g = groups.get(len(row))
+            if g is None:
+                g = groups[len(row)] = ([], [], [])
+            g[0].append(row)
+            g[1].append(t_ns)
+            g[2].append(-1 if nm is None else self.names.setdefault(nm, len(self.names)))
+        ids_names = list(self.names)
+        for k, (rows, t, ids) in groups.items():
+            self.lengths[k] = self.lengths.get(k, 0) + len(rows)
+            acc = self.rows.get(k)
+            if acc is None:
+                acc = self.rows[k] = (spill.Rows((k,), np.float64), spill.Rows((), np.int64), spill.Rows((), np.int32))
+            acc[0].append(np.asarray(rows, dtype=np.float64).reshape(len(rows), k))
+            acc[1].append(_stamps(self.file, self.topic, t))
+            acc[2].append(np.asarray(ids, dtype=np.int32))
+            named = self.named.setdefault(k, {})
+            for i in dict.fromkeys(ids):
+                if i >= 0 and len(ids_names[i]) == k:
+                    named.setdefault(i)
+
+    def series(self) -> Series:
+        path, file, topic = self.path, self.file, self.topic
+        if not self.lengths:
+            return Series(path.text, topic, _stamps(file, topic, []), np.zeros((0, 0)), None)
+        n_msgs = sum(self.lengths.values())
+        k = max(self.lengths, key=lambda L: self.lengths[L])
         notes: list[str] = []
-        if not rows:
-            values = np.zeros((0, 0))
-        else:
-            k = max(lengths, key=lambda L: lengths[L])
-            ref_names = next(
-                (nm for r, nm in zip(rows, row_names) if len(r) == k and nm is not None and len(nm) == k), None
-            )
-            bad = n_msgs - lengths[k]
-            if bad:
-                seen = ", ".join(f"{c}x{L}" for L, c in sorted(lengths.items()))
-                if bad > max(1, n_msgs // 100):
-                    raise LogReadError(
-                        f"{file}: '{path.text}' has arrays of varying length ({seen} values); "
-                        "expected one length per topic: fix the recorder or bind a slice like [0:7]"
-                    )
-                keep = [i for i, r in enumerate(rows) if len(r) == k]
-                rows = [rows[i] for i in keep]
-                t = [t[i] for i in keep]
-                notes.append(
-                    f"'{path.text}': dropped {bad} of {n_msgs} messages with a wrong array length "
-                    f"(expected {k}, seen {seen})"
-                )
-                row_names = [row_names[i] for i in keep]
-            if ref_names is not None:
-                ref_set = sorted(ref_names)
-                for i, nm in enumerate(row_names):
-                    if nm is None or len(nm) != k or nm == ref_names:
-                        continue
-                    if sorted(nm) != ref_set:
-                        raise LogReadError(
-                            f"{file}: joint names on '{topic}' change from {list(ref_names)} to "
-                            f"{list(nm)}; split the log or bind one joint set"
-                        )
-                    pos = {n: j for j, n in enumerate(nm)}
-                    rows[i] = [rows[i][pos[n]] for n in ref_names]
-            values = np.asarray(rows, dtype=np.float64).reshape(len(rows), k)
-            try:
-                values, ref_names = select_columns(path, values, ref_names)
-            except IndexError:
+        bad = n_msgs - self.lengths[k]
+        if bad:
+            seen = ", ".join(f"{c}x{L}" for L, c in sorted(self.lengths.items()))
+            if bad > max(1, n_msgs // 100):
                 raise LogReadError(
-                    f"{file}: index {path.index} out of range for '{path.text}' ({k} values per message); fix the index"
-                ) from None
-        t_arr = _stamps(file, topic, t)
-        out.append(
-            Series(
-                path=path.text,
-                topic=topic,
-                t_ns=t_arr,
-                values=values,
-                names=ref_names,
-                notes=tuple(notes),
+                    f"{file}: '{path.text}' has arrays of varying length ({seen} values); "
+                    "expected one length per topic: fix the recorder or bind a slice like [0:7]"
+                )
+            notes.append(
+                f"'{path.text}': dropped {bad} of {n_msgs} messages with a wrong array length "
+                f"(expected {k}, seen {seen})"
             )
-        )
-    return out
+        for other in [length for length in self.rows if length != k]:  # the dropped rows' files go now
+            for acc in self.rows.pop(other):
+                acc.array()
+        values_acc, t_acc, ids_acc = self.rows[k]
+        src, t_arr, ids = values_acc.array(), t_acc.array(), ids_acc.array()
+        ids_names = list(self.names)
+        named = list(self.named.get(k, {}))
+        ref_names = ids_names[named[0]] if named else None
+        perms: dict[int, list[int]] = {}  # names id -> columns in ref_names' order
+        if ref_names is not None:
+            ref_set = sorted(ref_names)
+            for i in named[1:]:
+                nm = ids_names[i]
+                if sorted(nm) != ref_set:
+                    raise LogReadError(
+                        f"{file}: joint names on '{topic}' change from {list(ref_names)} to "
+                        f"{list(nm)}; split the log or bind one joint set"
+                    )
+                pos = {n: j for j, n in enumerate(nm)}
+                perm = [pos[n] for n in ref_names]
+                if perm != list(range(k)):
+                    perms[i] = perm
+        try:
+            sel, names = select_columns(path, src[:1], ref_names)
+        except IndexError:
+            raise LogReadError(
+                f"{file}: index {path.index} out of range for '{path.text}' ({k} values per message); fix the index"
+            ) from None
+        if perms or path.index is not None or path.negate:
+
+            def part(a: int, b: int) -> FloatArray:
+                v = src[a:b]
+                if perms:
+                    v = v.copy()
+                    for i, perm in perms.items():
+                        m = ids[a:b] == i
+                        if m.any():
+                            v[m] = v[m][:, perm]
+                return select_columns(path, v, ref_names)[0]
+
+            values = spill.fill((src.shape[0], sel.shape[1]), part)
+        else:
+            values = src
+        return Series(path=path.text, topic=topic, t_ns=t_arr, values=values, names=names, notes=tuple(notes))
 
 
 def read_per_topic(
