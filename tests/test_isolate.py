@@ -543,13 +543,13 @@ def test_event_with_tcp_frame(robot: RobotModel) -> None:
 def test_friction_fit_keeps_the_dissipative_sign_per_joint() -> None:
     """theta <= 0 per joint (the residual sees -tau_F): a joint whose residual follows +tanh gets no
     friction, one that follows -tanh gets it back, both fitted at once."""
-    from collide.isolate.event import _dissipative_fit
+    from collide.isolate.event import _dissipative_fit, _moments
 
     rng = np.random.default_rng(3)
     v = np.sin(np.linspace(0, 12, 2000))
     phi = np.stack([v, np.tanh(v / 0.02)], axis=-1)[:, None, :].repeat(2, axis=1)  # (R, 2 joints, 2)
     y = np.stack([0.3 - 0.5 * phi[:, 0, 1], 0.3 + 0.5 * phi[:, 1, 1]], axis=1) + rng.normal(0, 0.01, (2000, 2))
-    theta, ssr = _dissipative_fit(phi, y)
+    theta, ssr = _dissipative_fit(*_moments(phi, y))
     assert theta[0, 1] == pytest.approx(-0.5, abs=0.01) and abs(theta[0, 0]) < 0.02
     assert np.all(theta <= 0) and np.all(theta[1] > -0.05)  # the wrong sign is not fitted
     assert ssr[0] < 1.0 < ssr[1]

@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from collide.errors import ConfigError, ModelError
-from collide.friction_model import VELOCITY_GRID, friction_regressors
+from collide.friction_model import VELOCITY_GRID
 from collide.isolate.contact import (
     ContactEstimate,
     IsolationSettings,
@@ -343,17 +343,19 @@ def _friction_baseline(
     if np.count_nonzero(rows) < MIN_FIT_TIME_CONSTANTS / (k_o * dt):
         return None, "too few contact-free samples around the event: pre-event baseline without the friction model"
     dq_span = np.nan_to_num(dq[a:b])
-    # [dq, tanh(dq / v_s) for each v_s of the grid] through the observer's filter, all at once: (M, n, 1 + G)
-    regs = [friction_regressors(dq_span, v_s) for v_s in VELOCITY_GRID]  # each (M, n, 2): [dq, tanh]
-    phis = _observed(np.concatenate([regs[0][..., :1]] + [r[..., 1:] for r in regs], axis=2), k_o, dt)
+    # friction_model.friction_regressors' columns [dq, tanh(dq / v_s)] for every v_s of the grid
+    # (dq once), through the observer's filter in one pass: (M, n, 1 + G)
+    grid = np.asarray(VELOCITY_GRID, dtype=np.float64)
+    phis = _observed(np.concatenate([dq_span[..., None], np.tanh(dq_span[..., None] / grid)], axis=2), k_o, dt)
+    gram, rhs, total = _moments(phis[rows], y_all[rows])
     model = np.zeros((b - a, n))  # theta . Phi~ per joint, over the span
     best = np.full(n, math.inf)  # the fits' sums of squares
-    for g in range(len(VELOCITY_GRID)):
-        phi = phis[..., [0, 1 + g]]  # (M, n, 2): [dq, tanh(dq / v_s)] observed
-        theta, ssr = _dissipative_fit(phi[rows], y_all[rows])
+    for g in range(grid.size):
+        cols = [0, 1 + g]  # [dq, tanh(dq / v_s)]
+        theta, ssr = _dissipative_fit(gram[:, cols][:, :, cols], rhs[:, cols], total)
         better = ssr < best
         best = np.where(better, ssr, best)
-        model[:, better] = np.einsum("mjk,jk->mj", phi[:, better], theta[better])
+        model[:, better] = np.einsum("mjk,jk->mj", phis[:, better][..., cols], theta[better])
     stop = i_detect - gap - a
     pre = slice(max(0, stop - int(round(BASELINE_S / dt))), max(0, stop))
     if pre.stop - pre.start < 10:
@@ -365,21 +367,29 @@ def _friction_baseline(
     return out, None
 
 
-def _dissipative_fit(phi: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Per column j, y_j ~ c_j + phi_j @ theta_j by least squares with theta_j <= 0 (the residual sees -tau_F).
+def _moments(phi: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Centred least-squares moments per column j: (Phi_j^T Phi_j (n, k, k), Phi_j^T y_j (n, k), y_j^T y_j (n,)).
 
-    phi: (R, n, k) regressors (k small: 2), y: (R, n). Every subset of the k columns is fitted
-    (normal equations, all n columns at once); per column the best fit whose coefficients all have
-    the dissipative sign wins (the empty subset, a constant, always qualifies). Returns
-    (theta (n, k), sum of squared residuals (n,)).
+    phi: (R, n, k) regressors, y: (R, n); both centred over the R rows (the fit's constant).
     """
-    k = phi.shape[2]
     xc = phi - phi.mean(axis=0)
     yc = y - y.mean(axis=0)
-    gram = np.einsum("rjk,rjl->jkl", xc, xc)
-    rhs = np.einsum("rjk,rj->jk", xc, yc)
-    total = np.einsum("rj,rj->j", yc, yc)
-    best_ssr, best_theta = total, np.zeros((phi.shape[1], k))
+    gram: FloatArray = np.einsum("rjk,rjl->jkl", xc, xc)
+    rhs: FloatArray = np.einsum("rjk,rj->jk", xc, yc)
+    total: FloatArray = np.einsum("rj,rj->j", yc, yc)
+    return gram, rhs, total
+
+
+def _dissipative_fit(gram: FloatArray, rhs: FloatArray, total: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Per column j, y_j ~ c_j + phi_j @ theta_j by least squares with theta_j <= 0 (the residual sees -tau_F).
+
+    From the centred moments of _moments (k regressors, k small: 2). Every subset of the k
+    columns is fitted (normal equations, all n columns at once); per column the best fit whose
+    coefficients all have the dissipative sign wins (the empty subset, a constant, always
+    qualifies). Returns (theta (n, k), sum of squared residuals (n,)).
+    """
+    k = gram.shape[1]
+    best_ssr, best_theta = total, np.zeros((gram.shape[0], k))
     for mask in range(1, 1 << k):
         cols = [c for c in range(k) if mask >> c & 1]
         g, r = gram[:, cols][:, :, cols], rhs[:, cols]
