@@ -345,18 +345,8 @@ def noise_model_thresholds(
     windows = _EventWindows.of(t_s, events, k_o)
     lag = max(1, int(round(NOISE_WINDOW_TIME_CONSTANTS / (k_o * dt))))
 
-    def free_rows(a: int, b: int) -> npt.NDArray[np.bool_]:
-        """(b - a,) the contact-free tested samples among a..b-1."""
-        tb = t_s[a:b]
-        out: npt.NDArray[np.bool_] = ~robust.untested(tb) & ~windows.inside(tb)
-        return out
-
-    def offset(j: int, a: int, b: int) -> FloatArray:
-        """mu_j - c_j on rows a..b-1."""
-        _, center, _ = robust.levels(phases[a:b] if phases is not None else None)
-        c = center[..., j] if center.ndim == 2 else center[j]
-        out: FloatArray = np.asarray(mu[a:b, j], dtype=np.float64) - c
-        return out
+    # (N,) the contact-free tested samples, once (a byte per sample; spilled on a long log)
+    free = spill.fill((n,), lambda a, b: ~robust.untested(t_s[a:b]) & ~windows.inside(t_s[a:b]), bool)
 
     def step(j: int, a: int, b: int) -> FloatArray:
         """mu_j(t) - mu_j(t - lag) on rows a..b-1 where both samples are contact-free, else NaN.
@@ -367,23 +357,23 @@ def noise_model_thresholds(
         out = np.full(b - a, np.nan)
         lo = max(a, lag)
         if lo < b:
-            both = free_rows(lo, b) & free_rows(lo - lag, b - lag)
+            both = free[lo:b] & free[lo - lag : b - lag]
             d = np.asarray(mu[lo:b, j], dtype=np.float64) - np.asarray(mu[lo - lag : b - lag, j], dtype=np.float64)
             out[lo - a :] = np.where(both, d, np.nan)
         return out
 
     values = robust.values.copy()
-    n_free = sum(int(np.count_nonzero(free_rows(a, b))) for a, b in spill.blocks(n))
-    if n_free < MIN_PHASE_SAMPLES:
+    if int(np.count_nonzero(free)) < MIN_PHASE_SAMPLES:
         return robust
     above, below, noise = np.full(m, -np.inf), np.full(m, -np.inf), np.zeros(m)
+    for a, b in spill.blocks(n):  # the range of mu_i - c_i over the free samples, all columns at once
+        keep = free[a:b]
+        if keep.any():
+            _, center, _ = robust.levels(phases[a:b] if phases is not None else None)
+            off = (np.asarray(mu[a:b], dtype=np.float64) - center)[keep]
+            above = np.fmax(above, np.nanmax(off, axis=0))
+            below = np.fmax(below, np.nanmax(-off, axis=0))
     for j in range(m):
-        for a, b in spill.blocks(n):
-            keep = free_rows(a, b)
-            if keep.any():
-                off = offset(j, a, b)[keep]
-                above[j] = max(above[j], float(np.nanmax(off)))
-                below[j] = max(below[j], float(np.nanmax(-off)))
 
         def fast(a: int, b: int, j: int = j) -> FloatArray:
             return step(j, a, b)
