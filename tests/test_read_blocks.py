@@ -143,3 +143,62 @@ def test_a_log_read_in_tiny_spilled_blocks_is_the_same_recording(
     for s in whole.signals:
         assert whole[s].tobytes() == blocks[s].tobytes(), s
     assert whole.warnings == blocks.warnings and any("dropped 1 of 300" in w for w in whole.warnings)
+
+
+def _csv(path: Path, bad_row: int | None = None) -> Path:
+    """A rostopic-echo-like table: %time (ns), field.name0..6 (text), field.position0..6, field.effort0..6."""
+    import csv
+
+    q, _, tau = _truth()
+    head = ["%time"] + [f"field.name{j}" for j in range(7)]
+    head += [f"field.position{j}" for j in range(7)] + [f"field.effort{j}" for j in range(7)]
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(head)
+        for k in range(N):
+            cells = [str(T0 + k * DT + 1_000_000_000_000_000_000), *PANDA_JOINTS]
+            cells += [repr(float(x)) for x in q[k]] + [repr(float(x)) for x in tau[k]]
+            if k == bad_row:
+                cells[9] = "n/a"
+            w.writerow(cells)
+            if k == 150:
+                f.write("# a comment line\n\n")  # skipped by np.loadtxt, whole or by blocks
+    return path
+
+
+def test_a_table_read_in_tiny_spilled_blocks_is_the_same_recording(tmp_path: Path) -> None:
+    from collide.io.tables import TableSource
+
+    log = _csv(tmp_path / "echo.csv")
+    whole = read_log(log)
+    q, _, tau = _truth()
+    assert whole["q"].shape == (N, 7) and whole.t_ns[0] == T0 + 1_000_000_000_000_000_000  # ns read as integers
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(spill, "SPILL_BYTES", 0)
+        m.setattr(spill, "BLOCK", 7)  # 43 blocks of lines, the comment and blank line inside one
+        src = TableSource(str(log))
+        data = src.data()
+        assert spill.is_spilled(data) and data.shape == (N, 22)
+        assert data[:, 8:15].tobytes() == q.tobytes() and data[:, 15:].tobytes() == tau.tobytes()
+        stamps = src.int_column("%time")
+        assert stamps is not None and spill.is_spilled(stamps)
+        assert stamps.tobytes() == (T0 + np.arange(N, dtype=np.int64) * DT + 1_000_000_000_000_000_000).tobytes()
+        blocks = read_log(log)
+    assert whole.t_ns.tobytes() == blocks.t_ns.tobytes() and set(whole.signals) == set(blocks.signals)
+    for s in whole.signals:
+        assert whole[s].tobytes() == blocks[s].tobytes(), s
+    assert whole.warnings == blocks.warnings and whole.joint_names == blocks.joint_names == PANDA_JOINTS
+
+
+def test_a_bad_cell_in_a_late_block_is_worded_as_in_the_whole_read(tmp_path: Path) -> None:
+    from collide.errors import LogReadError
+
+    log = _csv(tmp_path / "bad.csv", bad_row=250)
+    with pytest.raises(LogReadError) as whole:
+        read_log(log)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(spill, "SPILL_BYTES", 0)
+        m.setattr(spill, "BLOCK", 7)
+        with pytest.raises(LogReadError) as blocks:
+            read_log(log)
+    assert str(whole.value) == str(blocks.value) and "'n/a' is not a number" in str(whole.value)

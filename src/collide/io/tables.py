@@ -24,12 +24,13 @@ from __future__ import annotations
 import csv
 import re
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
+from collide import spill
 from collide.errors import LogReadError, SignalError
 from collide.io.assemble import Binding, assemble, user_bindings
 from collide.io.messages import Series
@@ -119,43 +120,84 @@ class TableSource:
         self.text_row = dict(zip(self.columns, cells))
         self._data: np.ndarray | None = None
 
+    def _load_blocks(self, dtype: Any, usecols: list[int] | None, ndmin: Literal[1, 2]) -> Iterator[np.ndarray]:
+        """np.loadtxt of the rows, spill.BLOCK lines at a time, gathered in spill.Rows (a long table
+        goes to a temporary file); the same parser on the same lines, so the same values. Returns
+        the blocks' arrays (an iterator), or raises ValueError / OverflowError as np.loadtxt does."""
+        import itertools
+
+        with open(self.path, newline=None) as f:  # np.loadtxt(path) opens it so too (text mode, locale encoding)
+            for _ in itertools.islice(f, self.skip_rows):
+                pass
+            while True:
+                lines = list(itertools.islice(f, spill.BLOCK))
+                if not lines:
+                    return
+                with warnings.catch_warnings():  # a block of blank or comment lines only
+                    warnings.simplefilter("ignore", UserWarning)
+                    arr = np.loadtxt(lines, delimiter=self.delimiter, dtype=dtype, ndmin=ndmin, usecols=usecols)
+                if arr.shape[0]:
+                    yield arr
+
     def data(self) -> np.ndarray:
         """(rows, columns) float64; non-numeric cells are an error naming the row."""
         if self._data is None:
             numeric = [j for j, c in enumerate(self.columns) if c not in self.text_columns]
+            usecols = numeric if self.text_columns else None
+            rows = spill.Rows((len(self.columns),), np.float64)
             try:
-                with warnings.catch_warnings():  # "input contained no data": said below, in collide's words
-                    warnings.simplefilter("ignore", UserWarning)
-                    arr = np.loadtxt(
-                        self.path,
-                        delimiter=self.delimiter,
-                        skiprows=self.skip_rows,
-                        dtype=np.float64,
-                        ndmin=2,
-                        usecols=numeric if self.text_columns else None,
-                    )
-            except ValueError as err:
-                raise LogReadError(f"{self.path}: {_cell_problem(str(err), len(self.columns))}") from None
-            if arr.shape[0] == 0:
+                width = None
+                for arr in self._load_blocks(np.float64, usecols, 2):
+                    if width is None:
+                        width = arr.shape[1]
+                    if arr.shape[1] != width or width != len(numeric):
+                        raise ValueError("cells per row vary")
+                    full = np.full((arr.shape[0], len(self.columns)), np.nan)
+                    full[:, numeric] = arr
+                    rows.append(full)
+                self._data = rows.array()
+            except ValueError:  # the whole file read at once words the error (row numbers and all)
+                rows.array()
+                self._data = self._data_whole(numeric)
+            if self._data.shape[0] == 0:
                 raise LogReadError(f"{self.path}: the table has a header but no rows")
-            if arr.shape[1] != len(numeric):
-                raise LogReadError(
-                    f"{self.path}: rows have {arr.shape[1]} cells but the header names {len(self.columns)} columns"
-                )
-            full = np.full((arr.shape[0], len(self.columns)), np.nan)
-            full[:, numeric] = arr
-            self._data = full
         return self._data
+
+    def _data_whole(self, numeric: list[int]) -> np.ndarray:
+        try:
+            with warnings.catch_warnings():  # "input contained no data": said below, in collide's words
+                warnings.simplefilter("ignore", UserWarning)
+                arr = np.loadtxt(
+                    self.path,
+                    delimiter=self.delimiter,
+                    skiprows=self.skip_rows,
+                    dtype=np.float64,
+                    ndmin=2,
+                    usecols=numeric if self.text_columns else None,
+                )
+        except ValueError as err:
+            raise LogReadError(f"{self.path}: {_cell_problem(str(err), len(self.columns))}") from None
+        if arr.shape[0] == 0:
+            raise LogReadError(f"{self.path}: the table has a header but no rows")
+        if arr.shape[1] != len(numeric):
+            raise LogReadError(
+                f"{self.path}: rows have {arr.shape[1]} cells but the header names {len(self.columns)} columns"
+            )
+        full = np.full((arr.shape[0], len(self.columns)), np.nan)
+        full[:, numeric] = arr
+        return full
 
     def int_column(self, name: str) -> np.ndarray | None:
         """A column of integers (ns stamps) as int64, exactly; None when its cells are not all integers."""
+        rows = spill.Rows((), np.int64)
         try:
             j = self.columns.index(name)
-            out: np.ndarray = np.loadtxt(
-                self.path, delimiter=self.delimiter, skiprows=self.skip_rows, dtype=np.int64, usecols=[j], ndmin=1
-            )
+            for arr in self._load_blocks(np.int64, [j], 1):
+                rows.append(arr)
         except (ValueError, OverflowError):
+            rows.array()
             return None
+        out: np.ndarray = rows.array()
         return out
 
     def column(self, name: str) -> np.ndarray:
@@ -278,7 +320,7 @@ def read_table(
             f"{source.path}: time column '{tc[0]}' holds {np.abs(t_col).max():.3g} {'ns' if tc[1] == 1 else 's'}, "
             "beyond the int64 ns range (year 2262); expected seconds, or ns in a column named time_ns"
         )
-    t_ns = np.round(t_col * tc[1]).astype(np.int64)
+    t_ns = spill.fill(t_col.shape, lambda a, b: np.round(t_col[a:b] * tc[1]).astype(np.int64), np.int64)
     if tc[1] == 1.0:  # ns stamps (~1.7e18) have 256 ns steps as float64: read the digits as integers
         exact = source.int_column(tc[0])
         if exact is not None:
@@ -296,9 +338,14 @@ def read_table(
     raw: dict[str, Series] = {}
     for s, b in chosen.items():
         cols = parse_columns(b.path)
-        values = np.column_stack([source.column(c) for c in cols.columns])
-        if cols.negate:
-            values = -values
+        picked = [source.column(c) for c in cols.columns]
+        sign = -1.0 if cols.negate else 1.0
+
+        def part(a: int, b: int, picked: list[np.ndarray] = picked, sign: float = sign) -> np.ndarray:
+            v = np.column_stack([c[a:b] for c in picked])
+            return -v if sign < 0 else v
+
+        values = spill.fill((picked[0].shape[0], len(picked)), part)
         raw[s] = Series(path=b.path, topic="table", t_ns=t_ns, values=values, names=source.joint_names(cols.columns))
     warnings: list[str] = []
     label = source.column(LABEL) if LABEL in source.columns else None
