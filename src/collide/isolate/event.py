@@ -348,14 +348,16 @@ def _friction_baseline(
     grid = np.asarray(VELOCITY_GRID, dtype=np.float64)
     phis = _observed(np.concatenate([dq_span[..., None], np.tanh(dq_span[..., None] / grid)], axis=2), k_o, dt)
     gram, rhs, total = _moments(phis[rows], y_all[rows])
-    model = np.zeros((b - a, n))  # theta . Phi~ per joint, over the span
     best = np.full(n, math.inf)  # the fits' sums of squares
+    coef = np.zeros((n, 1 + grid.size))  # theta per joint on its best v_s' two columns, 0 elsewhere
     for g in range(grid.size):
         cols = [0, 1 + g]  # [dq, tanh(dq / v_s)]
         theta, ssr = _dissipative_fit(gram[:, cols][:, :, cols], rhs[:, cols], total)
         better = ssr < best
         best = np.where(better, ssr, best)
-        model[:, better] = np.einsum("mjk,jk->mj", phis[:, better][..., cols], theta[better])
+        coef[better] = 0.0
+        coef[np.ix_(np.flatnonzero(better), np.asarray(cols))] = theta[better]
+    model = np.einsum("mjk,jk->mj", phis, coef)  # theta . Phi~ per joint, over the span
     stop = i_detect - gap - a
     pre = slice(max(0, stop - int(round(BASELINE_S / dt))), max(0, stop))
     if pre.stop - pre.start < 10:
