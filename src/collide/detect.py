@@ -373,15 +373,21 @@ def noise_model_thresholds(
             off = (np.asarray(mu[a:b], dtype=np.float64) - center)[keep]
             above = np.fmax(above, np.nanmax(off, axis=0))
             below = np.fmax(below, np.nanmax(-off, axis=0))
+    # one column of lag differences at a time, computed once: above 2M values the exact median's
+    # radix selection (spill.nanmedian) reads it ~9 times per median, and step() per pass cost a
+    # 1-hour log as much CPU as the rest of the analysis
+    steps: FloatArray = spill.empty((n,))
     for j in range(m):
+        for a, b in spill.blocks(n):
+            steps[a:b] = step(j, a, b)
 
-        def fast(a: int, b: int, j: int = j) -> FloatArray:
-            return step(j, a, b)
+        def fast(a: int, b: int) -> FloatArray:
+            return steps[a:b]
 
         med = spill.nanmedian(fast, n)
 
-        def dev(a: int, b: int, fast: Callable[[int, int], FloatArray] = fast, med: float = med) -> FloatArray:
-            out: FloatArray = np.abs(fast(a, b) - med)
+        def dev(a: int, b: int, med: float = med) -> FloatArray:
+            out: FloatArray = np.abs(steps[a:b] - med)
             return out
 
         noise[j] = 1.4826 * spill.nanmedian(dev, n) / math.sqrt(2.0)
