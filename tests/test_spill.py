@@ -102,7 +102,7 @@ def test_sample_log_json_identical_with_spilling(tmp_path: Path) -> None:
             assert _analyze_json(log, tmp_path / "s.json") == whole
 
 
-def test_exact_median_by_radix_selection_is_numpys() -> None:
+def test_exact_median_of_a_long_column_is_numpys() -> None:
     rng = np.random.default_rng(3)
     for n in (1000, 1001):
         x = rng.normal(size=n)
@@ -111,7 +111,8 @@ def test_exact_median_by_radix_selection_is_numpys() -> None:
         col = x.copy()
         col[~np.isfinite(col)] = np.nan
         with pytest.MonkeyPatch.context() as m:
-            m.setattr(spill, "BLOCK", 10)  # 4 * BLOCK < n: the radix selection, not numpy
+            m.setattr(spill, "BLOCK", 10)  # 32 * BLOCK < n: the blockwise copy and partition, not one np.nanmedian
+            m.setattr(spill, "SPILL_BYTES", 0)  # and the copy spilled to a file
             assert spill.nanmedian(lambda a, b, x=x: x[a:b], n) == float(np.nanmedian(col))
             q = np.round(x * 2)  # many equal values
             cq = q.copy()

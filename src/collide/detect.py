@@ -373,9 +373,8 @@ def noise_model_thresholds(
             off = (np.asarray(mu[a:b], dtype=np.float64) - center)[keep]
             above = np.fmax(above, np.nanmax(off, axis=0))
             below = np.fmax(below, np.nanmax(-off, axis=0))
-    # one column of lag differences at a time, computed once: above 2M values the exact median's
-    # radix selection (spill.nanmedian) reads it ~9 times per median, and step() per pass cost a
-    # 1-hour log as much CPU as the rest of the analysis
+    # one column of lag differences at a time, computed once (spilled on a long log): its median
+    # and its MAD each read it twice above 2M values (spill.nanmedian)
     steps: FloatArray = spill.empty((n,))
     for j in range(m):
         for a, b in spill.blocks(n):

@@ -196,57 +196,31 @@ def median_diff(t: npt.NDArray[np.int64]) -> float:
     return float(np.mean(np.array(got[:1] if total % 2 else got, dtype=np.int64)))
 
 
-def _keys(v: FloatArray) -> npt.NDArray[np.uint64]:
-    """Unsigned keys that sort as the float64 values (finite values only)."""
-    u = np.ascontiguousarray(v, dtype=np.float64).view(np.uint64)
-    neg = (u >> np.uint64(63)).astype(bool)
-    return np.where(neg, ~u, u | np.uint64(1 << 63))
-
-
-def _value(key: int) -> float:
-    k = np.uint64(key)
-    u = k & ~np.uint64(1 << 63) if k >> np.uint64(63) else ~k
-    return float(np.array([u], dtype=np.uint64).view(np.float64)[0])
-
-
 def nanmedian(get: Callable[[int, int], FloatArray], n: int) -> float:
     """np.nanmedian of a column of n values (non-finite ones left out), given block by block.
 
-    get(a, b) returns values a..b-1 as float64. The exact order statistics come from a radix
-    selection on the values' bits (4 passes of 16 bits over the blocks), so no copy of the
-    column is made; the result is bit for bit np.nanmedian's (the middle value, or np.mean of the
-    two middle ones). NaN when no value is finite.
+    get(a, b) returns values a..b-1 as float64. Above 2M values the finite ones are copied block
+    by block into one buffer (spilled to disk past SPILL_BYTES, so no anonymous copy of a long
+    column) and partitioned there in place, as np.median does: the result is bit for bit
+    np.nanmedian's (the middle value, or np.mean of the two middle ones). NaN when no value is finite.
     """
-    if n <= min(32 * BLOCK, SPILL_BYTES // 8):  # a copy of up to 2M values (16 MB): one np.nanmedian,
-        # ~5x less CPU than the 5 passes of the selection (a 10-minute log at 1 kHz is 600k values)
+    if n <= min(32 * BLOCK, SPILL_BYTES // 8):  # a copy of up to 2M values (16 MB): one np.nanmedian
         col = np.array(get(0, n), dtype=np.float64)
         col[~np.isfinite(col)] = np.nan
         return float(np.nanmedian(col)) if np.isfinite(col).any() else float("nan")
     total = sum(int(np.isfinite(get(a, b)).sum()) for a, b in blocks(n))
     if total == 0:
         return float("nan")
+    finite = empty((total,))
+    at = 0
+    for a, b in blocks(n):
+        v = get(a, b)
+        v = v[np.isfinite(v)]
+        finite[at : at + v.size] = v
+        at += v.size
     ranks = [(total - 1) // 2] if total % 2 else [total // 2 - 1, total // 2]
-    vals = [_select(get, n, r) for r in ranks]
-    return float(np.mean(np.array(vals, dtype=np.float64)))
-
-
-def _select(get: Callable[[int, int], FloatArray], n: int, rank: int) -> float:
-    """The rank-th smallest (0-based) finite value, by 16-bit radix passes."""
-    prefix, shift = 0, 64
-    for _ in range(4):
-        shift -= 16
-        hist = np.zeros(1 << 16, dtype=np.int64)
-        for a, b in blocks(n):
-            v = get(a, b)
-            k = _keys(v[np.isfinite(v)])
-            if shift < 48:
-                k = k[(k >> np.uint64(shift + 16)) == np.uint64(prefix)]
-            hist += np.bincount(((k >> np.uint64(shift)) & np.uint64(0xFFFF)).astype(np.intp), minlength=1 << 16)
-        cum = np.cumsum(hist)
-        digit = int(np.searchsorted(cum, rank, side="right"))
-        rank -= int(cum[digit - 1]) if digit else 0
-        prefix = (prefix << 16) | digit
-    return _value(prefix)
+    finite.partition(ranks)  # introselect in place: O(total), and the buffer's pages stay file-backed
+    return float(np.mean(finite[ranks]))
 
 
 __all__ = [
