@@ -114,7 +114,7 @@ def test_the_exact_mcap_reader_streams_its_topic_and_lets_it_go(tmp_path: Path, 
     assert src.read_path == "MCAP exact reader (fast path off)"
     _check_truth(got, "log")
     (ch,) = [c for c in src._ensure(set()).values() if c.topic == "/joint_states"]  # type: ignore[attr-defined]
-    assert ch.raw == [] and not ch.keep  # the raw messages went once read
+    assert len(ch.raw) == 0 and not ch.keep  # the raw messages went once read
     again = src.read([parse_path(PATHS[0])], "log")  # a second read scans the file again
     assert again[0].values.tobytes() == got[0].values.tobytes()
 
@@ -202,3 +202,42 @@ def test_a_bad_cell_in_a_late_block_is_worded_as_in_the_whole_read(tmp_path: Pat
         with pytest.raises(LogReadError) as blocks:
             read_log(log)
     assert str(whole.value) == str(blocks.value) and "'n/a' is not a number" in str(whole.value)
+
+
+def test_the_exact_mcap_readers_raw_messages_spill_and_read_back_the_same(
+    tmp_path: Path, exact_mcap: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The exact pass's kept messages go to a temporary file during the scan (SPILL_BYTES 0, a
+    flush every 5 messages) and are decoded back 7 at a time: the same series bit for bit."""
+    log = _mcap(tmp_path)
+    whole = _read(log)
+    _check_truth(whole, "log")
+    monkeypatch.setattr(spill, "SPILL_BYTES", 0)
+    monkeypatch.setattr(fastpath.RawMessages, "FLUSH", 5)
+    monkeypatch.setattr(messages, "MESSAGE_BLOCK", 7)
+    src = open_source(log)
+    (ch,) = [c for c in src._ensure({"/joint_states"}).values() if c.topic == "/joint_states"]  # type: ignore[attr-defined]
+    assert len(ch.raw) == N and ch.raw.spilled()  # all 300 messages, in the file
+    got = src.read([parse_path(p) for p in PATHS], "log")
+    for a, b in zip(whole, got):
+        assert (a.names, a.notes) == (b.names, b.notes)
+        assert a.values.tobytes() == b.values.tobytes() and a.t_ns.tobytes() == b.t_ns.tobytes()
+
+
+@pytest.mark.parametrize("spill_bytes", [0, 16 << 20])
+def test_raw_messages_read_back_in_key_order_as_list_sort(spill_bytes: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Out-of-order keys (the fast path's leftovers come per chunk) with ties: sort() then slices
+    give what list.sort(key=key) gives (stable), bytes of every length, the empty one too."""
+    monkeypatch.setattr(spill, "SPILL_BYTES", spill_bytes)
+    monkeypatch.setattr(fastpath.RawMessages, "FLUSH", 3)
+    rng = np.random.default_rng(5)
+    items = [
+        (int(k), i, bytes(rng.integers(0, 256, i % 9, dtype=np.uint8))) for i, k in enumerate(rng.integers(0, 20, 40))
+    ]
+    raw = fastpath.RawMessages()
+    for it in items:
+        raw.append(it)
+    assert raw.spilled() == (spill_bytes == 0)
+    raw.sort()
+    want = sorted(items, key=lambda e: e[0])
+    assert want != items and raw[0:40] == want and list(raw) == want and raw[13:29] == want[13:29]

@@ -42,7 +42,7 @@ import os
 import struct
 import sys
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -168,6 +168,89 @@ class Block:
     arrays: tuple[npt.NDArray[np.float64], ...]  # (k, n_pos), (k, n_vel), (k, n_eff)
 
 
+class RawMessages:
+    """A channel's kept raw messages (key, log time, data), appended in scan order.
+
+    The data bytes go one after another into a spill.Rows of uint8 (in memory up to SPILL_BYTES,
+    then an unlinked temporary file), their keys, log times, offsets and lengths into int64
+    Rows: a long log's messages are file pages (RssFile), not anonymous memory, and are read back
+    a slice at a time (raw[a:b]). Appends are buffered FLUSH messages at a time; the first read
+    closes the store (append no more).
+    """
+
+    FLUSH = 4096  # messages buffered as Python objects before they go to the rows
+
+    def __init__(self) -> None:
+        from collide import spill
+
+        self._rows = {k: spill.Rows((), np.int64) for k in ("key", "t", "len")}
+        self._data = spill.Rows((), np.uint8)
+        self._pending: list[tuple[int, int, bytes]] = []
+        self.n = 0
+        self._frozen: tuple[npt.NDArray[np.int64], ...] | None = None  # key, t, start, length
+        self._bytes: npt.NDArray[np.uint8] | None = None
+        self._order: npt.NDArray[np.intp] | None = None  # file order, after sort()
+
+    def append(self, item: tuple[int, int, bytes]) -> None:
+        if self._frozen is not None:
+            raise RuntimeError("RawMessages: append after read")
+        self._pending.append(item)
+        self.n += 1
+        if len(self._pending) >= self.FLUSH:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        keys, ts, datas = zip(*self._pending)
+        self._rows["key"].append(np.array(keys, dtype=np.int64))
+        self._rows["t"].append(np.array(ts, dtype=np.int64))
+        self._rows["len"].append(np.array([len(d) for d in datas], dtype=np.int64))
+        self._data.append(np.frombuffer(b"".join(datas), dtype=np.uint8))
+        self._pending = []
+
+    def _arrays(self) -> tuple[tuple[npt.NDArray[np.int64], ...], npt.NDArray[np.uint8]]:
+        if self._frozen is None or self._bytes is None:
+            self._flush()
+            key, t, length = (self._rows[k].array() for k in ("key", "t", "len"))
+            start = np.zeros(self.n, dtype=np.int64)
+            np.cumsum(length[:-1], out=start[1:])
+            self._frozen = (key, t, start, length)
+            self._bytes = self._data.array()
+        return self._frozen, self._bytes
+
+    def __len__(self) -> int:
+        return self.n
+
+    def spilled(self) -> bool:
+        """Do the data bytes live in a temporary file (closes the store, as a read does)?"""
+        from collide import spill
+
+        return spill.is_spilled(self._arrays()[1])
+
+    def sort(self) -> None:
+        """Read back in file order (by key, stably, as list.sort did); a no-op when already so."""
+        (key, _, _, _), _ = self._arrays()
+        from collide import spill
+
+        if not all(bool((np.diff(key[a : b + 1]) >= 0).all()) for a, b in spill.blocks(max(0, key.size - 1))):
+            self._order = np.argsort(key, kind="stable")
+
+    def __getitem__(self, sl: slice) -> list[tuple[int, int, bytes]]:
+        (key, t, start, length), data = self._arrays()
+        idx = np.arange(*sl.indices(self.n))
+        if self._order is not None:
+            idx = self._order[idx]
+        ks, tt, ss, ls = (a[idx].tolist() for a in (key, t, start, length))
+        return [(k, ti, bytes(data[s : s + n])) for k, ti, s, n in zip(ks, tt, ss, ls)]
+
+    def __iter__(self) -> Iterator[tuple[int, int, bytes]]:
+        from collide import spill
+
+        for a, b in spill.blocks(self.n):
+            yield from self[a:b]
+
+
 @dataclass
 class ChannelScan:
     id: int
@@ -180,7 +263,7 @@ class ChannelScan:
     first_ns: int | None = None
     last_ns: int | None = None
     blocks: list[Block] = field(default_factory=list)
-    raw: list[tuple[int, int, bytes]] = field(default_factory=list)  # (key, log_time, data)
+    raw: RawMessages = field(default_factory=RawMessages)  # (key, log_time, data) of messages kept raw
     keep: bool | None = None
     standard: bool | None = None  # the standard JointState definition (see _agrees)
     agreed: set[tuple[Any, bytes]] = field(default_factory=set)  # layouts the exact decoder confirmed

@@ -26,7 +26,7 @@ from collide.errors import LogReadError
 from collide.io import fastpath, messages
 from collide.io.damage import mcap_errors
 from collide.io.decoders import make_decoder
-from collide.io.fastpath import FIELDS, ChannelScan
+from collide.io.fastpath import FIELDS, ChannelScan, RawMessages
 from collide.io.franka import FRANKA_ROS1, FRANKA_ROS2, IIWA
 from collide.io.messages import Series, extract_blocks, read_per_topic, restamp, select_columns, stamp_ns
 from collide.io.paths import MessagePath
@@ -342,12 +342,12 @@ class McapSource:
         (ch,) = chans
         raw = ch.raw
         if raw:
-            raw.sort(key=lambda e: e[0])  # file order (the fast path's leftovers come per chunk); linear when sorted
+            raw.sort()  # file order (the fast path's leftovers come per chunk); linear when sorted
             dec = self._decoder(ch)
             for a, b in spill.blocks(len(raw), messages.MESSAGE_BLOCK):
                 block = [(t, self._decode_one(dec, data, topic, ch, i)) for i, (_, t, data) in enumerate(raw[a:b], a)]
                 yield restamp(self.path, topic, block, time_source)
-        ch.raw = []
+        ch.raw = RawMessages()
         ch.keep = False
 
     def _decode_one(self, dec: Callable[[bytes], Any], data: bytes, topic: str, ch: ChannelScan, i: int) -> Any:
