@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -553,3 +554,21 @@ def test_friction_fit_keeps_the_dissipative_sign_per_joint() -> None:
     assert theta[0, 1] == pytest.approx(-0.5, abs=0.01) and abs(theta[0, 0]) < 0.02
     assert np.all(theta <= 0) and np.all(theta[1] > -0.05)  # the wrong sign is not fitted
     assert ssr[0] < 1.0 < ssr[1]
+
+
+def test_surface_cache_key_holds_a_primitives_size() -> None:
+    """A box or cylinder has no mesh file whose size and time name the cache file: its dimensions
+    must, or an edited URDF would be served the old surface from ~/.cache (a wrong contact point)."""
+    from types import SimpleNamespace
+
+    from collide.isolate import meshes
+
+    fcl = pytest.importorskip("coal")
+
+    def model(shape: object) -> Any:
+        g = pin.GeometryObject("part", 1, pin.SE3.Identity(), shape)
+        return SimpleNamespace(collision_model=SimpleNamespace(geometryObjects=[g]))
+
+    assert meshes._geometry_key(model(fcl.Box(0.1, 0.1, 0.1))) != meshes._geometry_key(model(fcl.Box(0.2, 0.1, 0.1)))
+    assert meshes._geometry_key(model(fcl.Cylinder(0.05, 0.3))) != meshes._geometry_key(model(fcl.Cylinder(0.05, 0.4)))
+    assert meshes._geometry_key(model(fcl.Sphere(0.1))) == meshes._geometry_key(model(fcl.Sphere(0.1)))

@@ -162,9 +162,21 @@ def _geometry_key(robot: RobotModel) -> tuple[object, ...]:
                 g.placement.homogeneous.round(12).tobytes(),
                 type(g.geometry).__name__,
                 np.asarray(g.meshScale).tobytes(),
+                _primitive_size(g.geometry),
             )
         )
     return tuple(key)
+
+
+def _primitive_size(shape: Any) -> bytes:
+    """A Box's, Sphere's, Cylinder's or Capsule's dimensions (what _geometry_mesh builds it from),
+    as bytes; empty for a mesh, whose file's size and time the cache key holds instead."""
+    dims = [
+        np.asarray(getattr(shape, name), dtype=np.float64).ravel()
+        for name in ("halfSide", "radius", "halfLength")
+        if hasattr(shape, name)
+    ]
+    return np.concatenate(dims).tobytes() if dims else b""
 
 
 _SURFACES: dict[tuple[object, ...], dict[int, LinkSurface]] = {}  # keyed by the geometry itself
@@ -286,6 +298,11 @@ def _read_cache(path: Path) -> dict[int, LinkSurface] | None:
 def _write_cache(path: Path, surfaces: dict[int, LinkSurface]) -> None:
     """Store the surfaces and their grids at GRID_SPACING_M (made now) in path; a folder that cannot
     be written leaves the cache out (the next process builds the surfaces again)."""
+    try:  # the folder first: a cache that cannot be written does not grid every link for nothing
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError:
+        return
     arrays: dict[str, npt.NDArray[Any]] = {}
     for j, surface in surfaces.items():
         pts, nrm = surface.grid(GRID_SPACING_M)
@@ -299,11 +316,6 @@ def _write_cache(path: Path, surfaces: dict[int, LinkSurface]) -> None:
         "scale": {str(j): s.scale for j, s in surfaces.items()},
     }
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError:
-        return
-    try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, meta=np.array(json.dumps(meta)), **arrays)  # type: ignore[arg-type]
         os.replace(tmp, path)
@@ -315,7 +327,9 @@ def _write_cache(path: Path, surfaces: dict[int, LinkSurface]) -> None:
 def _surfaces_of(robot: RobotModel, key: tuple[object, ...]) -> dict[int, LinkSurface]:
     """The link surfaces from the cache file when it holds them, else built (trimesh) and stored."""
     path = _cache_file(robot, key)
-    if path is not None and path.is_file():
+    if (
+        path is not None
+    ):  # _read_cache: None for a missing or unreadable file (no is_file(): it raises on an unsearchable folder)
         got = _read_cache(path)
         if got is not None:
             return got
