@@ -342,11 +342,8 @@ def noise_model_thresholds(
     if not dt > 0:
         return robust
     events = detect_events(t_s, mu, robust, isolates=False, k_o=k_o, phases=phases)
-    windows = _EventWindows.of(t_s, events, k_o)
     lag = max(1, int(round(NOISE_WINDOW_TIME_CONSTANTS / (k_o * dt))))
-
-    # (N,) the contact-free tested samples, once (a byte per sample; spilled on a long log)
-    free = spill.fill((n,), lambda a, b: ~robust.untested(t_s[a:b]) & ~windows.inside(t_s[a:b]), bool)
+    free = event_free_mask(t_s, events, robust, k_o)  # (N,) once, a byte per sample (spilled on a long log)
 
     def step(j: int, a: int, b: int) -> FloatArray:
         """mu_j(t) - mu_j(t - lag) on rows a..b-1 where both samples are contact-free, else NaN.

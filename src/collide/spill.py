@@ -140,11 +140,6 @@ def any_nonzero(a: npt.NDArray[Any]) -> bool:
     return any(bool(a[i:j].any()) for i, j in blocks(a.shape[0]))
 
 
-def abs_max(a: npt.NDArray[Any]) -> float:
-    """float(np.max(np.abs(a))) of a non-empty array, block by block."""
-    return max(float(np.max(np.abs(a[i:j]))) for i, j in blocks(a.shape[0]))
-
-
 def col_range(a: npt.NDArray[Any]) -> tuple[npt.NDArray[Any], npt.NDArray[Any]]:
     """(a.min(axis=0), a.max(axis=0)) of a non-empty (M, k) array, block by block."""
     k = int(np.prod(a.shape[1:]))
@@ -208,16 +203,16 @@ def nanmedian(get: Callable[[int, int], FloatArray], n: int) -> float:
         col = np.array(get(0, n), dtype=np.float64)
         col[~np.isfinite(col)] = np.nan
         return float(np.nanmedian(col)) if np.isfinite(col).any() else float("nan")
-    total = sum(int(np.isfinite(get(a, b)).sum()) for a, b in blocks(n))
-    if total == 0:
-        return float("nan")
-    finite = empty((total,))
-    at = 0
+    buffer = empty((n,))  # the finite values first (one pass over the blocks)
+    total = 0
     for a, b in blocks(n):
         v = get(a, b)
         v = v[np.isfinite(v)]
-        finite[at : at + v.size] = v
-        at += v.size
+        buffer[total : total + v.size] = v
+        total += v.size
+    if total == 0:
+        return float("nan")
+    finite = buffer[:total]
     ranks = [(total - 1) // 2] if total % 2 else [total // 2 - 1, total // 2]
     finite.partition(ranks)  # introselect in place: O(total), and the buffer's pages stay file-backed
     return float(np.mean(finite[ranks]))
@@ -228,7 +223,6 @@ __all__ = [
     "SPILL_BYTES",
     "Appender",
     "Rows",
-    "abs_max",
     "any_nonzero",
     "blocks",
     "col_range",
