@@ -163,16 +163,6 @@ def select_columns(
 MESSAGE_BLOCK = 1 << 14  # messages decoded and extracted at a time by the streaming readers
 
 
-def extract(
-    file: str,
-    topic: str,
-    paths: Sequence[MessagePath],
-    stamps: Sequence[tuple[int, Any]],
-) -> list[Series]:
-    """Extract every path of one topic from (stamp_ns, decoded message) pairs (see extract_blocks)."""
-    return extract_blocks(file, topic, paths, (stamps[a:b] for a, b in spill.blocks(len(stamps), MESSAGE_BLOCK)))
-
-
 def extract_blocks(
     file: str,
     topic: str,

@@ -221,7 +221,7 @@ def estimate_event(
         note = "no link velocity given: pre-event baseline without the friction model"
     if offset is None and baseline in ("pre-event", "friction"):
         offset, why = _baseline(mu, i_detect, k_o, dt)
-        note = "; ".join(x for x in (note, why) if x) or None
+        note = "; ".join(dict.fromkeys(x for x in (note, why) if x)) or None  # a reason once, not twice
     # only the event's samples from here on: the cost of an event does not grow with the log
     q_ev, mu_ev = q[ev], mu[ev] if offset is None else mu[ev] - offset
     mu_norm = np.nan_to_num(np.linalg.norm(mu_ev, axis=1), nan=0.0)
@@ -358,13 +358,9 @@ def _friction_baseline(
         coef[better] = 0.0
         coef[np.ix_(np.flatnonzero(better), np.asarray(cols))] = theta[better]
     model = np.einsum("mjk,jk->mj", phis, coef)  # theta . Phi~ per joint, over the span
-    stop = i_detect - gap - a
-    pre = slice(max(0, stop - int(round(BASELINE_S / dt))), max(0, stop))
-    if pre.stop - pre.start < 10:
-        return None, "fewer than 10 samples before the event: mu used without baseline"
-    center = np.nanmedian(mu[a:b][pre] - model[pre], axis=0)
-    if not np.all(np.isfinite(center)):
-        return None, "no finite samples before the event: mu used without baseline"
+    center, why = _baseline(mu[a:b] - model, i_detect - a, k_o, dt)  # the pre-event median of mu - model
+    if center is None:
+        return None, why
     out: FloatArray = center + model[i_detect - a : i_end + 1 - a]
     return out, None
 
