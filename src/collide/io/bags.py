@@ -98,30 +98,33 @@ class BagSource:
             self._topics = out
         return self._topics
 
-    def read_raw(self, topic: str) -> list[tuple[int, Any]]:
-        """(log_time_ns, decoded message) of one topic, in file order."""
-        if topic in self._cache:
-            return self._cache[topic]
+    def _decoded(self, topic: str) -> Generator[tuple[int, Any], None, None]:
+        """(log_time_ns, decoded message) of one topic in file order, one at a time; the reader
+        is closed when the generator ends or is closed, and a bag's error is a LogReadError."""
         reader = self._reader()
         try:
             conns = [c for c in reader.connections if c.topic == topic]
-            out: list[tuple[int, Any]] = []
             for conn, t, raw in reader.messages(connections=conns):
                 try:
-                    out.append((t, reader.deserialize(raw, conn.msgtype)))
+                    msg = reader.deserialize(raw, conn.msgtype)
                 except bag_errors() as err:
                     raise LogReadError(
                         f"{self.path}: a message on '{topic}' ({conn.msgtype}) does not decode "
                         f"({describe(err)}); the bag is damaged or its definition is missing"
                     ) from None
+                yield t, msg
         except LogReadError:
             raise
         except bag_errors() as err:
             raise LogReadError(f"{self.path}: cannot read '{topic}' ({describe(err)}); the bag is damaged") from None
         finally:
             reader.close()
-        self._cache[topic] = out
-        return out
+
+    def read_raw(self, topic: str) -> list[tuple[int, Any]]:
+        """(log_time_ns, decoded message) of one topic, in file order."""
+        if topic not in self._cache:
+            self._cache[topic] = list(self._decoded(topic))
+        return self._cache[topic]
 
     def batches(self, topic: str, time_source: str) -> Generator[list[tuple[int, Any]], None, None]:
         """(stamp_ns, decoded message) of one topic in file order, MESSAGE_BLOCK messages at a time.
@@ -133,29 +136,15 @@ class BagSource:
             msgs = restamp(self.path, topic, self._cache[topic], time_source)
             yield from (msgs[a:b] for a, b in spill.blocks(len(msgs), messages.MESSAGE_BLOCK))
             return
-        reader = self._reader()
-        try:
-            conns = [c for c in reader.connections if c.topic == topic]
+        with contextlib.closing(self._decoded(topic)) as decoded:  # the reader closes when the caller stops early
             block: list[tuple[int, Any]] = []
-            for conn, t, raw in reader.messages(connections=conns):
-                try:
-                    block.append((t, reader.deserialize(raw, conn.msgtype)))
-                except bag_errors() as err:
-                    raise LogReadError(
-                        f"{self.path}: a message on '{topic}' ({conn.msgtype}) does not decode "
-                        f"({describe(err)}); the bag is damaged or its definition is missing"
-                    ) from None
+            for item in decoded:
+                block.append(item)
                 if len(block) >= messages.MESSAGE_BLOCK:
                     yield restamp(self.path, topic, block, time_source)
                     block = []
             if block:
                 yield restamp(self.path, topic, block, time_source)
-        except LogReadError:
-            raise
-        except bag_errors() as err:
-            raise LogReadError(f"{self.path}: cannot read '{topic}' ({describe(err)}); the bag is damaged") from None
-        finally:
-            reader.close()
 
     def read(self, paths: Sequence[MessagePath], time_source: str) -> list[Series]:
         def read_topic(topic: str, tpaths: list[MessagePath]) -> list[Series]:
