@@ -14,7 +14,10 @@ continuous time stamps and written with mcap_ros2's Writer in collide.sim.writer
 (simulating 600k samples directly takes ~4 min here). The file is cached under
 $TMPDIR/collide-bench, keyed by its parameters.
 
-Timings are wall clock, one run each (the machine is shared). Peak memory of a `collide analyze`
+Timings are wall clock, one run each (the machine is shared), or the median of --repeat runs for
+the end-to-end rows. collide's modules are compiled to bytecode first, as `pip install .` does: a
+`collide` of a user's install does not compile its sources on every start, even where
+PYTHONDONTWRITEBYTECODE is set (this sandbox sets it; it would add ~0.2 s to every child). Peak memory of a `collide analyze`
 child is its VmHWM (peak RSS of its own address space, read at exit); per monitor, the tracemalloc peak of numpy allocations
 during its run (Pinocchio's internal buffers are not counted). Nothing is asserted.
 """
@@ -243,6 +246,23 @@ def run_cli(args: list[str]) -> tuple[float, float, int, float, float]:
     return wall, hwm, proc.returncode, anon, cpu
 
 
+def run_cli_median(args: list[str], repeat: int) -> tuple[float, float, int, float, float]:
+    """run_cli `repeat` times: the median run's wall and CPU s, the largest peaks, the first failing exit code."""
+    runs = sorted((run_cli(args) for _ in range(max(1, repeat))), key=lambda r: r[0])
+    wall, _, _, _, cpu = runs[len(runs) // 2]
+    code = next((r[2] for r in runs if r[2] != 0), 0)
+    return wall, max(r[1] for r in runs), code, max(r[3] for r in runs), cpu
+
+
+def compile_collide() -> None:
+    """Bytecode for collide's modules, as `pip install .` writes it (children only read it)."""
+    import compileall
+
+    import collide
+
+    compileall.compile_dir(Path(collide.__file__).parent, quiet=1)
+
+
 def analyze_events(json_path: Path) -> int:
     doc = json.loads(json_path.read_text())
     logs = doc.get("logs", [doc])
@@ -323,6 +343,7 @@ def main() -> None:
     ap.add_argument("--huge10", action="store_true",
                     help="with --linearity: 36M samples as well (10 h of log: ~19 GB, over 2 h to write once)")  # fmt: skip
     ap.add_argument("--no-monitors", action="store_true", help="skip the per-monitor table")
+    ap.add_argument("--repeat", type=int, default=1, help="end-to-end runs per command (the median is shown)")
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "collide-bench")
     args = ap.parse_args()
     n_main = 20_000 if args.quick else args.samples
@@ -348,7 +369,8 @@ def main() -> None:
     for col in ("command", "wall s", "samples/s", "CPU s", "samples/CPU-s", "load", "peak RSS MB",
                 "peak RssAnon MB", "events"):  # fmt: skip
         e2e.add_column(col, justify="left" if col == "command" else "right")
-    wall_imports, rss_imports, _, anon_imports, cpu_imports = run_cli(["--help"])
+    compile_collide()
+    wall_imports, rss_imports, _, anon_imports, cpu_imports = run_cli_median(["--help"], args.repeat)
     e2e.add_row("collide --help (imports only)", f"{wall_imports:.2f}", "", f"{cpu_imports:.2f}", "", _load(),
                 f"{rss_imports:.0f}", f"{anon_imports:.0f}", "")  # fmt: skip
     e2e_rows: dict[str, float] = {}
@@ -356,7 +378,7 @@ def main() -> None:
         for label, extra in (("analyze LOG (default: link-momentum, eq. 67)", []),
                              ("analyze LOG --monitor momentum (eq. 46)", ["--monitor", "momentum"])):  # fmt: skip
             out = Path(tmp) / "a.json"
-            wall, rss, code, anon, cpu = run_cli(["analyze", str(path), "--json", str(out), *extra])
+            wall, rss, code, anon, cpu = run_cli_median(["analyze", str(path), "--json", str(out), *extra], args.repeat)
             events = str(analyze_events(out)) if code == 0 else f"exit {code}"
             e2e.add_row(label, f"{wall:.2f}", _rate(n_main, wall), f"{cpu:.2f}", _rate(n_main, cpu), _load(),
                         f"{rss:.0f}", f"{anon:.0f}", events)  # fmt: skip
