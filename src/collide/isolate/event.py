@@ -48,6 +48,8 @@ from collide.isolate.contact import (
     _check_inputs,
     _contact_from_batch,
     _estimate_batch,
+    _estimate_series,
+    _Series,
     contact_jacobian,
 )
 from collide.robot import RobotModel
@@ -214,8 +216,8 @@ def estimate_events(
     Each estimate is the one estimate_event gives the event alone (to round-off); what the events
     share is done once: the checks, the friction fits' buffers (isolate.baseline), and one batch
     of kinematics and estimates per isolated link for the settled estimates and one for the time
-    series (isolate.contact._estimate_batch is per sample, so a batch of several events' samples
-    gives each event's rows).
+    series (isolate.contact._estimate_batch and _estimate_series are per sample, so a batch of
+    several events' samples gives each event's rows).
 
     Raises:
         ModelError: shapes do not match, or an event's indices are outside the recording.
@@ -249,7 +251,7 @@ def estimate_events(
         for (i_detect, i_end, _), (offset, note) in zip(events, _offsets(mu, t_s, events, k_o, dt, baseline, dq, free))
     ]
     settled: list[ContactEstimate | None] = [None] * len(events)
-    series: list[_Batch | None] = [None] * len(events)
+    series: list[_Series | None] = [None] * len(events)
     by_link: dict[int, list[int]] = {}
     for k, (_, _, link_index) in enumerate(events):
         by_link.setdefault(link_index, []).append(k)
@@ -264,7 +266,7 @@ def estimate_events(
         cuts = np.cumsum([0] + [prepared[k].q_ev.shape[0] for k in ks])
         q_ev = np.concatenate([prepared[k].q_ev for k in ks])
         mu_ev = np.concatenate([prepared[k].mu_ev for k in ks])
-        b = _estimate_batch(robot, q_ev, mu_ev, link_index, tcp_frame, settings, search_surface=False)
+        b = _estimate_series(robot, q_ev, mu_ev, link_index, tcp_frame, settings)
         for j, k in enumerate(ks):
             series[k] = b.rows(slice(int(cuts[j]), int(cuts[j + 1])))
     out = []
@@ -376,7 +378,7 @@ def _settled(
     return settled
 
 
-def _lag_compensated_peak(b: _Batch, settled: ContactEstimate, mu: FloatArray, dt: float, k_o: float) -> float:
+def _lag_compensated_peak(b: _Series, settled: ContactEstimate, mu: FloatArray, dt: float, k_o: float) -> float:
     """Peak |F| (eq. 65) from mu + mu'/K_O at the settled point fixed on the link."""
     if settled.contact_point_link_m is None or mu.shape[0] < 3 or not (k_o > 0 and dt > 0):
         return math.nan
