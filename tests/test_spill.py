@@ -132,6 +132,42 @@ def test_exact_median_and_mad_of_a_column_are_numpys() -> None:
     assert np.isnan(spill.median_mad(lambda a, b: np.full(b - a, np.nan), 5000)).all()
 
 
+def test_median_and_mad_of_kept_rows_are_those_of_the_rows_left_as_nan() -> None:
+    """median_mad(get, n, keep) equals median_mad of a column with NaN outside keep (also a zero median, spilled)."""
+    rng = np.random.default_rng(5)
+    n = 1001
+    for v in (rng.normal(size=n), np.where(rng.random(n) < 0.6, -0.0, 0.0)):
+        v[::97] = np.nan
+        keep = rng.random(n) < 0.8
+        for long in (False, True):
+            with pytest.MonkeyPatch.context() as m:
+                if long:
+                    m.setattr(spill, "BLOCK", 10)
+                    m.setattr(spill, "SPILL_BYTES", 0)
+                got = spill.median_mad(lambda a, b, v=v: v[a:b], n, keep)
+                want = spill.median_mad(lambda a, b, v=v, keep=keep: np.where(keep[a:b], v[a:b], np.nan), n)
+                assert got == want and np.signbit(got[0]) == np.signbit(want[0])
+
+
+def test_row_ops_and_column_ranges_are_numpys() -> None:
+    """rows_op (rows side by side against a tiled row) and col_range (also leaving NaN out) give numpy's values."""
+    rng = np.random.default_rng(6)
+    for k in (5, 1024, 65536 + 37):
+        x = rng.normal(size=(k, 7))
+        x[::13, 2] = np.nan
+        row = rng.normal(size=7)
+        for op in (np.subtract, np.greater):
+            got, want = spill.rows_op(op, x, row), op(x, row)
+            assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=got.dtype.kind == "f")
+        assert np.array_equal(spill.rows_op(np.greater, x, x[::-1]), x > x[::-1])  # a (k, m) operand: numpy's
+        low, high = spill.col_range(x, ignore_nan=True)
+        assert np.array_equal(low, np.nanmin(x, axis=0)) and np.array_equal(high, np.nanmax(x, axis=0))
+        low, high = spill.col_range(x)
+        assert np.array_equal(low, x.min(axis=0), equal_nan=True) and np.array_equal(
+            high, x.max(axis=0), equal_nan=True
+        )
+
+
 def test_rows_any_and_all_are_numpys() -> None:
     x = np.random.default_rng(4).random((1000, 7)) > 0.8
     assert np.array_equal(spill.any_row(x), x.any(axis=1)) and np.array_equal(spill.all_row(~x), (~x).all(axis=1))

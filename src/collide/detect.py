@@ -235,13 +235,12 @@ def auto_thresholds(
         center = np.zeros(mu.shape[1:])
         spread = np.zeros(mu.shape[1:])
         for j in range(mu.shape[1]):
-            # one column at a time, given block by block (the samples left out as NaN): exact
-            # medians without a copy of a long log's column
+            # one column at a time, given block by block (only the rows kept): exact medians
+            # without a copy of a long log's column
             def col(a: int, b: int, j: int = j) -> FloatArray:
-                v = np.asarray(mu[a:b, j], dtype=np.float64)
-                return v if rows is None else np.where(rows[a:b], v, np.nan)
+                return np.asarray(mu[a:b, j], dtype=np.float64)
 
-            med, mad = spill.median_mad(col, n)  # the MAD about the median (0 for none: NaN, no values)
+            med, mad = spill.median_mad(col, n, rows)  # the MAD about the median (0 for none: NaN, no values)
             center[j] = np.nan_to_num(med)
             spread[j] = 1.4826 * mad
         values = sigmas * spread + floor_arr
@@ -350,21 +349,6 @@ def noise_model_thresholds(
     events = detect_events(t_s, mu, robust, isolates=False, k_o=k_o, phases=phases)
     lag = max(1, int(round(NOISE_WINDOW_TIME_CONSTANTS / (k_o * dt))))
     free = event_free_mask(t_s, events, robust, k_o)  # (N,) once, a byte per sample (spilled on a long log)
-
-    def step(j: int, a: int, b: int) -> FloatArray:
-        """mu_j(t) - mu_j(t - lag) on rows a..b-1 where both samples are contact-free, else NaN.
-
-        Over lag = NOISE_WINDOW_TIME_CONSTANTS / K_O the observer's noise (correlated over 1/K_O,
-        eq. 47) decorrelates while the drift barely moves: its spread is sqrt(2) sigma.
-        """
-        out = np.full(b - a, np.nan)
-        lo = max(a, lag)
-        if lo < b:
-            both = free[lo:b] & free[lo - lag : b - lag]
-            d = np.asarray(mu[lo:b, j], dtype=np.float64) - np.asarray(mu[lo - lag : b - lag, j], dtype=np.float64)
-            out[lo - a :] = np.where(both, d, np.nan)
-        return out
-
     values = robust.values.copy()
     if int(np.count_nonzero(free)) < MIN_PHASE_SAMPLES:
         return robust
@@ -373,22 +357,25 @@ def noise_model_thresholds(
         keep = free[a:b]
         if keep.any():
             _, center, _ = robust.levels(phases[a:b] if phases is not None else None)
-            off = (np.asarray(mu[a:b], dtype=np.float64) - center)[keep]
-            # np.nanmax(off, axis=0) column by column: over axis 0 numpy reduces a row at a time,
-            # its inner loop a few values long (~5x slower); a maximum is exact in any order
-            above = np.fmax(above, [np.fmax.reduce(off[:, j]) for j in range(m)])
-            below = np.fmax(below, [-np.fmin.reduce(off[:, j]) for j in range(m)])
-    # one column of lag differences at a time, computed once (spilled on a long log), read once
-    # for its median and MAD (spill.median_mad)
-    steps: FloatArray = spill.empty((n,))
+            off = spill.rows_op(np.subtract, np.asarray(mu[a:b], dtype=np.float64), center)[keep]
+            # np.nanmax / np.nanmin of each column (fmax / fmin leave NaN out, as before)
+            low, high = spill.col_range(off, ignore_nan=True)
+            above, below = np.fmax(above, high), np.fmax(below, -low)
+    # mu_j(t) - mu_j(t - lag) where both samples are contact-free: over lag =
+    # NOISE_WINDOW_TIME_CONSTANTS / K_O the observer's noise (correlated over 1/K_O, eq. 47)
+    # decorrelates while the drift barely moves, so its spread is sqrt(2) sigma
+    both = spill.fill((n,), lambda a, b: _lagged_and(free, a, b, lag), bool)
     for j in range(m):
-        for a, b in spill.blocks(n):
-            steps[a:b] = step(j, a, b)
 
-        def fast(a: int, b: int) -> FloatArray:
-            return steps[a:b]
+        def step(a: int, b: int, j: int = j) -> FloatArray:
+            """mu_j(t) - mu_j(t - lag) on rows a..b-1 (rows before lag: 0, never kept)."""
+            out = np.zeros(b - a)
+            lo = max(a, lag)
+            if lo < b:
+                np.subtract(mu[lo:b, j], mu[lo - lag : b - lag, j], out=out[lo - a :])
+            return out
 
-        noise[j] = 1.4826 * spill.median_mad(fast, n)[1] / math.sqrt(2.0)
+        noise[j] = 1.4826 * spill.median_mad(step, n, both)[1] / math.sqrt(2.0)
     # the band centred on the middle of the free residual's range: every contact-free mu_i - c_i
     # lies in [-below_i, above_i], so |mu_i - (c_i + shift_i)| <= (above_i + below_i) / 2 = mu_max_i
     # (a median sits in one of friction's two levels, and the band would have to reach across both)
@@ -416,6 +403,15 @@ def noise_model_thresholds(
         source=source,
         release_band=band,
     )
+
+
+def _lagged_and(free: npt.NDArray[np.bool_], a: int, b: int, lag: int) -> npt.NDArray[np.bool_]:
+    """free[t] & free[t - lag] on rows a..b-1 of free (N,), False for t < lag."""
+    out = np.zeros(b - a, dtype=bool)
+    lo = max(a, lag)
+    if lo < b:
+        np.logical_and(free[lo:b], free[lo - lag : b - lag], out=out[lo - a :])
+    return out
 
 
 @dataclass(frozen=True)
@@ -511,35 +507,48 @@ def detect_events(
     over the collision level, else "contact") and the phase at its detection.
     """
 
-    def levels_at(a: int, b: int) -> tuple[BoolArray, BoolArray, BoolArray, BoolArray]:
-        """On samples a..b-1: (over epsilon (b - a, m), eq. 54; any column over epsilon (b - a,);
-        any column over the release level (b - a,); any column over the collision level (b - a,))."""
+    def deviation(a: int, b: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, BoolArray | None]:
+        """On samples a..b-1: (|mu - c| (b - a, m), the contact level, the release level, the
+        collision level (each (m,) or (b - a, m)), the samples not tested (b - a,) or None)."""
         eps, offset, coll = thresholds.levels(phases[a:b] if phases is not None else None)
         block = np.asarray(mu[a:b], dtype=np.float64)
         if not np.isfinite(block.sum()):  # a finite sum: no NaN or inf to replace
             block = np.nan_to_num(block)
-        dev = block - offset
+        dev = spill.rows_op(np.subtract, block, offset)
         np.abs(dev, out=dev)
-        o: BoolArray = dev > eps
-        h = spill.any_row(o)
         release = release_fraction * eps
         if thresholds.release_band is not None:
             release = np.maximum(release, np.minimum(thresholds.release_band, eps))
-        r = spill.any_row(dev > release) | h
-        c = spill.any_row(dev > coll)
+        startup = None
         if thresholds.settle_s > 0 or thresholds.untested_s:
             startup = thresholds.untested(t_s[a:b])  # the observer's start-ups (eq. 46) are not tested
-            o[startup] = False
+        return dev, eps, release, coll, startup
+
+    def crossings(a: int, b: int) -> tuple[BoolArray, BoolArray]:
+        """On samples a..b-1: (any column over epsilon (b - a,), eq. 54; any over the release level)."""
+        dev, eps, release, _, startup = deviation(a, b)
+        h = spill.any_row(spill.rows_op(np.greater, dev, eps))
+        r = spill.any_row(spill.rows_op(np.greater, dev, release)) | h
+        if startup is not None:
             h[startup] = False
             r[startup] = False
+        return h, r
+
+    def levels_at(a: int, b: int) -> tuple[BoolArray, BoolArray]:
+        """On samples a..b-1: (over epsilon (b - a, m), eq. 54; any column over the collision level (b - a,))."""
+        dev, eps, _, coll, startup = deviation(a, b)
+        o: BoolArray = spill.rows_op(np.greater, dev, eps)
+        c = spill.any_row(spill.rows_op(np.greater, dev, coll))
+        if startup is not None:
+            o[startup] = False
             c[startup] = False
-        return o, h, r, c
+        return o, c
 
     # in blocks: the (N, m) temporaries of a long log would be several times the residual itself
     hits: list[BoolArray] = [np.zeros(0, bool)]
     releases: list[BoolArray] = [np.zeros(0, bool)]
     for a in range(0, len(t_s), DETECT_BLOCK):
-        _, h, r, _ = levels_at(a, a + DETECT_BLOCK)
+        h, r = crossings(a, a + DETECT_BLOCK)
         hits.append(h)
         releases.append(r)
     hit, above_release = np.concatenate(hits), np.concatenate(releases)
@@ -567,7 +576,7 @@ def detect_events(
             merged.append([s, e])
     events = []
     for s, e in merged:
-        over, _, _, collided = levels_at(s, e + 1)
+        over, collided = levels_at(s, e + 1)
         cols = np.flatnonzero(over.any(axis=0))
         joints = tuple(int(c) + 1 for c in cols)
         peak = np.max(np.abs(mu[s : e + 1]), axis=0)
@@ -741,7 +750,7 @@ def _visible_onsets(
     eps = thresholds.values
 
     def over_in(a: int, b: int) -> npt.NDArray[np.bool_]:
-        return np.asarray((np.abs(tau[a:b]) > eps).any(axis=1))
+        return spill.any_row(spill.rows_op(np.greater, np.abs(tau[a:b]), eps))
 
     over_any = spill.fill((tau.shape[0],), over_in, bool)
     out: list[float | None] = []

@@ -141,24 +141,52 @@ def any_nonzero(a: npt.NDArray[Any]) -> bool:
     return any(bool(a[i:j].any()) for i, j in blocks(a.shape[0]))
 
 
-def col_range(a: npt.NDArray[Any]) -> tuple[npt.NDArray[Any], npt.NDArray[Any]]:
-    """(a.min(axis=0), a.max(axis=0)) of a non-empty (M, k) array, block by block."""
+ROWS_SIDE_BY_SIDE = 64  # rows an elementwise row op (rows_op) and col_range lay side by side
+ROWS_OP_MIN = 1024  # below this many rows rows_op is the plain numpy call (its setup would cost more)
+
+
+def col_range(a: npt.NDArray[Any], ignore_nan: bool = False) -> tuple[npt.NDArray[Any], npt.NDArray[Any]]:
+    """(a.min(axis=0), a.max(axis=0)) of a non-empty (M, k) array, block by block; ignore_nan: of
+    the values that are not NaN (np.fmin / np.fmax; a column of NaN only gives inf, -inf)."""
+    lower, upper = (np.fmin, np.fmax) if ignore_nan else (np.minimum, np.maximum)
     k = int(np.prod(a.shape[1:]))
     mn, mx = np.full(a.shape[1:], np.inf), np.full(a.shape[1:], -np.inf)
+    side = ROWS_SIDE_BY_SIDE
     for i, j in blocks(a.shape[0]):
         part = a[i:j]
-        wide = (j - i) // 64 * 64
+        wide = (j - i) // side * side
         if wide and k and part.flags.c_contiguous:
             # 64 rows side by side: numpy reduces over axis 0 one row at a time, and 7 values a
             # row leave its inner loop short (5x slower than this); min and max are exact in any order
-            rows = part[:wide].reshape(wide // 64, 64 * k)
-            mn = np.minimum(mn, rows.min(axis=0).reshape(64, *a.shape[1:]).min(axis=0))
-            mx = np.maximum(mx, rows.max(axis=0).reshape(64, *a.shape[1:]).max(axis=0))
+            rows = part[:wide].reshape(wide // side, side * k)
+            mn = lower(mn, lower.reduce(lower.reduce(rows, axis=0).reshape(side, *a.shape[1:]), axis=0))
+            mx = upper(mx, upper.reduce(upper.reduce(rows, axis=0).reshape(side, *a.shape[1:]), axis=0))
             part = part[wide:]
         if part.shape[0]:
-            mn = np.minimum(mn, part.min(axis=0))
-            mx = np.maximum(mx, part.max(axis=0))
+            mn = lower(mn, lower.reduce(part, axis=0))
+            mx = upper(mx, upper.reduce(part, axis=0))
     return mn, mx
+
+
+def rows_op(op: np.ufunc, x: npt.NDArray[Any], row: npt.NDArray[Any]) -> npt.NDArray[Any]:
+    """op(x, row) of a (k, m) array and an (m,) row broadcast over its rows: the same values.
+
+    numpy's inner loop runs along the last axis, m values long for a robot's few joints (~3x
+    slower than a long one): here ROWS_SIDE_BY_SIDE rows side by side against the row tiled as
+    often, the last k % ROWS_SIDE_BY_SIDE rows as they are. An elementwise op is exact in any order.
+    """
+    x = np.asarray(x)
+    k = x.shape[0]
+    if x.ndim != 2 or np.shape(row) != x.shape[1:] or k < ROWS_OP_MIN or not x.flags.c_contiguous:
+        plain: npt.NDArray[Any] = op(x, row)
+        return plain
+    wide = k - k % ROWS_SIDE_BY_SIDE
+    width = ROWS_SIDE_BY_SIDE * x.shape[1]
+    tail = op(x[wide:], row)  # also gives the result's dtype
+    out = np.empty(x.shape, dtype=tail.dtype)
+    op(x[:wide].reshape(-1, width), np.tile(row, ROWS_SIDE_BY_SIDE), out=out[:wide].reshape(-1, width))
+    out[wide:] = tail
+    return out
 
 
 def median_of_columns(x: FloatArray) -> FloatArray:
@@ -220,23 +248,26 @@ def median_diff(t: npt.NDArray[np.int64]) -> float:
     return float(np.mean(np.array(got[:1] if total % 2 else got, dtype=np.int64)))
 
 
-def median_mad(get: Callable[[int, int], FloatArray], n: int) -> tuple[float, float]:
+def median_mad(
+    get: Callable[[int, int], FloatArray], n: int, keep: npt.NDArray[np.bool_] | None = None
+) -> tuple[float, float]:
     """(np.nanmedian of a column of n values, np.nanmedian of |values - that median|), non-finite
     values left out, the column given block by block.
 
-    get(a, b) returns values a..b-1 as float64. The finite values are copied once into one buffer
+    get(a, b) returns values a..b-1 as float64; keep: (n,) the rows to take (None: all), as if
+    get had put NaN at the others (the same results, without that pass). The finite values are copied once into one buffer
     (above 2M values block by block, spilled to disk past SPILL_BYTES, so no anonymous copy of a
     long column) and partitioned there in place, for the median, then turned in place into the
     deviations and partitioned again (middle): bit for bit np.nanmedian's results (the median up
     to 2M values; two-rank partitions above, as before). NaN when no value is finite.
     """
     small = n <= min(32 * BLOCK, SPILL_BYTES // 8)  # a copy of up to 2M values (16 MB) at once
-    values = _finite(get, n, small)
+    values = _finite(get, n, small, keep)
     med = middle(values)  # the same values in another order: the deviations' median is unchanged
     if values.size == 0:
         return med, med
     if med == 0.0:
-        med = _zero_median(get, n, small)
+        med = _zero_median(get, n, small, keep)
     dev = np.abs(np.subtract(values, med, out=values), out=values)
     if not np.isfinite(dev.sum()):  # a deviation that overflowed to inf: left out, as every non-finite value here
         # (median_mad's own rule: np.nanmedian would keep an inf)
@@ -244,30 +275,42 @@ def median_mad(get: Callable[[int, int], FloatArray], n: int) -> tuple[float, fl
     return med, middle(dev)
 
 
-def _zero_median(get: Callable[[int, int], FloatArray], n: int, small: bool) -> float:
+def _zero_median(
+    get: Callable[[int, int], FloatArray], n: int, small: bool, keep: npt.NDArray[np.bool_] | None
+) -> float:
     """A zero median as np.nanmedian spells it: which of -0.0 and 0.0 it returns depends on how its
     partitions order equal values (one more pass, only for an exactly zero median)."""
     if small:
         col = np.array(get(0, n), dtype=np.float64)
         col[~np.isfinite(col)] = np.nan
+        if keep is not None:
+            col[~keep] = np.nan
         return float(np.nanmedian(col))
-    finite = _finite(get, n, small)
+    finite = _finite(get, n, small, keep)
     ranks = [(finite.size - 1) // 2] if finite.size % 2 else [finite.size // 2 - 1, finite.size // 2]
     finite.partition(ranks)
     return float(np.mean(finite[ranks]))
 
 
-def _finite(get: Callable[[int, int], FloatArray], n: int, small: bool) -> FloatArray:
-    """The finite values of get(0, n), in order, in a new array (spilled past SPILL_BYTES when not small)."""
+def _finite(
+    get: Callable[[int, int], FloatArray], n: int, small: bool, keep: npt.NDArray[np.bool_] | None = None
+) -> FloatArray:
+    """The finite values of get(0, n) in the rows keep (None: all), in order, in a new array
+    (spilled past SPILL_BYTES when not small)."""
+
+    def taken(v: FloatArray, a: int, b: int) -> npt.NDArray[np.bool_]:
+        ok = np.isfinite(v)
+        return ok if keep is None else np.logical_and(ok, keep[a:b], out=ok)
+
     if small:
         v = np.asarray(get(0, n), dtype=np.float64)
-        out: FloatArray = v[np.isfinite(v)]  # a boolean index copies: the caller's values stay as they are
+        out: FloatArray = v[taken(v, 0, n)]  # a boolean index copies: the caller's values stay as they are
         return out
     buffer = empty((n,))  # the finite values first (one pass over the blocks)
     total = 0
     for a, b in blocks(n):
         v = get(a, b)
-        v = v[np.isfinite(v)]
+        v = v[taken(v, a, b)]
         buffer[total : total + v.size] = v
         total += v.size
     return buffer[:total]
@@ -353,4 +396,5 @@ __all__ = [
     "median_diff",
     "median_mad",
     "middle",
+    "rows_op",
 ]
