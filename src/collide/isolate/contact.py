@@ -27,6 +27,7 @@ import numpy.typing as npt
 from collide.errors import ModelError
 from collide.isolate.kinematics import frame_kinematics
 from collide.isolate.meshes import GRID_SPACING_M, LinkSurface, intersect, link_surface, nearest_to_lines
+from collide.isolate.search import SearchResult, surface_search
 from collide.robot import RobotModel
 
 FloatArray = npt.NDArray[np.float64]
@@ -211,10 +212,20 @@ def contact_jacobian(J: FloatArray, r: FloatArray) -> FloatArray:
     """J_c = J_v - S(r) J_omega (eq. 60) of the point x = o_i + r, from J_i = [J_v; J_omega].
 
     J: (..., 6, n) LOCAL_WORLD_ALIGNED; r: (..., 3) world axes; the leading dimensions
-    broadcast. Returns (..., 3, n). S(r) J_omega is taken column by column: r x J_omega[:, k].
+    broadcast. Returns (..., 3, n). S(r) J_omega is taken column by column, r x J_omega[:, k],
+    with np.cross's operations (row i: r_u w_v - r_v w_u, (i, u, v) cyclic) but written straight
+    into J_c's rows, without np.cross's (..., n, 3) temporaries and the transposed copy.
     """
-    r_x_jw = np.cross(r[..., None, :], np.swapaxes(J[..., 3:, :], -1, -2))  # (..., n, 3)
-    jc: FloatArray = J[..., :3, :] - np.swapaxes(r_x_jw, -1, -2)
+    shape = np.broadcast_shapes(J.shape[:-2], r.shape[:-1]) + (3, J.shape[-1])
+    jc: FloatArray = np.empty(shape)
+    tmp = np.empty(shape[:-2] + shape[-1:])
+    for i in range(3):
+        u, v = (i + 1) % 3, (i + 2) % 3
+        row = jc[..., i, :]
+        np.multiply(r[..., u, None], J[..., 3 + v, :], out=row)
+        np.multiply(r[..., v, None], J[..., 3 + u, :], out=tmp)
+        row -= tmp
+        np.subtract(J[..., i, :], row, out=row)
     return jc
 
 
@@ -423,7 +434,7 @@ def _estimate_batch(
     J_c of eq. 60 (_point_force), or with tcp_frame the TCP wrench (_tcp_wrench); the virtual
     wrist sensor's wrench when i_c is the last link (eq. 66, _virtual_sensor); the confidence
     (_confidence); and, where J_i lacks rank and search_surface, the surface points whose pure
-    force explains mu (_surface_search). Samples with NaN in q or mu (gaps in a log) give NaN
+    force explains mu (isolate.search). Samples with NaN in q or mu (gaps in a log) give NaN
     results and confidence 0, not an SVD failure.
     """
     B = q.shape[0]
@@ -467,7 +478,7 @@ def _estimate_batch(
 
     # Rank-deficient J_i: search the surface for pure-force points that explain mu.
     n_cols = int(np.sum(np.linalg.norm(J[0], axis=0) > 1e-12)) if B else 0
-    search = _SearchResult.empty(B)
+    search = SearchResult.empty(B)
     todo = np.flatnonzero(~lw.full & (np.linalg.norm(mu, axis=1) > 0))
     wants_search = search_surface and fr.tcp is None and n_cols > 3 and todo.size > 0
     wants_surface = lw.has_line.copy() if fr.tcp is None else np.zeros(B, dtype=bool)  # per sample: see _Batch.rows
@@ -476,7 +487,10 @@ def _estimate_batch(
     if wants_search and surface is None and no_mesh is None:
         surface, no_mesh = _surface(robot, link_index)
     if wants_search and surface is not None:
-        search = _surface_search(surface, J, origin, fr.joint_pose, mu, todo, n_cols, settings)
+        grid = surface.grid(settings.grid_spacing_m)
+        search = surface_search(
+            grid, J, origin, fr.joint_pose, mu, todo, n_cols, settings.mu_noise_nm, settings.miss_scale_m
+        )
         ok = search.searched & (search.ambiguity <= settings.max_ambiguity_m)
         contact[ok] = search.best[ok]
         force[ok] = search.force[ok]
@@ -562,124 +576,6 @@ def _estimate_series(
     B = q.shape[0]
     nan3 = np.full((B, 3), np.nan)
     return _Series(nan3, nan3.copy(), np.zeros(B), fr.pose[fr.link][:, :3, :3], fr.jac[fr.link])
-
-
-@dataclass(frozen=True, eq=False)
-class _SearchResult:
-    searched: npt.NDArray[np.bool_]  # (B,)
-    best: FloatArray  # (B, 3) world
-    force: FloatArray  # (B, 3)
-    residual: FloatArray  # (B,)
-    ambiguity: FloatArray  # (B,)
-    force_range: FloatArray  # (B, 2)
-    points: FloatArray  # (B, K, 3)
-    confidence: FloatArray  # (B,)
-
-    @staticmethod
-    def empty(B: int, k: int = 5) -> _SearchResult:
-        return _SearchResult(
-            searched=np.zeros(B, dtype=bool),
-            best=np.full((B, 3), np.nan),
-            force=np.full((B, 3), np.nan),
-            residual=np.full(B, np.nan),
-            ambiguity=np.full(B, np.nan),
-            force_range=np.full((B, 2), np.nan),
-            points=np.full((B, k, 3), np.nan),
-            confidence=np.zeros(B),
-        )
-
-
-_SEARCH_BUDGET = 100_000  # samples x surface points per vectorised chunk
-_SPREAD_POINTS = 5
-
-
-def _surface_search(
-    surface: LinkSurface,
-    J: FloatArray,
-    origin: FloatArray,
-    joint_pose: FloatArray,
-    mu: FloatArray,
-    idx: IntArray,
-    n_cols: int,
-    settings: IsolationSettings,
-) -> _SearchResult:
-    """Pure-force contact points on the surface that explain mu when J_i lacks row rank.
-
-    For every surface point x (grid, outward normal n): J_c(x) = J_v - S(x - o_i) J_omega
-    (eq. 60), f(x) = (J_c^T)# mu (eq. 65) and the residual rho(x) = |mu - J_c^T f|; only points
-    where f pushes into the surface (f . n < 0) count. With k non-zero columns there are k
-    equations for 5 unknowns (2 on the surface, 3 of f): k = 5 leaves isolated solutions,
-    k = 4 a curve of them (ambiguous). Points with rho <= rho_min + delta are "consistent",
-    delta = max(2 mu_noise sqrt(k - 3), 0.02 |mu|).
-    """
-    out = _SearchResult.empty(J.shape[0])
-    pts, nrm = surface.grid(settings.grid_spacing_m)
-    P = pts.shape[0]
-    dof = max(n_cols - 3, 1)
-    chunk = max(1, _SEARCH_BUDGET // P)
-    for c in range(0, idx.size, chunk):
-        sel = idx[c : c + chunk]
-        R, t = joint_pose[sel, :3, :3], joint_pose[sel, :3, 3]
-        xw = np.einsum("bij,pj->bpi", R, pts) + t[:, None, :]  # (b, P, 3)
-        nw = np.einsum("bij,pj->bpi", R, nrm)
-        r = xw - origin[sel][:, None, :]
-        Jc = contact_jacobian(J[sel][:, None], r)  # (b, P, 3, n)
-        G = Jc @ np.swapaxes(Jc, 2, 3) + 1e-12 * np.eye(3)
-        rhs = np.einsum("bpin,bn->bpi", Jc, mu[sel])
-        f = np.linalg.solve(G, rhs[..., None])[..., 0]  # (b, P, 3)
-        res = np.linalg.norm(mu[sel][:, None, :] - np.einsum("bpin,bpi->bpn", Jc, f), axis=2)
-        push = np.einsum("bpi,bpi->bp", f, nw) < 0
-        score = np.where(push, res, np.inf)
-        best = np.argmin(score, axis=1)
-        rows = np.arange(sel.size)
-        rho_min = score[rows, best]
-        valid = np.isfinite(rho_min)
-        delta = np.maximum(2.0 * settings.mu_noise_nm * np.sqrt(dof), 0.02 * np.linalg.norm(mu[sel], axis=1))
-        consistent = score <= (rho_min + delta)[:, None]
-        xb = xw[rows, best]
-        dist = np.linalg.norm(xw - xb[:, None, :], axis=2)
-        spread = np.max(np.where(consistent, dist, 0.0), axis=1)
-        fn = np.linalg.norm(f, axis=2)
-        fmin = np.min(np.where(consistent, fn, np.inf), axis=1)
-        fmax = np.max(np.where(consistent, fn, -np.inf), axis=1)
-        for j, k in enumerate(sel):
-            if not valid[j]:
-                continue
-            out.points[k] = _farthest_points(xw[j][consistent[j]], xb[j], _SPREAD_POINTS)
-        fb = f[rows, best]
-        # confidence: noise-fakeable force vs |f|, fit quality, ambiguity (as in _confidence)
-        Jcb = Jc[rows, best]
-        pinv_norm = np.linalg.norm(np.linalg.pinv(np.swapaxes(Jcb, 1, 2)), ord=2, axis=(1, 2))
-        fbn = np.linalg.norm(fb, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            c_snr = np.clip(1.0 - settings.mu_noise_nm * pinv_norm / fbn, 0.0, 1.0)
-        c_fit = np.exp(-rho_min / (3.0 * settings.mu_noise_nm * np.sqrt(dof) + 1e-12))
-        c_amb = np.exp(-spread / settings.miss_scale_m)
-        out.searched[sel] = valid
-        out.best[sel] = np.where(valid[:, None], xb, np.nan)
-        out.force[sel] = np.where(valid[:, None], fb, np.nan)
-        out.residual[sel] = np.where(valid, rho_min, np.nan)
-        out.ambiguity[sel] = np.where(valid, spread, np.nan)
-        out.force_range[sel] = np.where(valid[:, None], np.stack([fmin, fmax], axis=1), np.nan)
-        out.confidence[sel] = np.where(valid, np.nan_to_num(c_snr * c_fit * c_amb), 0.0)
-    return out
-
-
-def _farthest_points(points: FloatArray, start: FloatArray, k: int) -> FloatArray:
-    """Up to k points of (m, 3) spread over the set (farthest-point sampling from start)."""
-    out = np.full((k, 3), np.nan)
-    if points.shape[0] == 0:
-        return out
-    chosen = [start]
-    d = np.linalg.norm(points - start, axis=1)
-    for _ in range(k - 1):
-        j = int(np.argmax(d))
-        if d[j] < 1e-3:
-            break
-        chosen.append(points[j])
-        d = np.minimum(d, np.linalg.norm(points - points[j], axis=1))
-    out[: len(chosen)] = np.array(chosen)
-    return out
 
 
 def _confidence(

@@ -261,7 +261,7 @@ def estimate_events(
         b_set = _estimate_batch(robot, q_set, mu_set, link_index, tcp_frame, settings)
         for j, k in enumerate(ks):
             settled[k] = _settled(robot, b_set.rows(slice(j, j + 1)), prepared[k], link_index, tcp_frame, settings)
-        # The surface search (rank-deficient J_i, ~20 ms per sample) runs for the settled
+        # The surface search (rank-deficient J_i, ~2 ms per sample) runs for the settled
         # estimate only; the time series then holds NaN for links below 6.
         cuts = np.cumsum([0] + [prepared[k].q_ev.shape[0] for k in ks])
         q_ev = np.concatenate([prepared[k].q_ev for k in ks])
