@@ -149,6 +149,25 @@ def test_median_and_mad_of_kept_rows_are_those_of_the_rows_left_as_nan() -> None
                 assert got == want and np.signbit(got[0]) == np.signbit(want[0])
 
 
+def test_median_and_mad_of_columns_in_one_pass_are_each_columns() -> None:
+    """median_mad_columns (one pass over the rows, also with kept rows, a zero median, a column of
+    NaN, and blockwise past 2M rows) equals median_mad of each column."""
+    rng = np.random.default_rng(7)
+    n = 1001
+    x = np.column_stack([rng.normal(size=n), np.round(rng.normal(size=n)), np.where(rng.random(n) < 0.6, -0.0, 0.0),
+                         np.full(n, np.nan)])  # fmt: skip
+    x[::97, 0] = np.inf
+    for keep in (None, rng.random(n) < 0.8):
+        for long in (False, True):
+            with pytest.MonkeyPatch.context() as m:
+                m.setattr(spill, "BLOCK", 10 if long else 64)  # more than 32 blocks: a column at a time
+                med, mad = spill.median_mad_columns(lambda a, b: x[a:b], n, x.shape[1], keep)
+                for j in range(x.shape[1]):
+                    want = spill.median_mad(lambda a, b, j=j: x[a:b, j], n, keep)
+                    assert np.array_equal([med[j], mad[j]], want, equal_nan=True)
+                    assert np.signbit(med[j]) == np.signbit(want[0])
+
+
 def test_row_ops_and_column_ranges_are_numpys() -> None:
     """rows_op (rows side by side against a tiled row) and col_range (also leaving NaN out) give numpy's values."""
     rng = np.random.default_rng(6)

@@ -232,17 +232,11 @@ def auto_thresholds(
 
     def robust_level(rows: npt.NDArray[np.bool_] | None) -> tuple[FloatArray, FloatArray]:
         """(centre, level) per column over the samples rows (None: all)."""
-        center = np.zeros(mu.shape[1:])
-        spread = np.zeros(mu.shape[1:])
-        for j in range(mu.shape[1]):
-            # one column at a time, given block by block (only the rows kept): exact medians
-            # without a copy of a long log's column
-            def col(a: int, b: int, j: int = j) -> FloatArray:
-                return np.asarray(mu[a:b, j], dtype=np.float64)
-
-            med, mad = spill.median_mad(col, n, rows)  # the MAD about the median (0 for none: NaN, no values)
-            center[j] = np.nan_to_num(med)
-            spread[j] = 1.4826 * mad
+        # every column's exact median and MAD about it (NaN for no values), from the rows kept,
+        # given block by block: no copy of a long log's residual
+        med, mad = spill.median_mad_columns(lambda a, b: mu[a:b], n, mu.shape[1], rows)
+        center = np.nan_to_num(med)
+        spread = 1.4826 * mad
         values = sigmas * spread + floor_arr
         return center, np.where(np.isfinite(values), values, floor_arr)
 
@@ -352,7 +346,7 @@ def noise_model_thresholds(
     values = robust.values.copy()
     if int(np.count_nonzero(free)) < MIN_PHASE_SAMPLES:
         return robust
-    above, below, noise = np.full(m, -np.inf), np.full(m, -np.inf), np.zeros(m)
+    above, below = np.full(m, -np.inf), np.full(m, -np.inf)
     for a, b in spill.blocks(n):  # the range of mu_i - c_i over the free samples, all columns at once
         keep = free[a:b]
         if keep.any():
@@ -365,17 +359,16 @@ def noise_model_thresholds(
     # NOISE_WINDOW_TIME_CONSTANTS / K_O the observer's noise (correlated over 1/K_O, eq. 47)
     # decorrelates while the drift barely moves, so its spread is sqrt(2) sigma
     both = spill.fill((n,), lambda a, b: _lagged_and(free, a, b, lag), bool)
-    for j in range(m):
 
-        def step(a: int, b: int, j: int = j) -> FloatArray:
-            """mu_j(t) - mu_j(t - lag) on rows a..b-1 (rows before lag: 0, never kept)."""
-            out = np.zeros(b - a)
-            lo = max(a, lag)
-            if lo < b:
-                np.subtract(mu[lo:b, j], mu[lo - lag : b - lag, j], out=out[lo - a :])
-            return out
+    def step(a: int, b: int) -> FloatArray:
+        """mu(t) - mu(t - lag) on rows a..b-1, (b - a, m) (rows before lag: 0, never kept)."""
+        out = np.zeros((b - a, m))
+        lo = max(a, lag)
+        if lo < b:
+            np.subtract(mu[lo:b], mu[lo - lag : b - lag], out=out[lo - a :])
+        return out
 
-        noise[j] = 1.4826 * spill.median_mad(step, n, both)[1] / math.sqrt(2.0)
+    noise = 1.4826 * spill.median_mad_columns(step, n, m, both)[1] / math.sqrt(2.0)
     # the band centred on the middle of the free residual's range: every contact-free mu_i - c_i
     # lies in [-below_i, above_i], so |mu_i - (c_i + shift_i)| <= (above_i + below_i) / 2 = mu_max_i
     # (a median sits in one of friction's two levels, and the band would have to reach across both)

@@ -255,19 +255,68 @@ def median_mad(
     values left out, the column given block by block.
 
     get(a, b) returns values a..b-1 as float64; keep: (n,) the rows to take (None: all), as if
-    get had put NaN at the others (the same results, without that pass). The finite values are copied once into one buffer
-    (above 2M values block by block, spilled to disk past SPILL_BYTES, so no anonymous copy of a
-    long column) and partitioned there in place, for the median, then turned in place into the
-    deviations and partitioned again (middle): bit for bit np.nanmedian's results (the median up
-    to 2M values; two-rank partitions above, as before). NaN when no value is finite.
+    get had put NaN at the others (the same results, without that pass). The finite values are
+    copied once into one buffer (above 2M values block by block, spilled to disk past
+    SPILL_BYTES, so no anonymous copy of a long column) and partitioned there in place, for the
+    median, then turned in place into the deviations and partitioned again (middle): bit for bit
+    np.nanmedian's results (the median up to 2M values; two-rank partitions above, as before).
+    NaN when no value is finite.
     """
-    small = n <= min(32 * BLOCK, SPILL_BYTES // 8)  # a copy of up to 2M values (16 MB) at once
-    values = _finite(get, n, small, keep)
+    small = _small(n)
+    return _median_mad_of(_finite(get, n, small, keep), lambda: _zero_median(get, n, small, keep))
+
+
+def median_mad_columns(
+    get: Callable[[int, int], FloatArray], n: int, m: int, keep: npt.NDArray[np.bool_] | None = None
+) -> tuple[FloatArray, FloatArray]:
+    """median_mad of each column of an (n, m) series, (m,) medians and (m,) MADs: the same values.
+
+    get(a, b) returns rows a..b-1, (b - a, m). Up to 2M rows in one pass over the rows, each
+    block turned once so that its columns are contiguous (a column read with the stride of a
+    row costs ~10x: every value another cache line), into m buffers of finite values at once;
+    longer series a column at a time (median_mad: one spilled buffer at a time).
+    """
+    med, mad = np.full(m, np.nan), np.full(m, np.nan)
+
+    def column(j: int) -> Callable[[int, int], FloatArray]:
+        return lambda a, b: get(a, b)[:, j]
+
+    if not _small(n):
+        for j in range(m):
+            med[j], mad[j] = median_mad(column(j), n, keep)
+        return med, mad
+    values = np.empty((m, n))
+    filled = np.zeros(m, dtype=np.int64)
+    for a, b in blocks(n):
+        cols = np.ascontiguousarray(np.asarray(get(a, b), dtype=np.float64).T)  # (m, b - a)
+        ok = np.isfinite(cols)
+        if keep is not None:
+            ok &= keep[a:b]
+        for j in range(m):
+            v = cols[j][ok[j]]
+            values[j, filled[j] : filled[j] + v.size] = v
+            filled[j] += v.size
+    for j in range(m):
+
+        def zero(j: int = j) -> float:
+            return _zero_median(column(j), n, True, keep)
+
+        med[j], mad[j] = _median_mad_of(values[j, : filled[j]], zero)
+    return med, mad
+
+
+def _small(n: int) -> bool:
+    """Is a column of n values copied at once (up to 2M values, 16 MB), not block by block?"""
+    return n <= min(32 * BLOCK, SPILL_BYTES // 8)
+
+
+def _median_mad_of(values: FloatArray, zero_median: Callable[[], float]) -> tuple[float, float]:
+    """(median, MAD) of finite values, partitioned in place; zero_median: np.nanmedian's sign of a zero median."""
     med = middle(values)  # the same values in another order: the deviations' median is unchanged
     if values.size == 0:
         return med, med
     if med == 0.0:
-        med = _zero_median(get, n, small, keep)
+        med = zero_median()
     dev = np.abs(np.subtract(values, med, out=values), out=values)
     if not np.isfinite(dev.sum()):  # a deviation that overflowed to inf: left out, as every non-finite value here
         # (median_mad's own rule: np.nanmedian would keep an inf)
@@ -395,6 +444,7 @@ __all__ = [
     "keep_heap_pages",
     "median_diff",
     "median_mad",
+    "median_mad_columns",
     "middle",
     "rows_op",
 ]
