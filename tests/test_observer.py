@@ -106,6 +106,20 @@ def test_vectorised_first_order_filter_equals_lfilter(a, n):
     assert np.array_equal(first_order_filter(buf, a, out=buf), y)
 
 
+def test_first_order_filter_over_segments_and_in_any_buffer():
+    """Past FILTER_SEGMENT samples (the blocks' starts carried across segments), with (N, 2, 2) samples
+    and into a buffer that is not C-contiguous: lfilter's values, and the same bits everywhere."""
+    from collide import recursion
+
+    x = np.random.default_rng(9).normal(size=(recursion.FILTER_SEGMENT * 2 + 999, 2, 2))
+    a = np.exp(-0.05)
+    y = first_order_filter(x, a)
+    assert np.allclose(y, lfilter([1 - a], [1, -a], x, axis=0), rtol=1e-9, atol=1e-12)
+    buf = np.asfortranarray(np.empty_like(x))
+    assert first_order_filter(x, a, out=buf) is buf and np.array_equal(buf, y)
+    assert np.array_equal(first_order_filter(x[:, 0], a), y[:, 0])
+
+
 def test_per_joint_gains_filter_each_joint_with_its_own_k_o(panda, moving_log):
     """eq. 55's k_O,i: r_i = k_O,i / (s + k_O,i) tau_ext,i, each joint as with that gain for all."""
     rec, _ = moving_log

@@ -40,9 +40,9 @@ PHASE_FILTER_HZ = 5.0  # corner of the causal low-pass on dq before the rules
 def _settled(x: FloatArray, a: float, y_prev: FloatArray) -> FloatArray:
     """y_k = a y_{k-1} + (1 - a) x_k from y_{-1} = y_prev: with z = y - y_prev, z_k = a z_{k-1} +
     (1 - a)(x_k - y_prev) from z_{-1} = 0 (first_order_filter); y_prev = x_0 gives y_0 = x_0."""
-    out: FloatArray = first_order_filter(x - y_prev, a)
-    out += y_prev
-    return out
+    out = spill.rows_op(np.subtract, x, y_prev)
+    first_order_filter(out, a, out=out)
+    return spill.rows_op(np.add, out, y_prev, out=out)
 
 
 def classify(dq: FloatArray, dt: float) -> IntArray:
@@ -65,10 +65,10 @@ def classify(dq: FloatArray, dt: float) -> IntArray:
         if not np.isfinite(x.sum()):  # a finite sum: no NaN or inf to replace
             x = np.nan_to_num(x)
         v = _settled(x, a, x[0] if v_last is None else v_last)  # y_0 = x_0
-        acc = np.zeros_like(v)
-        if v_last is not None:
-            acc[0] = (v[0] - v_last) / dt
-        acc[1:] = np.diff(v, axis=0) / dt
+        acc = np.empty_like(v)  # the backward difference of v, from the previous block's last (else 0)
+        acc[0] = (v[0] - v_last) / dt if v_last is not None else 0.0
+        np.subtract(v[1:], v[:-1], out=acc[1:])
+        acc[1:] /= dt
         v_last = v[-1].copy()
         phase[i0:i1] = _phase(v, acc)
     return phase

@@ -168,22 +168,27 @@ def col_range(a: npt.NDArray[Any], ignore_nan: bool = False) -> tuple[npt.NDArra
     return mn, mx
 
 
-def rows_op(op: np.ufunc, x: npt.NDArray[Any], row: npt.NDArray[Any]) -> npt.NDArray[Any]:
+def rows_op(
+    op: np.ufunc, x: npt.NDArray[Any], row: npt.NDArray[Any], out: npt.NDArray[Any] | None = None
+) -> npt.NDArray[Any]:
     """op(x, row) of a (k, m) array and an (m,) row broadcast over its rows: the same values.
 
     numpy's inner loop runs along the last axis, m values long for a robot's few joints (~3x
     slower than a long one): here ROWS_SIDE_BY_SIDE rows side by side against the row tiled as
-    often, the last k % ROWS_SIDE_BY_SIDE rows as they are. An elementwise op is exact in any order.
+    often, the last k % ROWS_SIDE_BY_SIDE rows as they are. An elementwise op is exact in any
+    order. out: where to write (x itself allowed), as numpy's out.
     """
     x = np.asarray(x)
     k = x.shape[0]
-    if x.ndim != 2 or np.shape(row) != x.shape[1:] or k < ROWS_OP_MIN or not x.flags.c_contiguous:
-        plain: npt.NDArray[Any] = op(x, row)
+    contiguous = x.flags.c_contiguous and (out is None or out.flags.c_contiguous)
+    if x.ndim != 2 or np.shape(row) != x.shape[1:] or k < ROWS_OP_MIN or not contiguous:
+        plain: npt.NDArray[Any] = op(x, row) if out is None else op(x, row, out=out)
         return plain
     wide = k - k % ROWS_SIDE_BY_SIDE
     width = ROWS_SIDE_BY_SIDE * x.shape[1]
     tail = op(x[wide:], row)  # also gives the result's dtype
-    out = np.empty(x.shape, dtype=tail.dtype)
+    if out is None:
+        out = np.empty(x.shape, dtype=tail.dtype)
     op(x[:wide].reshape(-1, width), np.tile(row, ROWS_SIDE_BY_SIDE), out=out[:wide].reshape(-1, width))
     out[wide:] = tail
     return out
