@@ -111,8 +111,8 @@ def friction_baselines(
             continue
         # friction_model.friction_regressors' columns [dq, tanh(dq / v_s)] for every v_s of the grid
         # (dq once), through the observer's filter in one pass: (M, n, 1 + G)
-        x[..., 0] = np.nan_to_num(dq[a:b])
-        _tanh_grid(x[..., 0], grid, out=x[..., 1:])
+        x[..., 0] = v = np.nan_to_num(dq[a:b])
+        _tanh_grid(v, grid, out=x[..., 1:])  # from dq's contiguous copy, not x's strided column
         observed(x, k_o, dt, out=phis)
         # the model is needed from the pre-event window (pre_event's) to the event's end only
         lo = max(a, i_detect - gap - int(round(BASELINE_S / dt)))
@@ -232,10 +232,24 @@ def dissipative_fit(gram: FloatArray, rhs: FloatArray, total: FloatArray) -> tup
     for mask in range(1, 1 << k):
         cols = [c for c in range(k) if mask >> c & 1]
         g, r = gram[:, cols][:, :, cols], rhs[:, cols]
-        coef = np.einsum("jkl,jl->jk", np.linalg.pinv(g), r)  # pinv: a column that never moves
+        coef = np.einsum("jkl,jl->jk", _pinv(g), r)  # pinv: a column that never moves
         ssr = total - np.einsum("jk,jk->j", coef, r)  # the residual sum of squares of the LS fit
         ok = np.all(coef <= 0, axis=1) & (ssr < best_ssr)
         best_ssr = np.where(ok, ssr, best_ssr)
         best_theta[ok] = 0.0
         best_theta[np.ix_(ok, cols)] = coef[ok]
     return best_theta, best_ssr
+
+
+def _pinv(g: FloatArray) -> FloatArray:
+    """np.linalg.pinv of (m, k, k) Gram matrices; for k = 1 without an SVD per matrix: 1/g, or 0 for g = 0.
+
+    np.linalg.pinv's own values there (its SVD gives s = |g| and u v = sign(g), kept while
+    s > 1e-15 s), bit for bit for 1e-150 < |g| < 1e150 (beyond, LAPACK rescales); g is a sum of
+    squared regressors of order 1 over the fit's rows.
+    """
+    if g.shape[1:] != (1, 1):
+        return np.asarray(np.linalg.pinv(g), dtype=np.float64)
+    out = np.zeros_like(g)
+    np.divide(1.0, g, out=out, where=g != 0.0)
+    return out

@@ -544,11 +544,12 @@ class _Series:
     force: FloatArray  # (B, 3) world, NaN where none
     contact: FloatArray  # (B, 3) world, NaN where none
     confidence: FloatArray  # (B,)
-    rotation: FloatArray  # (B, 3, 3) link frame orientation
-    jacobian: FloatArray  # (B, 6, n) J_i, LOCAL_WORLD_ALIGNED
+    rotation: FloatArray | None  # (B, 3, 3) link frame orientation; None: not asked for (_estimate_series)
+    jacobian: FloatArray | None  # (B, 6, n) J_i, LOCAL_WORLD_ALIGNED; None with rotation
 
     def rows(self, sl: slice) -> _Series:
-        return _Series(self.force[sl], self.contact[sl], self.confidence[sl], self.rotation[sl], self.jacobian[sl])
+        cut = None if self.rotation is None or self.jacobian is None else (self.rotation[sl], self.jacobian[sl])
+        return _Series(self.force[sl], self.contact[sl], self.confidence[sl], *(cut or (None, None)))
 
 
 def _estimate_series(
@@ -558,23 +559,28 @@ def _estimate_series(
     link_index: int,
     tcp_frame: str | None,
     settings: IsolationSettings,
+    frames: bool = True,
 ) -> _Series:
     """_estimate_batch's force, contact point and confidence per sample, without the surface search.
 
     J_i has a non-zero column only for each joint that supports link i (Rank, module docstring):
     with fewer than 6 of them its rank is below 6 at every q, so there is no line of action (eq.
     64) and _estimate_batch gives no point, no force and confidence 0 at every sample. Those are
-    given here without the SVDs of eq. 61 (on the bench log's link-5 events, 70 ms of CPU).
+    given here without the SVDs of eq. 61 (on the bench log's link-5 events, 70 ms of CPU), and
+    without the kinematics unless frames (the link's frame and J_i: the lag-compensated peak
+    needs them where the settled estimate has a point).
     """
     fid = robot.link_frame_id(link_index)
     supports = list(robot.model.supports[int(robot.model.frames[fid].parentJoint)])[1:]
     if tcp_frame is not None or sum(int(robot.model.joints[j].nv) for j in supports) >= 6:
         b = _estimate_batch(robot, q, mu, link_index, tcp_frame, settings, search_surface=False)
         return _Series(b.force, b.contact, b.confidence, b.rotation, b.jacobian)
-    valid = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(mu), axis=1)
-    fr = _frames(robot, np.where(valid[:, None], q, 0.0), link_index, tcp_frame, settings)  # as _estimate_batch's
     B = q.shape[0]
     nan3 = np.full((B, 3), np.nan)
+    if not frames:
+        return _Series(nan3, nan3.copy(), np.zeros(B), None, None)
+    valid = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(mu), axis=1)
+    fr = _frames(robot, np.where(valid[:, None], q, 0.0), link_index, tcp_frame, settings)  # as _estimate_batch's
     return _Series(nan3, nan3.copy(), np.zeros(B), fr.pose[fr.link][:, :3, :3], fr.jac[fr.link])
 
 

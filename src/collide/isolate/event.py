@@ -266,7 +266,8 @@ def estimate_events(
         cuts = np.cumsum([0] + [prepared[k].q_ev.shape[0] for k in ks])
         q_ev = np.concatenate([prepared[k].q_ev for k in ks])
         mu_ev = np.concatenate([prepared[k].mu_ev for k in ks])
-        b = _estimate_series(robot, q_ev, mu_ev, link_index, tcp_frame, settings)
+        with_point = any(s.contact_point_link_m is not None for k in ks if (s := settled[k]) is not None)
+        b = _estimate_series(robot, q_ev, mu_ev, link_index, tcp_frame, settings, frames=with_point)
         for j, k in enumerate(ks):
             series[k] = b.rows(slice(int(cuts[j]), int(cuts[j + 1])))
     out = []
@@ -392,6 +393,7 @@ def _lag_compensated_peak(b: _Series, settled: ContactEstimate, mu: FloatArray, 
     mean = (csum[hi + 1] - csum[lo]) / (hi - lo + 1)[:, None]
     slope = (mu[hi] - mu[lo]) / ((hi - lo) * dt)[:, None]
     tau = mean + slope / k_o
+    assert b.rotation is not None and b.jacobian is not None  # asked for where a settled point is
     r = np.einsum("bij,j->bi", b.rotation, settled.contact_point_link_m)  # x_c - o_i, world axes
     Jc = contact_jacobian(b.jacobian, r)  # eq. 60
     f = np.einsum("bij,bj->bi", np.linalg.pinv(np.swapaxes(Jc, 1, 2)), tau)  # eq. 65

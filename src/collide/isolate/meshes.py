@@ -574,11 +574,9 @@ NEAREST_BUDGET = 8192  # lines x edges per pass of nearest_to_lines
 def _nearest(
     surface: LinkSurface, points: FloatArray, directions: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    a = surface.edges[:, 0]  # (E, 3)
-    e = surface.edges[:, 1] - a  # (E, 3)
+    a, e, ee = _segments(surface)
     w0 = a[None] - points[:, None, :]  # (B, E, 3)
     # Closest points between the line p + t d and the segment a + s e, s in [0, 1].
-    ee = np.einsum("ek,ek->e", e, e)[None]  # (1, E)
     de = directions @ e.T  # (B, E)
     dw = np.einsum("bk,bek->be", directions, w0)
     ew = np.einsum("ek,bek->be", e, w0)
@@ -592,6 +590,16 @@ def _nearest(
     best = np.argmin(dist, axis=1)
     rows = np.arange(points.shape[0])
     return seg[rows, best], t[rows, best], dist[rows, best]
+
+
+def _segments(surface: LinkSurface) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The edges as segments a + s e: (a (E, 3), e (E, 3), e . e (1, E)), made once per surface."""
+    got = surface._made.get("segments")
+    if got is None:
+        a = surface.edges[:, 0]
+        e = surface.edges[:, 1] - a
+        got = surface._made["segments"] = (a, e, np.einsum("ek,ek->e", e, e)[None])
+    return cast(tuple[FloatArray, FloatArray, FloatArray], got)
 
 
 @functools.cache
