@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import cast
 
 import numpy as np
 import numpy.typing as npt
@@ -118,27 +119,24 @@ class EventEstimate:
 
     def rows(self) -> list[dict[str, float | None]]:
         """One dict per sample for CSV / JSON (NaN -> None)."""
+        columns = (
+            self.t_s.tolist(),
+            *map(_finite_or_none, self.force_world_n.T),
+            *map(_finite_or_none, self.contact_point_world_m.T),
+            self.confidence.tolist(),
+            self.mu_norm.tolist(),
+        )
+        return [dict(zip(ROW_KEYS, values)) for values in zip(*columns)]
 
-        def val(x: float) -> float | None:
-            return float(x) if math.isfinite(x) else None
 
-        out = []
-        for k in range(self.t_s.shape[0]):
-            f, p = self.force_world_n[k], self.contact_point_world_m[k]
-            out.append(
-                {
-                    "t_s": float(self.t_s[k]),
-                    "fx_n": val(f[0]),
-                    "fy_n": val(f[1]),
-                    "fz_n": val(f[2]),
-                    "x_m": val(p[0]),
-                    "y_m": val(p[1]),
-                    "z_m": val(p[2]),
-                    "confidence": float(self.confidence[k]),
-                    "mu_norm_nm": float(self.mu_norm[k]),
-                }
-            )
-        return out
+ROW_KEYS = ("t_s", "fx_n", "fy_n", "fz_n", "x_m", "y_m", "z_m", "confidence", "mu_norm_nm")
+
+
+def _finite_or_none(x: FloatArray) -> list[float | None]:
+    """x's values as Python floats, None where not finite (the column made at once, not per sample)."""
+    out = x.astype(object)
+    out[~np.isfinite(x)] = None
+    return cast(list[float | None], out.tolist())
 
 
 def settling_window(
