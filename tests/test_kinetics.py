@@ -96,3 +96,24 @@ def test_robot_model_uses_it_and_falls_back():
     p4, beta4 = robot.momentum_and_beta(q4, dq4)  # the RNEA route
     ref_p, ref_g, ref_ctq = _per_sample(translation, q4, dq4)
     assert np.abs(p4 - ref_p).max() < 1e-8 and np.abs(beta4 - (ref_g - ref_ctq)).max() < 1e-7
+
+
+def test_a_model_changed_in_place_is_not_run_with_its_old_constants():
+    """The pass keeps the last model's plan (streamed logs call it once per chunk): a change in
+    place of a body's inertia, a placement or gravity gives the changed model's values."""
+    model = _mixed_model()
+    rng = np.random.default_rng(4)
+    q, dq = rng.normal(size=(50, model.nq)), rng.normal(size=(50, model.nv))
+    first = kinetics.momentum_gravity_coriolis_t(model, q, dq)
+    for change in (
+        lambda m: m.inertias.__setitem__(3, _random_inertia(rng)),
+        lambda m: m.jointPlacements.__setitem__(5, _placement(rng)),
+        lambda m: setattr(m.gravity, "linear", np.array([0.0, 1.0, -9.0])),
+    ):
+        change(model)
+        got = kinetics.momentum_gravity_coriolis_t(model, q, dq)
+        want = _per_sample(model, q, dq)
+        assert not all(np.allclose(a, b) for a, b in zip(got, first))
+        for a, b in zip(got, want):
+            assert np.allclose(a, b, rtol=1e-9, atol=1e-9)
+        first = got

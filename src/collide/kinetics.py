@@ -208,6 +208,35 @@ def _plan(joints: list[_Joint]) -> _Plan:
     return _Plan(joints, rows, own_z, subtree, children)
 
 
+_PLANS: list[tuple[pin.Model, bytes, _Plan]] = []  # the last model's plan and the constants it was made from
+
+
+def _constants(model: pin.Model) -> bytes:
+    """What _joints reads of a model (joint types and axes, parents, placements, inertias,
+    gravity), as bytes: a model changed in place gets a new plan."""
+    names = [model.joints[i].shortname() for i in range(1, model.njoints)]
+    numbers = [np.asarray(model.gravity.linear, dtype=np.float64), np.asarray(model.parents, dtype=np.float64)]
+    for i, name in enumerate(names, start=1):
+        numbers.append(np.asarray(model.inertias[i].toDynamicParameters(), dtype=np.float64))
+        numbers.append(np.asarray(model.jointPlacements[i].homogeneous, dtype=np.float64).ravel())
+        numbers.append(np.array([model.joints[i].idx_v], dtype=np.float64))
+        if "Unaligned" in name:
+            numbers.append(np.asarray(model.joints[i].extract().axis, dtype=np.float64))
+    return " ".join(names).encode() + np.concatenate(numbers).tobytes()
+
+
+def _plan_of(model: pin.Model) -> _Plan:
+    """_plan(_joints(model)), kept for the next call on the same, unchanged model (a streamed log
+    calls once per time chunk; making the plan costs ~1 ms)."""
+    key = _constants(model)
+    for known, constants, plan in _PLANS:
+        if known is model and constants == key:
+            return plan
+    plan = _plan(_joints(model))
+    _PLANS[:] = [(model, key, plan)]
+    return plan
+
+
 class _Work:
     """The buffers of one block of up to k samples, reused block after block (one per thread)."""
 
@@ -219,9 +248,16 @@ class _Work:
         self.sin = np.empty(n * k)
         self.tmp = np.empty(6 * 2 * k)
         self.t = np.empty(2 * 2 * k)
+        self._views: dict[int, tuple[list[FloatArray], list[FloatArray]]] = {}
 
     def views(self, k: int) -> tuple[list[FloatArray], list[FloatArray]]:
-        """(stack_i (rows, 2, k), z_i (6 + m, 2, k)) of joint i for a block of k samples."""
+        """(stack_i (rows, 2, k), z_i (6 + m, 2, k)) of joint i for a block of k samples (made once per k)."""
+        got = self._views.get(k)
+        if got is None:
+            got = self._views[k] = self._make_views(k)
+        return got
+
+    def _make_views(self, k: int) -> tuple[list[FloatArray], list[FloatArray]]:
         plan = self.plan
         stack = [f[: r * 2 * k].reshape(r, 2, k) for f, r in zip(self.stack, plan.rows)]
         zs = []
@@ -320,7 +356,7 @@ def momentum_gravity_coriolis_t(
     C^T(q, dq) dq [Nm], as Pinocchio's crba, computeGeneralizedGravity and computeCoriolisMatrix
     give them (to round-off). The model must be supported(). threads > 1: blocks run in that many
     threads (numpy releases the GIL in its loops); the same blocks, so the same numbers."""
-    plan = _plan(_joints(model))
+    plan = _plan_of(model)
     base = np.zeros((6, 2))  # the base's velocity 0 and acceleration (0, -g0)
     base[:, 1] = np.concatenate([np.zeros(3), -np.asarray(model.gravity.linear, dtype=np.float64)])[_L]
     armature = np.asarray(model.armature, dtype=np.float64)

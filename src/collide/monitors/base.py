@@ -356,9 +356,12 @@ def first_order_observer(p: FloatArray, u: FloatArray, dt: float, k_o: float | F
 
 
 def filter_per_gain(drive: FloatArray, gains: FloatArray, dt: float) -> FloatArray:
-    """first_order_filter of (N, m, ...) drive with a = exp(-k_o dt): one gain, or (m,) one per column (axis 1)."""
+    """first_order_filter of (N, m, ...) drive with a = exp(-k_o dt): one gain, or (m,) one per column (axis 1).
+
+    drive is the caller's own: with one gain it is filtered in place (and returned).
+    """
     if gains.ndim == 0 or np.all(gains == gains.flat[0]):  # one gain: all columns at once, no gather/scatter copies
-        return first_order_filter(drive, float(np.exp(-float(gains.flat[0]) * dt)))
+        return first_order_filter(drive, float(np.exp(-float(gains.flat[0]) * dt)), out=drive)
     out = np.empty_like(drive)
     for gain in np.unique(gains):
         cols = np.flatnonzero(gains == gain)
