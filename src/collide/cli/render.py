@@ -17,6 +17,7 @@ import numpy as np
 from rich import box
 from rich.markup import escape
 from rich.table import Table
+from rich.text import Text
 
 from collide.analysis import REFERENCE, Analysis
 from collide.cli.base import plain
@@ -37,6 +38,13 @@ if TYPE_CHECKING:
 # ---- analyze ----
 
 
+def _add_row(table: Table, *cells: str) -> None:
+    """table.add_row of markup strings, each read into its Text once here: rich reads a string cell
+    again in each of its passes (measuring, rendering); Text.from_markup makes the same Text as the
+    console does of it (markup and emoji codes, no highlighting in tables)."""
+    table.add_row(*map(Text.from_markup, cells))
+
+
 def events_table(a: Analysis) -> Table:
     """Rich table of the detected events of every monitor on one log."""
     rec = a.recording
@@ -51,14 +59,14 @@ def events_table(a: Analysis) -> Table:
         table.add_column(col, justify="left" if col in ("monitor", "joints") else "right", overflow="fold")
     for m in a.monitors:
         if m.skipped:
-            table.add_row(m.name, "", f"[dim]skipped: {escape(str(m.skipped))}[/]")
+            _add_row(table, m.name, "", f"[dim]skipped: {escape(str(m.skipped))}[/]")
             continue
         unit = m.result.unit if m.result else ""
         if not m.events:
-            table.add_row(m.name, "", "[dim]no event[/]")
+            _add_row(table, m.name, "", "[dim]no event[/]")
         for k, e in enumerate(m.events, start=1):
-            table.add_row(
-                m.name, str(k), f"{e.event.t_detect_s:.3f}", cell(e.event.t_end_s),
+            _add_row(
+                table, m.name, str(k), f"{e.event.t_detect_s:.3f}", cell(e.event.t_end_s),
                 ",".join(map(str, e.event.joints)),
                 escape(f"{e.event.link_index} {e.link}") if e.event.link_index else "–",
                 f"{max(e.event.peak_residual):.1f} {unit}",
@@ -131,7 +139,7 @@ def contacts_table(a: Analysis) -> Table | None:
     for col in ("event", "link", r"|F| \[N]", r"F world \[N]", r"point world \[m]", "conf."):
         table.add_column(col, justify="left" if col == "event" else "right", overflow="fold")
     for row in rows:
-        table.add_row(*row[:-1])
+        _add_row(table, *row[:-1])
     return table
 
 
@@ -146,8 +154,8 @@ def score_table(a: Analysis) -> Table | None:
         s = m.score
         if s is None:
             continue
-        table.add_row(
-            m.name, f"{s.detected}/{len(s.contacts)}",
+        _add_row(
+            table, m.name, f"{s.detected}/{len(s.contacts)}",
             f"{s.false} ({cell(s.false_per_min, '.1f')})",
             " / ".join(cell(d, ".1f") for d in (s.delay_ms_median, s.delay_ms_p90, s.delay_ms_max)),
             cell(s.lag_ms_median, ".1f"),
