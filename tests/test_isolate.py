@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -11,9 +13,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from collide import robot as robot_module
 from collide.errors import ModelError
 from collide.isolate import IsolationSettings, estimate_contact, estimate_event, estimate_events
 from collide.isolate import event as isolate_event
+from collide.isolate.kinematics import NUMPY_MIN_BATCH, frame_kinematics
 from collide.isolate.meshes import (
     intersect_lines,
     intersect_lines_embree,
@@ -501,6 +505,55 @@ def test_events_estimated_together_are_each_as_alone(robot: RobotModel, monkeypa
     monkeypatch.setattr(isolate_event, "EVENT_GROUP", 2)
     grouped = estimate_events(robot, q, mu, t, events, k_o, baseline="friction", dq=dq, free=free)
     assert [json.dumps(e.as_dict()) for e in grouped] == [json.dumps(e.as_dict()) for e in together]
+
+
+def test_groups_in_threads_give_the_same_numbers(robot: RobotModel, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The groups of events run robot.threads() at a time, each thread with a pin.Data of its own for
+    the per-sample kinematics: on a moving arm, bit for bit the estimates of one group after the other."""
+    dt, k_o = 0.001, 50.0
+    t = np.arange(5000) * dt
+    q = Q_POSES[1] + 0.3 * np.sin(2 * np.pi * 0.5 * t[:, None] + np.arange(7))
+    dq = np.gradient(q, dt, axis=0)
+    rng = np.random.default_rng(3)
+    mu = rng.normal(scale=0.2, size=q.shape) + 4.0 * np.sin(2 * np.pi * 0.3 * t[:, None] + np.arange(7) ** 2)
+    events = [(400 + 550 * k, 440 + 550 * k, (5, 6, 7)[k % 3]) for k in range(8)]
+    free = np.ones(t.size, dtype=bool)
+    for i0, i1, _ in events:
+        free[i0 - 100 : i1 + 100] = False
+    monkeypatch.setattr(isolate_event, "EVENT_GROUP", 2)
+    runs = []
+    for n in (1, 2):
+        monkeypatch.setattr(robot_module, "_THREADS", n)
+        found = estimate_events(robot, q, mu, t, events, k_o, baseline="friction", dq=dq, free=free)
+        runs.append([json.dumps(e.as_dict()) for e in found])
+    assert runs[0] == runs[1]
+
+
+def test_per_sample_kinematics_from_two_threads_at_once(robot: RobotModel) -> None:
+    """Batches below NUMPY_MIN_BATCH take Pinocchio per sample; two threads doing so at once each get
+    their own numbers (a pin.Data each: with one shared, a thread reads the other's Jacobians)."""
+    fid = robot.link_frame_id(6)
+    jid = int(robot.model.frames[fid].parentJoint)
+    rng = np.random.default_rng(0)
+    qs = [rng.uniform(-1.0, 1.0, (NUMPY_MIN_BATCH - 1, robot.n)) for _ in range(2)]
+    ref = [frame_kinematics(robot, q, [fid], jid)[0][fid] for q in qs]
+    wrong = [0, 0]
+
+    def work(i: int) -> None:
+        for _ in range(50):
+            wrong[i] += not np.array_equal(frame_kinematics(robot, qs[i], [fid], jid)[0][fid], ref[i])
+
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # the threads take turns between any two Pinocchio calls
+    try:
+        threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+    finally:
+        sys.setswitchinterval(switch)
+    assert wrong == [0, 0]
 
 
 def test_without_collision_meshes_the_force_remains(robot: RobotModel) -> None:

@@ -49,13 +49,19 @@ _THREADS = max(1, min(2, spill.usable_cpus()))
 
 
 def set_threads(n: int) -> None:
-    """Threads of the batched RNEA (rneaInParallel) for models whose pools are built after this call.
+    """Threads of the batched RNEA (rneaInParallel) for models whose pools are built after this call,
+    and of contact isolation's groups of events (isolate.event).
 
     Default min(2, usable CPUs). Worker processes of a batch set 1 so that they do not oversubscribe the
     CPUs; OMP_NUM_THREADS does not reach it, the count is passed to Pinocchio explicitly.
     """
     global _THREADS
     _THREADS = max(1, int(n))
+
+
+def threads() -> int:
+    """The count set_threads set (default min(2, usable CPUs))."""
+    return _THREADS
 
 
 # Threads of collide.kinetics' pass: one. With ~15 numpy calls per joint and block of 2048 samples

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import cast
 
@@ -53,15 +54,18 @@ from collide.isolate.contact import (
     _Series,
     contact_jacobian,
 )
-from collide.robot import RobotModel
+from collide.robot import RobotModel, threads
 
 FloatArray = npt.NDArray[np.float64]
 
 WINDOW_FRACTION = 0.5
 LAG_SMOOTHING_S = 0.01
 BASELINES = ("pre-event", "none", "friction")
-EVENT_GROUP = 32  # events estimated together at most: what they share (friction fits' buffers,
+EVENT_GROUP = 16  # events estimated together at most: what they share (friction fits' buffers,
 # kinematics batches, ~2 MB an event) stays bounded on a log of thousands of events
+# Groups are estimated robot.threads() at a time (default 2), each in a thread of its own (numpy
+# releases the GIL in its loops; each thread takes a pin.Data of its own, isolate.kinematics): at
+# most threads() x EVENT_GROUP events in flight. The same groups whatever the count: the same numbers.
 
 
 @dataclass(frozen=True, eq=False)
@@ -222,13 +226,16 @@ def estimate_events(
         ConfigError: unknown baseline.
     """
     if len(events) > EVENT_GROUP:  # in groups: the same estimates (each is the event's alone), bounded memory
-        return [
-            est
-            for g in range(0, len(events), EVENT_GROUP)
-            for est in estimate_events(
-                robot, q, mu, t_s, events[g : g + EVENT_GROUP], k_o, tcp_frame, settings, baseline, dq, free
-            )
-        ]
+
+        def group(g: int) -> list[EventEstimate]:
+            part = events[g : g + EVENT_GROUP]
+            return estimate_events(robot, q, mu, t_s, part, k_o, tcp_frame, settings, baseline, dq, free)
+
+        starts = range(0, len(events), EVENT_GROUP)
+        if threads() == 1:
+            return [est for g in starts for est in group(g)]
+        with ThreadPoolExecutor(min(threads(), len(starts))) as pool:
+            return [est for part in pool.map(group, starts) for est in part]
     settings = settings or IsolationSettings()
     q = np.asarray(q, dtype=np.float64)
     mu = np.asarray(mu, dtype=np.float64)

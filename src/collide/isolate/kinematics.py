@@ -16,6 +16,7 @@ NUMPY_MIN_BATCH samples, take Pinocchio per sample.
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import numpy as np
@@ -133,7 +134,7 @@ def _per_sample(
     robot: RobotModel, q: FloatArray, frame_ids: list[int], joint_id: int
 ) -> tuple[dict[int, FloatArray], dict[int, FloatArray], FloatArray]:
     """frame_kinematics by Pinocchio, one sample at a time (any joint types)."""
-    model, data = robot.model, robot.data
+    model, data = robot.model, _data(robot)
     B = q.shape[0]
     jac = {f: np.empty((B, 6, model.nv)) for f in frame_ids}
     pose = {f: np.empty((B, 4, 4)) for f in frame_ids}
@@ -146,3 +147,17 @@ def _per_sample(
             pose[f][k] = data.oMf[f].homogeneous
         joint_pose[k] = data.oMi[joint_id].homogeneous
     return jac, pose, joint_pose
+
+
+_LOCAL = threading.local()
+
+
+def _data(robot: RobotModel) -> pin.Data:
+    """robot.data on the main thread; on another its own pin.Data of the model, made once per thread and
+    model (a Data is the algorithms' scratch space: two threads must not share one)."""
+    if threading.current_thread() is threading.main_thread():
+        return robot.data
+    own = getattr(_LOCAL, "data", None)
+    if own is None or own[0] is not robot.model:
+        own = _LOCAL.data = (robot.model, robot.model.createData())
+    return own[1]
