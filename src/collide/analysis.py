@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -60,6 +61,7 @@ class Analysis:
 
 
 REFERENCE = "tau_ext_ref"  # the robot's own external-torque estimate, read from the log
+PHASES_BESIDE_MONITORS = True  # run_analysis classifies the motion phases in a thread beside the monitors
 
 
 @dataclass(frozen=True)
@@ -214,9 +216,14 @@ def run_analysis(
     tfile = load_thresholds_file(thresholds_file)
     reports = []
     t_s = rec.t_s
-    phases = motion_phases(rec) if motion_levels else None
     gains = tfile.monitor_gains(monitor_names) if tfile is not None else None  # the file's K_O per monitor
-    for run in run_monitors(rec, robot, monitor_names, settings, include_reference, chunk_samples, windows, gains):
+    # the motion phases need only the log: classified in a second thread while the monitors run
+    # (its numpy calls on 64k-sample blocks release the GIL for nearly all of its time)
+    with ThreadPoolExecutor(1, thread_name_prefix="collide-phases") as pool:
+        pending = pool.submit(motion_phases, rec) if motion_levels and PHASES_BESIDE_MONITORS else None
+        runs = run_monitors(rec, robot, monitor_names, settings, include_reference, chunk_samples, windows, gains)
+        phases = pending.result() if pending is not None else motion_phases(rec) if motion_levels else None
+    for run in runs:
         name, result, seconds, k_o = run.name, run.result, run.seconds, run.k_o
         if result is None:
             reports.append(MonitorReport(name, None, None, (), None, 0.0, skipped=run.skipped))
