@@ -23,7 +23,7 @@ import numpy.typing as npt
 
 from collide.friction_model import VELOCITY_GRID
 from collide.recursion import first_order_filter
-from collide.spill import median_of_columns
+from collide.spill import all_row, median_of_columns
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -141,7 +141,7 @@ def _fit_rows(
     """The span's samples a..b-1 the fit may use: free, finite, and never the event, its rise nor its decay."""
     rows = np.ones(b - a, dtype=bool) if free is None else np.asarray(free[a:b], dtype=bool).copy()
     rows[max(0, i_detect - gap - a) : min(b, i_end + 1 + 5 * gap // 3) - a] = False  # whatever free says
-    rows &= np.all(np.isfinite(mu[a:b]), axis=1) & np.all(np.isfinite(dq[a:b]), axis=1)
+    rows &= all_row(np.isfinite(mu[a:b])) & all_row(np.isfinite(dq[a:b]))  # np.all(axis=1), a column at a time
     return rows
 
 
