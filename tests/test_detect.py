@@ -328,3 +328,23 @@ def test_an_event_ends_although_half_the_noise_model_level_lies_inside_the_free_
     # with half epsilon alone the event runs on until friction's next reversal (1.9 s) crosses the centre
     (late,) = detect_events(t, mu, replace(th, release_band=None), k_o=50.0)
     assert late.t_end_s is None or late.t_end_s > 1.8
+
+
+def test_event_free_mask_is_the_samples_outside_every_window_and_tested():
+    """event_free_mask: False exactly where some event's [t_detect - NOISE_PRE_EVENT_S, t_end + tail]
+    holds the sample (overlapping and nested windows, an event running at the log's end) or it is
+    not tested (the start-up, a restart window), checked sample by sample."""
+    from collide.detect import LATE_TOLERANCE_S, NOISE_POST_TIME_CONSTANTS, NOISE_PRE_EVENT_S, Event, event_free_mask
+
+    t = np.arange(5000) * DT
+    spans = [(300, 400), (420, 900), (450, 500), (2000, 2001), (4990, 4999)]
+    events = [Event(float(t[s]), float(t[e]) if e < 4999 else None, s, e, (1,), 1, (1.0,)) for s, e in spans]
+    th = Thresholds(np.ones(7), "test", settle_s=0.1, untested_s=((3.0, 3.2),))
+    k_o = 50.0
+    tail = max(NOISE_POST_TIME_CONSTANTS / k_o, LATE_TOLERANCE_S)
+    want = ~th.untested(t)
+    for ev in events:
+        end = t[ev.i_end] if ev.t_end_s is not None else t[-1]
+        want &= ~((t >= t[ev.i_detect] - NOISE_PRE_EVENT_S) & (t <= end + tail))
+    assert np.array_equal(event_free_mask(t, events, th, k_o), want)
+    assert np.array_equal(event_free_mask(t, [], th, k_o), ~th.untested(t))

@@ -421,13 +421,17 @@ class _EventWindows:
         hi = np.array([(t_s[e.i_end] if e.t_end_s is not None else t_s[-1]) + tail for e in events], dtype=np.float64)
         return _EventWindows(lo, np.maximum.accumulate(hi) if hi.size else hi)
 
-    def inside(self, t: FloatArray) -> npt.NDArray[np.bool_]:
-        """(k,) True at the times t inside some window."""
-        if not self.lo.size:
-            return np.zeros(t.shape, dtype=bool)
-        k = np.searchsorted(self.lo, t, side="right") - 1
-        out: npt.NDArray[np.bool_] = (k >= 0) & (t <= self.reach[np.maximum(k, 0)])
-        return out
+    def clear(self, t_s: FloatArray, mask: npt.NDArray[np.bool_]) -> None:
+        """Set mask (N,) False at the samples of the clock t_s (non-decreasing) inside some window.
+
+        [lo_k, reach_k] lies in the union of the first k + 1 windows (the one that reaches
+        furthest starts no later than lo_k) and the k-th window lies in it, so the union is the
+        samples from the first at or after lo_k to the last at or before reach_k, one slice each.
+        """
+        starts = np.searchsorted(t_s, self.lo, side="left")
+        stops = np.searchsorted(t_s, self.reach, side="right")
+        for a, b in zip(starts.tolist(), stops.tolist()):
+            mask[a:b] = False
 
 
 def event_free_mask(
@@ -440,8 +444,9 @@ def event_free_mask(
     restart windows (Thresholds.untested) are not free either. The samples a model-error fit
     may use (isolate.estimate_event's friction baseline).
     """
-    windows = _EventWindows.of(t_s, events, k_o)
-    return spill.fill((t_s.shape[0],), lambda a, b: ~windows.inside(t_s[a:b]) & ~thresholds.untested(t_s[a:b]), bool)
+    free = spill.fill((t_s.shape[0],), lambda a, b: ~thresholds.untested(t_s[a:b]), bool)
+    _EventWindows.of(t_s, events, k_o).clear(t_s, free)  # t_s is the log's clock (Recording.t_ns: increasing)
+    return free
 
 
 def with_startup(
