@@ -173,3 +173,24 @@ def test_the_automatic_rule_gives_the_samples_at_rest_their_own_centre_and_nothi
     assert [round(e.t_detect_s, 2) for e in events] == [1.5] and events[0].phase == "accelerating"
     # one level: the offset at rest is an event of its own
     assert len(detect_events(t, mu, auto_thresholds(mu, floor=0.05, t_s=t), isolates=False)) == 2
+
+
+def test_phases_classified_beside_the_monitors_are_the_ones_after_them(panda, monkeypatch):
+    """run_analysis classifies the phases in a second thread (robot.threads() > 1) or in its own
+    (one thread, as a batch worker): the same thresholds and events, which take the phases."""
+    from collide import analysis, robot
+    from collide.monitors import MonitorSettings
+
+    sc = Scenario(duration_s=1.2, rate_hz=500.0, trajectory=Trajectory(t0_s=0.1, T_s=1.0), seed=2,
+                  effects=Effects(torque_noise_nm=0.1),
+                  contacts=(ContactSpec(link=4, peak_force_n=40.0, t_start_s=0.7, duration_s=0.2),))  # fmt: skip
+    rec = simulate(sc).recording
+
+    def run(n_threads: int) -> analysis.MonitorReport:
+        monkeypatch.setattr(robot, "_THREADS", n_threads)
+        return analysis.run_analysis(rec, panda, ["momentum"], MonitorSettings(), isolate_contacts=False).monitors[0]
+
+    beside, after = run(2), run(1)
+    assert beside.events and [e.event for e in beside.events] == [e.event for e in after.events]
+    assert np.array_equal(beside.thresholds.phase_center, after.thresholds.phase_center)
+    assert beside.events[0].event.phase in PHASES

@@ -16,7 +16,7 @@ from collide.errors import MonitorError
 from collide.monitors import MonitorResult, MonitorSettings, get_monitor
 from collide.monitors.base import CHUNK_SAMPLES, WindowRunner, can_stream, run_monitor
 from collide.phases import motion_phases
-from collide.robot import RobotModel
+from collide.robot import RobotModel, threads
 from collide.scoring import Score
 from collide.signals import Recording
 from collide.thresholds_file import ThresholdsFile, load_thresholds_file, thresholds_for
@@ -61,7 +61,9 @@ class Analysis:
 
 
 REFERENCE = "tau_ext_ref"  # the robot's own external-torque estimate, read from the log
-PHASES_BESIDE_MONITORS = True  # run_analysis classifies the motion phases in a thread beside the monitors
+PHASES_BESIDE_MONITORS = (
+    True  # run_analysis classifies the motion phases in a thread beside the monitors (robot.threads() > 1)
+)
 
 
 @dataclass(frozen=True)
@@ -218,9 +220,11 @@ def run_analysis(
     t_s = rec.t_s
     gains = tfile.monitor_gains(monitor_names) if tfile is not None else None  # the file's K_O per monitor
     # the motion phases need only the log: classified in a second thread while the monitors run
-    # (its numpy calls on 64k-sample blocks release the GIL for nearly all of its time)
+    # (its numpy calls on 64k-sample blocks release the GIL for nearly all of its time), unless the
+    # process keeps to one thread (a batch's worker processes: robot.set_threads(1))
+    beside = motion_levels and PHASES_BESIDE_MONITORS and threads() > 1
     with ThreadPoolExecutor(1, thread_name_prefix="collide-phases") as pool:
-        pending = pool.submit(motion_phases, rec) if motion_levels and PHASES_BESIDE_MONITORS else None
+        pending = pool.submit(motion_phases, rec) if beside else None
         runs = run_monitors(rec, robot, monitor_names, settings, include_reference, chunk_samples, windows, gains)
         phases = pending.result() if pending is not None else motion_phases(rec) if motion_levels else None
     for run in runs:
