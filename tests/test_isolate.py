@@ -760,3 +760,52 @@ def test_surface_caches_are_bounded(monkeypatch: pytest.MonkeyPatch) -> None:
     alive = [r() is not None for r in made]
     # the first model, used in every round, kept; the two least recently used (models 1 and 2) dropped
     assert alive == [True, False, False] + [True] * (meshes._MAX_MODELS - 1)
+
+
+def test_two_threads_make_a_models_surfaces_and_grids_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Contact isolation runs groups of events in threads over the same surfaces: a model's surfaces
+    and a surface's grid are made once (by one thread, the other waits for them), and a grid made
+    while the other thread adds to the same surface does not fail."""
+    from collections import OrderedDict
+
+    from collide.isolate import meshes
+
+    fcl = pytest.importorskip("coal")
+    monkeypatch.setenv("COLLIDE_CACHE_DIR", "")  # built here, not read from ~/.cache
+    monkeypatch.setattr(meshes, "_SURFACES", OrderedDict())
+    m = pin.Model()
+    j = m.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "j1")
+    m.appendBodyToJoint(j, pin.Inertia.Random(), pin.SE3.Identity())
+    m.addFrame(pin.Frame("link1", j, 0, pin.SE3.Identity(), pin.FrameType.BODY))
+    geom = pin.GeometryModel()
+    geom.addGeometryObject(pin.GeometryObject("box", j, pin.SE3.Identity(), fcl.Box(0.1, 0.1, 0.1)))
+    robot = RobotModel(name="box", model=m, collision_model=geom, joint_names=("j1",), link_frames=("link1",))
+    built, sampled = [], []
+    build, sample = meshes._build_surfaces, meshes.LinkSurface.sample
+
+    def slow_build(r: RobotModel) -> dict[int, meshes.LinkSurface]:
+        built.append(1)
+        threading.Event().wait(0.2)  # long enough for the other thread to look for the surfaces too
+        return build(r)
+
+    def slow_sample(self: meshes.LinkSurface, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        sampled.append(1)
+        threading.Event().wait(0.2)
+        return sample(self, count, seed)
+
+    monkeypatch.setattr(meshes, "_build_surfaces", slow_build)
+    monkeypatch.setattr(meshes.LinkSurface, "sample", slow_sample)
+    grids: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def isolate() -> None:
+        surface = meshes.link_surface(robot, 1)
+        grids.append(surface.grid(0.02))
+        meshes.nearest_to_lines(surface, np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]))  # its segments
+
+    threads = [threading.Thread(target=isolate) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(built) == 1 and len(sampled) == 1 and len(grids) == 2
+    assert grids[0][0] is grids[1][0]  # the same grid object, made once

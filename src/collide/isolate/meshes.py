@@ -21,6 +21,7 @@ import hashlib
 import json
 import os
 import tempfile
+import threading
 import zipfile
 from collections import OrderedDict
 from collections.abc import Callable
@@ -69,15 +70,27 @@ class LinkSurface:
     # by the surface, so dropped with it (a model's surfaces live in _SURFACES, at most _MAX_MODELS)
     _made: dict[object, Any] = field(default_factory=dict, compare=False, repr=False)
 
+    def made(self, key: object, make: Callable[[], Any]) -> Any:
+        """What make() makes from the surface, kept under key: made once, by one thread while the
+        others wait (contact isolation runs groups of events in threads over shared surfaces)."""
+        got = self._made.get(key)
+        if got is None:
+            with _MAKING:
+                got = self._made.get(key)
+                if got is None:
+                    got = self._made[key] = make()
+        return got
+
     @property
     def mesh(self) -> trimesh.Trimesh:
         """The surface as a trimesh.Trimesh (process=False), made on first use (it imports trimesh)."""
-        got = self._made.get("mesh")
-        if got is None:
+
+        def make() -> trimesh.Trimesh:
             import trimesh
 
-            got = self._made["mesh"] = trimesh.Trimesh(self.vertices, self.faces, process=False)
-        return got
+            return trimesh.Trimesh(self.vertices, self.faces, process=False)
+
+        return cast("trimesh.Trimesh", self.made("mesh", make))
 
     def sample(self, count: int, seed: int = 0) -> tuple[FloatArray, FloatArray]:
         """Return count points uniformly on the surface and their outward normals, joint frame."""
@@ -92,8 +105,8 @@ class LinkSurface:
         Only points on the outside of the merged surface are kept: a point inside another
         closed part of the same link (link 7 and the hand overlap) cannot be touched.
         """
-        key = ("grid", spacing_m)
-        if key not in self._made:
+
+        def make() -> tuple[FloatArray, FloatArray]:  # under _MAKING: nothing else changes _made meanwhile
             if len([k for k in self._made if isinstance(k, tuple)]) >= _MAX_GRIDS:  # other spacings: the oldest goes
                 del self._made[next(k for k in self._made if isinstance(k, tuple))]
             area = float(self.mesh.area)
@@ -104,12 +117,14 @@ class LinkSurface:
             hits = intersect(self, pts + 1e-6 * nrm, nrm)
             t = np.where(np.isfinite(hits.t), hits.t, -np.inf)
             outside = np.sum(t > 1e-6, axis=1) % 2 == 0
-            self._made[key] = (pts[outside], nrm[outside])
-        pts, nrm = self._made[key]
+            return pts[outside], nrm[outside]
+
+        pts, nrm = self.made(("grid", spacing_m), make)
         return pts, nrm
 
 
 _MAX_GRIDS = 4  # grid spacings kept per surface
+_MAKING = threading.RLock()  # held while surfaces, or what is made from them, are made (LinkSurface.made, link_surface)
 
 
 @dataclass(frozen=True)
@@ -381,14 +396,15 @@ def link_surface(robot: RobotModel, link_index: int) -> LinkSurface:
     frame_id = robot.link_frame_id(link_index)
     joint_id = int(robot.model.frames[frame_id].parentJoint)
     key = _geometry_key(robot)
-    surfaces = _SURFACES.get(key)
-    if surfaces is None:
-        surfaces = _surfaces_of(robot, key)
-        while len(_SURFACES) >= _MAX_MODELS:
-            _SURFACES.popitem(last=False)  # the least recently used
-        _SURFACES[key] = surfaces
-    else:
-        _SURFACES.move_to_end(key)
+    with _MAKING:  # one thread builds a model's surfaces (1-3 s); the LRU order changes under the lock
+        surfaces = _SURFACES.get(key)
+        if surfaces is None:
+            surfaces = _surfaces_of(robot, key)
+            while len(_SURFACES) >= _MAX_MODELS:
+                _SURFACES.popitem(last=False)  # the least recently used
+            _SURFACES[key] = surfaces
+        else:
+            _SURFACES.move_to_end(key)
     if joint_id not in surfaces:
         raise ModelError(
             f"link {link_index} ('{robot.link_frames[link_index - 1]}') has no collision geometry "
@@ -479,16 +495,16 @@ def _scene(surface: LinkSurface) -> tuple[object, FloatArray, float]:
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 
-    got = surface._made.get("scene")
-    if got is None:
+    def make() -> tuple[object, FloatArray, float]:
         scale = 100.0 / surface.scale
         shifted = np.array(surface.vertices, dtype=np.float64)
         origin = shifted.min(axis=0)
         shifted = (shifted - origin) * scale
         scene = rtcore_scene.EmbreeScene()
         TriangleMesh(scene=scene, vertices=shifted.astype(np.float32), indices=surface.faces.astype(np.int32))
-        got = surface._made["scene"] = (scene, origin, scale)
-    scene, origin, scale = got
+        return scene, origin, scale
+
+    scene, origin, scale = surface.made("scene", make)
     return scene, origin, scale
 
 
@@ -594,12 +610,13 @@ def _nearest(
 
 def _segments(surface: LinkSurface) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The edges as segments a + s e: (a (E, 3), e (E, 3), e . e (1, E)), made once per surface."""
-    got = surface._made.get("segments")
-    if got is None:
+
+    def make() -> tuple[FloatArray, FloatArray, FloatArray]:
         a = surface.edges[:, 0]
         e = surface.edges[:, 1] - a
-        got = surface._made["segments"] = (a, e, np.einsum("ek,ek->e", e, e)[None])
-    return cast(tuple[FloatArray, FloatArray, FloatArray], got)
+        return a, e, np.einsum("ek,ek->e", e, e)[None]
+
+    return cast(tuple[FloatArray, FloatArray, FloatArray], surface.made("segments", make))
 
 
 @functools.cache
