@@ -157,11 +157,22 @@ def test_median_and_mad_of_columns_in_one_pass_are_each_columns() -> None:
     x = np.column_stack([rng.normal(size=n), np.round(rng.normal(size=n)), np.where(rng.random(n) < 0.6, -0.0, 0.0),
                          np.full(n, np.nan)])  # fmt: skip
     x[::97, 0] = np.inf
+    wholes = []  # get(0, n) calls: the one pass reads blocks, a zero median the whole series
+
+    def get(a: int, b: int) -> np.ndarray:
+        wholes.append((a, b) == (0, n))
+        return x[a:b]
+
     for keep in (None, rng.random(n) < 0.8):
-        for long in (False, True):
+        for long, spilled in ((False, False), (False, True), (True, False)):
             with pytest.MonkeyPatch.context() as m:
                 m.setattr(spill, "BLOCK", 10 if long else 64)  # more than 32 blocks: a column at a time
-                med, mad = spill.median_mad_columns(lambda a, b: x[a:b], n, x.shape[1], keep)
+                if spilled:  # the (m, n) buffer of the one pass in a temporary file, the columns still short
+                    m.setattr(spill, "SPILL_BYTES", 8 * n)
+                wholes.clear()
+                med, mad = spill.median_mad_columns(get, n, x.shape[1], keep)
+                if not long:  # two columns with a zero median (1 and 2), the series fetched once for both
+                    assert med[1] == 0 and med[2] == 0 and sum(wholes) == 1
                 for j in range(x.shape[1]):
                     want = spill.median_mad(lambda a, b, j=j: x[a:b, j], n, keep)
                     assert np.array_equal([med[j], mad[j]], want, equal_nan=True)

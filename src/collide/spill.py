@@ -14,6 +14,7 @@ the size of the analysed signals, e.g. 8 GB for a 10-hour 1 kHz log of q, dq and
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -290,7 +291,7 @@ def median_mad_columns(
         for j in range(m):
             med[j], mad[j] = median_mad(column(j), n, keep)
         return med, mad
-    values = np.empty((m, n))
+    values = empty((m, n))  # in memory up to SPILL_BYTES, above it in a temporary file
     filled = np.zeros(m, dtype=np.int64)
     for a, b in blocks(n):
         cols = np.ascontiguousarray(np.asarray(get(a, b), dtype=np.float64).T)  # (m, b - a)
@@ -301,12 +302,15 @@ def median_mad_columns(
             v = cols[j][ok[j]]
             values[j, filled[j] : filled[j] + v.size] = v
             filled[j] += v.size
+    whole: list[FloatArray] = []  # get(0, n), fetched once for all the columns whose median is zero
+
+    def zero(j: int) -> float:
+        if not whole:
+            whole.append(np.asarray(get(0, n), dtype=np.float64))
+        return _zero_median(lambda a, b: whole[0][a:b, j], n, True, keep)
+
     for j in range(m):
-
-        def zero(j: int = j) -> float:
-            return _zero_median(column(j), n, True, keep)
-
-        med[j], mad[j] = _median_mad_of(values[j, : filled[j]], zero)
+        med[j], mad[j] = _median_mad_of(values[j, : filled[j]], functools.partial(zero, j))
     return med, mad
 
 
