@@ -61,9 +61,6 @@ class Analysis:
 
 
 REFERENCE = "tau_ext_ref"  # the robot's own external-torque estimate, read from the log
-PHASES_BESIDE_MONITORS = (
-    True  # run_analysis classifies the motion phases in a thread beside the monitors (robot.threads() > 1)
-)
 
 
 @dataclass(frozen=True)
@@ -222,11 +219,14 @@ def run_analysis(
     # the motion phases need only the log: classified in a second thread while the monitors run
     # (its numpy calls on 64k-sample blocks release the GIL for nearly all of its time), unless the
     # process keeps to one thread (a batch's worker processes: robot.set_threads(1))
-    beside = motion_levels and PHASES_BESIDE_MONITORS and threads() > 1
-    with ThreadPoolExecutor(1, thread_name_prefix="collide-phases") as pool:
-        pending = pool.submit(motion_phases, rec) if beside else None
+    if motion_levels and threads() > 1:
+        with ThreadPoolExecutor(1, thread_name_prefix="collide-phases") as pool:
+            pending = pool.submit(motion_phases, rec)
+            runs = run_monitors(rec, robot, monitor_names, settings, include_reference, chunk_samples, windows, gains)
+            phases = pending.result()
+    else:
         runs = run_monitors(rec, robot, monitor_names, settings, include_reference, chunk_samples, windows, gains)
-        phases = pending.result() if pending is not None else motion_phases(rec) if motion_levels else None
+        phases = motion_phases(rec) if motion_levels else None
     for run in runs:
         name, result, seconds, k_o = run.name, run.result, run.seconds, run.k_o
         if result is None:

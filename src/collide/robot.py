@@ -50,7 +50,8 @@ _THREADS = max(1, min(2, spill.usable_cpus()))
 
 def set_threads(n: int) -> None:
     """Threads of the batched RNEA (rneaInParallel) for models whose pools are built after this call,
-    and of contact isolation's groups of events (isolate.event).
+    of contact isolation's groups of events (isolate.event), and whether run_analysis classifies the
+    motion phases in a thread beside the monitors (more than 1).
 
     Default min(2, usable CPUs). Worker processes of a batch set 1 so that they do not oversubscribe the
     CPUs; OMP_NUM_THREADS does not reach it, the count is passed to Pinocchio explicitly.
