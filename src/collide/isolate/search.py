@@ -90,7 +90,9 @@ def surface_search(
         r = xw - origin[sel].T[:, :, None]  # x - o_i
         Jv = J[sel][:, :3, moving].transpose(1, 2, 0)[..., None]  # (3, k, b, 1)
         Jw = J[sel][:, 3:, moving].transpose(1, 2, 0)[..., None]
-        jc = np.empty((3, moving.size, b, P))  # eq. 60: J_c = J_v - r x J_omega, column by column
+        # eq. 60: J_c = J_v - r x J_omega, column by column: contact.contact_jacobian's rows (the same
+        # operations, so the same bits), laid out component first over the grid points
+        jc = np.empty((3, moving.size, b, P))
         for i in range(3):
             u, v = (i + 1) % 3, (i + 2) % 3
             np.subtract(Jv[i], r[u] * Jw[v] - r[v] * Jw[u], out=jc[i])
