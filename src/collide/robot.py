@@ -50,8 +50,9 @@ _THREADS = max(1, min(2, spill.usable_cpus()))
 
 def set_threads(n: int) -> None:
     """Threads of the batched RNEA (rneaInParallel) for models whose pools are built after this call,
-    of contact isolation's groups of events (isolate.event), and whether run_analysis classifies the
-    motion phases in a thread beside the monitors (more than 1).
+    of collide.kinetics' pass (beta, momentum_and_beta), of contact isolation's
+    groups of events (isolate.event), and whether run_analysis classifies the motion phases in a
+    thread beside the monitors (more than 1).
 
     Default min(2, usable CPUs). Worker processes of a batch set 1 so that they do not oversubscribe the
     CPUs; OMP_NUM_THREADS does not reach it, the count is passed to Pinocchio explicitly.
@@ -65,13 +66,13 @@ def threads() -> int:
     return _THREADS
 
 
-# Threads of collide.kinetics' pass: one. With ~15 numpy calls per joint and block of 2048 samples
-# the pass holds the GIL ~10 % of the time, yet a second thread did not pay on this 2-core machine:
-# 600k random Panda states, alternating in one process at load 1.1, 1 thread 0.53-0.66 s wall /
-# 0.44-0.54 s CPU, 2 threads 0.55-0.73 s / 0.47-0.54 s; at load 5 two took 1.17x the wall time of one
-# (median of 10 pairs). A fixed count, not one chosen from the load average: a run's speed should
-# not depend on what else (or the run itself) loaded the machine a minute before.
-KINETICS_THREADS = 1
+# collide.kinetics' pass runs in threads() threads (set_threads; batch and cluster workers 1): with
+# ~15 numpy calls per joint and block of 2048 samples it holds the GIL ~10 % of the time. Measured
+# on this 2-core machine: 600k random Panda states in one process, idle machine, 1 thread 0.40 s
+# wall / 0.40 s CPU, 2 threads 0.25 s / 0.46 s; `collide analyze` of bench_replay's 600k log, 6
+# whole-process pairs: wall median 2.84 -> 2.63 s, CPU the same; with one core held by another
+# process, 5 pairs: 3.31 s both. At load 5 (2-3 processes per core) the pass alone took 1.17x the
+# wall time with two (a descheduled GIL holder stalls the other).
 
 
 RNEA_CHUNK = 1 << 16  # samples per rneaInParallel call (bounds its temporary (n, chunk) arrays)
@@ -291,7 +292,7 @@ class RobotModel:
         Mdot dq = (g + C dq) - (C dq + C^T dq): three batched RNEA calls.
         """
         if kinetics.supported(self.model):
-            _, g, ctq = kinetics.momentum_gravity_coriolis_t(self.model, q, dq, KINETICS_THREADS)
+            _, g, ctq = kinetics.momentum_gravity_coriolis_t(self.model, q, dq, _THREADS)
             return np.subtract(g, ctq, out=g)  # g is the pass's own array
         return self._rnea(q, dq, np.zeros_like(q)) - self.mass_matrix_dot_times(q, dq)
 
@@ -303,7 +304,7 @@ class RobotModel:
         Otherwise momentum_and_beta_rnea.
         """
         if kinetics.supported(self.model):
-            p, g, ctq = kinetics.momentum_gravity_coriolis_t(self.model, q, dq, KINETICS_THREADS)
+            p, g, ctq = kinetics.momentum_gravity_coriolis_t(self.model, q, dq, _THREADS)
             return p, np.subtract(g, ctq, out=g)  # g is the pass's own array
         return self.momentum_and_beta_rnea(q, dq)
 
