@@ -17,6 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 import collide.payload as payload_module
+import collide.robot as robot_module
 from collide.analysis import model_error_compensated, run_monitors
 from collide.cli import app
 from collide.cli.options import build_settings
@@ -279,6 +280,9 @@ def test_the_payload_regressors_of_a_long_log_are_computed_window_by_window(pand
         tracemalloc.stop()
         return rows, size
 
+    # measured in one thread: in two, each of kinetics' threads has work buffers of its own
+    # (collide.kinetics._Work, a few MB whatever the log's length), checked below not to grow
+    monkeypatch.setattr(robot_module, "_THREADS", 1)
     whole, whole_peak = rows_and_peak(30.0)  # one window (CHUNK_S = 60 s)
     monkeypatch.setattr(payload_module, "CHUNK_S", 10.0)
     rows, short_peak = rows_and_peak(30.0)
@@ -286,3 +290,8 @@ def test_the_payload_regressors_of_a_long_log_are_computed_window_by_window(pand
     np.testing.assert_allclose(rows, whole, rtol=0, atol=1e-9 * np.abs(whole).max())
     # measured: 9.5 and 9.7 MB; 16.8 MB as one window (a window is 16.8 s of rows of the 30 s)
     assert long_peak < 1.15 * short_peak and short_peak < 0.75 * whole_peak, (whole_peak, short_peak, long_peak)
+    monkeypatch.setattr(robot_module, "_THREADS", 2)
+    rows_2, short_peak_2 = rows_and_peak(30.0)
+    _, long_peak_2 = rows_and_peak(60.0)
+    assert np.array_equal(rows_2, rows)  # the same blocks in two threads: the same numbers
+    assert long_peak_2 < 1.15 * short_peak_2, (short_peak_2, long_peak_2)
